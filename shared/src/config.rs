@@ -1,0 +1,675 @@
+//! Run configuration: presets, TOML layering, command-line overrides and validation.
+//!
+//! A run is resolved in layers: the airframe preset's defaults, then a TOML file
+//! (`deny_unknown_fields`), then command-line flags. The result is validated before
+//! anything starts: every error names the field and its allowed range.
+
+use crate::control::{ControllerConfig, ControllerKind, FoConfig, Tuning};
+use crate::disturbance::DisturbanceConfig;
+use crate::fractional::FoMethod;
+use crate::mixer::SaturationPriority;
+use crate::model::Airframe;
+use crate::scenario::{Scenario, ScenarioKind};
+use serde::{Deserialize, Serialize};
+
+/// Current version of the metrics and timing JSON.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Timing of the simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// Flight duration, s.
+    pub duration_s: f64,
+    /// RK4 substeps per cycle.
+    pub substeps: u32,
+}
+
+impl SimConfig {
+    /// Cycle period T, s.
+    pub fn period(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Number of cycles `N = round(duration * rate)`.
+    pub fn cycles(&self) -> usize {
+        (self.duration_s * self.rate_hz).round() as usize
+    }
+}
+
+/// Mixer settings.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MixerConfig {
+    /// What to give up first when saturated.
+    pub priority: SaturationPriority,
+}
+
+/// A fully resolved run configuration: everything the three nodes need.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The reference trajectory.
+    pub scenario: Scenario,
+    /// The vehicle.
+    pub airframe: Airframe,
+    /// The controller.
+    pub controller: ControllerConfig,
+    /// Rate, duration, substeps.
+    pub sim: SimConfig,
+    /// Mixer.
+    pub mixer: MixerConfig,
+    /// Disturbances (all off by default).
+    #[serde(default)]
+    pub disturbance: DisturbanceConfig,
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A value is outside its allowed range.
+    #[error("invalid value for `{field}`: {value} (allowed: {allowed})")]
+    OutOfRange {
+        /// Dotted field path, e.g. `airframe.mass`.
+        field: String,
+        /// The offending value, as text.
+        value: String,
+        /// The allowed range.
+        allowed: String,
+    },
+    /// A name that is not one of the known presets.
+    #[error("unknown {what} `{name}` (allowed: {allowed})")]
+    UnknownName {
+        /// What kind of name (airframe, scenario, ...).
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The allowed names.
+        allowed: String,
+    },
+    /// The TOML text did not parse or did not match the schema (unknown field, wrong type).
+    #[error("{source_name}: {message}")]
+    Parse {
+        /// The file or layer that failed.
+        source_name: String,
+        /// The parser's message, which names the field.
+        message: String,
+    },
+}
+
+/// Command-line overrides, applied after the file.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `--airframe`.
+    pub airframe: Option<String>,
+    /// `--controller`.
+    pub controller: Option<ControllerKind>,
+    /// `--scenario` resolved to a scenario (built-in or loaded from a file by the caller).
+    pub scenario: Option<Scenario>,
+    /// `--rate`.
+    pub rate_hz: Option<f64>,
+    /// `--duration`.
+    pub duration_s: Option<f64>,
+    /// `--alpha`.
+    pub alpha: Option<f64>,
+    /// `--fo-method`.
+    pub fo_method: Option<FoMethod>,
+    /// `--fo-window`.
+    pub fo_window: Option<usize>,
+    /// `--motor-speeds`.
+    pub motor_speeds: Option<[f64; 4]>,
+}
+
+impl RunConfig {
+    /// The defaults for an airframe preset: the paper's flight with FOBSMC.
+    pub fn defaults(airframe: Airframe) -> Self {
+        let realistic = !airframe.motor.ideal;
+        let tuning = if realistic {
+            Tuning {
+                position_bandwidth: 1.5,
+                attitude_bandwidth: 12.0,
+                position_eta: 0.1,
+                attitude_eta: 0.5,
+                k2: 1.0,
+                filter_bandwidth: 40.0,
+                tilt_limit_deg: 35.0,
+            }
+        } else {
+            Tuning {
+                position_bandwidth: 2.0,
+                attitude_bandwidth: 10.0,
+                position_eta: 0.1,
+                attitude_eta: 0.5,
+                k2: 1.0,
+                filter_bandwidth: 40.0,
+                tilt_limit_deg: 0.0,
+            }
+        };
+        RunConfig {
+            scenario: Scenario::fixed_point(),
+            airframe,
+            controller: ControllerConfig {
+                kind: ControllerKind::Fobsmc,
+                tuning,
+                fo: FoConfig::default(),
+                gains: Default::default(),
+                motor_speeds: [0.0; 4],
+            },
+            sim: SimConfig {
+                rate_hz: 1000.0,
+                duration_s: 10.0,
+                substeps: 1,
+            },
+            mixer: MixerConfig::default(),
+            disturbance: DisturbanceConfig::default(),
+        }
+    }
+
+    /// Resolves a run: preset defaults, then the TOML text `file` (if any), then `ov`;
+    /// then validates.
+    pub fn resolve(file: Option<(&str, &str)>, ov: &Overrides) -> Result<Self, ConfigError> {
+        let parse_err = |name: &str, e: &dyn std::fmt::Display| ConfigError::Parse {
+            source_name: name.to_string(),
+            message: e.to_string().trim().replace('\n', " "),
+        };
+        let table: toml::Table = match file {
+            Some((name, text)) => text.parse().map_err(|e| parse_err(name, &e))?,
+            None => toml::Table::new(),
+        };
+        let preset = ov
+            .airframe
+            .clone()
+            .or_else(|| {
+                table
+                    .get("airframe")?
+                    .get("preset")?
+                    .as_str()
+                    .map(String::from)
+            })
+            .unwrap_or_else(|| "paper".into());
+        let af = Airframe::preset(&preset).ok_or_else(|| ConfigError::UnknownName {
+            what: "airframe",
+            name: preset.clone(),
+            allowed: Airframe::PRESETS.join(", "),
+        })?;
+        let base =
+            toml::Value::try_from(Self::defaults(af)).map_err(|e| parse_err("defaults", &e))?;
+        let mut merged = base;
+        if let Some(sc) = table.get("scenario") {
+            // A scenario in a file replaces the default one as a whole.
+            if let (toml::Value::Table(m), Some(name)) =
+                (&mut merged, sc.get("name").and_then(|n| n.as_str()))
+            {
+                if sc.get("kind").is_none() {
+                    let builtin =
+                        Scenario::builtin(name).ok_or_else(|| ConfigError::UnknownName {
+                            what: "scenario",
+                            name: name.into(),
+                            allowed: Scenario::BUILTIN.join(", "),
+                        })?;
+                    m.insert(
+                        "scenario".into(),
+                        toml::Value::try_from(builtin).map_err(|e| parse_err("scenario", &e))?,
+                    );
+                } else {
+                    m.insert("scenario".into(), sc.clone());
+                }
+            }
+        }
+        let mut rest = table.clone();
+        rest.remove("scenario");
+        merge(&mut merged, &toml::Value::Table(rest));
+        let name = file.map_or("config", |f| f.0);
+        let mut cfg: RunConfig = merged
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(name, &e))?;
+        cfg.airframe.preset = preset;
+        if let Some(k) = ov.controller {
+            cfg.controller.kind = k;
+        }
+        if let Some(s) = &ov.scenario {
+            cfg.scenario = s.clone();
+        }
+        if let Some(v) = ov.rate_hz {
+            cfg.sim.rate_hz = v;
+        }
+        if let Some(v) = ov.duration_s {
+            cfg.sim.duration_s = v;
+        }
+        if let Some(v) = ov.alpha {
+            cfg.controller.fo.alpha = v;
+        }
+        if let Some(v) = ov.fo_method {
+            cfg.controller.fo.method = v;
+        }
+        if let Some(v) = ov.fo_window {
+            cfg.controller.fo.window = v;
+        }
+        if let Some(v) = ov.motor_speeds {
+            cfg.controller.motor_speeds = v;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses a resolved configuration (as written by [`RunConfig::to_toml`]) and validates it.
+    pub fn from_toml(name: &str, text: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            source_name: name.into(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved configuration as TOML (the form the rig hands to its processes).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// FNV-1a hash of the resolved configuration, exchanged at the rig's handshake.
+    pub fn hash(&self) -> u64 {
+        fnv1a(self.to_toml().as_bytes())
+    }
+
+    /// Checks every field against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let s = &self.sim;
+        range(
+            "sim.rate_hz",
+            s.rate_hz,
+            Lo::Open(0.0),
+            Hi::Closed(100_000.0),
+        )?;
+        range(
+            "sim.duration_s",
+            s.duration_s,
+            Lo::Open(0.0),
+            Hi::Closed(3600.0),
+        )?;
+        range(
+            "sim.substeps",
+            s.substeps as f64,
+            Lo::Closed(1.0),
+            Hi::Closed(1000.0),
+        )?;
+        if s.cycles() < 1 {
+            return Err(out(
+                "sim.duration_s",
+                s.duration_s,
+                "at least one cycle: duration * rate >= 0.5",
+            ));
+        }
+        let a = &self.airframe;
+        range("airframe.mass", a.mass, Lo::Open(0.0), Hi::Finite)?;
+        range("airframe.arm", a.arm, Lo::Open(0.0), Hi::Finite)?;
+        for (i, v) in a.inertia.iter().enumerate() {
+            range(
+                &format!("airframe.inertia[{i}]"),
+                *v,
+                Lo::Open(0.0),
+                Hi::Finite,
+            )?;
+        }
+        range("airframe.b", a.b, Lo::Open(0.0), Hi::Finite)?;
+        range("airframe.d", a.d, Lo::Open(0.0), Hi::Finite)?;
+        range("airframe.g", a.g, Lo::Closed(0.0), Hi::Finite)?;
+        range("airframe.jr", a.jr, Lo::Closed(0.0), Hi::Finite)?;
+        range(
+            "airframe.crash_speed",
+            a.crash_speed,
+            Lo::Open(0.0),
+            Hi::Infinite,
+        )?;
+        for i in 0..3 {
+            range(
+                &format!("airframe.drag_lin[{i}]"),
+                a.drag_lin[i],
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+            range(
+                &format!("airframe.drag_rot[{i}]"),
+                a.drag_rot[i],
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+        }
+        if !a.motor.ideal {
+            range(
+                "airframe.motor.w_min",
+                a.motor.w_min,
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+            range(
+                "airframe.motor.w_max",
+                a.motor.w_max,
+                Lo::Open(a.motor.w_min),
+                Hi::Finite,
+            )?;
+            range(
+                "airframe.motor.tau",
+                a.motor.tau,
+                Lo::Closed(0.0),
+                Hi::Closed(10.0),
+            )?;
+        }
+        let c = &self.controller;
+        let fo = &c.fo;
+        range(
+            "controller.fo.alpha",
+            fo.alpha,
+            Lo::Open(0.0),
+            Hi::Open(1.0),
+        )?;
+        range(
+            "controller.fo.window",
+            fo.window as f64,
+            Lo::Closed(1.0),
+            Hi::Closed(1_000_000.0),
+        )?;
+        range(
+            "controller.fo.band[0]",
+            fo.band[0],
+            Lo::Open(0.0),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.fo.band[1]",
+            fo.band[1],
+            Lo::Open(fo.band[0]),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.fo.n",
+            fo.n as f64,
+            Lo::Closed(1.0),
+            Hi::Closed(50.0),
+        )?;
+        let t = &c.tuning;
+        let needs = if matches!(c.kind, ControllerKind::Bc | ControllerKind::Bsmc) {
+            1.0
+        } else {
+            0.0
+        };
+        range(
+            "controller.tuning.position_bandwidth",
+            t.position_bandwidth,
+            Lo::Open(needs),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.tuning.attitude_bandwidth",
+            t.attitude_bandwidth,
+            Lo::Open(needs),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.tuning.position_eta",
+            t.position_eta,
+            Lo::Closed(0.0),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.tuning.attitude_eta",
+            t.attitude_eta,
+            Lo::Closed(0.0),
+            Hi::Finite,
+        )?;
+        range("controller.tuning.k2", t.k2, Lo::Open(0.0), Hi::Finite)?;
+        range(
+            "controller.tuning.filter_bandwidth",
+            t.filter_bandwidth,
+            Lo::Open(0.0),
+            Hi::Finite,
+        )?;
+        range(
+            "controller.tuning.tilt_limit_deg",
+            t.tilt_limit_deg,
+            Lo::Closed(0.0),
+            Hi::Open(90.0),
+        )?;
+        let g = &c.gains;
+        for (name, ch) in crate::control::CHANNELS
+            .iter()
+            .zip([g.x, g.y, g.z, g.phi, g.theta, g.psi])
+        {
+            if let Some(ch) = ch {
+                for (k, v) in [("k1", ch.k1), ("c", ch.c), ("eta", ch.eta), ("h", ch.h)] {
+                    range(
+                        &format!("controller.gains.{name}.{k}"),
+                        v,
+                        Lo::Closed(0.0),
+                        Hi::Finite,
+                    )?;
+                }
+                if c.kind == ControllerKind::Fobsmc {
+                    range(
+                        &format!("controller.gains.{name}.k2"),
+                        ch.k2,
+                        Lo::Open(0.0),
+                        Hi::Finite,
+                    )?;
+                }
+            }
+        }
+        if let Some(p) = g.pid {
+            for (k, v) in [
+                ("position.kp", p.position.kp),
+                ("position.ki", p.position.ki),
+                ("position.kd", p.position.kd),
+                ("attitude_kp", p.attitude_kp),
+                ("rate.kp", p.rate.kp),
+                ("rate.ki", p.rate.ki),
+                ("rate.kd", p.rate.kd),
+            ] {
+                range(
+                    &format!("controller.gains.pid.{k}"),
+                    v,
+                    Lo::Closed(0.0),
+                    Hi::Finite,
+                )?;
+            }
+        }
+        for (i, w) in c.motor_speeds.iter().enumerate() {
+            let lo = if a.motor.ideal {
+                Lo::Finite
+            } else {
+                Lo::Closed(a.motor.w_min)
+            };
+            let hi = if a.motor.ideal {
+                Hi::Finite
+            } else {
+                Hi::Closed(a.motor.w_max)
+            };
+            range(&format!("controller.motor_speeds[{i}]"), *w, lo, hi)?;
+        }
+        self.validate_scenario()?;
+        let d = &self.disturbance;
+        for (name, sig) in [("force", d.force), ("torque", d.torque)] {
+            for i in 0..3 {
+                range(
+                    &format!("disturbance.{name}.amplitude[{i}]"),
+                    sig.amplitude[i],
+                    Lo::Finite,
+                    Hi::Finite,
+                )?;
+            }
+            range(
+                &format!("disturbance.{name}.frequency_hz"),
+                sig.frequency_hz,
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+        }
+        range(
+            "disturbance.mismatch.mass_scale",
+            d.mismatch.mass_scale,
+            Lo::Open(0.0),
+            Hi::Finite,
+        )?;
+        range(
+            "disturbance.mismatch.inertia_scale",
+            d.mismatch.inertia_scale,
+            Lo::Open(0.0),
+            Hi::Finite,
+        )?;
+        let n = &d.noise;
+        for (k, v) in [
+            ("pos", n.pos),
+            ("vel", n.vel),
+            ("angle", n.angle),
+            ("rate", n.rate),
+        ] {
+            range(
+                &format!("disturbance.noise.{k}"),
+                v,
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+        }
+        Ok(())
+    }
+
+    fn validate_scenario(&self) -> Result<(), ConfigError> {
+        match &self.scenario.kind {
+            ScenarioKind::FixedPoint { target, psi } => {
+                for (i, v) in target.iter().enumerate() {
+                    range(&format!("scenario.target[{i}]"), *v, Lo::Finite, Hi::Finite)?;
+                }
+                range("scenario.psi", *psi, Lo::Finite, Hi::Finite)
+            }
+            ScenarioKind::Spiral {
+                radius,
+                omega,
+                climb,
+                psi,
+            } => {
+                range("scenario.radius", *radius, Lo::Closed(0.0), Hi::Finite)?;
+                range("scenario.omega", *omega, Lo::Finite, Hi::Finite)?;
+                range("scenario.climb", *climb, Lo::Finite, Hi::Finite)?;
+                range("scenario.psi", *psi, Lo::Finite, Hi::Finite)
+            }
+            ScenarioKind::Steps { waypoints } | ScenarioKind::Waypoints { waypoints } => {
+                if waypoints.is_empty() {
+                    return Err(out("scenario.waypoints", 0.0, "at least one waypoint"));
+                }
+                let mut prev = f64::NEG_INFINITY;
+                for (i, w) in waypoints.iter().enumerate() {
+                    range(
+                        &format!("scenario.waypoints[{i}].t"),
+                        w.t,
+                        Lo::Closed(0.0),
+                        Hi::Finite,
+                    )?;
+                    if w.t <= prev {
+                        return Err(out(
+                            &format!("scenario.waypoints[{i}].t"),
+                            w.t,
+                            "strictly increasing times",
+                        ));
+                    }
+                    prev = w.t;
+                    for k in 0..3 {
+                        range(
+                            &format!("scenario.waypoints[{i}].pos[{k}]"),
+                            w.pos[k],
+                            Lo::Finite,
+                            Hi::Finite,
+                        )?;
+                    }
+                    range(
+                        &format!("scenario.waypoints[{i}].psi"),
+                        w.psi,
+                        Lo::Finite,
+                        Hi::Finite,
+                    )?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// Parses a scenario file (TOML: `name`, `kind`, and the kind's fields).
+pub fn scenario_from_toml(name: &str, text: &str) -> Result<Scenario, ConfigError> {
+    toml::from_str(text).map_err(|e: toml::de::Error| ConfigError::Parse {
+        source_name: name.into(),
+        message: e.to_string().trim().replace('\n', " "),
+    })
+}
+
+fn merge(base: &mut toml::Value, over: &toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(k) {
+                    Some(slot) if slot.is_table() && v.is_table() => merge(slot, v),
+                    _ => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o.clone(),
+    }
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+enum Lo {
+    Open(f64),
+    Closed(f64),
+    Finite,
+}
+
+enum Hi {
+    Open(f64),
+    Closed(f64),
+    Finite,
+    Infinite,
+}
+
+fn out(field: &str, v: f64, allowed: &str) -> ConfigError {
+    ConfigError::OutOfRange {
+        field: field.into(),
+        value: v.to_string(),
+        allowed: allowed.into(),
+    }
+}
+
+fn range(field: &str, v: f64, lo: Lo, hi: Hi) -> Result<(), ConfigError> {
+    let ok_lo = match lo {
+        Lo::Open(l) => v > l,
+        Lo::Closed(l) => v >= l,
+        Lo::Finite => v.is_finite(),
+    };
+    let ok_hi = match hi {
+        Hi::Open(h) => v < h,
+        Hi::Closed(h) => v <= h,
+        Hi::Finite => v.is_finite(),
+        Hi::Infinite => !v.is_nan(),
+    };
+    if ok_lo && ok_hi && !v.is_nan() {
+        return Ok(());
+    }
+    let l = match lo {
+        Lo::Open(l) => format!("({l}"),
+        Lo::Closed(l) => format!("[{l}"),
+        Lo::Finite => "(-inf".into(),
+    };
+    let h = match hi {
+        Hi::Open(h) => format!("{h})"),
+        Hi::Closed(h) => format!("{h}]"),
+        Hi::Finite => "inf), finite".into(),
+        Hi::Infinite => "inf]".into(),
+    };
+    Err(out(field, v, &format!("{l}, {h}")))
+}

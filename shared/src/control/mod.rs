@@ -1,0 +1,474 @@
+//! Controllers (paper section 4): a position loop, attitude solving (the consistent
+//! eq. 4), a command filter and an attitude loop, with one of the paper's channel laws
+//! (BC, SMC, BSMC, FOBSMC) or a cascaded PID.
+
+pub mod channel;
+pub mod filter;
+pub mod pid;
+
+use crate::fractional::{FoMethod, FractionalOperator};
+use channel::{ChannelGains, ChannelLaw, LawKind};
+use filter::CommandFilter;
+use pid::{CascadeGains, Pid, PidGains};
+use serde::{Deserialize, Serialize};
+
+/// Controller families.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// Backstepping.
+    Bc,
+    /// Sliding mode.
+    Smc,
+    /// Backstepping sliding mode.
+    Bsmc,
+    /// Fractional-order backstepping sliding mode (the paper's controller).
+    Fobsmc,
+    /// Cascaded PID.
+    Pid,
+    /// Constant motor speeds, no feedback (model validation).
+    OpenLoop,
+}
+
+impl ControllerKind {
+    /// The five closed-loop controllers `rig compare` runs, in the paper's order then PID.
+    pub const COMPARED: [ControllerKind; 5] = [
+        ControllerKind::Bc,
+        ControllerKind::Smc,
+        ControllerKind::Bsmc,
+        ControllerKind::Fobsmc,
+        ControllerKind::Pid,
+    ];
+
+    /// The command-line name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControllerKind::Bc => "bc",
+            ControllerKind::Smc => "smc",
+            ControllerKind::Bsmc => "bsmc",
+            ControllerKind::Fobsmc => "fobsmc",
+            ControllerKind::Pid => "pid",
+            ControllerKind::OpenLoop => "open-loop",
+        }
+    }
+}
+
+/// Fractional-operator settings of FOBSMC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FoConfig {
+    /// Discretisation.
+    pub method: FoMethod,
+    /// Order alpha in (0, 1).
+    pub alpha: f64,
+    /// GL window L in samples (gl only; gl-full uses the whole flight).
+    pub window: usize,
+    /// Oustaloup band [wb, wh], rad/s.
+    pub band: [f64; 2],
+    /// Oustaloup N (2N+1 sections).
+    pub n: usize,
+}
+
+impl Default for FoConfig {
+    fn default() -> Self {
+        FoConfig {
+            method: FoMethod::Oustaloup,
+            alpha: 0.01,
+            window: 1000,
+            band: [1e-3, 1e3],
+            n: 5,
+        }
+    }
+}
+
+/// The one tuning rule every controller is derived from (see [`Tuning::gains`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tuning {
+    /// Closed-loop bandwidth of the position channels x, y, z, rad/s.
+    pub position_bandwidth: f64,
+    /// Closed-loop bandwidth of the attitude channels phi, theta, psi, rad/s.
+    pub attitude_bandwidth: f64,
+    /// Switching gain of the position channels, m/s^2.
+    pub position_eta: f64,
+    /// Switching gain of the attitude channels, rad/s^2.
+    pub attitude_eta: f64,
+    /// FOBSMC's k2 (eq. 15).
+    pub k2: f64,
+    /// Natural frequency of the attitude command filter, rad/s.
+    pub filter_bandwidth: f64,
+    /// Tilt limit on phi_d and theta_d, degrees (0 = none).
+    pub tilt_limit_deg: f64,
+}
+
+/// Explicit per-channel gains overriding the tuning rule.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainOverrides {
+    /// x channel.
+    pub x: Option<ChannelGains>,
+    /// y channel.
+    pub y: Option<ChannelGains>,
+    /// z channel.
+    pub z: Option<ChannelGains>,
+    /// roll channel.
+    pub phi: Option<ChannelGains>,
+    /// pitch channel.
+    pub theta: Option<ChannelGains>,
+    /// yaw channel.
+    pub psi: Option<ChannelGains>,
+    /// The PID cascade.
+    pub pid: Option<CascadeGains>,
+}
+
+/// Controller configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Which controller.
+    pub kind: ControllerKind,
+    /// The tuning rule's inputs.
+    pub tuning: Tuning,
+    /// FOBSMC's fractional operators.
+    pub fo: FoConfig,
+    /// Explicit gains, where given.
+    #[serde(default)]
+    pub gains: GainOverrides,
+    /// Constant motor speeds for `open-loop`, rad/s.
+    #[serde(default)]
+    pub motor_speeds: [f64; 4],
+}
+
+/// All resolved gains of a controller, as reported with every result.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ResolvedGains {
+    /// x, y, z, phi, theta, psi.
+    pub channels: [ChannelGains; 6],
+    /// The PID cascade.
+    pub pid: CascadeGains,
+}
+
+/// Names of the six channels, in order.
+pub const CHANNELS: [&str; 6] = ["x", "y", "z", "phi", "theta", "psi"];
+
+impl Tuning {
+    /// The tuning rule. Every law's linear part gets a double pole at `-w` (w the channel's
+    /// bandwidth) and the same switching gain in its alpha -> 0 limit:
+    /// - SMC: `k1 = c = w` (error dynamics `s^2 + 2w s + w^2`);
+    /// - BC and BSMC, whose `-e1` term adds one to the stiffness: `k1 = w - 1`, `c = w + 1`
+    ///   (then `k1 + c = 2w`, `1 + k1 c = w^2`; needs `w > 1`);
+    /// - FOBSMC: `k1 = w`, `h = w / k2`, `eta_fo = eta (1 + k2) / k2`, so that as alpha -> 0 it
+    ///   is exactly that SMC (EQUATIONS.md section 4);
+    /// - PID: position `kp = w^2`, `kd = 2w`, `ki = w^3 / 20`; attitude `kp = w / 2`, rate
+    ///   `kp = 2w`, `ki = w^2 / 20` (angle-rate cascade poles at `-w`, -w).
+    pub fn gains(&self, kind: ControllerKind) -> ResolvedGains {
+        let law = |w: f64, eta: f64| match kind {
+            ControllerKind::Bc | ControllerKind::Bsmc => ChannelGains {
+                k1: w - 1.0,
+                c: w + 1.0,
+                eta,
+                k2: 0.0,
+                h: 0.0,
+            },
+            ControllerKind::Fobsmc => ChannelGains {
+                k1: w,
+                c: 0.0,
+                eta: eta * (1.0 + self.k2) / self.k2,
+                k2: self.k2,
+                h: w / self.k2,
+            },
+            _ => ChannelGains {
+                k1: w,
+                c: w,
+                eta,
+                k2: 0.0,
+                h: 0.0,
+            },
+        };
+        let (wp, wa) = (self.position_bandwidth, self.attitude_bandwidth);
+        let mut channels = [law(wp, self.position_eta); 6];
+        for ch in &mut channels[3..] {
+            *ch = law(wa, self.attitude_eta);
+        }
+        if kind == ControllerKind::Bc {
+            for ch in &mut channels {
+                ch.eta = 0.0;
+            }
+        }
+        let pid = CascadeGains {
+            position: PidGains {
+                kp: wp * wp,
+                ki: wp.powi(3) / 20.0,
+                kd: 2.0 * wp,
+            },
+            attitude_kp: wa / 2.0,
+            rate: PidGains {
+                kp: 2.0 * wa,
+                ki: wa * wa / 20.0,
+                kd: 0.0,
+            },
+        };
+        ResolvedGains { channels, pid }
+    }
+}
+
+impl ControllerConfig {
+    /// Gains after the tuning rule and the explicit overrides.
+    pub fn resolved_gains(&self) -> ResolvedGains {
+        let mut g = self.tuning.gains(self.kind);
+        let o = &self.gains;
+        for (slot, ov) in g
+            .channels
+            .iter_mut()
+            .zip([o.x, o.y, o.z, o.phi, o.theta, o.psi])
+        {
+            if let Some(v) = ov {
+                *slot = v;
+            }
+        }
+        if let Some(p) = o.pid {
+            g.pid = p;
+        }
+        g
+    }
+}
+
+/// What the controller knows of the vehicle: the paper's model with nominal parameters
+/// (a parameter mismatch makes these differ from the plant's).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlModel {
+    /// Mass, kg.
+    pub mass: f64,
+    /// Inertia (Ix, Iy, Iz), kg m^2.
+    pub inertia: [f64; 3],
+    /// Rotor inertia, kg m^2.
+    pub jr: f64,
+    /// Gravity, m/s^2.
+    pub g: f64,
+}
+
+/// Measured vehicle state as the controller sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measured {
+    /// Position, m.
+    pub pos: [f64; 3],
+    /// Velocity, m/s.
+    pub vel: [f64; 3],
+    /// Euler angles, rad.
+    pub euler: [f64; 3],
+    /// Euler-angle rates, rad/s.
+    pub euler_rates: [f64; 3],
+    /// Body rates, rad/s.
+    pub body_rates: [f64; 3],
+    /// Motor speeds, rad/s.
+    pub motor_speeds: [f64; 4],
+}
+
+/// The reference at one instant: position and its derivatives, yaw and its derivatives.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reference {
+    /// Position, m.
+    pub pos: [f64; 3],
+    /// Velocity, m/s.
+    pub vel: [f64; 3],
+    /// Acceleration, m/s^2.
+    pub acc: [f64; 3],
+    /// Yaw, rad.
+    pub psi: f64,
+    /// Yaw rate, rad/s.
+    pub psi_d: f64,
+    /// Yaw acceleration, rad/s^2.
+    pub psi_dd: f64,
+}
+
+/// Controller output.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Command {
+    /// U1..U4.
+    pub wrench: [f64; 4],
+    /// Filtered attitude reference (phi_d, theta_d) and psi_d, rad.
+    pub euler_ref: [f64; 3],
+}
+
+enum Loops {
+    Laws(Box<[ChannelLaw; 6]>),
+    Pid {
+        gains: CascadeGains,
+        pos: [Pid; 3],
+        rate: [Pid; 3],
+    },
+    OpenLoop([f64; 4]),
+}
+
+/// A complete controller: position loop, attitude solving, command filter, attitude loop.
+pub struct Controller {
+    loops: Loops,
+    model: ControlModel,
+    h: f64,
+    tilt_limit: f64,
+    filters: [CommandFilter; 2],
+    started: bool,
+}
+
+/// Wraps an angle error to (-pi, pi].
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    let w = a - tau * ((a + std::f64::consts::PI) / tau).floor();
+    if w <= -std::f64::consts::PI {
+        w + tau
+    } else {
+        w
+    }
+}
+
+impl Controller {
+    /// Builds a controller at step `h` (s) for a flight of `cycles` steps. `open_loop_wrench`
+    /// is the wrench of the constant motor speeds (used by `open-loop` only).
+    pub fn new(
+        cfg: &ControllerConfig,
+        model: ControlModel,
+        h: f64,
+        cycles: usize,
+        open_loop_wrench: [f64; 4],
+    ) -> Self {
+        let g = cfg.resolved_gains();
+        let loops = match cfg.kind {
+            ControllerKind::Pid => Loops::Pid {
+                gains: g.pid,
+                pos: [Pid::default(); 3],
+                rate: [Pid::default(); 3],
+            },
+            ControllerKind::OpenLoop => Loops::OpenLoop(open_loop_wrench),
+            kind => {
+                let fo = &cfg.fo;
+                let window = if fo.method == FoMethod::GlFull {
+                    cycles + 1
+                } else {
+                    fo.window
+                };
+                let make = |gains: ChannelGains| match kind {
+                    ControllerKind::Bc => ChannelLaw::integer(LawKind::Bc, gains),
+                    ControllerKind::Smc => ChannelLaw::integer(LawKind::Smc, gains),
+                    ControllerKind::Bsmc => ChannelLaw::integer(LawKind::Bsmc, gains),
+                    _ => ChannelLaw::fobsmc(
+                        gains,
+                        FractionalOperator::new(fo.method, -fo.alpha, h, window, fo.band, fo.n),
+                        FractionalOperator::new(fo.method, fo.alpha, h, window, fo.band, fo.n),
+                    ),
+                };
+                Loops::Laws(Box::new(g.channels.map(make)))
+            }
+        };
+        let tilt = cfg.tuning.tilt_limit_deg.to_radians();
+        let wf = cfg.tuning.filter_bandwidth;
+        Controller {
+            loops,
+            model,
+            h,
+            tilt_limit: if tilt > 0.0 { tilt } else { f64::INFINITY },
+            filters: [
+                CommandFilter::new(wf, h, 0.0),
+                CommandFilter::new(wf, h, 0.0),
+            ],
+            started: false,
+        }
+    }
+
+    /// One control step (eqs. 3-4 consistent form, 19, 37, 43, 44).
+    pub fn step(&mut self, m: &Measured, r: &Reference) -> Command {
+        if !self.started {
+            self.filters[0].reset(m.euler[0]);
+            self.filters[1].reset(m.euler[1]);
+            self.started = true;
+        }
+        let h = self.h;
+        let model = self.model;
+        // Position loop: desired accelerations (gravity excluded).
+        let mut acc = [0.0; 3];
+        match &mut self.loops {
+            Loops::OpenLoop(wrench) => {
+                return Command {
+                    wrench: *wrench,
+                    euler_ref: [0.0; 3],
+                }
+            }
+            Loops::Laws(laws) => {
+                for i in 0..3 {
+                    acc[i] = laws[i].step(m.pos[i] - r.pos[i], m.vel[i] - r.vel[i], r.acc[i]);
+                }
+            }
+            Loops::Pid { gains, pos, .. } => {
+                for i in 0..3 {
+                    let e = r.pos[i] - m.pos[i];
+                    acc[i] =
+                        r.acc[i] + pos[i].step(&gains.position, e, Some(r.vel[i] - m.vel[i]), h);
+                }
+            }
+        }
+        // Attitude solving (EQUATIONS.md section 3).
+        let ux = model.mass * acc[0];
+        let uy = model.mass * acc[1];
+        let uz = (model.mass * (acc[2] + model.g)).max(0.1 * model.mass * model.g);
+        let mut u1 = (ux * ux + uy * uy + uz * uz).sqrt();
+        let (sps, cps) = r.psi.sin_cos();
+        let phi_raw = ((ux * sps - uy * cps) / u1)
+            .clamp(-1.0, 1.0)
+            .asin()
+            .clamp(-self.tilt_limit, self.tilt_limit);
+        let theta_raw = ((ux * cps + uy * sps) / uz)
+            .atan()
+            .clamp(-self.tilt_limit, self.tilt_limit);
+        if self.tilt_limit.is_finite() {
+            u1 = u1.min(uz / (phi_raw.cos() * theta_raw.cos()));
+        }
+        let fphi = self.filters[0].step(phi_raw);
+        let fth = self.filters[1].step(theta_raw);
+        let refs = [
+            (fphi.x, fphi.xd, fphi.xdd),
+            (fth.x, fth.xd, fth.xdd),
+            (r.psi, r.psi_d, r.psi_dd),
+        ];
+        // Attitude loop.
+        let [ix, iy, iz] = model.inertia;
+        let w = &m.motor_speeds;
+        let wr = -w[0] + w[1] - w[2] + w[3];
+        let [pd, td, yd] = m.euler_rates;
+        let f = [
+            td * yd * (iy - iz) + model.jr * td * wr,
+            pd * yd * (iz - ix) - model.jr * pd * wr,
+            pd * td * (ix - iy),
+        ];
+        let mut alpha = [0.0; 3];
+        match &mut self.loops {
+            Loops::Laws(laws) => {
+                for i in 0..3 {
+                    let (q_d, qd_d, qdd_d) = refs[i];
+                    let e1 = wrap_angle(m.euler[i] - q_d);
+                    alpha[i] = laws[3 + i].step(e1, m.euler_rates[i] - qd_d, qdd_d);
+                }
+            }
+            Loops::Pid { gains, rate, .. } => {
+                for i in 0..3 {
+                    let (q_d, qd_d, _) = refs[i];
+                    let sp = qd_d + gains.attitude_kp * wrap_angle(q_d - m.euler[i]);
+                    alpha[i] = rate[i].step(&gains.rate, sp - m.body_rates[i], None, h);
+                }
+            }
+            Loops::OpenLoop(_) => unreachable!(),
+        }
+        let torque = match self.loops {
+            // The model-based laws cancel the paper's coupling terms f (eq. 37).
+            Loops::Laws(_) => [
+                ix * alpha[0] - f[0],
+                iy * alpha[1] - f[1],
+                iz * alpha[2] - f[2],
+            ],
+            _ => [ix * alpha[0], iy * alpha[1], iz * alpha[2]],
+        };
+        Command {
+            wrench: [u1, torque[0], torque[1], torque[2]],
+            euler_ref: [fphi.x, fth.x, r.psi],
+        }
+    }
+}

@@ -1,0 +1,48 @@
+//! Cascaded PID (position, attitude, rate): the baseline most engineers fly.
+
+use serde::{Deserialize, Serialize};
+
+/// Gains of one PID term set.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    /// Proportional gain.
+    pub kp: f64,
+    /// Integral gain.
+    pub ki: f64,
+    /// Derivative gain (on the measured rate).
+    pub kd: f64,
+}
+
+/// Gains of the whole cascade.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CascadeGains {
+    /// Position loop (x, y, z): acceleration from position error, velocity error, integral.
+    pub position: PidGains,
+    /// Attitude loop (P): rate set-point per radian of angle error.
+    pub attitude_kp: f64,
+    /// Rate loop (roll, pitch, yaw): angular acceleration from rate error.
+    pub rate: PidGains,
+}
+
+/// One PID term with its integrator and previous error.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Pid {
+    integral: f64,
+    prev: Option<f64>,
+}
+
+impl Pid {
+    /// `kp e + ki int(e) + kd de/dt`, with `de/dt` given (`Some`) or differenced.
+    #[inline]
+    pub fn step(&mut self, g: &PidGains, e: f64, e_rate: Option<f64>, h: f64) -> f64 {
+        self.integral += e * h;
+        let de = match e_rate {
+            Some(r) => r,
+            None => self.prev.map_or(0.0, |p| (e - p) / h),
+        };
+        self.prev = Some(e);
+        g.kp * e + g.ki * self.integral + g.kd * de
+    }
+}

@@ -1,0 +1,27 @@
+//! quadrig: the pure core of a quadrotor hardware-in-the-loop rig.
+//!
+//! The modules follow the paper (Zhang et al., "Backstepping Sliding Mode Control
+//! Algorithm for UAVs Based on Fractional-Order Theory") and `EQUATIONS.md`:
+//!
+//! - [`model`]: airframes, eq. 1 and rigid-body dynamics, RK4 (section 2);
+//! - [`mixer`]: eq. 2, its inverse, limits and saturation priority;
+//! - [`fractional`]: Grunwald-Letnikov and Oustaloup operators (section 3);
+//! - [`control`]: channel laws, attitude solving, command filter, PID (section 4);
+//! - [`scenario`], [`metrics`]: references and IAE / ISE / settling time (section 5);
+//! - [`node`]: the three nodes, one pure `step` each; [`sim`]: them chained in one process.
+//!
+//! Nothing here reads a clock, a file or a socket, except [`runtime`], which holds the
+//! process-side helpers (periodic loop, scheduling, timing histograms).
+
+pub mod config;
+pub mod control;
+pub mod disturbance;
+pub mod fractional;
+pub mod metrics;
+pub mod mixer;
+pub mod model;
+pub mod msg;
+pub mod node;
+pub mod scenario;
+pub mod sim;
+pub mod telemetry;

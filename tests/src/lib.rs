@@ -1,0 +1,1 @@
+//! End-to-end test support: the tests live in `tests/tests/` and run the built binaries.
