@@ -1,1 +1,280 @@
-fn main() {}
+//! `rig`: the quadrig launcher. Runs the paper's experiments in one process (`sim`,
+//! `compare`, `sweep-alpha`), the real-time three-process rig (`run`, `bench`), and
+//! re-renders reports (`report`).
+
+mod bench;
+mod cli;
+mod output;
+mod paper;
+mod plot;
+mod run;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use cli::{parse_controller, parse_motor_speeds, FlightOptions};
+use quadrig::control::ControllerKind;
+use quadrig::sim::{evaluate, simulate, MetricsReport};
+use std::path::{Path, PathBuf};
+
+/// quadrig: a hardware-in-the-loop style rig for quadrotor flight control (FOBSMC and
+/// baselines over iceoryx2).
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Fly one controller in one process (lockstep, no real time); write telemetry and metrics.
+    Sim(SimArgs),
+    /// Fly all five controllers (bc, smc, bsmc, fobsmc, pid) and print a Table-2-style table.
+    Compare(CompareArgs),
+    /// The paper's Figure 4 study: FOBSMC yaw error against alpha.
+    SweepAlpha(SweepArgs),
+    /// Run the real-time rig: plant, controller and mixer as three processes over iceoryx2.
+    /// With no arguments: the fixed-point FOBSMC flight, 10 s at 1 kHz, in real time.
+    Run(run::RunArgs),
+    /// Benchmark the rig's latency and jitter across rates and schedulers (with cyclictest
+    /// beside it where installed).
+    Bench(bench::BenchArgs),
+    /// Re-render the report and plots of an existing run directory.
+    Report(ReportArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SimArgs {
+    #[command(flatten)]
+    flight: FlightOptions,
+    /// Controller: bc, smc, bsmc, fobsmc, pid, or open-loop (with --motor-speeds) [default: fobsmc].
+    #[arg(long, value_parser = parse_controller)]
+    controller: Option<ControllerKind>,
+    /// Constant motor speeds W1,W2,W3,W4 in rad/s for --controller open-loop (implies it).
+    #[arg(long, value_name = "W1,W2,W3,W4", value_parser = parse_motor_speeds)]
+    motor_speeds: Option<[f64; 4]>,
+    /// Root folder for the fresh run directory.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+    /// Print only the metrics JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct CompareArgs {
+    #[command(flatten)]
+    flight: FlightOptions,
+    /// Root folder for the fresh run directory.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+    /// Print only a JSON array of the five metrics objects on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct SweepArgs {
+    #[command(flatten)]
+    flight: FlightOptions,
+    /// The orders to compare, comma-separated, each in (0, 1).
+    #[arg(long, value_delimiter = ',', default_value = "0.01,0.05,0.1,0.2")]
+    alphas: Vec<f64>,
+    /// Root folder for the fresh run directory.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+    /// Print only a JSON array of the metrics objects on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct ReportArgs {
+    /// A run directory written by rig sim, compare, sweep-alpha or run.
+    run_dir: PathBuf,
+    /// Print only JSON.
+    #[arg(long)]
+    json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        None => run::main(run::RunArgs::default()),
+        Some(Cmd::Sim(a)) => sim(a),
+        Some(Cmd::Compare(a)) => compare(a),
+        Some(Cmd::SweepAlpha(a)) => sweep(a),
+        Some(Cmd::Run(a)) => run::main(a),
+        Some(Cmd::Bench(a)) => bench::main(a),
+        Some(Cmd::Report(a)) => report(a),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn with_dir(mut v: serde_json::Value, dir: &Path) -> serde_json::Value {
+    if let serde_json::Value::Object(m) = &mut v {
+        m.insert("run_dir".into(), dir.display().to_string().into());
+    }
+    v
+}
+
+fn sim(a: SimArgs) -> anyhow::Result<()> {
+    let controller = match (a.controller, a.motor_speeds) {
+        (None, Some(_)) => Some(ControllerKind::OpenLoop),
+        (Some(k), Some(_)) if k != ControllerKind::OpenLoop => {
+            anyhow::bail!("--motor-speeds is only for --controller open-loop (got {})", k.as_str())
+        }
+        (Some(ControllerKind::OpenLoop), None) => {
+            anyhow::bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
+        }
+        (k, _) => k,
+    };
+    let cfg = a.flight.resolve(controller, a.motor_speeds)?;
+    let flight = simulate(&cfg);
+    let m = evaluate(&cfg, &flight.rows, &flight.final_state);
+    let dir = output::fresh_run_dir(&a.out, &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()))?;
+    output::write_flight(&dir, &cfg, &flight.rows, &m)?;
+    if !a.no_plots {
+        plot::flight_plots(&dir, &format!("{} / {}", cfg.scenario.name, cfg.airframe.preset), &[plot::Series {
+            label: cfg.controller.kind.as_str(),
+            rows: &flight.rows,
+        }])?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&with_dir(serde_json::to_value(&m)?, &dir))?);
+    } else {
+        print!("{}", output::metrics_table(&m));
+        println!("run directory: {}", dir.display());
+    }
+    Ok(())
+}
+
+/// Flies each configuration, writing one sub-directory per flight.
+fn fly_all(
+    dir: &Path,
+    cfgs: &[(String, quadrig::config::RunConfig)],
+) -> anyhow::Result<Vec<(String, Vec<quadrig::telemetry::TelemetryRow>, MetricsReport)>> {
+    let mut out = Vec::new();
+    for (label, cfg) in cfgs {
+        let flight = simulate(cfg);
+        let m = evaluate(cfg, &flight.rows, &flight.final_state);
+        let sub = dir.join(label);
+        std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
+        output::write_flight(&sub, cfg, &flight.rows, &m)?;
+        out.push((label.clone(), flight.rows, m));
+    }
+    Ok(out)
+}
+
+fn compare(a: CompareArgs) -> anyhow::Result<()> {
+    let mut cfgs = Vec::new();
+    for k in ControllerKind::COMPARED {
+        cfgs.push((k.as_str().to_string(), a.flight.resolve(Some(k), None)?));
+    }
+    let first = &cfgs[0].1;
+    let dir = output::fresh_run_dir(&a.out, &format!("{}-compare", first.scenario.name))?;
+    let flown = fly_all(&dir, &cfgs)?;
+    let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
+    let table = paper::comparison_table(&metrics, first.scenario.name == "fixed-point" && first.airframe.preset == "paper");
+    output::write_atomic(&dir.join("comparison.txt"), table.as_bytes())?;
+    output::write_atomic(&dir.join("comparison.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    if !a.no_plots {
+        let series: Vec<plot::Series> = flown.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
+        plot::flight_plots(&dir, &format!("{} / {}", first.scenario.name, first.airframe.preset), &series)?;
+    }
+    if a.json {
+        let arr: Vec<serde_json::Value> =
+            metrics.iter().map(|m| serde_json::to_value(m).map(|v| with_dir(v, &dir))).collect::<Result<_, _>>()?;
+        println!("{}", serde_json::to_string_pretty(&arr)?);
+    } else {
+        print!("{table}");
+        println!("run directory: {}", dir.display());
+    }
+    Ok(())
+}
+
+fn sweep(a: SweepArgs) -> anyhow::Result<()> {
+    let mut cfgs = Vec::new();
+    for &alpha in &a.alphas {
+        let mut f = a.flight.clone();
+        f.alpha = Some(alpha);
+        cfgs.push((format!("alpha-{alpha}"), f.resolve(Some(ControllerKind::Fobsmc), None)?));
+    }
+    let first = &cfgs.first().context("--alphas needs at least one value")?.1;
+    let dir = output::fresh_run_dir(&a.out, &format!("{}-sweep-alpha", first.scenario.name))?;
+    let flown = fly_all(&dir, &cfgs)?;
+    let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
+    let table = paper::sweep_table(&flown.iter().map(|f| (f.2.fo.alpha, &f.1[..], &f.2)).collect::<Vec<_>>());
+    output::write_atomic(&dir.join("sweep.txt"), table.as_bytes())?;
+    output::write_atomic(&dir.join("sweep.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    if !a.no_plots {
+        let series: Vec<plot::Series> = flown.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
+        plot::alpha_sweep_plot(&dir, &format!("yaw error against alpha, {}", first.scenario.name), &series)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&metrics)?);
+    } else {
+        print!("{table}");
+        println!("run directory: {}", dir.display());
+    }
+    Ok(())
+}
+
+fn report(a: ReportArgs) -> anyhow::Result<()> {
+    let dir = &a.run_dir;
+    if !dir.is_dir() {
+        anyhow::bail!("run directory {} does not exist", dir.display());
+    }
+    if dir.join("timing.json").exists() {
+        return run::report(dir, a.json, a.no_plots);
+    }
+    let mut flights = Vec::new();
+    let single = dir.join("metrics.json").exists();
+    let subdirs: Vec<PathBuf> = if single {
+        vec![dir.clone()]
+    } else {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("metrics.json").exists())
+            .collect();
+        v.sort();
+        v
+    };
+    if subdirs.is_empty() {
+        anyhow::bail!("{}: no metrics.json found (not a run directory)", dir.display());
+    }
+    for sub in &subdirs {
+        let m: MetricsReport = serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
+            .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
+        let rows = output::read_telemetry(&sub.join("telemetry.csv"))?;
+        flights.push((m.controller.clone(), rows, m));
+    }
+    if !a.no_plots {
+        let series: Vec<plot::Series> = flights.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
+        plot::flight_plots(dir, &format!("{} / {}", flights[0].2.scenario, flights[0].2.airframe), &series)?;
+    }
+    let metrics: Vec<&MetricsReport> = flights.iter().map(|f| &f.2).collect();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&metrics)?);
+    } else if single {
+        print!("{}", output::metrics_table(metrics[0]));
+    } else {
+        print!("{}", paper::comparison_table(&metrics, metrics[0].scenario == "fixed-point" && metrics[0].airframe == "paper"));
+    }
+    Ok(())
+}
