@@ -110,6 +110,11 @@ struct ReportArgs {
 }
 
 fn main() {
+    // Behave like a Unix tool when stdout is closed early (`rig compare | head`).
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.cmd {
         None => run::main(run::RunArgs::default()),
@@ -252,7 +257,12 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.join("metrics.json").exists())
             .collect();
-        v.sort();
+        // The order `compare` flies them in, then by name (sweeps: by alpha label).
+        let rank = |p: &PathBuf| {
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            (ControllerKind::COMPARED.iter().position(|k| k.as_str() == name).unwrap_or(usize::MAX), name)
+        };
+        v.sort_by_key(rank);
         v
     };
     if subdirs.is_empty() {
@@ -262,7 +272,8 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
         let m: MetricsReport = serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
             .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
         let rows = output::read_telemetry(&sub.join("telemetry.csv"))?;
-        flights.push((m.controller.clone(), rows, m));
+        let label = if single { m.controller.clone() } else { sub.file_name().unwrap_or_default().to_string_lossy().into_owned() };
+        flights.push((label, rows, m));
     }
     if !a.no_plots {
         let series: Vec<plot::Series> = flights.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();

@@ -181,6 +181,18 @@ impl Oustaloup {
         self.n
     }
 
+    /// Runs the cascade on the newest sample, updating the section states; returns the output.
+    #[inline]
+    fn advance(&mut self, x: f64) -> f64 {
+        let mut u = self.gain * x;
+        for (&[b0, b1, a1], st) in self.coef.iter().zip(self.state.iter_mut()) {
+            let y = b0 * u + b1 * st[0] - a1 * st[1];
+            *st = [u, y];
+            u = y;
+        }
+        u
+    }
+
     /// The frequency response of the discrete filter at `w` rad/s for step `h`.
     pub fn response(&self, w: f64, h: f64) -> (f64, f64) {
         // z^-1 = e^{-j w h}; each section (b0 + b1 z^-1) / (1 + a1 z^-1).
@@ -251,21 +263,22 @@ impl FractionalOperator {
         match self {
             FractionalOperator::Gl(g) => g.push(x),
             FractionalOperator::Oustaloup(o) => {
-                let mut u = o.gain * x;
-                for (&[b0, b1, a1], st) in o.coef.iter().zip(o.state.iter_mut()) {
-                    let y = b0 * u + b1 * st[0] - a1 * st[1];
-                    *st = [u, y];
-                    u = y;
-                }
+                o.advance(x);
             }
         }
     }
 
-    /// Output for the newest sample `x`, committing it.
+    /// Output for the newest sample `x`, committing it. Equal to `affine().eval(x)`
+    /// followed by `commit(x)`; the Oustaloup cascade does both in one pass.
     #[inline]
     pub fn apply(&mut self, x: f64) -> f64 {
-        let a = self.affine();
-        self.commit(x);
-        a.eval(x)
+        match self {
+            FractionalOperator::Gl(g) => {
+                let out = g.scale * x + g.history_sum();
+                g.push(x);
+                out
+            }
+            FractionalOperator::Oustaloup(o) => o.advance(x),
+        }
     }
 }
