@@ -149,11 +149,13 @@ pub fn metrics_table(m: &MetricsReport) -> String {
     );
     let _ = writeln!(
         s,
-        "chattering (TV of U2..U4) [{:.3}, {:.3}, {:.3}]; saturated {:.2} % of cycles; {} cycles",
+        "chattering (TV of U2..U4) [{:.3}, {:.3}, {:.3}]; saturated {:.2} % of cycles (clamp max {:.3}, mean {:.3} of the w^2 range); {} cycles",
         e.chattering_tv[0],
         e.chattering_tv[1],
         e.chattering_tv[2],
         100.0 * m.saturation_fraction,
+        m.clamp_depth.max,
+        m.clamp_depth.mean,
         m.cycles
     );
     s

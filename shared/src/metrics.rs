@@ -38,6 +38,15 @@ pub struct Effort {
     pub chattering_tv: [f64; 3],
 }
 
+/// How hard the mixer clamped.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClampDepth {
+    /// Largest clamp, fraction of the w^2 range.
+    pub max: f64,
+    /// Mean clamp over the clamped cycles.
+    pub mean: f64,
+}
+
 /// Metrics accumulator over the rows of one flight.
 #[derive(Debug, Clone)]
 pub struct MetricsAccumulator {
@@ -45,6 +54,8 @@ pub struct MetricsAccumulator {
     bands: [f64; 4],
     n: u64,
     sat: u64,
+    clamp_sum: f64,
+    clamp_max: f64,
     prev_abs: [f64; 4],
     prev_sq: [f64; 4],
     iae: [f64; 4],
@@ -79,6 +90,8 @@ impl MetricsAccumulator {
             bands,
             n: 0,
             sat: 0,
+            clamp_sum: 0.0,
+            clamp_max: 0.0,
             prev_abs: [0.0; 4],
             prev_sq: [0.0; 4],
             iae: [0.0; 4],
@@ -131,6 +144,8 @@ impl MetricsAccumulator {
         }
         if r.saturated() {
             self.sat += 1;
+            self.clamp_sum += r.clamp_depth;
+            self.clamp_max = self.clamp_max.max(r.clamp_depth);
         }
         self.last_tick = r.tick;
         self.n += 1;
@@ -176,5 +191,11 @@ impl MetricsAccumulator {
     /// Fraction of cycles with any motor clamped.
     pub fn saturation_fraction(&self) -> f64 {
         self.sat as f64 / self.n.max(1) as f64
+    }
+
+    /// How far the mixer clamped: the largest and the mean (over clamped cycles) change of
+    /// a motor's w^2, as a fraction of its w^2 range.
+    pub fn clamp_depth(&self) -> ClampDepth {
+        ClampDepth { max: self.clamp_max, mean: if self.sat == 0 { 0.0 } else { self.clamp_sum / self.sat as f64 } }
     }
 }

@@ -3,7 +3,7 @@
 
 use crate::config::{RunConfig, SCHEMA_VERSION};
 use crate::control::CHANNELS;
-use crate::metrics::{ChannelMetrics, Effort, MetricsAccumulator};
+use crate::metrics::{ChannelMetrics, ClampDepth, Effort, MetricsAccumulator};
 use crate::msg::{flags, MotorCmd, PlantState};
 use crate::node::{CtrlNode, MixerNode, PlantNode};
 use crate::telemetry::TelemetryRow;
@@ -167,6 +167,8 @@ pub struct MetricsReport {
     pub effort: Effort,
     /// Fraction of cycles with a motor clamped.
     pub saturation_fraction: f64,
+    /// How far the mixer clamped.
+    pub clamp_depth: ClampDepth,
     /// Cycles flagged stale, lost or missed (0 in the simulator).
     pub flagged_cycles: u64,
     /// The state after the last cycle.
@@ -257,6 +259,7 @@ pub fn evaluate(cfg: &RunConfig, rows: &[TelemetryRow], final_state: &PlantState
         channels: Channels { x, y, z, psi },
         effort: acc.effort(),
         saturation_fraction: acc.saturation_fraction(),
+        clamp_depth: acc.clamp_depth(),
         flagged_cycles: flagged,
         final_state: FinalState {
             pos: final_state.pos,
