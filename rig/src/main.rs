@@ -25,6 +25,8 @@ struct Cli {
     cmd: Option<Cmd>,
 }
 
+// Parsed once per process: the size difference between variants does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Fly one controller in one process (lockstep, no real time); write telemetry and metrics.

@@ -5,9 +5,12 @@ use quadrig::sim::MetricsReport;
 use quadrig::telemetry::TelemetryRow;
 use std::fmt::Write as _;
 
-/// Table 2 of the paper (fixed-point flight): per algorithm, per channel (x, y, z, psi),
-/// `(IAE, ISE, t_s)`. PID is not in the paper.
-pub const TABLE2: [(&str, [(f64, f64, f64); 4]); 4] = [
+/// One cell group of Table 2: `(IAE, ISE, t_s)`.
+pub type Table2Cell = (f64, f64, f64);
+
+/// Table 2 of the paper (fixed-point flight): per algorithm, per channel (x, y, z, psi).
+/// PID is not in the paper.
+pub const TABLE2: [(&str, [Table2Cell; 4]); 4] = [
     ("bc", [(3.8451, 2.4223, 1.0139), (1.9226, 0.6055, 1.0136), (2.1432, 0.4113, 1.8251), (0.3846, 0.0242, 1.0137)]),
     ("smc", [(5.3335, 2.9783, 1.6957), (2.6672, 0.7445, 1.6961), (3.5794, 0.6110, 3.7176), (0.5082, 0.0258, 1.7606)]),
     ("bsmc", [(3.3318, 2.0825, 0.8925), (1.6656, 0.5205, 0.8923), (0.8816, 0.1622, 0.8161), (0.2212, 0.0138, 0.5899)]),

@@ -112,10 +112,10 @@ impl MetricsAccumulator {
     /// Adds the next row (rows must come in tick order).
     pub fn push(&mut self, r: &TelemetryRow) {
         let e = errors(r);
-        for i in 0..4 {
-            let (a, s) = (e[i].abs(), e[i] * e[i]);
+        for (i, &ei) in e.iter().enumerate() {
+            let (a, s) = (ei.abs(), ei * ei);
             if self.n == 0 {
-                self.first_err[i] = e[i];
+                self.first_err[i] = ei;
             } else {
                 self.iae[i] += 0.5 * self.h * (a + self.prev_abs[i]);
                 self.ise[i] += 0.5 * self.h * (s + self.prev_sq[i]);
@@ -125,7 +125,7 @@ impl MetricsAccumulator {
             if a > self.bands[i] {
                 self.last_outside[i] = Some(r.tick);
             }
-            let past = -self.first_err[i].signum() * e[i];
+            let past = -self.first_err[i].signum() * ei;
             if self.first_err[i] != 0.0 && past > self.overshoot[i] {
                 self.overshoot[i] = past;
             }
