@@ -159,8 +159,10 @@ impl Tuning {
     ///   (then `k1 + c = 2w`, `1 + k1 c = w^2`; needs `w > 1`);
     /// - FOBSMC: `k1 = w`, `h = w / k2`, `eta_fo = eta (1 + k2) / k2`, so that as alpha -> 0 it
     ///   is exactly that SMC (EQUATIONS.md section 4);
-    /// - PID: position `kp = w^2`, `kd = 2w`, `ki = w^3 / 20`; attitude `kp = w / 2`, rate
-    ///   `kp = 2w`, `ki = w^2 / 20` (angle-rate cascade poles at `-w`, -w).
+    /// - PID: position `kp = 1.5 w^2`, `kd = 2.25 w`, `ki = w^3 / 4` (error dynamics
+    ///   `(s + w)^2 (s + w/4)`), its integral term limited to 3 m/s^2 (anti-windup);
+    ///   attitude `kp = w / 2` and rate `kp = 2w` (the angle-rate cascade's double pole at
+    ///   `-w`), no rate integrator.
     pub fn gains(&self, kind: ControllerKind) -> ResolvedGains {
         let law = |w: f64, eta: f64| match kind {
             ControllerKind::Bc | ControllerKind::Bsmc => ChannelGains {
@@ -197,15 +199,17 @@ impl Tuning {
         }
         let pid = CascadeGains {
             position: PidGains {
-                kp: wp * wp,
-                ki: wp.powi(3) / 20.0,
-                kd: 2.0 * wp,
+                kp: 1.5 * wp * wp,
+                ki: 0.25 * wp.powi(3),
+                kd: 2.25 * wp,
+                i_limit: 3.0,
             },
             attitude_kp: wa / 2.0,
             rate: PidGains {
                 kp: 2.0 * wa,
-                ki: wa * wa / 20.0,
+                ki: 0.0,
                 kd: 0.0,
+                i_limit: 10.0,
             },
         };
         ResolvedGains { channels, pid }

@@ -12,6 +12,8 @@ pub struct PidGains {
     pub ki: f64,
     /// Derivative gain (on the measured rate).
     pub kd: f64,
+    /// Anti-windup: the integral term `ki int(e)` is clamped to `[-i_limit, i_limit]`.
+    pub i_limit: f64,
 }
 
 /// Gains of the whole cascade.
@@ -38,6 +40,11 @@ impl Pid {
     #[inline]
     pub fn step(&mut self, g: &PidGains, e: f64, e_rate: Option<f64>, h: f64) -> f64 {
         self.integral += e * h;
+        if g.ki > 0.0 {
+            // Anti-windup by clamping the integrator state (PX4's integrator limit).
+            let lim = g.i_limit / g.ki;
+            self.integral = self.integral.clamp(-lim, lim);
+        }
         let de = match e_rate {
             Some(r) => r,
             None => self.prev.map_or(0.0, |p| (e - p) / h),

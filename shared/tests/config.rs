@@ -1,0 +1,164 @@
+//! Configuration validation: bad input is refused with the dotted field name and the
+//! allowed range in the message.
+
+use quadrig::config::{ConfigError, Overrides, RunConfig};
+
+fn from_toml(text: &str) -> Result<RunConfig, ConfigError> {
+    RunConfig::resolve(Some(("test.toml", text)), &Overrides::default())
+}
+
+/// Asserts the error's Display text contains every one of `parts`.
+fn assert_err(r: Result<RunConfig, ConfigError>, parts: &[&str]) {
+    let e = match r {
+        Ok(_) => panic!("accepted; expected an error mentioning {parts:?}"),
+        Err(e) => e,
+    };
+    let msg = e.to_string();
+    eprintln!("refused: {msg}");
+    for p in parts {
+        assert!(msg.contains(p), "error `{msg}` does not mention `{p}`");
+    }
+}
+
+#[test]
+fn defaults_and_valid_files_are_accepted() {
+    // Guards the tests below: they fail for the value, not for the file's shape.
+    for preset in ["paper", "hummingbird"] {
+        let ov = Overrides {
+            airframe: Some(preset.into()),
+            ..Default::default()
+        };
+        RunConfig::resolve(None, &ov).expect("preset defaults must validate");
+    }
+    let cfg = from_toml(
+        "[controller.fo]\nalpha = 0.5\n[airframe]\nmass = 2.5\ninertia = [1.0, 1.1, 2.0]\n[sim]\nrate_hz = 500.0\nduration_s = 2.0\n",
+    )
+    .expect("valid file");
+    assert_eq!(cfg.controller.fo.alpha, 0.5);
+    assert_eq!(cfg.airframe.mass, 2.5);
+    assert_eq!(cfg.sim.cycles(), 1000);
+}
+
+#[test]
+fn unknown_field_is_refused() {
+    // serde's message names the unknown key and lists the allowed ones.
+    assert_err(
+        from_toml("[controller.fo]\nalpha = 0.5\nwindow_size = 10\n"),
+        &[
+            "test.toml",
+            "window_size",
+            "controller.fo",
+            "alpha",
+            "window",
+        ],
+    );
+    assert_err(
+        from_toml("[sim]\nrate = 100.0\n"),
+        &["rate", "rate_hz", "duration_s"],
+    );
+    assert_err(from_toml("bogus = 1\n"), &["bogus"]);
+}
+
+#[test]
+fn nan_is_refused() {
+    assert_err(
+        from_toml("[controller.fo]\nalpha = nan\n"),
+        &["controller.fo.alpha", "NaN", "(0, 1)"],
+    );
+    assert_err(
+        from_toml("[airframe]\nmass = nan\n"),
+        &["airframe.mass", "(0, inf), finite"],
+    );
+    assert_err(
+        from_toml("[sim]\nrate_hz = nan\n"),
+        &["sim.rate_hz", "(0, 100000]"],
+    );
+}
+
+#[test]
+fn negative_mass_and_inertia_are_refused() {
+    assert_err(
+        from_toml("[airframe]\nmass = -1.0\n"),
+        &["airframe.mass", "-1", "(0, inf), finite"],
+    );
+    assert_err(
+        from_toml("[airframe]\nmass = 0.0\n"),
+        &["airframe.mass", "(0, inf)"],
+    );
+    assert_err(
+        from_toml("[airframe]\ninertia = [1.22, -0.5, 2.2]\n"),
+        &["airframe.inertia[1]", "-0.5", "(0, inf), finite"],
+    );
+    assert_err(
+        from_toml("[airframe]\npreset = \"hummingbird\"\ninertia = [0.007, 0.007, 0.0]\n"),
+        &["airframe.inertia[2]", "(0, inf)"],
+    );
+}
+
+#[test]
+fn alpha_outside_unit_interval_is_refused() {
+    for a in ["0.0", "1.0", "1.5", "-0.2"] {
+        assert_err(
+            from_toml(&format!("[controller.fo]\nalpha = {a}\n")),
+            &["controller.fo.alpha", "(0, 1)"],
+        );
+    }
+    // The command-line path is validated too.
+    for a in [0.0, 1.0, 1.5] {
+        let ov = Overrides {
+            alpha: Some(a),
+            ..Default::default()
+        };
+        assert_err(
+            RunConfig::resolve(None, &ov),
+            &["controller.fo.alpha", "(0, 1)"],
+        );
+    }
+}
+
+#[test]
+fn rate_and_duration_are_checked() {
+    assert_err(
+        from_toml("[sim]\nrate_hz = 0.0\n"),
+        &["sim.rate_hz", "(0, 100000]"],
+    );
+    assert_err(
+        from_toml("[sim]\nrate_hz = -100.0\n"),
+        &["sim.rate_hz", "(0, 100000]"],
+    );
+    for d in ["0.0", "-1.0"] {
+        assert_err(
+            from_toml(&format!("[sim]\nduration_s = {d}\n")),
+            &["sim.duration_s", "(0, 3600]"],
+        );
+    }
+    for (rate, dur) in [(Some(0.0), None), (None, Some(0.0)), (None, Some(-5.0))] {
+        let ov = Overrides {
+            rate_hz: rate,
+            duration_s: dur,
+            ..Default::default()
+        };
+        let field = if rate.is_some() {
+            "sim.rate_hz"
+        } else {
+            "sim.duration_s"
+        };
+        assert_err(RunConfig::resolve(None, &ov), &[field]);
+    }
+}
+
+#[test]
+fn resolved_config_round_trips_and_validates() {
+    let cfg =
+        from_toml("[controller.fo]\nalpha = 0.3\nmethod = \"gl\"\nwindow = 500\n").expect("valid");
+    let back = RunConfig::from_toml("resolved", &cfg.to_toml()).expect("round trip");
+    assert_eq!(back, cfg);
+    assert_eq!(back.hash(), cfg.hash());
+    // A resolved file edited to an invalid value is refused on load as well.
+    let bad = cfg.to_toml().replace("alpha = 0.3", "alpha = 1.5");
+    assert_ne!(bad, cfg.to_toml());
+    match RunConfig::from_toml("resolved", &bad) {
+        Err(e) => assert!(e.to_string().contains("controller.fo.alpha")),
+        Ok(_) => panic!("accepted alpha = 1.5"),
+    }
+}
