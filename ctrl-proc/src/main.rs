@@ -1,1 +1,35 @@
-fn main() {}
+//! ctrl-proc: the controller process of the quadrig rig. Reads `PlantState`, runs the
+//! configured controller (`quadrig::node::CtrlNode`), publishes `ControlCmd`, all over
+//! iceoryx2. Normally started by `rig run`; see `--help` to start it by hand.
+
+#[path = "../../plant-proc/src/shell_args.rs"]
+mod shell_args;
+
+use clap::Parser;
+use quadrig::node::CtrlNode;
+use quadrig::runtime::shell::run_stage;
+
+/// The quadrig controller process: PlantState in, ControlCmd out (iceoryx2, zero-copy).
+/// The mode (realtime, lockstep, event), start epoch and phases come from the starter's
+/// START command.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Args {
+    #[command(flatten)]
+    shell: shell_args::ShellArgs,
+}
+
+fn main() {
+    let args = Args::parse();
+    let code = match args.shell.options().and_then(|o| {
+        let mut node = CtrlNode::new(&o.config);
+        Ok(run_stage(&o, &mut node)?)
+    }) {
+        Ok(outcome) => outcome.exit_code(),
+        Err(e) => {
+            eprintln!("ctrl-proc: error: {e:#}");
+            2
+        }
+    };
+    std::process::exit(code);
+}

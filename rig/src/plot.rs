@@ -246,7 +246,6 @@ pub fn alpha_sweep_plot(
 }
 
 // Used by the timing report of `rig run`.
-#[cfg_attr(not(test), allow(dead_code))]
 /// Latency distributions (HdrHistogram-style percentile plot: x = percentile on a log "1/(1-p)" axis labelled 50%, 90%, 99%, 99.9%, 99.99%; y = latency in microseconds), one line per series.
 pub fn latency_plot(
     dir: &Path,

@@ -1,17 +1,1085 @@
-//! `rig run`: the three-process real-time rig. PLACEHOLDER until the rig issue lands.
+//! `rig run`: the three-process rig. Starts plant-proc, ctrl-proc and mixer-proc (or waits
+//! for hand-started ones with `--external`), runs the handshake
+//! ([`quadrig::runtime::handshake`]), supervises, stops them in order, merges their own
+//! logs into the run directory and prints one report.
+//!
+//! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
 
-use std::path::Path;
+mod machine;
+mod merge;
+
+use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
+use crate::output;
+use anyhow::{bail, Context};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use machine::Machine;
+use quadrig::config::RunConfig;
+use quadrig::control::ControllerKind;
+use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig::runtime::clock::{now_ns, sleep_for};
+use quadrig::runtime::handshake::{command, state, Command, Status};
+use quadrig::runtime::ipc::{self as svc, Qos};
+use quadrig::runtime::log as cyclelog;
+use quadrig::runtime::shell::ProcTiming;
+use quadrig::runtime::signals::{install_termination_handlers, termination_requested};
+use quadrig::runtime::timing::Summary;
+use quadrig::runtime::{Mode, Role};
+use quadrig::sim::{evaluate, MetricsReport};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
 
 /// Options of `rig run`.
-#[derive(clap::Args, Debug, Default)]
-pub struct RunArgs {}
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RunArgs {
+    #[command(flatten)]
+    /// The flight (same flags as `rig sim`).
+    pub flight: FlightOptions,
+    /// Controller: bc, smc, bsmc, fobsmc, pid, or open-loop (with --motor-speeds) [default: fobsmc].
+    #[arg(long, value_parser = parse_controller)]
+    pub controller: Option<ControllerKind>,
+    /// Constant motor speeds W1,W2,W3,W4 in rad/s for --controller open-loop (implies it).
+    #[arg(long, value_name = "W1,W2,W3,W4", value_parser = parse_motor_speeds)]
+    pub motor_speeds: Option<[f64; 4]>,
+    /// realtime (time-triggered phases on the wall clock), lockstep (each process waits for
+    /// its input; deterministic, bit-identical to `rig sim`) or event (plant on its timer,
+    /// controller and mixer woken by events) [default: realtime].
+    #[arg(long, value_name = "MODE", value_parser = parse_mode)]
+    pub mode: Option<Mode>,
+    /// Phases of the controller and the mixer inside the period, as fractions of T
+    /// (`0.333,0.667`) or in microseconds (`300us,600us`) [default: T/3, 2T/3].
+    #[arg(long, value_name = "C,M")]
+    pub phases: Option<String>,
+    /// Pin plant, controller and mixer to these CPUs (`0,1,1`; `-` leaves one unpinned).
+    #[arg(long, value_name = "P,C,M")]
+    pub cpus: Option<String>,
+    /// SCHED_FIFO priorities of plant, controller and mixer [default: 80,79,78].
+    #[arg(long, value_name = "P,C,M")]
+    pub prio: Option<String>,
+    /// Scheduling: auto (SCHED_FIFO in realtime and event mode, SCHED_OTHER in lockstep),
+    /// fifo or other [default: auto].
+    #[arg(long, value_name = "POLICY")]
+    pub sched: Option<String>,
+    /// Root folder for the fresh run directory [default: runs].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print only the report JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
+    #[arg(long, value_name = "DIR")]
+    pub bin_dir: Option<PathBuf>,
+    /// iceoryx2 service prefix of the run [default: unique per run, from pid and time].
+    #[arg(long, value_name = "PREFIX")]
+    pub prefix: Option<String>,
+    /// Start no processes: wait for three hand-started ones on --prefix (each started with
+    /// `--prefix PREFIX --config FILE --out-dir DIR`, FILE from `rig run --print-config`),
+    /// check their configuration hashes, send the start epoch, and collect their outputs
+    /// from --external-dir.
+    #[arg(long, requires = "prefix")]
+    pub external: bool,
+    /// With --external: the --out-dir the hand-started processes write to [default: .].
+    #[arg(long, value_name = "DIR")]
+    pub external_dir: Option<PathBuf>,
+    /// Plant backend passed to plant-proc: `sim` (built-in) or `udp:HOST:PORT` (a bridge to
+    /// hardware or an external simulator such as `plant-udp-sim`) [default: sim].
+    #[arg(long, value_name = "BACKEND")]
+    pub plant_backend: Option<String>,
+    /// Print the resolved configuration TOML (what the processes take with --config) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Seconds to wait for the three processes to report ready [default: 20].
+    #[arg(long, value_name = "SEC")]
+    pub ready_timeout: Option<f64>,
+    /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
+    #[arg(long, value_name = "N", hide = true)]
+    pub inject_delay_us: Option<u64>,
+    /// Diagnostic: K for --inject-delay-us.
+    #[arg(long, value_name = "K", hide = true)]
+    pub inject_every: Option<u64>,
+    /// Diagnostic: the process that gets the injected delay [default: ctrl].
+    #[arg(long, value_name = "ROLE", hide = true)]
+    pub inject_into: Option<String>,
+    /// Diagnostic: ROLE:N makes that process exit (status 3) after N cycles.
+    #[arg(long, value_name = "ROLE:N", hide = true)]
+    pub exit_after: Option<String>,
+}
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    Mode::parse(s).ok_or_else(|| format!("unknown mode `{s}` (allowed: realtime, lockstep, event)"))
+}
+
+fn parse_role(s: &str) -> anyhow::Result<Role> {
+    Role::ALL
+        .into_iter()
+        .find(|r| r.name() == s)
+        .with_context(|| format!("unknown process `{s}` (allowed: plant, ctrl, mixer)"))
+}
+
+/// The timing section of the report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimingReport {
+    /// plant-proc's own summary (None if it wrote none).
+    pub plant: Option<ProcTiming>,
+    /// ctrl-proc's own summary.
+    pub ctrl: Option<ProcTiming>,
+    /// mixer-proc's own summary.
+    pub mixer: Option<ProcTiming>,
+    /// The loop as a whole.
+    #[serde(rename = "loop")]
+    pub loop_: LoopTiming,
+}
+
+/// Whole-loop timing.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopTiming {
+    /// Plant publish of x_k to mixer publish of m_k, ns.
+    pub sensor_to_actuator_ns: Summary,
+}
+
+/// Process ids.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pids {
+    /// plant-proc.
+    pub plant: u32,
+    /// ctrl-proc.
+    pub ctrl: u32,
+    /// mixer-proc.
+    pub mixer: u32,
+}
+
+/// The report of one `rig run` (`timing.json` in the run directory; `--json` prints it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    /// Schema version.
+    pub schema_version: u32,
+    /// Tracking metrics of the merged telemetry.
+    pub metrics: MetricsReport,
+    /// realtime, lockstep or event.
+    pub mode: String,
+    /// Whether every process flew every cycle and ended normally.
+    pub complete: bool,
+    /// Why the run failed, if it did.
+    pub failure: Option<String>,
+    /// What is missing from the record (process, cycles).
+    pub missing: Vec<String>,
+    /// Per-process and loop timing.
+    pub timing: TimingReport,
+    /// Process ids.
+    pub pids: Pids,
+    /// The machine.
+    pub machine: Machine,
+    /// iceoryx2 service prefix.
+    pub prefix: String,
+    /// Period, phases of ctrl and mixer, ns.
+    pub schedule_ns: [u64; 3],
+    /// Start epoch, CLOCK_MONOTONIC ns.
+    pub t0_ns: u64,
+    /// The run directory.
+    pub run_dir: String,
+}
+
+/// What [`execute`] returns.
+pub struct RunOutcome {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// The report (also written to `timing.json`).
+    pub report: RunReport,
+}
+
+fn triple<T: std::str::FromStr>(s: &str, what: &str) -> anyhow::Result<[Option<T>; 3]> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        bail!("--{what}: expected three comma-separated values P,C,M, got `{s}`");
+    }
+    let mut out = [None, None, None];
+    for (i, p) in parts.iter().enumerate() {
+        if *p != "-" {
+            out[i] = Some(
+                p.parse()
+                    .map_err(|_| anyhow::anyhow!("--{what}: `{p}` is not valid"))?,
+            );
+        }
+    }
+    Ok(out)
+}
+
+fn phases(s: Option<&str>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
+    let Some(s) = s else {
+        return Ok((period_ns / 3, 2 * period_ns / 3));
+    };
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 2 {
+        bail!("--phases: expected C,M (fractions of T, or microseconds with `us`), got `{s}`");
+    }
+    let one = |p: &str| -> anyhow::Result<u64> {
+        if let Some(us) = p.strip_suffix("us") {
+            let v: f64 = us
+                .parse()
+                .with_context(|| format!("--phases: `{p}` is not a number"))?;
+            Ok((v * 1000.0).round() as u64)
+        } else {
+            let v: f64 = p
+                .parse()
+                .with_context(|| format!("--phases: `{p}` is not a number"))?;
+            Ok((v * period_ns as f64).round() as u64)
+        }
+    };
+    let (c, m) = (one(parts[0])?, one(parts[1])?);
+    if !(0 < c && c < m && m < period_ns) {
+        bail!("--phases: need 0 < C < M < T (T = {period_ns} ns), got C = {c} ns, M = {m} ns");
+    }
+    Ok((c, m))
+}
+
+fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
+    let controller = match (a.controller, a.motor_speeds) {
+        (None, Some(_)) => Some(ControllerKind::OpenLoop),
+        (Some(k), Some(_)) if k != ControllerKind::OpenLoop => {
+            bail!(
+                "--motor-speeds is only for --controller open-loop (got {})",
+                k.as_str()
+            )
+        }
+        (Some(ControllerKind::OpenLoop), None) => {
+            bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
+        }
+        (k, _) => k,
+    };
+    a.flight.resolve(controller, a.motor_speeds)
+}
+
+fn find_binaries(a: &RunArgs) -> anyhow::Result<[PathBuf; 3]> {
+    let dir = match &a.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()
+            .context("locating the rig executable")?
+            .parent()
+            .context("the rig executable has no parent directory")?
+            .to_path_buf(),
+    };
+    let mut out: [PathBuf; 3] = Default::default();
+    let mut missing = Vec::new();
+    for (i, r) in Role::ALL.iter().enumerate() {
+        let p = dir.join(r.binary());
+        if !p.is_file() {
+            missing.push(r.binary());
+        }
+        out[i] = p;
+    }
+    if !missing.is_empty() {
+        bail!(
+            "{} not found in {} (build them with `cargo build --release --workspace --bins`, or point --bin-dir at them)",
+            missing.join(", "),
+            dir.display()
+        );
+    }
+    Ok(out)
+}
+
+/// The launcher's side of the handshake.
+struct Starter {
+    status: Subscriber<ipc::Service, Status, ()>,
+    commands: Publisher<ipc::Service, Command, ()>,
+    seq: u64,
+}
+
+impl Starter {
+    fn send(&mut self, mut c: Command) {
+        self.seq += 1;
+        c.seq = self.seq;
+        let _ = self.commands.send_copy(c);
+    }
+}
+
+/// A process of the run: a child, or (with --external) a hand-started one.
+struct Proc {
+    role: Role,
+    child: Option<Child>,
+    pid: u32,
+    state: u32,
+    status: Option<Status>,
+    exit: Option<std::process::ExitStatus>,
+}
+
+impl Proc {
+    fn label(&self) -> String {
+        if self.pid != 0 {
+            format!("{} (pid {})", self.role.binary(), self.pid)
+        } else {
+            self.role.binary().to_string()
+        }
+    }
+
+    /// Polls for exit; returns true if the process is gone.
+    fn gone(&mut self) -> bool {
+        if self.exit.is_some() {
+            return true;
+        }
+        match &mut self.child {
+            Some(c) => match c.try_wait() {
+                Ok(Some(st)) => {
+                    self.exit = Some(st);
+                    true
+                }
+                _ => false,
+            },
+            // SAFETY: kill with signal 0 only checks that the pid exists.
+            None => self.pid != 0 && unsafe { libc::kill(self.pid as i32, 0) } != 0,
+        }
+    }
+}
+
+fn describe_exit(st: &std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (_, Some(s)) => format!("signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+fn spawn(bin: &Path, args: &[String], pgid: i32) -> anyhow::Result<Child> {
+    let mut cmd = std::process::Command::new(bin);
+    cmd.args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .process_group(pgid);
+    // SAFETY: the closure only calls async-signal-safe functions (prctl, getppid, _exit).
+    unsafe {
+        let parent = libc::getpid();
+        cmd.pre_exec(move || {
+            if libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGKILL as libc::c_ulong,
+                0,
+                0,
+                0,
+            ) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher may have died between fork and prctl.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn()
+        .with_context(|| format!("starting {}", bin.display()))
+}
+
+fn signal_all(procs: &[Proc], sig: i32) {
+    for p in procs {
+        if p.child.is_some() && p.exit.is_none() && p.pid != 0 {
+            // SAFETY: plain kill(2) on our own child.
+            unsafe { libc::kill(p.pid as i32, sig) };
+        }
+    }
+}
+
+/// Stops the processes in order: STOP command, grace, SIGTERM, grace, SIGKILL; reaps them.
+fn stop_all(st: &mut Starter, procs: &mut [Proc], kind: u32) {
+    let stop = Command {
+        kind,
+        ..Command::default()
+    };
+    let wait = |procs: &mut [Proc], ms: u64| {
+        let end = now_ns() + ms * 1_000_000;
+        while now_ns() < end {
+            if procs.iter_mut().all(|p| p.gone() || p.child.is_none()) {
+                return true;
+            }
+            sleep_for(5_000_000);
+        }
+        false
+    };
+    // Repeat the command for at least 500 ms (a process that subscribes late only gets the
+    // command service's history on a later send), then until everyone is gone (3 s max).
+    let start = now_ns();
+    let min_ns = if procs.iter().any(|p| p.child.is_none() || p.state == 0) {
+        500_000_000
+    } else {
+        0
+    };
+    loop {
+        st.send(stop);
+        sleep_for(20_000_000);
+        drain_status(st, procs);
+        let elapsed = now_ns() - start;
+        let all_gone = procs
+            .iter_mut()
+            .all(|p| p.gone() || (p.child.is_none() && p.pid == 0));
+        if (all_gone && elapsed >= min_ns) || elapsed > 3_000_000_000 {
+            break;
+        }
+    }
+    if !wait(procs, 0) {
+        signal_all(procs, libc::SIGTERM);
+        if !wait(procs, 2000) {
+            signal_all(procs, libc::SIGKILL);
+            wait(procs, 2000);
+        }
+    }
+    for p in procs.iter_mut() {
+        if let Some(c) = &mut p.child {
+            if p.exit.is_none() {
+                if let Ok(s) = c.wait() {
+                    p.exit = Some(s);
+                }
+            }
+        }
+    }
+}
+
+/// Runs the rig once: the reusable core of `rig run` (and of `rig bench`).
+pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
+    let cfg = resolve(a)?;
+    let mode = a.mode.unwrap_or_default();
+    let period_ns = (cfg.sim.period() * 1e9).round() as u64;
+    let (phase_c, phase_m) = phases(a.phases.as_deref(), period_ns)?;
+    let fifo = match a.sched.as_deref().unwrap_or("auto") {
+        "auto" => mode != Mode::Lockstep,
+        "fifo" => true,
+        "other" => false,
+        s => bail!("--sched: unknown policy `{s}` (allowed: auto, fifo, other)"),
+    };
+    let prio = triple::<u8>(a.prio.as_deref().unwrap_or("80,79,78"), "prio")?;
+    for p in prio.iter().flatten() {
+        if !(1..=99).contains(p) {
+            bail!("--prio: {p} is outside 1..=99");
+        }
+    }
+    let cpus = match &a.cpus {
+        Some(s) => triple::<usize>(s, "cpus")?,
+        None => [None, None, None],
+    };
+    let exit_after = match &a.exit_after {
+        Some(s) => {
+            let (r, n) = s.split_once(':').context("--exit-after: expected ROLE:N")?;
+            Some((
+                parse_role(r)?,
+                n.parse::<u64>()
+                    .context("--exit-after: N is not a number")?,
+            ))
+        }
+        None => None,
+    };
+    let inject_role = parse_role(a.inject_into.as_deref().unwrap_or("ctrl"))?;
+    let ready_timeout = a.ready_timeout.unwrap_or(20.0);
+    let bins = if a.external {
+        None
+    } else {
+        Some(find_binaries(a)?)
+    };
+
+    install_termination_handlers()?;
+    svc::quiet_logs();
+    svc::cleanup_dead_nodes();
+    let prefix = a
+        .prefix
+        .clone()
+        .unwrap_or_else(|| format!("r{}-{:x}", std::process::id(), now_ns()));
+    let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
+    let dir = output::fresh_run_dir(
+        &root,
+        &format!(
+            "run-{}-{}-{}",
+            cfg.scenario.name,
+            cfg.controller.kind.as_str(),
+            mode.name()
+        ),
+    )?;
+    let cfg_path = dir.join("config.toml");
+    output::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
+    let hash = cfg.hash();
+
+    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
+    let mut st = Starter {
+        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
+        commands: svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)?,
+        seq: 0,
+    };
+
+    let mut procs: Vec<Proc> = Role::ALL
+        .iter()
+        .map(|r| Proc {
+            role: *r,
+            child: None,
+            pid: 0,
+            state: 0,
+            status: None,
+            exit: None,
+        })
+        .collect();
+    let mut failure: Option<String> = None;
+    if let Some(bins) = &bins {
+        let mut pgid = 0;
+        for (i, p) in procs.iter_mut().enumerate() {
+            let role = p.role;
+            let mut args: Vec<String> = vec![
+                "--prefix".into(),
+                prefix.clone(),
+                "--config".into(),
+                cfg_path.display().to_string(),
+                "--out-dir".into(),
+                dir.display().to_string(),
+                "--sched".into(),
+                if fifo { "fifo" } else { "other" }.into(),
+                "--input-timeout".into(),
+                "5".into(),
+            ];
+            if let Some(pr) = prio[i] {
+                args.extend(["--prio".into(), pr.to_string()]);
+            }
+            if let (Role::Plant, Some(b)) = (role, &a.plant_backend) {
+                args.extend(["--backend".into(), b.clone()]);
+            }
+            if let Some(c) = cpus[i] {
+                args.extend(["--cpu".into(), c.to_string()]);
+            }
+            if role == inject_role {
+                if let (Some(d), Some(k)) = (a.inject_delay_us, a.inject_every) {
+                    args.extend([
+                        "--inject-delay-us".into(),
+                        d.to_string(),
+                        "--inject-every".into(),
+                        k.to_string(),
+                    ]);
+                }
+            }
+            if let Some((r, n)) = exit_after {
+                if r == role {
+                    args.extend(["--exit-after".into(), n.to_string()]);
+                }
+            }
+            match spawn(&bins[i], &args, pgid) {
+                Ok(c) => {
+                    p.pid = c.id();
+                    if pgid == 0 {
+                        pgid = c.id() as i32;
+                    }
+                    p.child = Some(c);
+                }
+                Err(e) => {
+                    failure = Some(format!("{e:#}"));
+                    break;
+                }
+            }
+        }
+    }
+
+    // Handshake: READY from all three with matching hashes.
+    let mut t0 = 0;
+    if failure.is_none() {
+        failure = handshake(&mut st, &mut procs, hash, ready_timeout)
+            .err()
+            .map(|e| format!("{e:#}"));
+    }
+    if failure.is_none() {
+        let lead = (200_000_000u64).max(20 * period_ns);
+        t0 = now_ns() + lead;
+        let start = Command {
+            kind: command::START,
+            mode: mode as u32,
+            t0_ns: t0,
+            config_hash: hash,
+            phase_c_ns: phase_c,
+            phase_m_ns: phase_m,
+            seq: 0,
+        };
+        failure = arm(&mut st, &mut procs, start, t0)
+            .err()
+            .map(|e| format!("{e:#}"));
+    }
+    if failure.is_none() {
+        failure = supervise(&mut st, &mut procs, &cfg, mode)
+            .err()
+            .map(|e| format!("{e:#}"));
+    }
+    stop_all(
+        &mut st,
+        &mut procs,
+        if failure.is_none() {
+            command::STOP
+        } else {
+            command::ABORT
+        },
+    );
+    drop(st);
+    drop(node);
+
+    let src_dir = if a.external {
+        a.external_dir.clone().unwrap_or_else(|| PathBuf::from("."))
+    } else {
+        dir.clone()
+    };
+    if a.external {
+        for r in Role::ALL {
+            for f in proc_files(r) {
+                let from = src_dir.join(&f);
+                if from.exists() {
+                    let _ = std::fs::copy(&from, dir.join(&f));
+                }
+            }
+        }
+    }
+    gather(
+        a,
+        &cfg,
+        mode,
+        &dir,
+        &procs,
+        failure,
+        &prefix,
+        [period_ns, phase_c, phase_m],
+        t0,
+    )
+}
+
+fn proc_files(r: Role) -> Vec<String> {
+    let n = r.name();
+    let mut v = vec![format!("{n}.csv"), format!("{n}.timing.json")];
+    for h in ["wake", "exec", "input_age", "ipc"] {
+        v.push(format!("{n}.{h}.hgrm"));
+    }
+    v
+}
+
+fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
+    while let Ok(Some(s)) = st.status.receive() {
+        let s = *s.payload();
+        if let Some(p) = Role::from_u32(s.role).and_then(|r| procs.iter_mut().find(|p| p.role == r))
+        {
+            if p.child.is_some() && s.pid != p.pid {
+                continue; // a stranger on our prefix
+            }
+            p.pid = s.pid;
+            p.state = p.state.max(s.state);
+            p.status = Some(s);
+        }
+    }
+}
+
+fn check_alive(procs: &mut [Proc], until: &str) -> anyhow::Result<()> {
+    for p in procs.iter_mut() {
+        if p.gone() {
+            let how = p.exit.as_ref().map_or_else(
+                || "is gone".to_string(),
+                |s| format!("exited with {}", describe_exit(s)),
+            );
+            bail!("{} {how} {until}", p.label());
+        }
+    }
+    if termination_requested() {
+        bail!("interrupted by a signal {until}");
+    }
+    Ok(())
+}
+
+fn handshake(
+    st: &mut Starter,
+    procs: &mut [Proc],
+    hash: u64,
+    timeout_s: f64,
+) -> anyhow::Result<()> {
+    let end = now_ns() + (timeout_s * 1e9) as u64;
+    loop {
+        drain_status(st, procs);
+        for p in procs.iter() {
+            if let Some(s) = p.status {
+                if s.config_hash != hash {
+                    let abort = Command {
+                        kind: command::ABORT,
+                        ..Command::default()
+                    };
+                    st.send(abort);
+                    bail!(
+                        "{} has configuration hash {:016x}, the launcher has {hash:016x}: refusing to fly (start it with --config from `rig run --print-config` and the same flight flags)",
+                        p.label(),
+                        s.config_hash
+                    );
+                }
+            }
+        }
+        if procs.iter().all(|p| p.state >= state::READY) {
+            return Ok(());
+        }
+        check_alive(procs, "before it was ready")?;
+        if now_ns() > end {
+            let waiting: Vec<String> = procs
+                .iter()
+                .filter(|p| p.state < state::READY)
+                .map(Proc::label)
+                .collect();
+            bail!("no READY within {timeout_s} s from {}", waiting.join(", "));
+        }
+        sleep_for(5_000_000);
+    }
+}
+
+fn arm(st: &mut Starter, procs: &mut [Proc], start: Command, t0: u64) -> anyhow::Result<()> {
+    loop {
+        st.send(start);
+        sleep_for(5_000_000);
+        drain_status(st, procs);
+        if procs.iter().all(|p| p.state >= state::ARMED) {
+            return Ok(());
+        }
+        check_alive(procs, "before the start")?;
+        if now_ns() > t0 + 2_000_000_000 {
+            let waiting: Vec<String> = procs
+                .iter()
+                .filter(|p| p.state < state::ARMED)
+                .map(Proc::label)
+                .collect();
+            bail!("{} did not accept START", waiting.join(", "));
+        }
+    }
+}
+
+fn supervise(
+    st: &mut Starter,
+    procs: &mut [Proc],
+    cfg: &RunConfig,
+    mode: Mode,
+) -> anyhow::Result<()> {
+    let dur = cfg.sim.duration_s;
+    let budget = if mode == Mode::Lockstep {
+        30.0 + dur * 2.0
+    } else {
+        30.0 + dur * 1.5
+    };
+    let end = now_ns() + (budget * 1e9) as u64;
+    loop {
+        drain_status(st, procs);
+        if procs.iter().all(|p| p.state == state::DONE) {
+            return Ok(());
+        }
+        if let Some(p) = procs.iter_mut().find(|p| p.state == state::FAILED) {
+            let cycles = p.status.map_or(0, |s| s.cycles);
+            let until = now_ns() + 1_000_000_000;
+            while !p.gone() && now_ns() < until {
+                sleep_for(5_000_000);
+            }
+            let how = p.exit.as_ref().map_or_else(
+                || "stopped".to_string(),
+                |s| format!("exited early with {}", describe_exit(s)),
+            );
+            bail!("{} {how} after {cycles} cycles", p.label());
+        }
+        for p in procs.iter_mut() {
+            if p.state != state::DONE && p.gone() {
+                let how = p.exit.as_ref().map_or_else(
+                    || "is gone".to_string(),
+                    |s| format!("exited early with {}", describe_exit(s)),
+                );
+                bail!("{} {how} during the run", p.label());
+            }
+        }
+        if termination_requested() {
+            bail!("interrupted by a signal during the run");
+        }
+        if now_ns() > end {
+            bail!("the run did not finish within {budget:.0} s");
+        }
+        sleep_for(10_000_000);
+    }
+}
+
+fn read_timing(dir: &Path, r: Role) -> Option<ProcTiming> {
+    let text = std::fs::read_to_string(dir.join(format!("{}.timing.json", r.name()))).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gather(
+    a: &RunArgs,
+    cfg: &RunConfig,
+    mode: Mode,
+    dir: &Path,
+    procs: &[Proc],
+    mut failure: Option<String>,
+    prefix: &str,
+    schedule_ns: [u64; 3],
+    t0: u64,
+) -> anyhow::Result<RunOutcome> {
+    let mut missing = Vec::new();
+    let mut read = |r: Role, what: &str, e: Option<String>| {
+        if let Some(e) = e {
+            missing.push(format!("{}: no {what} ({e})", r.binary()));
+        }
+    };
+    let plant = cyclelog::read::<PlantState>(&dir.join("plant.csv"));
+    let ctrl = cyclelog::read::<ControlCmd>(&dir.join("ctrl.csv"));
+    let mixer = cyclelog::read::<MotorCmd>(&dir.join("mixer.csv"));
+    read(
+        Role::Plant,
+        "log",
+        plant.as_ref().err().map(|e| e.to_string()),
+    );
+    read(
+        Role::Ctrl,
+        "log",
+        ctrl.as_ref().err().map(|e| e.to_string()),
+    );
+    read(
+        Role::Mixer,
+        "log",
+        mixer.as_ref().err().map(|e| e.to_string()),
+    );
+    let (plant, ctrl, mixer) = (
+        plant.unwrap_or_default(),
+        ctrl.unwrap_or_default(),
+        mixer.unwrap_or_default(),
+    );
+    let timing = TimingReport {
+        plant: read_timing(dir, Role::Plant),
+        ctrl: read_timing(dir, Role::Ctrl),
+        mixer: read_timing(dir, Role::Mixer),
+        loop_: LoopTiming::default(),
+    };
+    for (r, t) in [
+        (Role::Plant, &timing.plant),
+        (Role::Ctrl, &timing.ctrl),
+        (Role::Mixer, &timing.mixer),
+    ] {
+        match t {
+            None => missing.push(format!("{}: no timing summary", r.binary())),
+            Some(t) => {
+                for [lo, hi] in &t.missing_cycles {
+                    missing.push(format!("{}: cycles {lo}..={hi} not run", r.binary()));
+                }
+            }
+        }
+    }
+    let merged = merge::merge(cfg, &plant, &ctrl, &mixer)?;
+    let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
+    let mut timing = timing;
+    timing.loop_.sensor_to_actuator_ns = merged.sensor_to_actuator.summary();
+    output::write_atomic(
+        &dir.join("loop.sensor_to_actuator.hgrm"),
+        merged
+            .sensor_to_actuator
+            .hgrm("loop sensor-to-actuator latency (plant publish x_k to mixer publish m_k)")
+            .as_bytes(),
+    )?;
+    if failure.is_none() {
+        for (r, t) in [
+            (Role::Plant, &timing.plant),
+            (Role::Ctrl, &timing.ctrl),
+            (Role::Mixer, &timing.mixer),
+        ] {
+            if let Some(t) = t {
+                if t.outcome != quadrig::runtime::shell::Outcome::Done {
+                    failure = Some(format!("{} ended {:?}", r.binary(), t.outcome));
+                }
+            }
+        }
+    }
+    let complete = failure.is_none() && missing.is_empty() && merged.rows.len() == cfg.sim.cycles();
+    let pid = |r: Role| procs.iter().find(|p| p.role == r).map_or(0, |p| p.pid);
+    let report = RunReport {
+        schema_version: quadrig::config::SCHEMA_VERSION,
+        metrics,
+        mode: mode.name().into(),
+        complete,
+        failure,
+        missing,
+        timing,
+        pids: Pids {
+            plant: pid(Role::Plant),
+            ctrl: pid(Role::Ctrl),
+            mixer: pid(Role::Mixer),
+        },
+        machine: machine::machine(),
+        prefix: prefix.into(),
+        schedule_ns,
+        t0_ns: t0,
+        run_dir: dir.display().to_string(),
+    };
+    output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
+    output::write_atomic(
+        &dir.join("metrics.json"),
+        serde_json::to_string_pretty(&report.metrics)?.as_bytes(),
+    )?;
+    output::write_atomic(
+        &dir.join("timing.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    if !a.no_plots && !merged.rows.is_empty() {
+        let title = format!(
+            "{} / {} / rig {}",
+            cfg.scenario.name,
+            cfg.airframe.preset,
+            mode.name()
+        );
+        if let Err(e) = crate::plot::flight_plots(
+            dir,
+            &title,
+            &[crate::plot::Series {
+                label: cfg.controller.kind.as_str(),
+                rows: &merged.rows,
+            }],
+        ) {
+            eprintln!("warning: plots failed: {e:#}");
+        }
+    }
+    Ok(RunOutcome {
+        dir: dir.to_path_buf(),
+        report,
+    })
+}
+
+fn fmt_us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1000.0)
+}
+
+/// The human-readable report of a run.
+pub fn render(r: &RunReport) -> String {
+    let mut s = output::metrics_table(&r.metrics);
+    let _ = writeln!(
+        s,
+        "\nrig mode {}, {} flagged cycles; timing in us:",
+        r.mode, r.metrics.flagged_cycles
+    );
+    let _ = writeln!(
+        s,
+        "{:<8}{:<11}{:>9}{:>9}{:>9}{:>9}{:>10}{:>8}",
+        "process", "what", "p50", "p90", "p99", "p99.9", "max", "count"
+    );
+    let line = |s: &mut String, who: &str, what: &str, m: &Summary| {
+        let _ = writeln!(
+            s,
+            "{:<8}{:<11}{:>9}{:>9}{:>9}{:>9}{:>10}{:>8}",
+            who,
+            what,
+            fmt_us(m.p50),
+            fmt_us(m.p90),
+            fmt_us(m.p99),
+            fmt_us(m.p999),
+            fmt_us(m.max),
+            m.count
+        );
+    };
+    let mut counts = String::new();
+    for (name, t) in [
+        ("plant", &r.timing.plant),
+        ("ctrl", &r.timing.ctrl),
+        ("mixer", &r.timing.mixer),
+    ] {
+        let Some(t) = t else {
+            let _ = writeln!(s, "{name:<8}(no timing summary)");
+            continue;
+        };
+        line(&mut s, name, "wake", &t.wake_ns);
+        line(&mut s, name, "exec", &t.exec_ns);
+        line(&mut s, name, "input age", &t.input_age_ns);
+        line(&mut s, name, "ipc", &t.ipc_ns);
+        let sc = &t.scheduler;
+        let _ = writeln!(
+            counts,
+            "{name:<8}cycles {:>6}/{:<6} misses {:>5} overruns {:>5} stale {:>5} lost {:>5}   {} prio {} cpu {} mlock {}",
+            t.cycles,
+            t.cycles_planned,
+            t.deadline_misses,
+            t.overruns,
+            t.stale_inputs,
+            t.lost_samples,
+            sc.policy,
+            sc.priority,
+            sc.cpu.map_or("-".to_string(), |c| c.to_string()),
+            if sc.mlocked { "yes" } else { "no" }
+        );
+    }
+    line(
+        &mut s,
+        "loop",
+        "sens->act",
+        &r.timing.loop_.sensor_to_actuator_ns,
+    );
+    s.push_str(&counts);
+    let m = &r.machine;
+    let _ = writeln!(
+        s,
+        "machine: {}, {} cores, Linux {} ({}), preemption {}",
+        m.cpu_model, m.cores, m.kernel, m.kernel_version, m.preemption
+    );
+    let _ = writeln!(
+        s,
+        "pids: plant {}, ctrl {}, mixer {}",
+        r.pids.plant, r.pids.ctrl, r.pids.mixer
+    );
+    for miss in &r.missing {
+        let _ = writeln!(s, "missing: {miss}");
+    }
+    if !r.complete {
+        let _ = writeln!(
+            s,
+            "INCOMPLETE run{}",
+            r.failure
+                .as_ref()
+                .map_or(String::new(), |f| format!(": {f}"))
+        );
+    }
+    let _ = writeln!(s, "run directory: {}", r.run_dir);
+    s
+}
 
 /// Entry point of `rig run`.
-pub fn main(_a: RunArgs) -> anyhow::Result<()> {
-    anyhow::bail!("rig run is not built yet")
+pub fn main(a: RunArgs) -> anyhow::Result<()> {
+    if a.print_config {
+        print!("{}", resolve(&a)?.to_toml());
+        return Ok(());
+    }
+    let out = execute(&a)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out.report)?);
+    } else {
+        print!("{}", render(&out.report));
+    }
+    if let Some(f) = &out.report.failure {
+        bail!("{f} (partial results in {})", out.dir.display());
+    }
+    Ok(())
 }
 
 /// `rig report` for a `rig run` directory.
-pub fn report(_dir: &Path, _json: bool, _no_plots: bool) -> anyhow::Result<()> {
-    anyhow::bail!("rig run reports are not built yet")
+pub fn report(dir: &Path, json: bool, no_plots: bool) -> anyhow::Result<()> {
+    let path = dir.join("timing.json");
+    let r: RunReport = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", path.display()))?;
+    if !no_plots {
+        let rows = output::read_telemetry(&dir.join("telemetry.csv"))?;
+        if !rows.is_empty() {
+            let title = format!(
+                "{} / {} / rig {}",
+                r.metrics.scenario, r.metrics.airframe, r.mode
+            );
+            crate::plot::flight_plots(
+                dir,
+                &title,
+                &[crate::plot::Series {
+                    label: &r.metrics.controller,
+                    rows: &rows,
+                }],
+            )?;
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", render(&r));
+    }
+    Ok(())
 }

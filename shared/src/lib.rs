@@ -24,4 +24,5 @@ pub mod msg;
 pub mod node;
 pub mod scenario;
 pub mod sim;
+pub mod runtime;
 pub mod telemetry;

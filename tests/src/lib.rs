@@ -1,1 +1,285 @@
-//! End-to-end test support: the tests live in `tests/tests/` and run the built binaries.
+//! Helpers for the end-to-end tests: find the release binaries, run `rig` with a timeout,
+//! read telemetry, check that no process outlives a test, and serialise the tests (they
+//! share /dev/shm and real-time scheduling).
+
+use quadrig::telemetry::TelemetryRow;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Takes the global test lock (tests that use shared memory or RT scheduling run one at a
+/// time). A test that panicked while holding it does not block the others.
+pub fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The directory holding `rig`, `plant-proc`, `ctrl-proc` and `mixer-proc`:
+/// `$QUADRIG_BIN_DIR`, else the directory above the test executable (`target/release`).
+pub fn bin_dir() -> PathBuf {
+    let dir = match std::env::var_os("QUADRIG_BIN_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => {
+            let exe = std::env::current_exe().expect("test executable path");
+            exe.parent()
+                .and_then(Path::parent)
+                .expect("test executable in target/<profile>/deps")
+                .to_path_buf()
+        }
+    };
+    for b in [
+        "rig",
+        "plant-proc",
+        "ctrl-proc",
+        "mixer-proc",
+        "plant-udp-sim",
+    ] {
+        assert!(
+            dir.join(b).is_file(),
+            "{} missing: run `cargo build --release --workspace --bins` first (or set QUADRIG_BIN_DIR)",
+            dir.join(b).display()
+        );
+    }
+    dir
+}
+
+/// Path of one binary.
+pub fn bin(name: &str) -> PathBuf {
+    bin_dir().join(name)
+}
+
+/// A scratch directory for one test, under the target directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    let d = bin_dir()
+        .join("e2e-scratch")
+        .join(format!("{name}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("create scratch dir");
+    d
+}
+
+/// What a finished command gave.
+#[derive(Debug)]
+pub struct Output {
+    /// Exit code (None when killed by a signal).
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+impl Output {
+    /// Stdout parsed as JSON (panics with both streams on failure).
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::from_str(&self.stdout).unwrap_or_else(|e| {
+            panic!(
+                "stdout is not JSON ({e}); code {:?}\nstdout:\n{}\nstderr:\n{}",
+                self.code, self.stdout, self.stderr
+            )
+        })
+    }
+}
+
+/// Starts `rig` with `args` (stdout and stderr piped).
+pub fn spawn_rig(args: &[&str]) -> Child {
+    Command::new(bin("rig"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start rig")
+}
+
+/// Waits for a child with a timeout (SIGKILL and panic on timeout), collecting its output.
+pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
+    let mut out = child.stdout.take().expect("piped stdout");
+    let mut err = child.stderr.take().expect("piped stderr");
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait") {
+            break st;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("rig did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    Output {
+        code: status.code(),
+        stdout: t_out.join().unwrap_or_default(),
+        stderr: t_err.join().unwrap_or_default(),
+    }
+}
+
+/// Runs `rig` to completion with a timeout.
+pub fn rig(args: &[&str], timeout: Duration) -> Output {
+    wait_output(spawn_rig(args), timeout)
+}
+
+/// Runs `rig` and expects success and JSON on stdout.
+pub fn rig_json(args: &[&str], timeout: Duration) -> serde_json::Value {
+    let o = rig(args, timeout);
+    assert_eq!(
+        o.code,
+        Some(0),
+        "rig {args:?} failed\nstdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    o.json()
+}
+
+/// Reads a telemetry CSV (`tick`, 36 floats, `flags`).
+pub fn read_telemetry(path: &Path) -> Vec<TelemetryRow> {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if i == 0 {
+            assert_eq!(line, TelemetryRow::CSV_HEADER, "{}: header", path.display());
+            continue;
+        }
+        let c: Vec<&str> = line.split(',').collect();
+        assert_eq!(c.len(), 38, "{}:{}: columns", path.display(), i + 1);
+        let mut f = [0.0; 36];
+        for (j, v) in c[1..37].iter().enumerate() {
+            f[j] = v.parse().expect("float");
+        }
+        rows.push(TelemetryRow::from_floats(
+            c[0].parse().expect("tick"),
+            &f,
+            c[37].parse().expect("flags"),
+        ));
+    }
+    rows
+}
+
+/// The telemetry of the run directory named in a report (`run_dir`).
+pub fn telemetry_of(report: &serde_json::Value) -> Vec<TelemetryRow> {
+    let dir = report["run_dir"].as_str().expect("run_dir in report");
+    read_telemetry(&Path::new(dir).join("telemetry.csv"))
+}
+
+/// Whether a process exists and is not a zombie.
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => s
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// Panics unless every pid is gone within `timeout`.
+pub fn assert_gone(pids: &[u32], timeout: Duration) {
+    let start = Instant::now();
+    while pids.iter().any(|p| alive(*p)) {
+        assert!(
+            start.elapsed() < timeout,
+            "processes still alive after {timeout:?}: {:?}",
+            pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The pids of the three processes named in a report.
+pub fn pids_of(report: &serde_json::Value) -> Vec<u32> {
+    ["plant", "ctrl", "mixer"]
+        .iter()
+        .map(|r| report["pids"][r].as_u64().unwrap_or(0) as u32)
+        .collect()
+}
+
+/// Children of `pid` as (pid, command name).
+pub fn children(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let Some(p) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        let (Some(open), Some((head, rest))) = (stat.find('('), stat.rsplit_once(')')) else {
+            continue;
+        };
+        let comm = head[open + 1..].to_string();
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        if fields.get(1).and_then(|s| s.parse::<u32>().ok()) == Some(pid) {
+            out.push((p, comm));
+        }
+    }
+    out
+}
+
+/// Waits until `pid` has children with all of `names` (returns their pids in that order).
+pub fn wait_children(pid: u32, names: &[&str], timeout: Duration) -> Vec<u32> {
+    let start = Instant::now();
+    loop {
+        let kids = children(pid);
+        let found: Vec<Option<u32>> = names
+            .iter()
+            .map(|n| kids.iter().find(|(_, c)| c == n).map(|(p, _)| *p))
+            .collect();
+        if found.iter().all(Option::is_some) {
+            return found.into_iter().flatten().collect();
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "children {names:?} of {pid} not all started within {timeout:?}: {kids:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Index of the first row flagged STALE, LOST or MISSED.
+pub fn first_flagged(rows: &[TelemetryRow]) -> Option<usize> {
+    use quadrig::msg::flags;
+    rows.iter()
+        .position(|r| r.flags & (flags::STALE | flags::LOST | flags::MISSED) != 0)
+}
+
+/// Panics unless `a` and `b` agree bit for bit (compared fields) on the first `n` rows.
+pub fn assert_bit_identical(a: &[TelemetryRow], b: &[TelemetryRow], n: usize, what: &str) {
+    assert!(
+        a.len() >= n && b.len() >= n,
+        "{what}: fewer than {n} rows ({} / {})",
+        a.len(),
+        b.len()
+    );
+    for k in 0..n {
+        assert_eq!(a[k].tick, b[k].tick, "{what}: tick of row {k}");
+        let x: Vec<u64> = a[k].compared_bits().collect();
+        let y: Vec<u64> = b[k].compared_bits().collect();
+        assert!(x == y, "{what}: row {k} differs:\n{:?}\n{:?}", a[k], b[k]);
+    }
+}
+
+/// A report field as u64.
+pub fn u(v: &serde_json::Value) -> u64 {
+    v.as_u64()
+        .unwrap_or_else(|| panic!("not an unsigned integer: {v}"))
+}

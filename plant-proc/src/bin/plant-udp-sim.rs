@@ -1,0 +1,50 @@
+//! plant-udp-sim: the built-in simulator behind a UDP socket, speaking the frames of
+//! `quadrig::runtime::bridge`. A stand-in for hardware: `plant-proc --backend
+//! udp:HOST:PORT` flies against it exactly as against its own simulator.
+
+use anyhow::Context;
+use clap::Parser;
+use quadrig::config::RunConfig;
+use quadrig::node::PlantNode;
+use quadrig::runtime::bridge::serve;
+use quadrig::runtime::signals::install_termination_handlers;
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Serve the quadrig plant simulator over UDP (one request datagram per cycle in, one state
+/// datagram out; an INIT request resets the vehicle). Ends on SIGTERM/SIGINT or when idle.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// Address to listen on, HOST:PORT (port 0 picks a free one; the address is printed).
+    #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:0")]
+    listen: String,
+    /// The resolved run configuration (from `rig run --print-config`).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Exit after this many seconds without a request.
+    #[arg(long, value_name = "SEC", default_value_t = 30.0)]
+    idle_timeout: f64,
+}
+
+fn run(a: &Args) -> anyhow::Result<()> {
+    install_termination_handlers()?;
+    let text = std::fs::read_to_string(&a.config)
+        .with_context(|| format!("reading config {}", a.config.display()))?;
+    let cfg = RunConfig::from_toml(&a.config.display().to_string(), &text)?;
+    let sock = UdpSocket::bind(&a.listen).with_context(|| format!("binding {}", a.listen))?;
+    println!("listening on {}", sock.local_addr()?);
+    let idle = Duration::from_secs_f64(a.idle_timeout.max(0.1));
+    let n = serve(&sock, || PlantNode::new(&cfg), idle)?;
+    eprintln!("plant-udp-sim: served {n} requests");
+    Ok(())
+}
+
+fn main() {
+    let a = Args::parse();
+    if let Err(e) = run(&a) {
+        eprintln!("plant-udp-sim: error: {e:#}");
+        std::process::exit(2);
+    }
+}

@@ -1,0 +1,94 @@
+//! Command-line flags shared by plant-proc, ctrl-proc and mixer-proc (included by path in
+//! each binary, so the library stays free of clap).
+
+use anyhow::Context;
+use quadrig::config::RunConfig;
+use quadrig::runtime::sched::{Policy, SchedRequest};
+use quadrig::runtime::shell::ShellOptions;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Flags every rig process takes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ShellArgs {
+    /// Service-name prefix of the run: the process talks on `quadrig/<PREFIX>/...`. All
+    /// three processes and the starter (`rig run`, or `rig run --external --prefix
+    /// PREFIX` for hand-started processes) must use the same one.
+    #[arg(long, value_name = "PREFIX")]
+    pub prefix: String,
+    /// The resolved run configuration (TOML as written by `rig run --print-config` or found
+    /// as `config.toml` in a run directory). Its hash is checked at the handshake.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Directory for this process's log (`<role>.csv`), `<role>.timing.json` and
+    /// `<role>.*.hgrm`.
+    #[arg(long, value_name = "DIR", default_value = ".")]
+    pub out_dir: PathBuf,
+    /// Scheduling policy: fifo (SCHED_FIFO; falls back to other with a warning if not
+    /// permitted) or other (SCHED_OTHER, 1 ns timer slack).
+    #[arg(long, value_name = "POLICY", default_value = "other", value_parser = parse_policy)]
+    pub sched: Policy,
+    /// SCHED_FIFO priority, 1..=99.
+    #[arg(long, value_name = "N", default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub prio: u8,
+    /// Pin the process to this CPU.
+    #[arg(long, value_name = "CPU")]
+    pub cpu: Option<usize>,
+    /// Do not lock memory (mlockall is on by default).
+    #[arg(long)]
+    pub no_mlock: bool,
+    /// Seconds to wait for the starter's START.
+    #[arg(long, value_name = "SEC", default_value_t = 30.0)]
+    pub start_timeout: f64,
+    /// Lockstep and event mode: seconds an input may be missing before the process gives up.
+    #[arg(long, value_name = "SEC", default_value_t = 5.0)]
+    pub input_timeout: f64,
+    /// Seconds to wait for STOP after the flight.
+    #[arg(long, value_name = "SEC", default_value_t = 10.0)]
+    pub linger_timeout: f64,
+    /// Diagnostic: sleep N us inside the work of every K-th cycle (see --inject-every).
+    #[arg(long, value_name = "N", default_value_t = 0, hide = true)]
+    pub inject_delay_us: u64,
+    /// Diagnostic: period K of --inject-delay-us, in cycles.
+    #[arg(long, value_name = "K", default_value_t = 0, hide = true)]
+    pub inject_every: u64,
+    /// Diagnostic: write the logs and exit with status 3 after N cycles.
+    #[arg(long, value_name = "N", hide = true)]
+    pub exit_after: Option<u64>,
+}
+
+fn parse_policy(s: &str) -> Result<Policy, String> {
+    Policy::parse(s).ok_or_else(|| format!("unknown policy `{s}` (allowed: fifo, other)"))
+}
+
+fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
+    if !(v.is_finite() && v > 0.0) {
+        anyhow::bail!("--{name}: {v} is not a positive number of seconds");
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+impl ShellArgs {
+    /// Loads the configuration and builds the shell options.
+    pub fn options(&self) -> anyhow::Result<ShellOptions> {
+        let text = std::fs::read_to_string(&self.config)
+            .with_context(|| format!("reading config {}", self.config.display()))?;
+        let cfg = RunConfig::from_toml(&self.config.display().to_string(), &text)?;
+        std::fs::create_dir_all(&self.out_dir)
+            .with_context(|| format!("creating {}", self.out_dir.display()))?;
+        let sched = SchedRequest {
+            policy: self.sched,
+            priority: self.prio,
+            cpu: self.cpu,
+            lock_memory: !self.no_mlock,
+        };
+        let mut o = ShellOptions::new(self.prefix.clone(), cfg, self.out_dir.clone(), sched);
+        o.start_timeout = secs("start-timeout", self.start_timeout)?;
+        o.input_timeout = secs("input-timeout", self.input_timeout)?;
+        o.linger_timeout = secs("linger-timeout", self.linger_timeout)?;
+        o.inject_delay_us = self.inject_delay_us;
+        o.inject_every = self.inject_every;
+        o.exit_after = self.exit_after;
+        Ok(o)
+    }
+}

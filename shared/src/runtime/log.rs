@@ -1,0 +1,177 @@
+//! The per-process cycle log: one preallocated record per cycle, written as CSV at exit.
+//! It is the authoritative record of a process; the launcher merges the three by cycle.
+
+use super::wire::Wire;
+use crate::msg::Header;
+use std::fmt::Write as _;
+use std::io::{BufRead, Write as _};
+use std::path::Path;
+
+/// What one process did in one cycle (slot `k` of the schedule).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleRecord<M> {
+    /// The process ran this cycle (false: skipped after an overrun, or never reached).
+    pub present: bool,
+    /// It published a new message this cycle (false: the input was stale; `msg` is held).
+    pub published: bool,
+    /// Shell flags of the cycle ([`crate::msg::flags`]: STALE, LOST, MISSED).
+    pub flags: u32,
+    /// The work ended after the next period's start.
+    pub overrun: bool,
+    /// When the cycle should have started, CLOCK_MONOTONIC ns (in lockstep and for
+    /// event-woken stages: the upstream publish stamp).
+    pub deadline_ns: u64,
+    /// When the process woke, ns.
+    pub wake_ns: u64,
+    /// When its work ended (after publishing), ns.
+    pub end_ns: u64,
+    /// The input's header (zero if none).
+    pub input: Header,
+    /// iceoryx2 publish cost (loan, write, send), ns.
+    pub publish_ns: u32,
+    /// iceoryx2 receive cost (draining the subscriber), ns.
+    pub receive_ns: u32,
+    /// The message in effect: the one published, or the held one.
+    pub msg: M,
+}
+
+/// Reading a cycle log failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LogReadError {
+    /// The file could not be read.
+    #[error("reading {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A line did not parse.
+    #[error("{path}:{line}: {what}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// 1-based line number.
+        line: usize,
+        /// What was wrong.
+        what: String,
+    },
+}
+
+const FIXED: &str = "cycle,present,published,flags,overrun,deadline_ns,wake_ns,end_ns,\
+in_seq,in_tick,in_t_ns,publish_ns,receive_ns,seq,tick,t_ns,msg_flags";
+
+/// The CSV header of a log of `M`.
+pub fn header<M: Wire>() -> String {
+    format!("{FIXED},{}", M::FLOAT_NAMES)
+}
+
+/// Writes a log as CSV (floats in shortest round-trip form, so they read back bit-exact).
+pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+    writeln!(w, "{}", header::<M>())?;
+    let mut line = String::with_capacity(1024);
+    for (k, r) in records.iter().enumerate() {
+        line.clear();
+        let h = r.msg.header();
+        let _ = write!(
+            line,
+            "{k},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            u8::from(r.present),
+            u8::from(r.published),
+            r.flags,
+            u8::from(r.overrun),
+            r.deadline_ns,
+            r.wake_ns,
+            r.end_ns,
+            r.input.seq,
+            r.input.tick,
+            r.input.t_ns,
+            r.publish_ns,
+            r.receive_ns,
+            h.seq,
+            h.tick,
+            h.t_ns,
+            r.msg.flags()
+        );
+        for v in r.msg.floats() {
+            let _ = write!(line, ",{v:?}");
+        }
+        line.push('\n');
+        w.write_all(line.as_bytes())?;
+    }
+    w.flush()?;
+    drop(w);
+    std::fs::rename(&tmp, path)
+}
+
+/// Reads a log written by [`write`].
+pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
+    let p = path.display().to_string();
+    let io = |source| LogReadError::Io {
+        path: p.clone(),
+        source,
+    };
+    let f = std::fs::File::open(path).map_err(io)?;
+    let want = header::<M>();
+    let mut out = Vec::new();
+    for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+        let line = line.map_err(io)?;
+        let perr = |what: String| LogReadError::Parse {
+            path: p.clone(),
+            line: n + 1,
+            what,
+        };
+        if n == 0 {
+            if line != want {
+                return Err(perr("unexpected header (not a log of this topic)".into()));
+            }
+            continue;
+        }
+        let cols: Vec<&str> = line.split(',').collect();
+        if cols.len() < 17 {
+            return Err(perr(format!(
+                "expected at least 17 columns, got {}",
+                cols.len()
+            )));
+        }
+        let u = |i: usize| -> Result<u64, LogReadError> {
+            cols[i]
+                .parse()
+                .map_err(|_| perr(format!("column {}: bad integer `{}`", i + 1, cols[i])))
+        };
+        let mut floats = Vec::with_capacity(cols.len() - 17);
+        for (i, c) in cols[17..].iter().enumerate() {
+            floats.push(
+                c.parse::<f64>()
+                    .map_err(|_| perr(format!("column {}: bad float `{c}`", i + 18)))?,
+            );
+        }
+        let header = Header {
+            seq: u(13)?,
+            tick: u(14)?,
+            t_ns: u(15)?,
+        };
+        let msg = M::from_parts(header, &floats, u(16)? as u32)
+            .ok_or_else(|| perr("wrong number of message fields".into()))?;
+        out.push(CycleRecord {
+            present: u(1)? != 0,
+            published: u(2)? != 0,
+            flags: u(3)? as u32,
+            overrun: u(4)? != 0,
+            deadline_ns: u(5)?,
+            wake_ns: u(6)?,
+            end_ns: u(7)?,
+            input: Header {
+                seq: u(8)?,
+                tick: u(9)?,
+                t_ns: u(10)?,
+            },
+            publish_ns: u(11)? as u32,
+            receive_ns: u(12)? as u32,
+            msg,
+        });
+    }
+    Ok(out)
+}

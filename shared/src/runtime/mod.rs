@@ -1,0 +1,106 @@
+//! The process side of the rig: everything that reads a clock, opens a service or sets up
+//! scheduling. The pure nodes ([`crate::node`]) know nothing of it.
+//!
+//! - [`clock`]: CLOCK_MONOTONIC stamps and absolute-deadline sleeps (EINTR is a wake-up);
+//! - [`signals`]: the SIGTERM/SIGINT termination flag every loop polls;
+//! - [`sched`]: SCHED_FIFO with fallback, `mlockall`, CPU pinning, timer slack;
+//! - [`timing`]: HDR histograms that never allocate while recording, `.hgrm` text;
+//! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
+//! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
+//! - [`wire`]: topic bytes (digests) and their exact text form;
+//! - [`log`]: the per-process cycle log;
+//! - [`shell`]: the cycle loops of the three processes in the three modes;
+//! - [`bridge`]: the plant as a remote over UDP (hardware or external simulator).
+
+pub mod bridge;
+pub mod clock;
+pub mod handshake;
+pub mod ipc;
+pub mod log;
+pub mod sched;
+pub mod shell;
+pub mod signals;
+pub mod timing;
+pub mod wire;
+
+use serde::{Deserialize, Serialize};
+
+/// The three processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[repr(u32)]
+pub enum Role {
+    /// plant-proc.
+    Plant = 0,
+    /// ctrl-proc.
+    Ctrl = 1,
+    /// mixer-proc.
+    Mixer = 2,
+}
+
+impl Role {
+    /// All three, in chain order.
+    pub const ALL: [Role; 3] = [Role::Plant, Role::Ctrl, Role::Mixer];
+
+    /// `plant`, `ctrl` or `mixer`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Ctrl => "ctrl",
+            Role::Mixer => "mixer",
+        }
+    }
+
+    /// The executable's name.
+    pub fn binary(self) -> &'static str {
+        match self {
+            Role::Plant => "plant-proc",
+            Role::Ctrl => "ctrl-proc",
+            Role::Mixer => "mixer-proc",
+        }
+    }
+
+    /// From [`Role`] as u32.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| *r as u32 == v)
+    }
+}
+
+/// How the three processes are scheduled (DESIGN.md, timing model).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[repr(u32)]
+pub enum Mode {
+    /// Time-triggered phases on the wall clock.
+    #[default]
+    Realtime = 0,
+    /// Each process waits for its upstream sample; deterministic, as fast as possible.
+    Lockstep = 1,
+    /// The plant on its timer; controller and mixer woken by events.
+    Event = 2,
+}
+
+impl Mode {
+    /// `realtime`, `lockstep` or `event`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+            Mode::Event => "event",
+        }
+    }
+
+    /// Parses a mode name.
+    pub fn parse(s: &str) -> Option<Self> {
+        [Mode::Realtime, Mode::Lockstep, Mode::Event]
+            .into_iter()
+            .find(|m| m.name() == s)
+    }
+
+    /// From [`Mode`] as u32.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        [Mode::Realtime, Mode::Lockstep, Mode::Event]
+            .into_iter()
+            .find(|m| *m as u32 == v)
+    }
+}

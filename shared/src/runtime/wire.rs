@@ -1,0 +1,202 @@
+//! The topic types as bytes and as log columns: digests of what crossed iceoryx2, and the
+//! exact (round-trip) text form used by the per-process logs.
+
+use crate::msg::{ControlCmd, Header, MotorCmd, PlantState};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// A topic type of the rig: `#[repr(C)]`, `Copy`, with no implicit padding (the const size
+/// asserts in [`crate::msg`] pin the layouts), so its bytes are well defined.
+pub trait Wire: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
+    /// Short topic name (`plant_state`, `control_cmd`, `motor_cmd`).
+    const TOPIC: &'static str;
+    /// Comma-separated names of [`Wire::floats`].
+    const FLOAT_NAMES: &'static str;
+    /// The header.
+    fn header(&self) -> &Header;
+    /// The header, mutable (the shell stamps `t_ns`).
+    fn header_mut(&mut self) -> &mut Header;
+    /// The message's own flag word, mutable.
+    fn flags_mut(&mut self) -> &mut u32;
+    /// The message's flag word.
+    fn flags(&self) -> u32;
+    /// The payload floats in a fixed order.
+    fn floats(&self) -> Vec<f64>;
+    /// Rebuilds a message from its header, floats and flags (the inverse of the above).
+    fn from_parts(header: Header, floats: &[f64], flags: u32) -> Option<Self>;
+    /// A message from exactly `size_of::<Self>()` bytes (as sent by [`Wire::bytes`]).
+    fn from_bytes(b: &[u8]) -> Option<Self> {
+        if b.len() != core::mem::size_of::<Self>() {
+            return None;
+        }
+        // SAFETY: the length matches and every bit pattern is a valid value of the u64,
+        // u32 and f64 fields these types are made of; read_unaligned copes with any address.
+        Some(unsafe { core::ptr::read_unaligned(b.as_ptr().cast::<Self>()) })
+    }
+    /// The message's bytes.
+    #[inline]
+    fn bytes(&self) -> &[u8] {
+        // SAFETY: Self is #[repr(C)], Copy, made of u64/u32/f64 fields with explicit padding
+        // fields, so every byte is initialised; the slice borrows `self`.
+        unsafe {
+            core::slice::from_raw_parts(
+                (self as *const Self).cast::<u8>(),
+                core::mem::size_of::<Self>(),
+            )
+        }
+    }
+}
+
+fn take<const N: usize>(f: &[f64], at: &mut usize) -> Option<[f64; N]> {
+    let s = f.get(*at..*at + N)?;
+    *at += N;
+    s.try_into().ok()
+}
+
+impl Wire for PlantState {
+    const TOPIC: &'static str = "plant_state";
+    const FLOAT_NAMES: &'static str =
+        "x,y,z,vx,vy,vz,phi,theta,psi,dphi,dtheta,dpsi,p,q,r,w1,w2,w3,w4";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn flags_mut(&mut self) -> &mut u32 {
+        &mut self.flags
+    }
+    fn flags(&self) -> u32 {
+        self.flags
+    }
+    fn floats(&self) -> Vec<f64> {
+        [
+            &self.pos[..],
+            &self.vel,
+            &self.euler,
+            &self.euler_rates,
+            &self.body_rates,
+            &self.motor_speeds,
+        ]
+        .concat()
+    }
+    fn from_parts(header: Header, f: &[f64], flags: u32) -> Option<Self> {
+        let mut i = 0;
+        let s = PlantState {
+            header,
+            pos: take(f, &mut i)?,
+            vel: take(f, &mut i)?,
+            euler: take(f, &mut i)?,
+            euler_rates: take(f, &mut i)?,
+            body_rates: take(f, &mut i)?,
+            motor_speeds: take(f, &mut i)?,
+            flags,
+            _pad: 0,
+        };
+        (i == f.len()).then_some(s)
+    }
+}
+
+impl Wire for ControlCmd {
+    const TOPIC: &'static str = "control_cmd";
+    const FLOAT_NAMES: &'static str = "U1,U2,U3,U4,phi_ref,theta_ref,psi_ref,x_ref,y_ref,z_ref";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn flags_mut(&mut self) -> &mut u32 {
+        &mut self.flags
+    }
+    fn flags(&self) -> u32 {
+        self.flags
+    }
+    fn floats(&self) -> Vec<f64> {
+        [&self.wrench[..], &self.euler_ref, &self.pos_ref].concat()
+    }
+    fn from_parts(header: Header, f: &[f64], flags: u32) -> Option<Self> {
+        let mut i = 0;
+        let c = ControlCmd {
+            header,
+            wrench: take(f, &mut i)?,
+            euler_ref: take(f, &mut i)?,
+            pos_ref: take(f, &mut i)?,
+            flags,
+            _pad: 0,
+        };
+        (i == f.len()).then_some(c)
+    }
+}
+
+impl Wire for MotorCmd {
+    const TOPIC: &'static str = "motor_cmd";
+    const FLOAT_NAMES: &'static str =
+        "w1_cmd,w2_cmd,w3_cmd,w4_cmd,U1_applied,U2_applied,U3_applied,U4_applied,clamp_depth";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn flags_mut(&mut self) -> &mut u32 {
+        &mut self.flags
+    }
+    fn flags(&self) -> u32 {
+        self.flags
+    }
+    fn floats(&self) -> Vec<f64> {
+        let mut v = [&self.omega[..], &self.wrench_applied].concat();
+        v.push(self.clamp_depth);
+        v
+    }
+    fn from_parts(header: Header, f: &[f64], flags: u32) -> Option<Self> {
+        let mut i = 0;
+        let m = MotorCmd {
+            header,
+            omega: take(f, &mut i)?,
+            wrench_applied: take(f, &mut i)?,
+            clamp_depth: *f.get(i)?,
+            flags,
+            _pad: 0,
+        };
+        (i + 1 == f.len()).then_some(m)
+    }
+}
+
+/// FNV-1a 64 over a stream of messages: the digest of what a sender sent or a receiver got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Digest {
+    state: u64,
+    count: u64,
+}
+
+impl Default for Digest {
+    fn default() -> Self {
+        Digest {
+            state: 0xcbf2_9ce4_8422_2325,
+            count: 0,
+        }
+    }
+}
+
+impl Digest {
+    /// Folds one message's bytes in.
+    #[inline]
+    pub fn add<M: Wire>(&mut self, m: &M) {
+        for b in m.bytes() {
+            self.state ^= u64::from(*b);
+            self.state = self.state.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        self.count += 1;
+    }
+
+    /// The digest value.
+    pub fn value(&self) -> u64 {
+        self.state
+    }
+
+    /// Messages folded in.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+}

@@ -1,0 +1,573 @@
+//! End-to-end tests of the three-process rig, on the real release binaries.
+//!
+//! Every test takes the global lock (shared memory, real-time scheduling), bounds every
+//! wait, and checks by PID that no process outlives it.
+
+use quadrig::msg::flags;
+use quadrig_e2e::*;
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(90);
+
+fn out_args(dir: &std::path::Path) -> Vec<String> {
+    vec![
+        "--no-plots".into(),
+        "--json".into(),
+        "--out".into(),
+        dir.display().to_string(),
+    ]
+}
+
+fn run_json(sub: &str, extra: &[&str], dir: &std::path::Path) -> serde_json::Value {
+    let mut args: Vec<String> = vec![sub.into()];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.extend(out_args(dir));
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let v = rig_json(&a, T);
+    if sub == "run" {
+        assert_gone(&pids_of(&v), Duration::from_secs(2));
+    }
+    v
+}
+
+fn proc_timing<'a>(r: &'a serde_json::Value, role: &str) -> &'a serde_json::Value {
+    let t = &r["timing"][role];
+    assert!(t.is_object(), "no timing for {role}: {r}");
+    t
+}
+
+/// Each process's own summary (read from its own file, not the launcher's report).
+fn own_timing(r: &serde_json::Value, role: &str) -> serde_json::Value {
+    let dir = r["run_dir"].as_str().expect("run_dir");
+    let p = std::path::Path::new(dir).join(format!("{role}.timing.json"));
+    serde_json::from_str(&std::fs::read_to_string(&p).expect("process timing.json")).expect("json")
+}
+
+fn lockstep_vs_sim(scenario: &str) {
+    let _g = serial();
+    let dir = scratch(&format!("lockstep-{scenario}"));
+    let run = run_json("run", &["--mode", "lockstep", "--scenario", scenario], &dir);
+    let sim = run_json("sim", &["--scenario", scenario], &dir);
+    assert_eq!(run["complete"], true, "{run}");
+    let a = telemetry_of(&run);
+    let b = telemetry_of(&sim);
+    assert_eq!(a.len(), b.len(), "row count");
+    assert!(!a.is_empty());
+    assert_bit_identical(&a, &b, a.len(), &format!("lockstep vs sim, {scenario}"));
+    assert_eq!(
+        run["metrics"]["final_state"], sim["final_state"],
+        "final state"
+    );
+    assert_eq!(run["metrics"]["channels"], sim["channels"], "metrics");
+    // The data really crossed iceoryx2 between three processes: each process's own
+    // digests of what it sent and what its reader got agree, over every message.
+    let n = a.len() as u64;
+    let own: Vec<serde_json::Value> = ["plant", "ctrl", "mixer"]
+        .iter()
+        .map(|r| own_timing(&run, r))
+        .collect();
+    let pids: Vec<u64> = own.iter().map(|t| u(&t["pid"])).collect();
+    assert!(
+        pids[0] != pids[1] && pids[1] != pids[2] && pids[0] != pids[2],
+        "three processes: {pids:?}"
+    );
+    for (w, r) in [(0, 1), (1, 2), (2, 0)] {
+        assert_eq!(
+            own[w]["sent"], own[r]["received"],
+            "digest {} -> {}",
+            own[w]["role"], own[r]["role"]
+        );
+        assert_eq!(
+            u(&own[w]["sent"]["count"]),
+            n,
+            "messages sent by {}",
+            own[w]["role"]
+        );
+    }
+    // Speed: closed-loop steps per second across the three processes.
+    let p = &own[0];
+    let secs = (u(&p["last_end_ns"]) - u(&p["first_wake_ns"])) as f64 / 1e9;
+    let rate = n as f64 / secs;
+    eprintln!(
+        "lockstep {scenario}: {n} steps in {secs:.3} s = {rate:.0} steps/s; ipc p99 plant/ctrl/mixer = {}/{}/{} ns",
+        own[0]["ipc_ns"]["p99"], own[1]["ipc_ns"]["p99"], own[2]["ipc_ns"]["p99"]
+    );
+    assert!(rate > 5_000.0, "lockstep only {rate:.0} steps/s");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_is_bit_identical_to_sim_fixed_point() {
+    lockstep_vs_sim("fixed-point");
+}
+
+#[test]
+fn lockstep_is_bit_identical_to_sim_spiral() {
+    lockstep_vs_sim("spiral");
+}
+
+fn iae(r: &serde_json::Value, ch: &str) -> f64 {
+    r["channels"][ch]["iae"].as_f64().expect("iae")
+}
+
+#[test]
+fn realtime_5s_matches_lockstep_and_meets_bounds() {
+    let _g = serial();
+    let dir = scratch("realtime");
+    let rt = run_json("run", &["--duration", "5"], &dir);
+    let ls = run_json("run", &["--duration", "5", "--mode", "lockstep"], &dir);
+    let a = telemetry_of(&rt);
+    let b = telemetry_of(&ls);
+    assert_eq!(a.len(), 5000);
+    assert_eq!(b.len(), 5000);
+    // Bit-identical up to the first flagged cycle; the whole run when none is flagged.
+    let upto = first_flagged(&a).unwrap_or(a.len());
+    assert_bit_identical(&a, &b, upto, "realtime vs lockstep");
+    eprintln!(
+        "realtime: first flagged row {:?} of {}",
+        first_flagged(&a),
+        a.len()
+    );
+    // Tracking metrics within 5 % of lockstep.
+    for ch in ["x", "y", "z", "psi"] {
+        let (x, y) = (iae(&rt["metrics"], ch), iae(&ls["metrics"], ch));
+        assert!(
+            (x - y).abs() <= 0.05 * y.abs() + 1e-9,
+            "IAE {ch}: realtime {x} vs lockstep {y}"
+        );
+    }
+    let cycles = 5000.0;
+    for role in ["plant", "ctrl", "mixer"] {
+        let t = own_timing(&rt, role);
+        let misses = u(&t["deadline_misses"]) as f64;
+        let wake99 = u(&t["wake_ns"]["p99"]);
+        eprintln!(
+            "realtime {role}: misses {misses}, wake p50/p99 {}/{wake99} ns, ipc p99 {} ns, {}",
+            t["wake_ns"]["p50"], t["ipc_ns"]["p99"], t["scheduler"]["policy"]
+        );
+        assert!(misses <= 0.005 * cycles, "{role}: {misses} deadline misses");
+        assert!(wake99 <= 500_000, "{role}: wake-up p99 {wake99} ns");
+        assert_eq!(
+            &t,
+            proc_timing(&rt, role),
+            "report embeds the process's own summary"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn event_mode_sensor_to_actuator_is_fast() {
+    let _g = serial();
+    let dir = scratch("event");
+    let ev = run_json("run", &["--duration", "3", "--mode", "event"], &dir);
+    assert_eq!(telemetry_of(&ev).len(), 3000);
+    let s2a = &ev["timing"]["loop"]["sensor_to_actuator_ns"];
+    eprintln!("event: sensor-to-actuator {s2a}");
+    assert!(u(&s2a["count"]) >= 2900, "{s2a}");
+    assert!(
+        u(&s2a["p50"]) <= 200_000,
+        "sensor-to-actuator p50 {}",
+        s2a["p50"]
+    );
+    let own: Vec<serde_json::Value> = ["plant", "ctrl", "mixer"]
+        .iter()
+        .map(|r| own_timing(&ev, r))
+        .collect();
+    for (w, r) in [(0, 1), (1, 2)] {
+        assert_eq!(
+            own[w]["sent"], own[r]["received"],
+            "event digest {w} -> {r}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn plant_keeps_cadence_while_ctrl_is_stopped() {
+    let _g = serial();
+    let dir = scratch("sigstop");
+    let d = dir.display().to_string();
+    let child = spawn_rig(&[
+        "run",
+        "--duration",
+        "3",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let rig_pid = child.id();
+    let kids = wait_children(
+        rig_pid,
+        &["plant-proc", "ctrl-proc", "mixer-proc"],
+        Duration::from_secs(10),
+    );
+    let ctrl = kids[1];
+    std::thread::sleep(Duration::from_millis(1200));
+    // SAFETY: signals to our grandchild.
+    unsafe { libc::kill(ctrl as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(50));
+    // SAFETY: as above.
+    unsafe { libc::kill(ctrl as i32, libc::SIGCONT) };
+    let o = wait_output(child, T);
+    assert_eq!(o.code, Some(0), "{}\n{}", o.stdout, o.stderr);
+    let r = o.json();
+    assert_gone(&kids, Duration::from_secs(2));
+    let p = own_timing(&r, "plant");
+    let n = 3000u64;
+    assert_eq!(u(&p["cycles"]), n + 1, "the plant ran every cycle");
+    // Its last cycle (x_N) ended within a few ms of t0 + N T: it kept pace with the clock.
+    let lag = u(&p["last_end_ns"]) as i64 - (u(&p["t0_ns"]) + n * u(&p["period_ns"])) as i64;
+    assert!(
+        (0..20_000_000).contains(&lag),
+        "plant lag at the end {lag} ns"
+    );
+    let stale = u(&p["stale_inputs"]);
+    assert!(stale >= 35, "plant stale inputs {stale}");
+    let rows = telemetry_of(&r);
+    let flagged = rows.iter().filter(|r| r.flags & flags::STALE != 0).count() as u64;
+    assert!(
+        flagged >= stale,
+        "stale rows {flagged} < stale inputs {stale}"
+    );
+    let c = own_timing(&r, "ctrl");
+    eprintln!(
+        "sigstop: plant stale {stale}, rows flagged stale {flagged}, ctrl missing {}",
+        c["missing_cycles"]
+    );
+    assert!(
+        !c["missing_cycles"].as_array().expect("array").is_empty(),
+        "ctrl skipped cycles are listed"
+    );
+    assert_eq!(r["complete"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn injected_delays_are_counted_as_misses() {
+    let _g = serial();
+    let dir = scratch("misses");
+    let r = run_json(
+        "run",
+        &[
+            "--duration",
+            "1",
+            "--inject-delay-us",
+            "500",
+            "--inject-every",
+            "10",
+        ],
+        &dir,
+    );
+    let c = own_timing(&r, "ctrl");
+    let misses = u(&c["deadline_misses"]);
+    eprintln!("inject: ctrl misses {misses}");
+    assert!(
+        (90..=200).contains(&misses),
+        "ctrl deadline misses {misses} (100 injected)"
+    );
+    let rows = telemetry_of(&r);
+    let missed = rows.iter().filter(|r| r.flags & flags::MISSED != 0).count() as u64;
+    assert!(missed >= 90, "rows flagged MISSED: {missed}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn early_exit_ends_the_run_naming_the_process() {
+    let _g = serial();
+    let dir = scratch("exit-after");
+    let d = dir.display().to_string();
+    let child = spawn_rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--exit-after",
+        "ctrl:500",
+        "--no-plots",
+        "--out",
+        &d,
+    ]);
+    let rig_pid = child.id();
+    let o = wait_output(child, T);
+    assert_ne!(o.code, Some(0), "{}", o.stdout);
+    assert!(
+        o.stderr.contains("ctrl-proc") && o.stderr.contains("exited early"),
+        "stderr: {}",
+        o.stderr
+    );
+    assert!(o.stdout.contains("INCOMPLETE"), "stdout: {}", o.stdout);
+    assert!(children(rig_pid).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn kill9_of_launcher_leaves_no_process_and_next_run_is_clean() {
+    let _g = serial();
+    let dir = scratch("kill9");
+    let d = dir.display().to_string();
+    let mut child = spawn_rig(&[
+        "run",
+        "--duration",
+        "20",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let kids = wait_children(
+        child.id(),
+        &["plant-proc", "ctrl-proc", "mixer-proc"],
+        Duration::from_secs(10),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    child.kill().expect("kill -9 rig");
+    let _ = child.wait();
+    assert_gone(&kids, Duration::from_secs(3));
+    let r = run_json("run", &["--duration", "1", "--mode", "lockstep"], &dir);
+    assert_eq!(r["complete"], true, "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn two_rigs_at_once_each_equal_their_own_sim() {
+    let _g = serial();
+    let dir = scratch("two-rigs");
+    let d = dir.display().to_string();
+    let a = spawn_rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "4",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let b = spawn_rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "4",
+        "--scenario",
+        "spiral",
+        "--controller",
+        "smc",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let start = Instant::now();
+    let (oa, ob) = (wait_output(a, T), wait_output(b, T));
+    assert_eq!(oa.code, Some(0), "{}", oa.stderr);
+    assert_eq!(ob.code, Some(0), "{}", ob.stderr);
+    let (ra, rb) = (oa.json(), ob.json());
+    eprintln!("two rigs in {:?}", start.elapsed());
+    assert_gone(&pids_of(&ra), Duration::from_secs(2));
+    assert_gone(&pids_of(&rb), Duration::from_secs(2));
+    assert_ne!(ra["prefix"], rb["prefix"]);
+    let sa = run_json("sim", &["--duration", "4"], &dir);
+    let sb = run_json(
+        "sim",
+        &[
+            "--duration",
+            "4",
+            "--scenario",
+            "spiral",
+            "--controller",
+            "smc",
+        ],
+        &dir,
+    );
+    let (ta, tb) = (telemetry_of(&ra), telemetry_of(&rb));
+    assert_bit_identical(&ta, &telemetry_of(&sa), ta.len(), "rig A vs its sim");
+    assert_bit_identical(&tb, &telemetry_of(&sb), tb.len(), "rig B vs its sim");
+    assert_eq!(ta.len(), 4000);
+    assert_eq!(tb.len(), 4000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn hand_started_processes_with_another_config_are_refused() {
+    let _g = serial();
+    let dir = scratch("external");
+    let d = dir.display().to_string();
+    let good = dir.join("good.toml");
+    let bad = dir.join("bad.toml");
+    let o = rig(&["run", "--duration", "1", "--print-config"], T);
+    std::fs::write(&good, &o.stdout).expect("write config");
+    let o = rig(&["run", "--duration", "2", "--print-config"], T);
+    std::fs::write(&bad, &o.stdout).expect("write config");
+    let prefix = format!("e2e-ext-{}", std::process::id());
+    let mut procs = Vec::new();
+    for (b, cfg) in [
+        ("plant-proc", &good),
+        ("ctrl-proc", &bad),
+        ("mixer-proc", &good),
+    ] {
+        procs.push(
+            std::process::Command::new(bin(b))
+                .args([
+                    "--prefix",
+                    &prefix,
+                    "--config",
+                    &cfg.display().to_string(),
+                    "--out-dir",
+                    &d,
+                ])
+                .args(["--start-timeout", "20"])
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null())
+                .spawn()
+                .expect("start process"),
+        );
+    }
+    let pids: Vec<u32> = procs.iter().map(|c| c.id()).collect();
+    let o = rig(
+        &[
+            "run",
+            "--external",
+            "--prefix",
+            &prefix,
+            "--duration",
+            "1",
+            "--no-plots",
+            "--out",
+            &d,
+            "--external-dir",
+            &d,
+        ],
+        T,
+    );
+    assert_ne!(o.code, Some(0));
+    assert!(
+        o.stderr.contains("ctrl-proc") && o.stderr.contains("refusing to fly"),
+        "stderr: {}",
+        o.stderr
+    );
+    // The processes were told to abort; they exit on their own.
+    let start = Instant::now();
+    for mut c in procs {
+        loop {
+            if c.try_wait().expect("wait").is_some() {
+                break;
+            }
+            if start.elapsed() > Duration::from_secs(10) {
+                let _ = c.kill();
+                let _ = c.wait();
+                panic!("hand-started process did not exit after ABORT");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    assert_gone(&pids, Duration::from_secs(1));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn ctrl_c_of_launcher_writes_an_incomplete_run() {
+    let _g = serial();
+    let dir = scratch("sigint");
+    let d = dir.display().to_string();
+    let child = spawn_rig(&[
+        "run",
+        "--duration",
+        "10",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let rig_pid = child.id();
+    let kids = wait_children(
+        rig_pid,
+        &["plant-proc", "ctrl-proc", "mixer-proc"],
+        Duration::from_secs(10),
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(rig_pid as i32, libc::SIGINT) };
+    let o = wait_output(child, Duration::from_secs(30));
+    assert_ne!(o.code, Some(0));
+    let r = o.json();
+    assert_gone(&kids, Duration::from_secs(2));
+    assert_eq!(r["complete"], false);
+    assert!(
+        r["failure"]
+            .as_str()
+            .is_some_and(|f| f.contains("interrupted")),
+        "{}",
+        r["failure"]
+    );
+    let p = own_timing(&r, "plant");
+    assert_eq!(p["outcome"], "terminated");
+    let rows = telemetry_of(&r);
+    assert!(
+        rows.len() > 500 && rows.len() < 10_000,
+        "{} rows",
+        rows.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn udp_bridge_backend_flies_bit_identical_to_sim() {
+    use std::io::BufRead;
+    let _g = serial();
+    let dir = scratch("udp-bridge");
+    let cfg = dir.join("cfg.toml");
+    let o = rig(&["run", "--duration", "2", "--print-config"], T);
+    std::fs::write(&cfg, &o.stdout).expect("write config");
+    let mut server = std::process::Command::new(bin("plant-udp-sim"))
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--idle-timeout",
+            "20",
+            "--config",
+            &cfg.display().to_string(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start plant-udp-sim");
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("read address");
+    let addr = line
+        .trim()
+        .strip_prefix("listening on ")
+        .expect("address line")
+        .to_string();
+    let backend = format!("udp:{addr}");
+    let run = run_json(
+        "run",
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "2",
+            "--plant-backend",
+            &backend,
+        ],
+        &dir,
+    );
+    let sim = run_json("sim", &["--duration", "2"], &dir);
+    let (a, b) = (telemetry_of(&run), telemetry_of(&sim));
+    assert_eq!(a.len(), 2000);
+    assert_bit_identical(&a, &b, a.len(), "lockstep over the UDP bridge vs sim");
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(server.id() as i32, libc::SIGTERM) };
+    let start = Instant::now();
+    while server.try_wait().expect("wait").is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "plant-udp-sim ignored SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
