@@ -50,7 +50,9 @@ pub fn parse_controller(s: &str) -> Result<ControllerKind, String> {
     ]
     .into_iter()
     .find(|k| k.as_str() == s)
-    .ok_or_else(|| format!("unknown controller `{s}` (allowed: bc, smc, bsmc, fobsmc, pid, open-loop)"))
+    .ok_or_else(|| {
+        format!("unknown controller `{s}` (allowed: bc, smc, bsmc, fobsmc, pid, open-loop)")
+    })
 }
 
 fn parse_fo_method(s: &str) -> Result<FoMethod, String> {
@@ -64,13 +66,20 @@ fn parse_fo_method(s: &str) -> Result<FoMethod, String> {
 pub fn parse_motor_speeds(s: &str) -> Result<[f64; 4], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 4 {
-        return Err(format!("motor-speeds: expected 4 comma-separated numbers W1,W2,W3,W4 (rad/s), got {}", parts.len()));
+        return Err(format!(
+            "motor-speeds: expected 4 comma-separated numbers W1,W2,W3,W4 (rad/s), got {}",
+            parts.len()
+        ));
     }
     let mut w = [0.0; 4];
     for (i, p) in parts.iter().enumerate() {
-        let v: f64 = p.parse().map_err(|_| format!("motor-speeds[{i}]: `{p}` is not a number (rad/s)"))?;
+        let v: f64 = p
+            .parse()
+            .map_err(|_| format!("motor-speeds[{i}]: `{p}` is not a number (rad/s)"))?;
         if !v.is_finite() {
-            return Err(format!("motor-speeds[{i}]: {v} is not finite (allowed: finite rad/s)"));
+            return Err(format!(
+                "motor-speeds[{i}]: {v} is not finite (allowed: finite rad/s)"
+            ));
         }
         w[i] = v;
     }
@@ -84,18 +93,30 @@ pub fn load_scenario(s: &str) -> anyhow::Result<Scenario> {
     }
     let path = PathBuf::from(s);
     if path.extension().is_some_and(|e| e == "toml") {
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading scenario file {}", path.display()))?;
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading scenario file {}", path.display()))?;
         return Ok(scenario_from_toml(s, &text)?);
     }
-    bail!("unknown scenario `{s}` (allowed: {}, or a FILE.toml)", Scenario::BUILTIN.join(", "))
+    bail!(
+        "unknown scenario `{s}` (allowed: {}, or a FILE.toml)",
+        Scenario::BUILTIN.join(", ")
+    )
 }
 
 impl FlightOptions {
     /// Resolves the run configuration with these options (and an optional controller and
     /// motor speeds) on top of the config file and the airframe preset.
-    pub fn resolve(&self, controller: Option<ControllerKind>, motor_speeds: Option<[f64; 4]>) -> anyhow::Result<RunConfig> {
+    pub fn resolve(
+        &self,
+        controller: Option<ControllerKind>,
+        motor_speeds: Option<[f64; 4]>,
+    ) -> anyhow::Result<RunConfig> {
         let text = match &self.config {
-            Some(p) => Some((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?)),
+            Some(p) => Some((
+                p.display().to_string(),
+                std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?,
+            )),
             None => None,
         };
         let ov = Overrides {

@@ -144,7 +144,10 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
     let controller = match (a.controller, a.motor_speeds) {
         (None, Some(_)) => Some(ControllerKind::OpenLoop),
         (Some(k), Some(_)) if k != ControllerKind::OpenLoop => {
-            anyhow::bail!("--motor-speeds is only for --controller open-loop (got {})", k.as_str())
+            anyhow::bail!(
+                "--motor-speeds is only for --controller open-loop (got {})",
+                k.as_str()
+            )
         }
         (Some(ControllerKind::OpenLoop), None) => {
             anyhow::bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
@@ -154,16 +157,26 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
     let cfg = a.flight.resolve(controller, a.motor_speeds)?;
     let flight = simulate(&cfg);
     let m = evaluate(&cfg, &flight.rows, &flight.final_state);
-    let dir = output::fresh_run_dir(&a.out, &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()))?;
+    let dir = output::fresh_run_dir(
+        &a.out,
+        &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
+    )?;
     output::write_flight(&dir, &cfg, &flight.rows, &m)?;
     if !a.no_plots {
-        plot::flight_plots(&dir, &format!("{} / {}", cfg.scenario.name, cfg.airframe.preset), &[plot::Series {
-            label: cfg.controller.kind.as_str(),
-            rows: &flight.rows,
-        }])?;
+        plot::flight_plots(
+            &dir,
+            &format!("{} / {}", cfg.scenario.name, cfg.airframe.preset),
+            &[plot::Series {
+                label: cfg.controller.kind.as_str(),
+                rows: &flight.rows,
+            }],
+        )?;
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&with_dir(serde_json::to_value(&m)?, &dir))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&with_dir(serde_json::to_value(&m)?, &dir))?
+        );
     } else {
         print!("{}", output::metrics_table(&m));
         println!("run directory: {}", dir.display());
@@ -197,16 +210,34 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
     let dir = output::fresh_run_dir(&a.out, &format!("{}-compare", first.scenario.name))?;
     let flown = fly_all(&dir, &cfgs)?;
     let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
-    let table = paper::comparison_table(&metrics, first.scenario.name == "fixed-point" && first.airframe.preset == "paper");
+    let table = paper::comparison_table(
+        &metrics,
+        first.scenario.name == "fixed-point" && first.airframe.preset == "paper",
+    );
     output::write_atomic(&dir.join("comparison.txt"), table.as_bytes())?;
-    output::write_atomic(&dir.join("comparison.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    output::write_atomic(
+        &dir.join("comparison.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )?;
     if !a.no_plots {
-        let series: Vec<plot::Series> = flown.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
-        plot::flight_plots(&dir, &format!("{} / {}", first.scenario.name, first.airframe.preset), &series)?;
+        let series: Vec<plot::Series> = flown
+            .iter()
+            .map(|f| plot::Series {
+                label: &f.0,
+                rows: &f.1,
+            })
+            .collect();
+        plot::flight_plots(
+            &dir,
+            &format!("{} / {}", first.scenario.name, first.airframe.preset),
+            &series,
+        )?;
     }
     if a.json {
-        let arr: Vec<serde_json::Value> =
-            metrics.iter().map(|m| serde_json::to_value(m).map(|v| with_dir(v, &dir))).collect::<Result<_, _>>()?;
+        let arr: Vec<serde_json::Value> = metrics
+            .iter()
+            .map(|m| serde_json::to_value(m).map(|v| with_dir(v, &dir)))
+            .collect::<Result<_, _>>()?;
         println!("{}", serde_json::to_string_pretty(&arr)?);
     } else {
         print!("{table}");
@@ -220,18 +251,39 @@ fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     for &alpha in &a.alphas {
         let mut f = a.flight.clone();
         f.alpha = Some(alpha);
-        cfgs.push((format!("alpha-{alpha}"), f.resolve(Some(ControllerKind::Fobsmc), None)?));
+        cfgs.push((
+            format!("alpha-{alpha}"),
+            f.resolve(Some(ControllerKind::Fobsmc), None)?,
+        ));
     }
     let first = &cfgs.first().context("--alphas needs at least one value")?.1;
     let dir = output::fresh_run_dir(&a.out, &format!("{}-sweep-alpha", first.scenario.name))?;
     let flown = fly_all(&dir, &cfgs)?;
     let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
-    let table = paper::sweep_table(&flown.iter().map(|f| (f.2.fo.alpha, &f.1[..], &f.2)).collect::<Vec<_>>());
+    let table = paper::sweep_table(
+        &flown
+            .iter()
+            .map(|f| (f.2.fo.alpha, &f.1[..], &f.2))
+            .collect::<Vec<_>>(),
+    );
     output::write_atomic(&dir.join("sweep.txt"), table.as_bytes())?;
-    output::write_atomic(&dir.join("sweep.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    output::write_atomic(
+        &dir.join("sweep.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )?;
     if !a.no_plots {
-        let series: Vec<plot::Series> = flown.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
-        plot::alpha_sweep_plot(&dir, &format!("yaw error against alpha, {}", first.scenario.name), &series)?;
+        let series: Vec<plot::Series> = flown
+            .iter()
+            .map(|f| plot::Series {
+                label: &f.0,
+                rows: &f.1,
+            })
+            .collect();
+        plot::alpha_sweep_plot(
+            &dir,
+            &format!("yaw error against alpha, {}", first.scenario.name),
+            &series,
+        )?;
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&metrics)?);
@@ -261,25 +313,55 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
             .collect();
         // The order `compare` flies them in, then by name (sweeps: by alpha label).
         let rank = |p: &PathBuf| {
-            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            (ControllerKind::COMPARED.iter().position(|k| k.as_str() == name).unwrap_or(usize::MAX), name)
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            (
+                ControllerKind::COMPARED
+                    .iter()
+                    .position(|k| k.as_str() == name)
+                    .unwrap_or(usize::MAX),
+                name,
+            )
         };
         v.sort_by_key(rank);
         v
     };
     if subdirs.is_empty() {
-        anyhow::bail!("{}: no metrics.json found (not a run directory)", dir.display());
+        anyhow::bail!(
+            "{}: no metrics.json found (not a run directory)",
+            dir.display()
+        );
     }
     for sub in &subdirs {
-        let m: MetricsReport = serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
-            .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
+        let m: MetricsReport =
+            serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
+                .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
         let rows = output::read_telemetry(&sub.join("telemetry.csv"))?;
-        let label = if single { m.controller.clone() } else { sub.file_name().unwrap_or_default().to_string_lossy().into_owned() };
+        let label = if single {
+            m.controller.clone()
+        } else {
+            sub.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        };
         flights.push((label, rows, m));
     }
     if !a.no_plots {
-        let series: Vec<plot::Series> = flights.iter().map(|f| plot::Series { label: &f.0, rows: &f.1 }).collect();
-        plot::flight_plots(dir, &format!("{} / {}", flights[0].2.scenario, flights[0].2.airframe), &series)?;
+        let series: Vec<plot::Series> = flights
+            .iter()
+            .map(|f| plot::Series {
+                label: &f.0,
+                rows: &f.1,
+            })
+            .collect();
+        plot::flight_plots(
+            dir,
+            &format!("{} / {}", flights[0].2.scenario, flights[0].2.airframe),
+            &series,
+        )?;
     }
     let metrics: Vec<&MetricsReport> = flights.iter().map(|f| &f.2).collect();
     if a.json {
@@ -287,7 +369,13 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
     } else if single {
         print!("{}", output::metrics_table(metrics[0]));
     } else {
-        print!("{}", paper::comparison_table(&metrics, metrics[0].scenario == "fixed-point" && metrics[0].airframe == "paper"));
+        print!(
+            "{}",
+            paper::comparison_table(
+                &metrics,
+                metrics[0].scenario == "fixed-point" && metrics[0].airframe == "paper"
+            )
+        );
     }
     Ok(())
 }

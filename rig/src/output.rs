@@ -22,12 +22,19 @@ pub fn utc_stamp(secs: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 /// Creates a fresh run directory `<root>/<stamp>-<label>-<unique>` (never reused).
 pub fn fresh_run_dir(root: &Path, label: &str) -> anyhow::Result<PathBuf> {
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
     let stamp = utc_stamp(now.as_secs());
     for n in 0..10_000u32 {
@@ -38,7 +45,10 @@ pub fn fresh_run_dir(root: &Path, label: &str) -> anyhow::Result<PathBuf> {
             Err(e) => return Err(e).with_context(|| format!("creating {}", dir.display())),
         }
     }
-    bail!("could not create a fresh run directory under {}", root.display())
+    bail!(
+        "could not create a fresh run directory under {}",
+        root.display()
+    )
 }
 
 /// Writes a file through a temporary name and a rename, so a reader never sees half of it.
@@ -80,13 +90,21 @@ pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
         let line = line?;
         if n == 0 {
             if line != TelemetryRow::CSV_HEADER {
-                bail!("{}: not a quadrig telemetry file (unexpected header)", path.display());
+                bail!(
+                    "{}: not a quadrig telemetry file (unexpected header)",
+                    path.display()
+                );
             }
             continue;
         }
         let cols: Vec<&str> = line.split(',').collect();
         if cols.len() != 38 {
-            bail!("{}:{}: expected 38 columns, found {}", path.display(), n + 1, cols.len());
+            bail!(
+                "{}:{}: expected 38 columns, found {}",
+                path.display(),
+                n + 1,
+                cols.len()
+            );
         }
         let bad = |c: &str| format!("{}:{}: bad value `{c}`", path.display(), n + 1);
         let tick: u64 = cols[0].parse().with_context(|| bad(cols[0]))?;
@@ -101,10 +119,18 @@ pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
 }
 
 /// Writes `config.toml`, `telemetry.csv` and `metrics.json` of one flight into `dir`.
-pub fn write_flight(dir: &Path, cfg: &RunConfig, rows: &[TelemetryRow], m: &MetricsReport) -> anyhow::Result<()> {
+pub fn write_flight(
+    dir: &Path,
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    m: &MetricsReport,
+) -> anyhow::Result<()> {
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
     write_telemetry(&dir.join("telemetry.csv"), rows)?;
-    write_atomic(&dir.join("metrics.json"), serde_json::to_string_pretty(m)?.as_bytes())?;
+    write_atomic(
+        &dir.join("metrics.json"),
+        serde_json::to_string_pretty(m)?.as_bytes(),
+    )?;
     Ok(())
 }
 
@@ -123,11 +149,24 @@ pub fn metrics_table(m: &MetricsReport) -> String {
         m.airframe,
         m.rate_hz,
         m.duration_s,
-        serde_json::to_value(m.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
-        m.status_reason.as_ref().map_or(String::new(), |r| format!(" ({r})"))
+        serde_json::to_value(m.status)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        m.status_reason
+            .as_ref()
+            .map_or(String::new(), |r| format!(" ({r})"))
     );
-    let _ = writeln!(s, "fo: {} alpha={} window={} band={:?} N={}", m.fo.method, m.fo.alpha, m.fo.window, m.fo.band, m.fo.n);
-    let _ = writeln!(s, "{:<8}{:>12}{:>12}{:>10}{:>12}{:>11}", "channel", "IAE", "ISE", "t_s (s)", "overshoot%", "band");
+    let _ = writeln!(
+        s,
+        "fo: {} alpha={} window={} band={:?} N={}",
+        m.fo.method, m.fo.alpha, m.fo.window, m.fo.band, m.fo.n
+    );
+    let _ = writeln!(
+        s,
+        "{:<8}{:>12}{:>12}{:>10}{:>12}{:>11}",
+        "channel", "IAE", "ISE", "t_s (s)", "overshoot%", "band"
+    );
     let c = &m.channels;
     for (name, ch) in [("x", &c.x), ("y", &c.y), ("z", &c.z), ("psi", &c.psi)] {
         let _ = writeln!(

@@ -11,10 +11,42 @@ pub type Table2Cell = (f64, f64, f64);
 /// Table 2 of the paper (fixed-point flight): per algorithm, per channel (x, y, z, psi).
 /// PID is not in the paper.
 pub const TABLE2: [(&str, [Table2Cell; 4]); 4] = [
-    ("bc", [(3.8451, 2.4223, 1.0139), (1.9226, 0.6055, 1.0136), (2.1432, 0.4113, 1.8251), (0.3846, 0.0242, 1.0137)]),
-    ("smc", [(5.3335, 2.9783, 1.6957), (2.6672, 0.7445, 1.6961), (3.5794, 0.6110, 3.7176), (0.5082, 0.0258, 1.7606)]),
-    ("bsmc", [(3.3318, 2.0825, 0.8925), (1.6656, 0.5205, 0.8923), (0.8816, 0.1622, 0.8161), (0.2212, 0.0138, 0.5899)]),
-    ("fobsmc", [(0.4321, 0.2410, 0.1350), (0.1754, 0.0495, 0.1349), (0.1051, 0.0187, 0.3495), (0.0432, 0.0024, 0.1460)]),
+    (
+        "bc",
+        [
+            (3.8451, 2.4223, 1.0139),
+            (1.9226, 0.6055, 1.0136),
+            (2.1432, 0.4113, 1.8251),
+            (0.3846, 0.0242, 1.0137),
+        ],
+    ),
+    (
+        "smc",
+        [
+            (5.3335, 2.9783, 1.6957),
+            (2.6672, 0.7445, 1.6961),
+            (3.5794, 0.6110, 3.7176),
+            (0.5082, 0.0258, 1.7606),
+        ],
+    ),
+    (
+        "bsmc",
+        [
+            (3.3318, 2.0825, 0.8925),
+            (1.6656, 0.5205, 0.8923),
+            (0.8816, 0.1622, 0.8161),
+            (0.2212, 0.0138, 0.5899),
+        ],
+    ),
+    (
+        "fobsmc",
+        [
+            (0.4321, 0.2410, 0.1350),
+            (0.1754, 0.0495, 0.1349),
+            (0.1051, 0.0187, 0.3495),
+            (0.0432, 0.0024, 0.1460),
+        ],
+    ),
 ];
 
 fn ts(v: Option<f64>) -> String {
@@ -29,10 +61,22 @@ pub fn comparison_table(ms: &[&MetricsReport], with_paper: bool) -> String {
         let _ = writeln!(
             s,
             "{} on {}, {} Hz, {} s; fo {} alpha={} (window {}, band {:?}, N {})",
-            m.scenario, m.airframe, m.rate_hz, m.duration_s, m.fo.method, m.fo.alpha, m.fo.window, m.fo.band, m.fo.n
+            m.scenario,
+            m.airframe,
+            m.rate_hz,
+            m.duration_s,
+            m.fo.method,
+            m.fo.alpha,
+            m.fo.window,
+            m.fo.band,
+            m.fo.n
         );
     }
-    let _ = write!(s, "{:<8}{:<6}{:>10}{:>10}{:>9}", "algo", "chan", "IAE", "ISE", "t_s");
+    let _ = write!(
+        s,
+        "{:<8}{:<6}{:>10}{:>10}{:>9}",
+        "algo", "chan", "IAE", "ISE", "t_s"
+    );
     if with_paper {
         let _ = write!(s, " |{:>9}{:>9}{:>8}", "paper IAE", "ISE", "t_s");
     }
@@ -40,8 +84,19 @@ pub fn comparison_table(ms: &[&MetricsReport], with_paper: bool) -> String {
     for m in ms {
         let paper = TABLE2.iter().find(|p| p.0 == m.controller);
         let c = &m.channels;
-        for (i, (name, ch)) in [("x", &c.x), ("y", &c.y), ("z", &c.z), ("psi", &c.psi)].into_iter().enumerate() {
-            let _ = write!(s, "{:<8}{:<6}{:>10.4}{:>10.4}{:>9}", if i == 0 { &m.controller } else { "" }, name, ch.iae, ch.ise, ts(ch.settling_s));
+        for (i, (name, ch)) in [("x", &c.x), ("y", &c.y), ("z", &c.z), ("psi", &c.psi)]
+            .into_iter()
+            .enumerate()
+        {
+            let _ = write!(
+                s,
+                "{:<8}{:<6}{:>10.4}{:>10.4}{:>9}",
+                if i == 0 { &m.controller } else { "" },
+                name,
+                ch.iae,
+                ch.ise,
+                ts(ch.settling_s)
+            );
             if let (true, Some(p)) = (with_paper, paper) {
                 let (iae, ise, t) = p.1[i];
                 let _ = write!(s, " |{iae:>9.4}{ise:>9.4}{t:>8.4}");
@@ -50,7 +105,10 @@ pub fn comparison_table(ms: &[&MetricsReport], with_paper: bool) -> String {
             }
             let _ = writeln!(s);
         }
-        let st = serde_json::to_value(m.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+        let st = serde_json::to_value(m.status)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default();
         let _ = writeln!(
             s,
             "{:<14}status {st}; U1 peak {:.2} N; torque peak [{:.2}, {:.2}, {:.2}] N m; saturated {:.2} %",
@@ -68,11 +126,19 @@ pub fn comparison_table(ms: &[&MetricsReport], with_paper: bool) -> String {
 /// The alpha study: yaw error metrics per alpha (the paper's Figure 4 as a table).
 pub fn sweep_table(flights: &[(f64, &[TelemetryRow], &MetricsReport)]) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "{:>8}{:>12}{:>12}{:>14}{:>16}", "alpha", "psi IAE", "psi ISE", "max|e_psi|", "max|e_psi| t>5s");
+    let _ = writeln!(
+        s,
+        "{:>8}{:>12}{:>12}{:>14}{:>16}",
+        "alpha", "psi IAE", "psi ISE", "max|e_psi|", "max|e_psi| t>5s"
+    );
     for (alpha, rows, m) in flights {
         let err = |r: &TelemetryRow| wrap_angle(r.euler[2] - r.euler_ref[2]).abs();
         let max_all = rows.iter().map(err).fold(0.0, f64::max);
-        let max_late = rows.iter().filter(|r| r.t > 5.0).map(err).fold(0.0, f64::max);
+        let max_late = rows
+            .iter()
+            .filter(|r| r.t > 5.0)
+            .map(err)
+            .fold(0.0, f64::max);
         let _ = writeln!(
             s,
             "{alpha:>8}{:>12.5}{:>12.6}{max_all:>14.6}{max_late:>16.3e}",

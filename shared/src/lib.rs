@@ -22,7 +22,7 @@ pub mod mixer;
 pub mod model;
 pub mod msg;
 pub mod node;
+pub mod runtime;
 pub mod scenario;
 pub mod sim;
-pub mod runtime;
 pub mod telemetry;

@@ -196,6 +196,13 @@ impl MetricsAccumulator {
     /// How far the mixer clamped: the largest and the mean (over clamped cycles) change of
     /// a motor's w^2, as a fraction of its w^2 range.
     pub fn clamp_depth(&self) -> ClampDepth {
-        ClampDepth { max: self.clamp_max, mean: if self.sat == 0 { 0.0 } else { self.clamp_sum / self.sat as f64 } }
+        ClampDepth {
+            max: self.clamp_max,
+            mean: if self.sat == 0 {
+                0.0
+            } else {
+                self.clamp_sum / self.sat as f64
+            },
+        }
     }
 }
