@@ -184,114 +184,105 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Flies each configuration, writing one sub-directory per flight.
-fn fly_all(
-    dir: &Path,
+/// One flight of a batch: its label (sub-directory), telemetry and metrics.
+type Flown = (String, Vec<quadrig::telemetry::TelemetryRow>, MetricsReport);
+
+/// What a batch command (`compare`, `sweep-alpha`) draws.
+enum BatchPlot {
+    Flights,
+    YawError,
+}
+
+/// Flies each configuration into its own sub-directory of a fresh run directory, writes
+/// `<stem>.txt` (the table `table` makes) and `<stem>.json`, draws the plots and prints
+/// either the table or (`--json`) the array of metrics.
+fn batch(
+    out: &Path,
+    stem: &str,
     cfgs: &[(String, quadrig::config::RunConfig)],
-) -> anyhow::Result<Vec<(String, Vec<quadrig::telemetry::TelemetryRow>, MetricsReport)>> {
-    let mut out = Vec::new();
+    json: bool,
+    plots: Option<BatchPlot>,
+    table: impl Fn(&[Flown]) -> String,
+) -> anyhow::Result<()> {
+    let first = &cfgs.first().context("nothing to fly")?.1;
+    let dir = output::fresh_run_dir(out, &format!("{}-{stem}", first.scenario.name))?;
+    let mut flown: Vec<Flown> = Vec::new();
     for (label, cfg) in cfgs {
         let flight = simulate(cfg);
         let m = evaluate(cfg, &flight.rows, &flight.final_state);
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
         output::write_flight(&sub, cfg, &flight.rows, &m)?;
-        out.push((label.clone(), flight.rows, m));
+        flown.push((label.clone(), flight.rows, m));
     }
-    Ok(out)
+    let text = table(&flown);
+    let metrics: Vec<serde_json::Value> = flown
+        .iter()
+        .map(|f| serde_json::to_value(&f.2).map(|v| with_dir(v, &dir)))
+        .collect::<Result<_, _>>()?;
+    let json_text = serde_json::to_string_pretty(&metrics)?;
+    output::write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
+    output::write_atomic(&dir.join(format!("{stem}.json")), json_text.as_bytes())?;
+    if let Some(kind) = plots {
+        let series: Vec<plot::Series> = flown
+            .iter()
+            .map(|f| plot::Series {
+                label: &f.0,
+                rows: &f.1,
+            })
+            .collect();
+        let what = format!("{} / {}", first.scenario.name, first.airframe.preset);
+        match kind {
+            BatchPlot::Flights => plot::flight_plots(&dir, &what, &series)?,
+            BatchPlot::YawError => {
+                plot::alpha_sweep_plot(&dir, &format!("yaw error against alpha, {what}"), &series)?
+            }
+        };
+    }
+    if json {
+        println!("{json_text}");
+    } else {
+        print!("{text}");
+        println!("run directory: {}", dir.display());
+    }
+    Ok(())
 }
 
 fn compare(a: CompareArgs) -> anyhow::Result<()> {
-    let mut cfgs = Vec::new();
-    for k in ControllerKind::COMPARED {
-        cfgs.push((k.as_str().to_string(), a.flight.resolve(Some(k), None)?));
-    }
-    let first = &cfgs[0].1;
-    let dir = output::fresh_run_dir(&a.out, &format!("{}-compare", first.scenario.name))?;
-    let flown = fly_all(&dir, &cfgs)?;
-    let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
-    let table = paper::comparison_table(
-        &metrics,
-        first.scenario.name == "fixed-point" && first.airframe.preset == "paper",
-    );
-    output::write_atomic(&dir.join("comparison.txt"), table.as_bytes())?;
-    output::write_atomic(
-        &dir.join("comparison.json"),
-        serde_json::to_string_pretty(&metrics)?.as_bytes(),
-    )?;
-    if !a.no_plots {
-        let series: Vec<plot::Series> = flown
-            .iter()
-            .map(|f| plot::Series {
-                label: &f.0,
-                rows: &f.1,
-            })
-            .collect();
-        plot::flight_plots(
-            &dir,
-            &format!("{} / {}", first.scenario.name, first.airframe.preset),
-            &series,
-        )?;
-    }
-    if a.json {
-        let arr: Vec<serde_json::Value> = metrics
-            .iter()
-            .map(|m| serde_json::to_value(m).map(|v| with_dir(v, &dir)))
-            .collect::<Result<_, _>>()?;
-        println!("{}", serde_json::to_string_pretty(&arr)?);
-    } else {
-        print!("{table}");
-        println!("run directory: {}", dir.display());
-    }
-    Ok(())
+    let cfgs = ControllerKind::COMPARED
+        .into_iter()
+        .map(|k| Ok((k.as_str().to_string(), a.flight.resolve(Some(k), None)?)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let with_paper =
+        cfgs[0].1.scenario.name == "fixed-point" && cfgs[0].1.airframe.preset == "paper";
+    let plots = (!a.no_plots).then_some(BatchPlot::Flights);
+    batch(&a.out, "compare", &cfgs, a.json, plots, |flown| {
+        paper::comparison_table(&flown.iter().map(|f| &f.2).collect::<Vec<_>>(), with_paper)
+    })
 }
 
 fn sweep(a: SweepArgs) -> anyhow::Result<()> {
-    let mut cfgs = Vec::new();
-    for &alpha in &a.alphas {
-        let mut f = a.flight.clone();
-        f.alpha = Some(alpha);
-        cfgs.push((
-            format!("alpha-{alpha}"),
-            f.resolve(Some(ControllerKind::Fobsmc), None)?,
-        ));
-    }
-    let first = &cfgs.first().context("--alphas needs at least one value")?.1;
-    let dir = output::fresh_run_dir(&a.out, &format!("{}-sweep-alpha", first.scenario.name))?;
-    let flown = fly_all(&dir, &cfgs)?;
-    let metrics: Vec<&MetricsReport> = flown.iter().map(|f| &f.2).collect();
-    let table = paper::sweep_table(
-        &flown
-            .iter()
-            .map(|f| (f.2.fo.alpha, &f.1[..], &f.2))
-            .collect::<Vec<_>>(),
-    );
-    output::write_atomic(&dir.join("sweep.txt"), table.as_bytes())?;
-    output::write_atomic(
-        &dir.join("sweep.json"),
-        serde_json::to_string_pretty(&metrics)?.as_bytes(),
-    )?;
-    if !a.no_plots {
-        let series: Vec<plot::Series> = flown
-            .iter()
-            .map(|f| plot::Series {
-                label: &f.0,
-                rows: &f.1,
-            })
-            .collect();
-        plot::alpha_sweep_plot(
-            &dir,
-            &format!("yaw error against alpha, {}", first.scenario.name),
-            &series,
-        )?;
-    }
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&metrics)?);
-    } else {
-        print!("{table}");
-        println!("run directory: {}", dir.display());
-    }
-    Ok(())
+    let cfgs = a
+        .alphas
+        .iter()
+        .map(|&alpha| {
+            let mut f = a.flight.clone();
+            f.alpha = Some(alpha);
+            Ok((
+                format!("alpha-{alpha}"),
+                f.resolve(Some(ControllerKind::Fobsmc), None)?,
+            ))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let plots = (!a.no_plots).then_some(BatchPlot::YawError);
+    batch(&a.out, "sweep-alpha", &cfgs, a.json, plots, |flown| {
+        paper::sweep_table(
+            &flown
+                .iter()
+                .map(|f| (f.2.fo.alpha, &f.1[..], &f.2))
+                .collect::<Vec<_>>(),
+        )
+    })
 }
 
 fn report(a: ReportArgs) -> anyhow::Result<()> {
