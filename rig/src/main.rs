@@ -253,11 +253,9 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
         .into_iter()
         .map(|k| Ok((k.as_str().to_string(), a.flight.resolve(Some(k), None)?)))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let with_paper =
-        cfgs[0].1.scenario.name == "fixed-point" && cfgs[0].1.airframe.preset == "paper";
     let plots = (!a.no_plots).then_some(BatchPlot::Flights);
     batch(&a.out, "compare", &cfgs, a.json, plots, |flown| {
-        paper::comparison_table(&flown.iter().map(|f| &f.2).collect::<Vec<_>>(), with_paper)
+        paper::comparison_table(&flown.iter().map(|f| &f.2).collect::<Vec<_>>())
     })
 }
 
@@ -360,13 +358,7 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
     } else if single {
         print!("{}", output::metrics_table(metrics[0]));
     } else {
-        print!(
-            "{}",
-            paper::comparison_table(
-                &metrics,
-                metrics[0].scenario == "fixed-point" && metrics[0].airframe == "paper"
-            )
-        );
+        print!("{}", paper::comparison_table(&metrics));
     }
     Ok(())
 }

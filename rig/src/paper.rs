@@ -54,8 +54,10 @@ fn ts(v: Option<f64>) -> String {
 }
 
 /// A Table-2-style comparison: IAE, ISE, t_s per channel, peak thrust and saturation, with
-/// the paper's values beside ours when `with_paper` (the fixed-point flight on `paper`).
-pub fn comparison_table(ms: &[&MetricsReport], with_paper: bool) -> String {
+/// the paper's values beside ours for the fixed-point flight (on any airframe: the header
+/// names the one flown).
+pub fn comparison_table(ms: &[&MetricsReport]) -> String {
+    let with_paper = ms.first().is_some_and(|m| m.scenario == "fixed-point");
     let mut s = String::new();
     if let Some(m) = ms.first() {
         let _ = writeln!(
