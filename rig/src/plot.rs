@@ -245,7 +245,8 @@ pub fn alpha_sweep_plot(
     save(dir, "yaw_error", &fig)
 }
 
-// Used by the timing report of `rig run`.
+/// Used by `rig bench` (the wake-up plots of each point, rig beside cyclictest).
+///
 /// Latency distributions (HdrHistogram-style percentile plot: x = percentile on a log "1/(1-p)" axis labelled 50%, 90%, 99%, 99.9%, 99.99%; y = latency in microseconds), one line per series.
 pub fn latency_plot(
     dir: &Path,

@@ -1,5 +1,6 @@
 //! Scheduling setup of a rig process: SCHED_FIFO (through `thread-priority`), `mlockall`,
-//! CPU pinning and timer slack, with a clear fallback to SCHED_OTHER.
+//! CPU pinning and timer slack, with a clear fallback to SCHED_OTHER; a prefaulted stack;
+//! and the way back to SCHED_OTHER once the cycle loop is over ([`leave_realtime`]).
 //!
 //! [`apply`] never fails: each step that lacks a privilege adds a warning and the process
 //! carries on; the [`SchedReport`] says what was really obtained (read back from the kernel).
@@ -81,6 +82,9 @@ pub enum SchedError {
     /// `prctl(PR_SET_TIMERSLACK)` failed.
     #[error("PR_SET_TIMERSLACK failed: {0}")]
     TimerSlack(std::io::Error),
+    /// Going back to SCHED_OTHER after the loop failed.
+    #[error("returning to SCHED_OTHER failed: {0}")]
+    Other(std::io::Error),
 }
 
 /// The scheduling a process really obtained.
@@ -116,6 +120,7 @@ pub fn apply(req: &SchedRequest) -> SchedReport {
             warnings.push(SchedError::MemoryLock(std::io::Error::last_os_error()).to_string());
         }
     }
+    prefault_stack();
     if req.policy == Policy::Fifo {
         if let Err(e) = fifo(req.priority) {
             warnings.push(e.to_string());
@@ -137,6 +142,48 @@ pub fn apply(req: &SchedRequest) -> SchedReport {
         mlocked: req.lock_memory && !warnings.iter().any(|w| w.starts_with("mlockall")),
         timer_slack_ns: slack.max(0) as u64,
         warnings,
+    }
+}
+
+/// Stack the cycle loop may grow into, prefaulted by [`apply`].
+pub const PREFAULT_STACK_BYTES: usize = 256 * 1024;
+
+/// Touches [`PREFAULT_STACK_BYTES`] of stack below the caller, so that (with `mlockall`'s
+/// `MCL_FUTURE`) those pages are mapped and locked before the loop instead of faulting in
+/// its first cycles.
+#[inline(never)]
+pub fn prefault_stack() {
+    let mut buf = [0u8; PREFAULT_STACK_BYTES];
+    core::hint::black_box(&mut buf);
+}
+
+/// Puts the calling thread back to SCHED_OTHER (nice 0). A process calls it when its
+/// cycle loop is over, before writing its outputs: writing a log at a SCHED_FIFO priority
+/// would starve a lower-priority rig process still flying on the same CPU.
+pub fn leave_realtime() -> Result<(), SchedError> {
+    // SAFETY: a zeroed sched_param is priority 0, the only one SCHED_OTHER accepts.
+    let rc = unsafe {
+        let param: libc::sched_param = core::mem::zeroed();
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param)
+    };
+    if rc != 0 {
+        return Err(SchedError::Other(std::io::Error::last_os_error()));
+    }
+    Ok(())
+}
+
+/// The last CPU the calling thread may run on (its affinity mask), if it can be read.
+/// `rig run` pins the three processes there by default in realtime and event mode.
+pub fn last_allowed_cpu() -> Option<usize> {
+    // SAFETY: a zeroed cpu_set_t is a valid out-buffer of the size passed.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .rev()
+            .find(|&c| libc::CPU_ISSET(c, &set))
     }
 }
 

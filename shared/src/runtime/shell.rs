@@ -23,6 +23,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -246,6 +247,10 @@ pub struct ProcTiming {
     pub last_end_ns: u64,
 }
 
+/// How long before its first slot a timer-driven process starts ticking on the cycle grid
+/// (without work), ns; see `Io::warm_up`.
+pub const PREROLL_NS: u64 = 20_000_000;
+
 /// Everything one role needs: its input and output ports and their bookkeeping.
 struct Io<I: Wire, O: Wire> {
     sub: Subscriber<ipc::Service, I, ()>,
@@ -281,17 +286,22 @@ impl<I: Wire, O: Wire> Io<I, O> {
     }
 
     /// Receives everything queued; keeps the newest; counts gaps and superseded samples.
+    /// `cost_ns` is the iceoryx2 part only: each `receive` (the last one finds the queue
+    /// empty), the payload copy and the sample's release; the digest is left out.
     #[inline]
     fn drain(&mut self) -> Result<Drained, ShellError> {
-        let t = now_ns();
         let mut n = 0u64;
         let mut lost = 0u64;
-        while let Some(s) = self
-            .sub
-            .receive()
-            .map_err(|e| io_err("receive", I::TOPIC, e))?
-        {
-            let m: I = *s.payload();
+        let mut cost_ns = 0u64;
+        loop {
+            let t = now_ns();
+            let got = self
+                .sub
+                .receive()
+                .map_err(|e| io_err("receive", I::TOPIC, e))?
+                .map(|s| *s.payload());
+            cost_ns += now_ns() - t;
+            let Some(m) = got else { break };
             self.received.add(&m);
             let seq = m.header().seq;
             if let Some(last) = self.last_seq {
@@ -304,11 +314,12 @@ impl<I: Wire, O: Wire> Io<I, O> {
         Ok(Drained {
             fresh: n > 0,
             lost: lost + n.saturating_sub(1),
-            cost_ns: now_ns() - t,
+            cost_ns,
         })
     }
 
-    /// Stamps and publishes `msg` zero-copy; returns the publish cost.
+    /// Stamps and publishes `msg` zero-copy; returns the publish cost (loan, write, send;
+    /// the digest is left out).
     #[inline]
     fn publish(&mut self, msg: &mut O) -> Result<u64, ShellError> {
         let t = now_ns();
@@ -319,8 +330,36 @@ impl<I: Wire, O: Wire> Io<I, O> {
             .map_err(|e| io_err("loan", O::TOPIC, e))?;
         let sample = sample.write_payload(*msg);
         sample.send().map_err(|e| io_err("send", O::TOPIC, e))?;
+        let cost = now_ns() - t;
         self.sent.add(msg);
-        Ok(now_ns() - t)
+        Ok(cost)
+    }
+
+    /// Before the first cycle: connects the ports to their peers (the first `receive` and
+    /// `send` would otherwise map the peers' segments inside cycle 0), then, if
+    /// `first_slot` is given, ticks on the cycle grid for the last [`PREROLL_NS`] before
+    /// it, doing nothing but an empty receive, so that the first real cycle neither wakes
+    /// from a long sleep nor runs cold.
+    fn warm_up(&mut self, first_slot: Option<(u64, u64)>) -> Result<(), ShellError> {
+        self.sub
+            .update_connections()
+            .map_err(|e| io_err("connect", I::TOPIC, e))?;
+        self.publ
+            .update_connections()
+            .map_err(|e| io_err("connect", O::TOPIC, e))?;
+        let Some((first, period)) = first_slot else {
+            return Ok(());
+        };
+        let ticks = PREROLL_NS.div_ceil(period.max(1));
+        let mut t = first.saturating_sub(ticks * period);
+        while t < first && now_ns() < first && !termination_requested() {
+            if t > now_ns() && sleep_until(t) == Wake::Interrupted {
+                continue;
+            }
+            let _ = self.sub.has_samples();
+            t += period;
+        }
+        Ok(())
     }
 
     #[inline]
@@ -615,6 +654,14 @@ fn apply_sched(opts: &ShellOptions, hs: &mut Handshake, role: Role) -> SchedRepo
     rep
 }
 
+/// After the loop: back to SCHED_OTHER before writing the outputs (see
+/// [`sched::leave_realtime`]).
+fn back_to_other(role: Role) {
+    if let Err(e) = sched::leave_realtime() {
+        eprintln!("{}-proc: warning: {e}", role.name());
+    }
+}
+
 /// Whether the starter asked to stop (checked once per cycle; one empty receive).
 #[inline]
 fn stop_requested(hs: &Handshake) -> bool {
@@ -657,7 +704,10 @@ pub fn run_plant(
         );
     };
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
+    let timer = run.mode != Mode::Lockstep;
+    io.warm_up(timer.then(|| (run.slot_start(0), run.period)))?;
     let res = plant_loop(opts, &hs, &mut io, &mut run, backend);
+    back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
     res
@@ -818,7 +868,10 @@ pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome
         );
     };
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
+    let timer = run.mode == Mode::Realtime;
+    io.warm_up(timer.then(|| (run.slot_start(0), run.period)))?;
     let res = stage_loop(opts, &hs, &mut io, &mut run, stage);
+    back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
     res
