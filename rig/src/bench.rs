@@ -196,7 +196,8 @@ pub struct BenchArgs {
 
 const AFTER_HELP: &str = "\
 Each point (rate x scheduler x load) runs the rig once (realtime mode, fixed-point FOBSMC, for
---seconds; its run directory lands inside the bench directory), then, where installed,
+--seconds, the three processes pinned together on the last allowed CPU as `rig run` does by
+default; its run directory lands inside the bench directory), then, where installed,
 `cyclictest -m [-p PRIO] -i 1e6/RATE -l RATE*S -q -h MAXUS` for as long (SCHED_OTHER: no -p).
 Columns (us): wake = rig wake-up latency (wake minus slot start), the worst of the three
 processes at each percentile; misses = deadline misses summed over the three processes (work
