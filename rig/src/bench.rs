@@ -13,8 +13,10 @@
 //! - misses: deadline misses summed over the three processes (work that ended after the
 //!   next phase's start, plus slots skipped after a late wake-up); miss % is that over the
 //!   three processes' planned cycles;
-//! - cyclictest late: wake-ups at least one interval late (the next one was already due),
-//!   overflows of its histogram included.
+//! - cyclictest late: wake-ups later than the rig's slot (T/3, the budget a process has
+//!   before the next phase starts), overflows of its histogram included. One cyclictest
+//!   thread wakes once per period, like each rig process, so its late count compares with
+//!   the misses of the worst single process (`worst_misses`).
 
 mod cyclictest;
 mod stress;
@@ -148,7 +150,8 @@ fn parse_stress_load(s: &str) -> Result<u32, String> {
 /// RATE*S -q -h MAXUS` for as long. "rig wake" is the wake-up latency (wake minus slot
 /// start), the worst of the three processes at each percentile; "misses" are deadline
 /// misses summed over the three processes (skipped slots included), "miss %" that over
-/// their planned cycles; "ct late" counts cyclictest wake-ups at least one interval late.
+/// their planned cycles; "ct late" counts cyclictest wake-ups later than the slot (T/3),
+/// compared with the worst single process's misses.
 #[derive(clap::Args, Debug, Default)]
 #[command(after_help = AFTER_HELP)]
 pub struct BenchArgs {
@@ -180,6 +183,11 @@ pub struct BenchArgs {
     /// Do not run cyclictest even if it is installed.
     #[arg(long)]
     pub no_cyclictest: bool,
+    /// Do not keep the rig's CPU awake (see `rig run --help`). By default the rig runs with
+    /// its SCHED_IDLE keep-awake thread, and cyclictest then runs pinned to the same CPU
+    /// with the same keep-awake thread, so that both are measured alike.
+    #[arg(long)]
+    pub no_keep_awake: bool,
     /// Root folder for the fresh bench directory [default: runs].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -202,8 +210,9 @@ default; its run directory lands inside the bench directory), then, where instal
 Columns (us): wake = rig wake-up latency (wake minus slot start), the worst of the three
 processes at each percentile; misses = deadline misses summed over the three processes (work
 ending after the next phase's start, skipped slots included), miss % of their planned cycles;
-ovr = overruns (work ending after the next period); ct = cyclictest, late = its wake-ups at
-least one interval late (histogram overflows included); s2a = sensor-to-actuator latency.
+worst = the misses of the worst single process; ovr = overruns (work ending after the next
+period); ct = cyclictest, late = its wake-ups later than the slot T/3 (histogram overflows
+included), to compare with worst; s2a = sensor-to-actuator latency.
 Writes bench.csv, bench.json and wake-*.svg/png plots into <OUT>/<stamp>-bench-<unique>/.
 Run it as root (or with CAP_SYS_NICE) for SCHED_FIFO; without, the processes fall back to
 SCHED_OTHER and the table says so.";
@@ -279,6 +288,7 @@ struct Row {
     wake_p999_us: Option<f64>,
     wake_max_us: Option<f64>,
     deadline_misses: Option<u64>,
+    worst_misses: Option<u64>,
     miss_pct: Option<f64>,
     overruns: Option<u64>,
     stale_inputs: Option<u64>,
@@ -365,6 +375,7 @@ fn rig_args(a: &BenchArgs, plan: &Plan, dir: &Path, rate: f64, sched: Sched) -> 
         out: Some(dir.to_path_buf()),
         no_plots: true,
         bin_dir: a.bin_dir.clone(),
+        no_keep_awake: a.no_keep_awake,
         ..RunArgs::default()
     }
 }
@@ -400,6 +411,7 @@ fn fill_rig(row: &mut Row, out: &RunOutcome) {
     let misses: u64 = procs.iter().map(|t| t.deadline_misses).sum();
     let planned: u64 = procs.iter().map(|t| t.cycles_planned).sum();
     row.deadline_misses = Some(misses);
+    row.worst_misses = procs.iter().map(|t| t.deadline_misses).max();
     row.miss_pct = Some(if planned == 0 {
         100.0
     } else {
@@ -456,7 +468,7 @@ struct Highest {
 /// 1 kHz, SCHED_FIFO, idle: the rig beside cyclictest (reported, never a failure).
 #[derive(Debug, Clone, Serialize)]
 struct Comparison {
-    rig_deadline_misses: Option<u64>,
+    rig_worst_process_misses: Option<u64>,
     ct_late: Option<u64>,
     /// rig misses <= cyclictest's late wake-ups.
     misses_within_ct_late: Option<bool>,
@@ -518,7 +530,7 @@ fn comparison(rows: &[Row]) -> Option<Comparison> {
     let r = rows
         .iter()
         .find(|r| r.rate_hz == 1000.0 && r.scheduler == "fifo" && r.load == "idle")?;
-    let within = match (r.deadline_misses, r.ct_late) {
+    let within = match (r.worst_misses, r.ct_late) {
         (Some(m), Some(l)) => Some(m <= l),
         _ => None,
     };
@@ -527,7 +539,7 @@ fn comparison(rows: &[Row]) -> Option<Comparison> {
         _ => (None, None),
     };
     Some(Comparison {
-        rig_deadline_misses: r.deadline_misses,
+        rig_worst_process_misses: r.worst_misses,
         ct_late: r.ct_late,
         misses_within_ct_late: within,
         rig_wake_p99_us: r.wake_p99_us,
@@ -567,17 +579,17 @@ fn render(rep: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "rig wake = worst of the 3 processes; misses = deadline misses summed over the 3 (skipped slots included), % of their planned cycles; ct = cyclictest, late = >= 1 interval"
+        "rig wake = worst of the 3 processes; misses = deadline misses summed over the 3 (skipped slots included), % of their planned cycles; worst = worst single process; ct = cyclictest, late = wake-ups later than the slot T/3"
     );
     let _ = writeln!(
         s,
-        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
-        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses", "miss%", "ovr", "ct50", "ct99", "ctmax", "late", "s2a50", "s2a99"
+        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses", "miss%", "worst", "ovr", "ct50", "ct99", "ctmax", "late", "s2a50", "s2a99"
     );
     for r in &rep.rows {
         let _ = writeln!(
             s,
-            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
             r.rate_hz,
             r.scheduler,
             r.load,
@@ -587,6 +599,7 @@ fn render(rep: &BenchReport) -> String {
             f1(r.wake_max_us),
             n(r.deadline_misses),
             r.miss_pct.map_or_else(|| "-".into(), |m| format!("{m:.3}")),
+            n(r.worst_misses),
             n(r.overruns),
             f0(r.ct_p50_us),
             f0(r.ct_p99_us),
@@ -637,8 +650,8 @@ fn render(rep: &BenchReport) -> String {
         Some(c) => {
             let _ = writeln!(
                 s,
-                "1 kHz fifo idle: rig deadline misses {} <= cyclictest late wake-ups {}: {}",
-                n(c.rig_deadline_misses),
+                "1 kHz fifo idle: worst process's deadline misses {} <= cyclictest wake-ups later than T/3 {}: {}",
+                n(c.rig_worst_process_misses),
                 n(c.ct_late),
                 yes_no(c.misses_within_ct_late)
             );
@@ -748,6 +761,8 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     load.name()
                 );
                 let cycles = (rate * plan.seconds).round() as u64;
+                // Where `rig run` pins its processes by default (realtime mode).
+                let rig_cpu = quadrig::runtime::sched::last_allowed_cpu();
                 let mut row = Row {
                     rate_hz: rate,
                     scheduler: sched.name(),
@@ -796,8 +811,18 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                             exe: exe.clone(),
                             prio: (sched == Sched::Fifo).then_some(plan.prio),
                             interval_us,
+                            // The rig's slot with the default phases: T/3.
+                            late_us: (interval_us / 3).max(1),
                             loops: cycles.max(1),
                             max_us: (4 * interval_us).max(10_000),
+                            cpu: rig_cpu,
+                        };
+                        // Measured like the rig: same CPU, same keep-awake thread.
+                        let _awake = match (a.no_keep_awake, rig_cpu) {
+                            (false, Some(c)) => {
+                                quadrig::runtime::sched::KeepAwake::start(&[c]).ok()
+                            }
+                            _ => None,
                         };
                         row.ct_command = Some(ct.command_line());
                         row.ct_interval_us = Some(interval_us);
@@ -897,6 +922,7 @@ mod tests {
             load: "idle",
             miss_pct: Some(miss),
             deadline_misses: Some(1),
+            worst_misses: Some(1),
             wake_p99_us: Some(30.0),
             ct_p99_us: Some(25.0),
             ct_late: Some(0),

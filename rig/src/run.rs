@@ -62,6 +62,13 @@ pub struct RunArgs {
     /// Lockstep: unpinned [default: realtime/event: N,N,N with N the last allowed CPU].
     #[arg(long, value_name = "P,C,M", allow_hyphen_values = true)]
     pub cpus: Option<String>,
+    /// Do not keep the rig's CPUs awake. By default, in realtime and event mode with the
+    /// processes pinned, the launcher runs one SCHED_IDLE spinning thread on each of their
+    /// CPUs for the flight: it yields to everything, but stops the CPU from halting between
+    /// ticks, which on a VM costs a host reschedule per wake-up (measured on a 2-vCPU VM at
+    /// 1 kHz: wake-up p50 32 us -> 4 us, p99 150 us -> 10 us). It uses those CPUs' idle time.
+    #[arg(long)]
+    pub no_keep_awake: bool,
     /// SCHED_FIFO priorities of plant, controller and mixer [default: 80,79,78].
     #[arg(long, value_name = "P,C,M")]
     pub prio: Option<String>,
@@ -187,6 +194,9 @@ pub struct RunReport {
     pub schedule_ns: [u64; 3],
     /// Start epoch, CLOCK_MONOTONIC ns.
     pub t0_ns: u64,
+    /// CPUs kept out of idle by a SCHED_IDLE spinner during the flight (see --no-keep-awake).
+    #[serde(default)]
+    pub keep_awake_cpus: Vec<usize>,
     /// The run directory.
     pub run_dir: String,
 }
@@ -606,11 +616,29 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             .err()
             .map(|e| format!("{e:#}"));
     }
+    let pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
+    let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake && failure.is_none() {
+        match quadrig::runtime::sched::KeepAwake::start(&pinned) {
+            Ok(k) => Some(k),
+            Err(e) => {
+                eprintln!("rig run: warning: {e}; CPUs may halt between ticks");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let keep_awake_cpus = if keep_awake.is_some() {
+        pinned.clone()
+    } else {
+        Vec::new()
+    };
     if failure.is_none() {
         failure = supervise(&mut st, &mut procs, &cfg, mode)
             .err()
             .map(|e| format!("{e:#}"));
     }
+    drop(keep_awake);
     stop_all(
         &mut st,
         &mut procs,
@@ -648,6 +676,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         &prefix,
         [period_ns, phase_c, phase_m],
         t0,
+        keep_awake_cpus,
     )
 }
 
@@ -817,6 +846,7 @@ fn gather(
     prefix: &str,
     schedule_ns: [u64; 3],
     t0: u64,
+    keep_awake_cpus: Vec<usize>,
 ) -> anyhow::Result<RunOutcome> {
     let mut missing = Vec::new();
     let mut read = |r: Role, what: &str, e: Option<String>| {
@@ -910,6 +940,7 @@ fn gather(
         prefix: prefix.into(),
         schedule_ns,
         t0_ns: t0,
+        keep_awake_cpus,
         run_dir: dir.display().to_string(),
     };
     output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;

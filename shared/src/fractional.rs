@@ -138,6 +138,9 @@ pub struct Oustaloup {
     coef: Vec<[f64; 3]>,
     /// Per section: `(x_{n-1}, y_{n-1})`.
     state: Vec<[f64; 2]>,
+    /// The affine form of the next step, `D = gain prod b0` and `E` from the state; updated
+    /// in the same pass as the state, so [`FractionalOperator::affine`] costs nothing.
+    next: Affine,
 }
 
 impl Oustaloup {
@@ -162,6 +165,10 @@ impl Oustaloup {
             n,
             gain: wh.powf(order),
             state: vec![[0.0; 2]; coef.len()],
+            next: Affine {
+                d: coef.iter().fold(wh.powf(order), |d, c| d * c[0]),
+                e: 0.0,
+            },
             coef,
         }
     }
@@ -185,11 +192,16 @@ impl Oustaloup {
     #[inline]
     fn advance(&mut self, x: f64) -> f64 {
         let mut u = self.gain * x;
+        // Two independent chains in one pass: the new states, and the next step's E
+        // (`e = b0 e + b1 x_{n-1} - a1 y_{n-1}` over the new states).
+        let mut e = 0.0;
         for (&[b0, b1, a1], st) in self.coef.iter().zip(self.state.iter_mut()) {
             let y = b0 * u + b1 * st[0] - a1 * st[1];
             *st = [u, y];
+            e = b0 * e + b1 * u - a1 * y;
             u = y;
         }
+        self.next.e = e;
         u
     }
 
@@ -245,15 +257,7 @@ impl FractionalOperator {
                 d: g.scale,
                 e: g.history_sum(),
             },
-            FractionalOperator::Oustaloup(o) => {
-                let (mut d, mut e) = (o.gain, 0.0);
-                for (&[b0, b1, a1], &[x1, y1]) in o.coef.iter().zip(&o.state) {
-                    // y = b0 * (d x + e) + b1 x1 - a1 y1
-                    d *= b0;
-                    e = b0 * e + b1 * x1 - a1 * y1;
-                }
-                Affine { d, e }
-            }
+            FractionalOperator::Oustaloup(o) => o.next,
         }
     }
 

@@ -21,7 +21,7 @@ pub struct CtResult {
     pub p999_us: f64,
     /// Largest latency.
     pub max_us: f64,
-    /// Wake-ups at least one interval late (the next one was already due).
+    /// Wake-ups at least `late_us` late (the rig's slot; histogram overflows included).
     pub late: u64,
     /// Wake-ups beyond the histogram range (counted as late).
     pub overflows: u64,
@@ -38,10 +38,14 @@ pub struct CtRun {
     pub prio: Option<u8>,
     /// Interval, us.
     pub interval_us: u64,
+    /// A wake-up this late or later counts as late, us (the rig's slot, T/3).
+    pub late_us: u64,
     /// Loops.
     pub loops: u64,
     /// Histogram range, us.
     pub max_us: u64,
+    /// Pin the measuring thread to this CPU (`-a CPU`).
+    pub cpu: Option<usize>,
 }
 
 impl CtRun {
@@ -50,6 +54,9 @@ impl CtRun {
         let mut a = vec!["-m".to_string()];
         if let Some(p) = self.prio {
             a.extend(["-p".into(), p.to_string()]);
+        }
+        if let Some(c) = self.cpu {
+            a.extend(["-a".into(), c.to_string()]);
         }
         a.extend([
             "-i".into(),
@@ -181,7 +188,7 @@ pub fn run(r: &CtRun, timeout: Duration, stop: impl Fn() -> bool) -> Result<CtRe
             ));
         }
     }
-    parse(&stdout, r.interval_us)
+    parse(&stdout, r.late_us)
 }
 
 fn hash_field(line: &str, key: &str) -> Option<Vec<u64>> {
@@ -190,8 +197,8 @@ fn hash_field(line: &str, key: &str) -> Option<Vec<u64>> {
 }
 
 /// Parses the output of `cyclictest -q -h MAXUS` (one or more threads; columns summed).
-/// Latencies at least `interval_us` late count as late.
-pub fn parse(text: &str, interval_us: u64) -> Result<CtResult, String> {
+/// Latencies of at least `late_us` count as late.
+pub fn parse(text: &str, late_us: u64) -> Result<CtResult, String> {
     let mut buckets: Vec<(u64, u64)> = Vec::new();
     let mut max = None;
     let mut overflows = None;
@@ -247,7 +254,7 @@ pub fn parse(text: &str, interval_us: u64) -> Result<CtResult, String> {
     };
     let late = buckets
         .iter()
-        .filter(|b| b.0 >= interval_us)
+        .filter(|b| b.0 >= late_us)
         .map(|b| b.1)
         .sum::<u64>()
         + overflows;
@@ -319,8 +326,10 @@ mod tests {
             exe: "cyclictest".into(),
             prio: Some(80),
             interval_us: 1000,
+            late_us: 333,
             loops: 5000,
             max_us: 10000,
+            cpu: None,
         };
         assert_eq!(
             r.command_line(),
