@@ -55,11 +55,13 @@ pub struct RunArgs {
     #[arg(long, value_name = "C,M")]
     pub phases: Option<String>,
     /// Pin plant, controller and mixer to these CPUs (`0,1,1`; `-` leaves one unpinned,
-    /// `-,-,-` all). Default in realtime and event mode: all three on the last CPU the
+    /// `-,-,-` all). Default in every mode: all three on the last CPU the
     /// launcher may use, since their phases never overlap; one CPU kept busy at 3x the rate
     /// wakes faster than CPUs left idle between ticks, and the payloads stay in its caches
     /// (measured on a 2-vCPU VM at 4 kHz: 0.06 % misses pinned together, 0.6 % unpinned).
-    /// Lockstep: unpinned [default: realtime/event: N,N,N with N the last allowed CPU].
+    /// In lockstep the same pinning makes each hand-over a same-CPU wake-up (measured:
+    /// 50,000 closed-loop steps/s pinned, 23,500 unpinned) [default: N,N,N with N the last
+    /// allowed CPU].
     #[arg(long, value_name = "P,C,M", allow_hyphen_values = true)]
     pub cpus: Option<String>,
     /// Do not keep the rig's CPUs awake. By default, in realtime and event mode with the
@@ -475,8 +477,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     }
     let cpus = match &a.cpus {
         Some(s) => triple::<usize>(s, "cpus")?,
-        None if mode != Mode::Lockstep => [quadrig::runtime::sched::last_allowed_cpu(); 3],
-        None => [None, None, None],
+        None => [quadrig::runtime::sched::last_allowed_cpu(); 3],
     };
     let exit_after = match &a.exit_after {
         Some(s) => {
