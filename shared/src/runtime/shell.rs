@@ -681,16 +681,20 @@ fn inject(opts: &ShellOptions, k: u64) {
     }
 }
 
-/// Runs the plant process: `backend` produces the states (the simulator, or a bridge).
-pub fn run_plant(
+/// The life of one process around its cycle loop, shared by the three roles: open the
+/// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
+/// cycle grid (`timed(mode)`: whether this role wakes on a timer in that mode); fly
+/// (`fly`); drop back to SCHED_OTHER; write the outputs.
+fn run_role<I: Wire, O: Wire>(
     opts: &ShellOptions,
-    backend: &mut dyn PlantBackend,
+    role: Role,
+    log_cycles: usize,
+    timed: fn(Mode) -> bool,
+    fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
-    let role = Role::Plant;
     let (node, mut hs) = setup(role, opts)?;
-    let mut io = Io::<MotorCmd, PlantState>::open(&node, &opts.prefix)?;
-    let n = opts.config.sim.cycles();
-    let mut run = Run::<PlantState>::new(role, n + 1, Hists::new()?);
+    let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
+    let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
         return finish(
@@ -704,13 +708,27 @@ pub fn run_plant(
         );
     };
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
-    let timer = run.mode != Mode::Lockstep;
-    io.warm_up(timer.then(|| (run.slot_start(0), run.period)))?;
-    let res = plant_loop(opts, &hs, &mut io, &mut run, backend);
+    io.warm_up(timed(run.mode).then(|| (run.slot_start(0), run.period)))?;
+    let res = fly(&hs, &mut io, &mut run);
     back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
     res
+}
+
+/// Runs the plant process: `backend` produces the states (the simulator, or a bridge).
+pub fn run_plant(
+    opts: &ShellOptions,
+    backend: &mut dyn PlantBackend,
+) -> Result<Outcome, ShellError> {
+    // The plant logs x_0 .. x_N: one row more than the cycles.
+    run_role::<MotorCmd, PlantState>(
+        opts,
+        Role::Plant,
+        opts.config.sim.cycles() + 1,
+        |mode| mode != Mode::Lockstep,
+        |hs, io, run| plant_loop(opts, hs, io, run, backend),
+    )
 }
 
 fn plant_loop(
@@ -850,31 +868,13 @@ impl Stage for MixerNode {
 
 /// Runs the controller or the mixer process.
 pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome, ShellError> {
-    let role = S::ROLE;
-    let (node, mut hs) = setup(role, opts)?;
-    let mut io = Io::<S::In, S::Out>::open(&node, &opts.prefix)?;
-    let n = opts.config.sim.cycles() as u64;
-    let mut run = Run::<S::Out>::new(role, n as usize, Hists::new()?);
-    let rep = apply_sched(opts, &mut hs, role);
-    let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
-        return finish(
-            opts,
-            &mut hs,
-            &run,
-            rep,
-            &io.sent,
-            &io.received,
-            Outcome::Terminated,
-        );
-    };
-    run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
-    let timer = run.mode == Mode::Realtime;
-    io.warm_up(timer.then(|| (run.slot_start(0), run.period)))?;
-    let res = stage_loop(opts, &hs, &mut io, &mut run, stage);
-    back_to_other(role);
-    let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
-    finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
-    res
+    run_role::<S::In, S::Out>(
+        opts,
+        S::ROLE,
+        opts.config.sim.cycles(),
+        |mode| mode == Mode::Realtime,
+        |hs, io, run| stage_loop(opts, hs, io, run, stage),
+    )
 }
 
 fn stage_loop<S: Stage>(
