@@ -900,6 +900,10 @@ fn gather(
     }
     let merged = merge::merge(cfg, &plant, &ctrl, &mixer)?;
     let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
+    output::write_atomic(
+        &dir.join("cycle_timing.csv"),
+        merge::cycle_timing_csv(&merged.rows, &plant, &ctrl, &mixer).as_bytes(),
+    )?;
     let mut timing = timing;
     timing.loop_.sensor_to_actuator_ns = merged.sensor_to_actuator.summary();
     output::write_atomic(

@@ -136,6 +136,23 @@ fn realtime_5s_matches_lockstep_and_meets_bounds() {
             "IAE {ch}: realtime {x} vs lockstep {y}"
         );
     }
+    // Per-cycle wake-up and execution times of every process sit beside the telemetry.
+    let run_dir = std::path::PathBuf::from(rt["run_dir"].as_str().expect("run_dir"));
+    let ct = std::fs::read_to_string(run_dir.join("cycle_timing.csv")).expect("cycle_timing.csv");
+    let lines: Vec<&str> = ct.lines().collect();
+    assert_eq!(
+        lines.len(),
+        5001,
+        "cycle_timing.csv: header + one line per cycle"
+    );
+    assert!(lines[0].starts_with("tick,flags,plant_wake_ns,plant_exec_ns"));
+    let first: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(first.len(), 8);
+    assert!(
+        first[3].parse::<u64>().is_ok_and(|e| e > 0),
+        "plant exec of cycle 0: {}",
+        lines[1]
+    );
     let cycles = 5000.0;
     for role in ["plant", "ctrl", "mixer"] {
         let t = own_timing(&rt, role);

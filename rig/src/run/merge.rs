@@ -76,3 +76,42 @@ pub fn merge(
         sensor_to_actuator: s2a,
     })
 }
+
+/// Header of `cycle_timing.csv`.
+pub const CYCLE_TIMING_HEADER: &str =
+    "tick,flags,plant_wake_ns,plant_exec_ns,ctrl_wake_ns,ctrl_exec_ns,mixer_wake_ns,mixer_exec_ns";
+
+fn wake_exec<M>(log: &[CycleRecord<M>], k: usize) -> (String, String) {
+    match log.get(k) {
+        Some(r) if r.present => (
+            (r.wake_ns as i64 - r.deadline_ns as i64).to_string(),
+            r.end_ns.saturating_sub(r.wake_ns).to_string(),
+        ),
+        _ => (String::new(), String::new()),
+    }
+}
+
+/// Per-cycle wake-up latency (wake minus deadline) and execution time (wake to end of
+/// work) of each process, beside the merged flags of the telemetry row; empty cells
+/// where a process did not run that cycle.
+pub fn cycle_timing_csv(
+    rows: &[TelemetryRow],
+    plant: &[CycleRecord<PlantState>],
+    ctrl: &[CycleRecord<ControlCmd>],
+    mixer: &[CycleRecord<MotorCmd>],
+) -> String {
+    let mut out = String::with_capacity(64 * (rows.len() + 1));
+    out.push_str(CYCLE_TIMING_HEADER);
+    out.push('\n');
+    for r in rows {
+        let k = r.tick as usize;
+        let (pw, pe) = wake_exec(plant, k);
+        let (cw, ce) = wake_exec(ctrl, k);
+        let (mw, me) = wake_exec(mixer, k);
+        out.push_str(&format!(
+            "{},{},{pw},{pe},{cw},{ce},{mw},{me}\n",
+            r.tick, r.flags
+        ));
+    }
+    out
+}
