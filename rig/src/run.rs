@@ -1055,6 +1055,13 @@ pub fn render(r: &RunReport) -> String {
         "machine: {}, {} cores, Linux {} ({}), preemption {}",
         m.cpu_model, m.cores, m.kernel, m.kernel_version, m.preemption
     );
+    if !r.keep_awake_cpus.is_empty() {
+        let _ = writeln!(
+            s,
+            "keep-awake: SCHED_IDLE spinner on CPU {:?} during the flight (--no-keep-awake to turn off)",
+            r.keep_awake_cpus
+        );
+    }
     let _ = writeln!(
         s,
         "pids: plant {}, ctrl {}, mixer {}",
