@@ -617,7 +617,9 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             .err()
             .map(|e| format!("{e:#}"));
     }
-    let pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
+    let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
+    pinned.sort_unstable();
+    pinned.dedup();
     let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake && failure.is_none() {
         match quadrig::runtime::sched::KeepAwake::start(&pinned) {
             Ok(k) => Some(k),
