@@ -21,15 +21,9 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let code = match args.shell.options().and_then(|o| {
+    let result = args.shell.options().and_then(|o| {
         let mut node = MixerNode::new(&o.config);
         Ok(run_stage(&o, &mut node)?)
-    }) {
-        Ok(outcome) => outcome.exit_code(),
-        Err(e) => {
-            eprintln!("mixer-proc: error: {e:#}");
-            2
-        }
-    };
-    std::process::exit(code);
+    });
+    shell_args::exit("mixer-proc", result);
 }

@@ -8,7 +8,7 @@ mod shell_args;
 use clap::Parser;
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::runtime::bridge::UdpBridge;
-use quadrig::runtime::shell::run_plant;
+use quadrig::runtime::shell::{run_plant, Outcome};
 use std::time::Duration;
 
 /// The quadrig plant process: MotorCmd in, PlantState out (iceoryx2, zero-copy). The mode
@@ -31,7 +31,7 @@ struct Args {
     backend_timeout_us: u64,
 }
 
-fn run(args: &Args) -> anyhow::Result<i32> {
+fn run(args: &Args) -> anyhow::Result<Outcome> {
     let o = args.shell.options()?;
     let mut backend: Box<dyn PlantBackend> = match args.backend.as_str() {
         "sim" => Box::new(PlantNode::new(&o.config)),
@@ -43,17 +43,10 @@ fn run(args: &Args) -> anyhow::Result<i32> {
             None => anyhow::bail!("unknown --backend `{other}` (allowed: sim, udp:HOST:PORT)"),
         },
     };
-    Ok(run_plant(&o, backend.as_mut())?.exit_code())
+    Ok(run_plant(&o, backend.as_mut())?)
 }
 
 fn main() {
     let args = Args::parse();
-    let code = match run(&args) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("plant-proc: error: {e:#}");
-            2
-        }
-    };
-    std::process::exit(code);
+    shell_args::exit("plant-proc", run(&args));
 }

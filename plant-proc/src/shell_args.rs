@@ -92,3 +92,16 @@ impl ShellArgs {
         Ok(o)
     }
 }
+
+/// Ends a rig process: the outcome's exit code, or the error on stderr (naming the
+/// process) and exit code 2.
+pub fn exit(name: &str, result: anyhow::Result<quadrig::runtime::shell::Outcome>) -> ! {
+    let code = match result {
+        Ok(outcome) => outcome.exit_code(),
+        Err(e) => {
+            eprintln!("{name}: error: {e:#}");
+            2
+        }
+    };
+    std::process::exit(code)
+}
