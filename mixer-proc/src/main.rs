@@ -7,7 +7,7 @@ mod shell_args;
 
 use clap::Parser;
 use quadrig::node::MixerNode;
-use quadrig::runtime::shell::run_stage;
+use quadrig_runtime::shell::run_stage;
 
 /// The quadrig mixer process: ControlCmd in, MotorCmd out (iceoryx2, zero-copy).
 /// The mode (realtime, lockstep, event), start epoch and phases come from the starter's

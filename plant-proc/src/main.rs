@@ -7,8 +7,8 @@ mod shell_args;
 
 use clap::Parser;
 use quadrig::node::{PlantBackend, PlantNode};
-use quadrig::runtime::bridge::UdpBridge;
-use quadrig::runtime::shell::{run_plant, Outcome};
+use quadrig_runtime::bridge::UdpBridge;
+use quadrig_runtime::shell::{run_plant, Outcome};
 use std::time::Duration;
 
 /// The quadrig plant process: MotorCmd in, PlantState out (iceoryx2, zero-copy). The mode
@@ -22,7 +22,7 @@ struct Args {
     shell: shell_args::ShellArgs,
     /// Plant backend: `sim` (the built-in simulator) or `udp:HOST:PORT` (a bridge to
     /// hardware or an external simulator speaking the quadrig UDP frames, e.g.
-    /// `plant-udp-sim`; see `quadrig::runtime::bridge`).
+    /// `plant-udp-sim`; see `quadrig_runtime::bridge`).
     #[arg(long, value_name = "BACKEND", default_value = "sim")]
     backend: String,
     /// With `--backend udp:..`: how long one step may wait for the reply, in microseconds.

@@ -3,8 +3,8 @@
 
 use anyhow::Context;
 use quadrig::config::RunConfig;
-use quadrig::runtime::sched::{Policy, SchedRequest};
-use quadrig::runtime::shell::ShellOptions;
+use quadrig_runtime::sched::{Policy, SchedRequest};
+use quadrig_runtime::shell::ShellOptions;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -95,7 +95,7 @@ impl ShellArgs {
 
 /// Ends a rig process: the outcome's exit code, or the error on stderr (naming the
 /// process) and exit code 2.
-pub fn exit(name: &str, result: anyhow::Result<quadrig::runtime::shell::Outcome>) -> ! {
+pub fn exit(name: &str, result: anyhow::Result<quadrig_runtime::shell::Outcome>) -> ! {
     let code = match result {
         Ok(outcome) => outcome.exit_code(),
         Err(e) => {

@@ -26,10 +26,10 @@ use crate::run::{self, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
-use quadrig::runtime::shell::ProcTiming;
-use quadrig::runtime::signals::{install_termination_handlers, termination_requested};
-use quadrig::runtime::timing::Summary;
-use quadrig::runtime::Mode;
+use quadrig_runtime::shell::ProcTiming;
+use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
+use quadrig_runtime::timing::Summary;
+use quadrig_runtime::Mode;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -762,7 +762,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                 );
                 let cycles = (rate * plan.seconds).round() as u64;
                 // Where `rig run` pins its processes by default (realtime mode).
-                let rig_cpu = quadrig::runtime::sched::last_allowed_cpu();
+                let rig_cpu = quadrig_runtime::sched::last_allowed_cpu();
                 let mut row = Row {
                     rate_hz: rate,
                     scheduler: sched.name(),
@@ -819,9 +819,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                         };
                         // Measured like the rig: same CPU, same keep-awake thread.
                         let _awake = match (a.no_keep_awake, rig_cpu) {
-                            (false, Some(c)) => {
-                                quadrig::runtime::sched::KeepAwake::start(&[c]).ok()
-                            }
+                            (false, Some(c)) => quadrig_runtime::sched::KeepAwake::start(&[c]).ok(),
                             _ => None,
                         };
                         row.ct_command = Some(ct.command_line());

@@ -1,6 +1,6 @@
 //! `rig run`: the three-process rig. Starts plant-proc, ctrl-proc and mixer-proc (or waits
 //! for hand-started ones with `--external`), runs the handshake
-//! ([`quadrig::runtime::handshake`]), supervises, stops them in order, merges their own
+//! ([`quadrig_runtime::handshake`]), supervises, stops them in order, merges their own
 //! logs into the run directory and prints one report.
 //!
 //! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
@@ -18,15 +18,15 @@ use machine::Machine;
 use quadrig::config::RunConfig;
 use quadrig::control::ControllerKind;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
-use quadrig::runtime::clock::{now_ns, sleep_for};
-use quadrig::runtime::handshake::{command, state, Command, Status};
-use quadrig::runtime::ipc::{self as svc, Qos};
-use quadrig::runtime::log as cyclelog;
-use quadrig::runtime::shell::ProcTiming;
-use quadrig::runtime::signals::{install_termination_handlers, termination_requested};
-use quadrig::runtime::timing::Summary;
-use quadrig::runtime::{Mode, Role};
 use quadrig::sim::{evaluate, MetricsReport};
+use quadrig_runtime::clock::{now_ns, sleep_for};
+use quadrig_runtime::handshake::{command, state, Command, Status};
+use quadrig_runtime::ipc::{self as svc, Qos};
+use quadrig_runtime::log as cyclelog;
+use quadrig_runtime::shell::ProcTiming;
+use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
+use quadrig_runtime::timing::Summary;
+use quadrig_runtime::{Mode, Role};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::os::unix::process::CommandExt;
@@ -477,7 +477,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     }
     let cpus = match &a.cpus {
         Some(s) => triple::<usize>(s, "cpus")?,
-        None => [quadrig::runtime::sched::last_allowed_cpu(); 3],
+        None => [quadrig_runtime::sched::last_allowed_cpu(); 3],
     };
     let exit_after = match &a.exit_after {
         Some(s) => {
@@ -621,7 +621,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     pinned.sort_unstable();
     pinned.dedup();
     let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake && failure.is_none() {
-        match quadrig::runtime::sched::KeepAwake::start(&pinned) {
+        match quadrig_runtime::sched::KeepAwake::start(&pinned) {
             Ok(k) => Some(k),
             Err(e) => {
                 eprintln!("rig run: warning: {e}; CPUs may halt between ticks");
@@ -922,7 +922,7 @@ fn gather(
             (Role::Mixer, &timing.mixer),
         ] {
             if let Some(t) = t {
-                if t.outcome != quadrig::runtime::shell::Outcome::Done {
+                if t.outcome != quadrig_runtime::shell::Outcome::Done {
                     failure = Some(format!("{} ended {:?}", r.binary(), t.outcome));
                 }
             }

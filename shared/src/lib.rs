@@ -10,8 +10,11 @@
 //! - [`scenario`], [`metrics`]: references and IAE / ISE / settling time (section 5);
 //! - [`node`]: the three nodes, one pure `step` each; [`sim`]: them chained in one process.
 //!
-//! Nothing here reads a clock, a file or a socket, except [`runtime`], which holds the
-//! process-side helpers (periodic loop, scheduling, timing histograms).
+//! Nothing here reads a clock, a file or a socket, and nothing here depends on a transport:
+//! the process side (iceoryx2 ports, scheduling, timing histograms, the loops) is the
+//! separate `quadrig-runtime` crate.
+
+#![forbid(unsafe_code)]
 
 pub mod config;
 pub mod control;
@@ -22,7 +25,6 @@ pub mod mixer;
 pub mod model;
 pub mod msg;
 pub mod node;
-pub mod runtime;
 pub mod scenario;
 pub mod sim;
 pub mod telemetry;

@@ -1,14 +1,20 @@
-//! The topic types the three rig processes exchange over iceoryx2.
+//! The topic types the three rig processes exchange.
 //!
 //! Every type is `#[repr(C)]`, `Copy`, made of fixed arrays and scalars only, and carries a
-//! [`Header`]. The same values flow through the in-process simulator, so a lockstep rig run
+//! [`Header`]. Each derives [`bytemuck::Pod`], which checks at compile time that the type
+//! has no padding and that every bit pattern is a valid value, so its byte view is safe.
+//! With the `zero-copy` feature each also derives iceoryx2's `ZeroCopySend`; the core
+//! itself needs no transport. The same values flow through the in-process simulator, so a lockstep rig run
 //! and `rig sim` see bit-identical messages. A const assert pins each size: a layout change
 //! must bump the version in the `type_name`.
 
+use bytemuck::{Pod, Zeroable};
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Common message header.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Header {
     /// Sequence number of the sender, starting at 0 and incremented by one per message.
@@ -20,8 +26,12 @@ pub struct Header {
 }
 
 /// Plant output for cycle `k`: the state `x_k` (DESIGN.md, timing model).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::PlantState/v1")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("quadrig::PlantState/v1")
+)]
 #[repr(C)]
 pub struct PlantState {
     /// Header; `tick` is `k`.
@@ -45,8 +55,12 @@ pub struct PlantState {
 }
 
 /// Controller output for cycle `k`: the wrench `u_k = (U1, U2, U3, U4)`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::ControlCmd/v1")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("quadrig::ControlCmd/v1")
+)]
 #[repr(C)]
 pub struct ControlCmd {
     /// Header; `tick` is the tick of the state this command answers.
@@ -64,8 +78,12 @@ pub struct ControlCmd {
 }
 
 /// Mixer output for cycle `k`: the motor command `m_k`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::MotorCmd/v1")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("quadrig::MotorCmd/v1")
+)]
 #[repr(C)]
 pub struct MotorCmd {
     /// Header; `tick` is the tick of the command this answers.

@@ -1,13 +1,13 @@
 //! plant-udp-sim: the built-in simulator behind a UDP socket, speaking the frames of
-//! `quadrig::runtime::bridge`. A stand-in for hardware: `plant-proc --backend
+//! `quadrig_runtime::bridge`. A stand-in for hardware: `plant-proc --backend
 //! udp:HOST:PORT` flies against it exactly as against its own simulator.
 
 use anyhow::Context;
 use clap::Parser;
 use quadrig::config::RunConfig;
 use quadrig::node::PlantNode;
-use quadrig::runtime::bridge::serve;
-use quadrig::runtime::signals::install_termination_handlers;
+use quadrig_runtime::bridge::serve;
+use quadrig_runtime::signals::install_termination_handlers;
 use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::time::Duration;

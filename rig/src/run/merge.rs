@@ -2,10 +2,10 @@
 
 use quadrig::config::RunConfig;
 use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
-use quadrig::runtime::log::CycleRecord;
-use quadrig::runtime::timing::Hist;
 use quadrig::sim::divergence;
 use quadrig::telemetry::TelemetryRow;
+use quadrig_runtime::log::CycleRecord;
+use quadrig_runtime::timing::Hist;
 
 /// The merged flight.
 pub struct Merged {

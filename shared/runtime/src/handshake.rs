@@ -3,7 +3,7 @@
 //!
 //! 1. Each process opens all its ports, then publishes [`Status`] `READY` with its role,
 //!    pid, scheduling and the hash of its resolved configuration
-//!    ([`crate::config::RunConfig::hash`]) every 20 ms on `status`.
+//!    ([`quadrig::config::RunConfig::hash`]) every 20 ms on `status`.
 //! 2. The starter collects one `READY` per role. If the hashes differ it refuses to fly
 //!    (naming the process) and sends `ABORT`.
 //! 3. It fixes the start epoch `t0` (CLOCK_MONOTONIC ns, a little in the future) and

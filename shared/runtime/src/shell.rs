@@ -16,15 +16,15 @@ use super::signals::{self, termination_requested};
 use super::timing::{Hist, HistCreateError, Summary};
 use super::wire::{Digest, Wire};
 use super::{Mode, Role};
-use crate::config::RunConfig;
-use crate::msg::{flags, ControlCmd, MotorCmd, PlantState};
-use crate::node::{BackendError, CtrlNode, MixerNode, PlantBackend};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use quadrig::config::RunConfig;
+use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig::node::{BackendError, CtrlNode, MixerNode, PlantBackend};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -1030,7 +1030,7 @@ fn finish<O: Wire>(
         Role::Mixer => ControlCmd::TOPIC,
     };
     let t = ProcTiming {
-        schema_version: crate::config::SCHEMA_VERSION,
+        schema_version: quadrig::config::SCHEMA_VERSION,
         role: name.into(),
         pid: std::process::id(),
         mode: run.mode.name().into(),

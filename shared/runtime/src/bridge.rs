@@ -15,8 +15,8 @@
 
 use super::signals::termination_requested;
 use super::wire::Wire;
-use crate::msg::{MotorCmd, PlantState};
-use crate::node::{BackendError, PlantBackend};
+use quadrig::msg::{MotorCmd, PlantState};
+use quadrig::node::{BackendError, PlantBackend};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 

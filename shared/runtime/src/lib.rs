@@ -1,5 +1,5 @@
 //! The process side of the rig: everything that reads a clock, opens a service or sets up
-//! scheduling. The pure nodes ([`crate::node`]) know nothing of it.
+//! scheduling. The pure nodes ([`quadrig::node`]) know nothing of it.
 //!
 //! - [`clock`]: CLOCK_MONOTONIC stamps and absolute-deadline sleeps (EINTR is a wake-up);
 //! - [`signals`]: the SIGTERM/SIGINT termination flag every loop polls;

@@ -2,7 +2,7 @@
 //! It is the authoritative record of a process; the launcher merges the three by cycle.
 
 use super::wire::Wire;
-use crate::msg::Header;
+use quadrig::msg::Header;
 use std::fmt::Write as _;
 use std::io::{BufRead, Write as _};
 use std::path::Path;
@@ -14,7 +14,7 @@ pub struct CycleRecord<M> {
     pub present: bool,
     /// It published a new message this cycle (false: the input was stale; `msg` is held).
     pub published: bool,
-    /// Shell flags of the cycle ([`crate::msg::flags`]: STALE, LOST, MISSED).
+    /// Shell flags of the cycle ([`quadrig::msg::flags`]: STALE, LOST, MISSED).
     pub flags: u32,
     /// The work ended after the next period's start.
     pub overrun: bool,

@@ -1,12 +1,14 @@
 //! The topic types as bytes and as log columns: digests of what crossed iceoryx2, and the
 //! exact (round-trip) text form used by the per-process logs.
 
-use crate::msg::{ControlCmd, Header, MotorCmd, PlantState};
+use bytemuck::Pod;
 use iceoryx2::prelude::ZeroCopySend;
+use quadrig::msg::{ControlCmd, Header, MotorCmd, PlantState};
 
-/// A topic type of the rig: `#[repr(C)]`, `Copy`, with no implicit padding (the const size
-/// asserts in [`crate::msg`] pin the layouts), so its bytes are well defined.
-pub trait Wire: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
+/// A topic type of the rig: `#[repr(C)]`, `Copy` and [`bytemuck::Pod`] (no padding, every
+/// bit pattern valid; checked at compile time by the derive in [`quadrig::msg`]), so its
+/// bytes are well defined and the byte view below is safe.
+pub trait Wire: Pod + Default + core::fmt::Debug + ZeroCopySend + 'static {
     /// Short topic name (`plant_state`, `control_cmd`, `motor_cmd`).
     const TOPIC: &'static str;
     /// Comma-separated names of [`Wire::floats`].
@@ -23,26 +25,15 @@ pub trait Wire: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
     fn floats(&self) -> Vec<f64>;
     /// Rebuilds a message from its header, floats and flags (the inverse of the above).
     fn from_parts(header: Header, floats: &[f64], flags: u32) -> Option<Self>;
-    /// A message from exactly `size_of::<Self>()` bytes (as sent by [`Wire::bytes`]).
+    /// A message from exactly `size_of::<Self>()` bytes at any alignment (as sent by
+    /// [`Wire::bytes`]); `None` for any other length.
     fn from_bytes(b: &[u8]) -> Option<Self> {
-        if b.len() != core::mem::size_of::<Self>() {
-            return None;
-        }
-        // SAFETY: the length matches and every bit pattern is a valid value of the u64,
-        // u32 and f64 fields these types are made of; read_unaligned copes with any address.
-        Some(unsafe { core::ptr::read_unaligned(b.as_ptr().cast::<Self>()) })
+        bytemuck::try_pod_read_unaligned(b).ok()
     }
     /// The message's bytes.
     #[inline]
     fn bytes(&self) -> &[u8] {
-        // SAFETY: Self is #[repr(C)], Copy, made of u64/u32/f64 fields with explicit padding
-        // fields, so every byte is initialised; the slice borrows `self`.
-        unsafe {
-            core::slice::from_raw_parts(
-                (self as *const Self).cast::<u8>(),
-                core::mem::size_of::<Self>(),
-            )
-        }
+        bytemuck::bytes_of(self)
     }
 }
 
