@@ -9,6 +9,7 @@
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
 //! - [`wire`]: topic bytes (digests) and their exact text form;
 //! - [`log`]: the per-process cycle log;
+//! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
 //! - [`shell`]: the cycle loops of the three processes in the three modes;
 //! - [`bridge`]: the plant as a remote over UDP (hardware or external simulator).
 
@@ -17,6 +18,7 @@ pub mod clock;
 pub mod handshake;
 pub mod ipc;
 pub mod log;
+pub mod probe;
 pub mod sched;
 pub mod shell;
 pub mod signals;
