@@ -110,12 +110,161 @@ fn iae(r: &serde_json::Value, ch: &str) -> f64 {
     r["channels"][ch]["iae"].as_f64().expect("iae")
 }
 
+const ROLES: [&str; 3] = ["plant", "ctrl", "mixer"];
+
+/// A process's wake-up p99 may be at most this multiple of the host probe's p99 ...
+const WAKE_P99_FACTOR: u64 = 4;
+/// ... plus this much, ns: three processes share one CPU, so each may wait behind the
+/// others' work, which the probe (alone on its CPU) never does.
+const WAKE_P99_SLACK_NS: u64 = 100_000;
+
+/// Misses (deadlines missed plus cycles not run) as a fraction of a process's own planned
+/// cycles.
+fn miss_fraction(t: &serde_json::Value) -> f64 {
+    let not_run: u64 = t["missing_cycles"]
+        .as_array()
+        .expect("missing_cycles")
+        .iter()
+        .map(|r| u(&r[1]) - u(&r[0]) + 1)
+        .sum();
+    (u(&t["deadline_misses"]) + not_run) as f64 / u(&t["cycles_planned"]) as f64
+}
+
+/// Judges a realtime or event flight against the host probe that `rig run` measured on the
+/// processes' CPU just before and just after it: the worst process misses at most twice the
+/// probe's late fraction plus 0.2 %, and wakes with a p99 within a stated multiple of the
+/// probe's. Prints the probe's figures beside the rig's.
+fn judge_against_host(r: &serde_json::Value, what: &str) {
+    let host = &r["host"];
+    assert!(host.is_object(), "{what}: no host probe in the report: {r}");
+    let late = host["late_fraction"].as_f64().expect("late_fraction");
+    let p99 = u(&host["p99_ns"]);
+    let probed = u(&host["before"]["wake_ns"]["count"]) + u(&host["after"]["wake_ns"]["count"]);
+    assert!(
+        probed >= 1000,
+        "{what}: the probe measured only {probed} wake-ups"
+    );
+    eprintln!(
+        "{what}: host probe on CPU {} ({}), {probed} wake-ups: p50/p99/max {}/{p99}/{} ns, {:.3} % later than {} ns",
+        host["cpu"], host["policy"], host["p50_ns"], host["max_ns"], 100.0 * late, host["late_ns"]
+    );
+    eprintln!(
+        "{what}: verdict: {}",
+        host["verdict"].as_str().unwrap_or("?")
+    );
+    let mut worst = 0.0f64;
+    for role in ROLES {
+        let t = own_timing(r, role);
+        let miss = miss_fraction(&t);
+        worst = worst.max(miss);
+        let wake99 = u(&t["wake_ns"]["p99"]);
+        eprintln!(
+            "{what} {role}: {:.3} % of its {} cycles missed or not run (bound {:.3} %), wake p50/p99 {}/{wake99} ns (bound {} ns), {}",
+            100.0 * miss,
+            t["cycles_planned"],
+            100.0 * (2.0 * late + 0.002),
+            t["wake_ns"]["p50"],
+            WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS,
+            t["scheduler"]["policy"]
+        );
+        assert!(
+            miss <= 2.0 * late + 0.002,
+            "{what} {role}: missed {:.3} % of its cycles; the host probe was late in {:.3} %",
+            100.0 * miss,
+            100.0 * late
+        );
+        assert!(
+            wake99 <= WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS,
+            "{what} {role}: wake-up p99 {wake99} ns against the probe's {p99} ns"
+        );
+        assert_eq!(
+            &t,
+            proc_timing(r, role),
+            "report embeds the process's own summary"
+        );
+    }
+    assert!(
+        host["worst_miss_fraction"].as_f64().is_some(),
+        "{what}: host carries the worst process's miss fraction"
+    );
+}
+
+/// Checks the merged telemetry's flags against the three processes' own cycle logs: a row
+/// carries every flag its cycle has in any process's log, a cycle a process did not run is
+/// flagged MISSED and STALE, and a row with no such cause carries none of STALE, LOST or
+/// MISSED. Returns the number of flagged rows.
+fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::TelemetryRow]) -> usize {
+    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+    use quadrig_runtime::log::read;
+    let dir = std::path::Path::new(r["run_dir"].as_str().expect("run_dir"));
+    let plant = read::<PlantState>(&dir.join("plant.csv")).expect("plant.csv");
+    let ctrl = read::<ControlCmd>(&dir.join("ctrl.csv")).expect("ctrl.csv");
+    let mixer = read::<MotorCmd>(&dir.join("mixer.csv")).expect("mixer.csv");
+    let shell = flags::STALE | flags::LOST | flags::MISSED;
+    let own = |present: bool, f: u32| {
+        if present {
+            f & shell
+        } else {
+            flags::MISSED | flags::STALE
+        }
+    };
+    let mut flagged = 0;
+    for (k, row) in rows.iter().enumerate() {
+        let expect = own(plant[k].present, plant[k].flags)
+            | own(ctrl[k].present, ctrl[k].flags)
+            | own(mixer[k].present, mixer[k].flags);
+        // A held message may carry its own older flags, so a flagged row may show more.
+        if expect == 0 {
+            assert_eq!(
+                row.flags & shell,
+                0,
+                "row {k}: flagged, but no process flagged it"
+            );
+        } else {
+            assert_eq!(
+                row.flags & expect,
+                expect,
+                "row {k}: a process's flags are lost"
+            );
+        }
+        flagged += usize::from(expect != 0);
+    }
+    for (role, n) in [
+        (
+            "plant",
+            plant
+                .iter()
+                .filter(|c| c.flags & flags::MISSED != 0)
+                .count(),
+        ),
+        (
+            "ctrl",
+            ctrl.iter().filter(|c| c.flags & flags::MISSED != 0).count(),
+        ),
+        (
+            "mixer",
+            mixer
+                .iter()
+                .filter(|c| c.flags & flags::MISSED != 0)
+                .count(),
+        ),
+    ] {
+        assert_eq!(
+            u(&own_timing(r, role)["deadline_misses"]),
+            n as u64,
+            "{role}: deadline misses reported against MISSED cycles in its log"
+        );
+    }
+    flagged
+}
+
 #[test]
-fn realtime_5s_matches_lockstep_and_meets_bounds() {
+fn realtime_5s_matches_lockstep_and_is_judged_against_the_host() {
     let _g = serial();
     let dir = scratch("realtime");
     let rt = run_json("run", &["--duration", "5"], &dir);
     let ls = run_json("run", &["--duration", "5", "--mode", "lockstep"], &dir);
+    assert_eq!(rt["complete"], true, "the flight ran to its end");
     let a = telemetry_of(&rt);
     let b = telemetry_of(&ls);
     assert_eq!(a.len(), 5000);
@@ -123,19 +272,39 @@ fn realtime_5s_matches_lockstep_and_meets_bounds() {
     // Bit-identical up to the first flagged cycle; the whole run when none is flagged.
     let upto = first_flagged(&a).unwrap_or(a.len());
     assert_bit_identical(&a, &b, upto, "realtime vs lockstep");
+    let flagged = flags_are_counted(&rt, &a);
     eprintln!(
-        "realtime: first flagged row {:?} of {}",
-        first_flagged(&a),
-        a.len()
+        "realtime: {flagged} of {} rows flagged, the first at {:?}",
+        a.len(),
+        first_flagged(&a)
     );
-    // Tracking metrics within 5 % of lockstep.
-    for ch in ["x", "y", "z", "psi"] {
-        let (x, y) = (iae(&rt["metrics"], ch), iae(&ls["metrics"], ch));
-        assert!(
-            (x - y).abs() <= 0.05 * y.abs() + 1e-9,
-            "IAE {ch}: realtime {x} vs lockstep {y}"
+    if flagged == 0 {
+        assert_eq!(
+            rt["metrics"]["channels"], ls["metrics"]["channels"],
+            "metrics"
         );
+    } else {
+        // A flagged cycle flew a command one or more periods old. What must still hold:
+        // every value is finite, and each channel's IAE stays within 5 % plus 20 times the
+        // flagged fraction of lockstep's (a 1 % flagged flight may be 25 % worse).
+        for row in &a {
+            assert!(
+                row.compared_bits().all(|x| f64::from_bits(x).is_finite()),
+                "non-finite value in {row:?}"
+            );
+        }
+        let f = flagged as f64 / a.len() as f64;
+        for ch in ["x", "y", "z", "psi"] {
+            let (x, y) = (iae(&rt["metrics"], ch), iae(&ls["metrics"], ch));
+            assert!(
+                (x - y).abs() <= (0.05 + 20.0 * f) * y.abs() + 1e-9,
+                "IAE {ch}: realtime {x} vs lockstep {y} with {:.2} % of rows flagged",
+                100.0 * f
+            );
+        }
     }
+    judge_against_host(&rt, "realtime");
+    assert!(ls["host"].is_null(), "lockstep has no deadlines to judge");
     // Per-cycle wake-up and execution times of every process sit beside the telemetry.
     let run_dir = std::path::PathBuf::from(rt["run_dir"].as_str().expect("run_dir"));
     let ct = std::fs::read_to_string(run_dir.join("cycle_timing.csv")).expect("cycle_timing.csv");
@@ -153,23 +322,6 @@ fn realtime_5s_matches_lockstep_and_meets_bounds() {
         "plant exec of cycle 0: {}",
         lines[1]
     );
-    let cycles = 5000.0;
-    for role in ["plant", "ctrl", "mixer"] {
-        let t = own_timing(&rt, role);
-        let misses = u(&t["deadline_misses"]) as f64;
-        let wake99 = u(&t["wake_ns"]["p99"]);
-        eprintln!(
-            "realtime {role}: misses {misses}, wake p50/p99 {}/{wake99} ns, ipc p99 {} ns, {}",
-            t["wake_ns"]["p50"], t["ipc_ns"]["p99"], t["scheduler"]["policy"]
-        );
-        assert!(misses <= 0.005 * cycles, "{role}: {misses} deadline misses");
-        assert!(wake99 <= 500_000, "{role}: wake-up p99 {wake99} ns");
-        assert_eq!(
-            &t,
-            proc_timing(&rt, role),
-            "report embeds the process's own summary"
-        );
-    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
