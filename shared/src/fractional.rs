@@ -1,10 +1,10 @@
-//! Discrete fractional-order operators (EQUATIONS.md section 5).
+//! Discrete fractional-order operators (docs/equations.md, fractional operators).
 //!
 //! All operators use the Riemann-Liouville convention with zero pre-history: the signal
 //! is taken as zero before the first committed sample. Each one is affine in its newest
 //! input, `out_n = D x_n + E` ([`Affine`]), which lets FOBSMC solve its algebraic loop
-//! exactly (EQUATIONS.md section 4): call [`FractionalOperator::affine`], solve for
-//! `x_n`, then [`FractionalOperator::commit`] it.
+//! exactly (docs/equations.md, the algebraic loop): call [`FractionalOperator::affine`],
+//! solve for `x_n`, then [`FractionalOperator::commit`] it.
 
 use serde::{Deserialize, Serialize};
 
@@ -127,7 +127,8 @@ impl GrunwaldLetnikov {
 }
 
 /// Oustaloup's approximation of `s^r` on `[wb, wh]` with `2N+1` sections, each
-/// discretised with Tustin (FOMCON `oustapp` poles and zeros, EQUATIONS.md section 5).
+/// discretised with Tustin (FOMCON `oustapp` poles and zeros; docs/equations.md,
+/// Oustaloup).
 #[derive(Debug, Clone)]
 pub struct Oustaloup {
     order: f64,

@@ -1,7 +1,7 @@
 //! quadrig: the pure core of a quadrotor hardware-in-the-loop rig.
 //!
 //! The modules follow the paper (Zhang et al., "Backstepping Sliding Mode Control
-//! Algorithm for UAVs Based on Fractional-Order Theory") and `EQUATIONS.md`:
+//! Algorithm for UAVs Based on Fractional-Order Theory") and `docs/equations.md`:
 //!
 //! - [`model`]: airframes, eq. 1 and rigid-body dynamics, RK4 (section 2);
 //! - [`mixer`]: eq. 2, its inverse, limits and saturation priority;

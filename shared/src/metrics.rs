@@ -1,4 +1,4 @@
-//! Tracking and effort metrics (paper eqs. 45-46, EQUATIONS.md section 6), computed
+//! Tracking and effort metrics (paper eqs. 45-46, docs/equations.md, eqs. 45-46), computed
 //! online from telemetry rows without allocating.
 
 use crate::control::wrap_angle;

@@ -1,5 +1,5 @@
 //! Motor mixer and limiter: eq. 2's inverse with per-motor limits and a saturation
-//! priority (EQUATIONS.md section 2).
+//! priority (docs/equations.md, eq. 2).
 
 use crate::model::{signed_sq, signed_sqrt, Airframe};
 use nalgebra::{Matrix4, Vector4};

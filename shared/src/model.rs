@@ -1,4 +1,4 @@
-//! Airframes and the plant dynamics (paper section 2, eqs. 1-2; EQUATIONS.md section 1).
+//! Airframes and the plant dynamics (paper section 2, eqs. 1-2; docs/equations.md, eq. 1).
 //!
 //! Two dynamics models share one 16-element state `[pos, vel, euler, rates, motors]`:
 //! - [`Dynamics::PaperEq1`]: eq. 1 as printed, where `rates` are Euler-angle rates;

@@ -25,7 +25,7 @@ pub struct Header {
     pub t_ns: u64,
 }
 
-/// Plant output for cycle `k`: the state `x_k` (DESIGN.md, timing model).
+/// Plant output for cycle `k`: the state `x_k` (docs/design.md, timing model).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
 #[cfg_attr(
     feature = "zero-copy",

@@ -1,6 +1,7 @@
 //! The three nodes of the rig, each a pure `step` over the [`crate::msg`] types, following
-//! DESIGN.md's recurrence. The rig processes and the in-process simulator call these same
-//! functions in the same order, which is what makes their trajectories bit-identical.
+//! the recurrence of docs/design.md (timing model). The rig processes and the in-process
+//! simulator call these same functions in the same order, which is what makes their
+//! trajectories bit-identical.
 
 use crate::config::RunConfig;
 use crate::control::{ControlModel, Controller, ControllerKind, Measured};

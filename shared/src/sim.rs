@@ -66,7 +66,7 @@ pub struct Flight {
     pub final_state: PlantState,
 }
 
-/// Runs the three nodes chained in one process, in lockstep (DESIGN.md recurrence).
+/// Runs the three nodes chained in one process, in lockstep (docs/design.md, timing model).
 /// Stops early if the state diverges.
 pub fn simulate(cfg: &RunConfig) -> Flight {
     let n = cfg.sim.cycles();

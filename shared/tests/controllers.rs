@@ -1,5 +1,5 @@
 //! Closed-loop flights of every compared controller (in-process simulator), and FOBSMC's
-//! alpha -> 0 limit (EQUATIONS.md section 4).
+//! alpha -> 0 limit (docs/equations.md, alpha to zero).
 
 use quadrig::config::{Overrides, RunConfig};
 use quadrig::control::{wrap_angle, ControllerKind};

@@ -1,4 +1,4 @@
-//! Fractional operators against analytic results (EQUATIONS.md section 5).
+//! Fractional operators against analytic results (docs/equations.md, fractional operators).
 //!
 //! Reference formulas (Riemann-Liouville, zero pre-history, t > 0):
 //! `D^a t = t^(1-a) / Gamma(2-a)` and `D^-a 1 = t^a / Gamma(1+a)`.
@@ -163,7 +163,7 @@ fn oustaloup_response_matches_power_law_inside_band() {
     // phase error in degrees), the same for both signs of the order:
     //   alpha 0.01: 6.0e-5, 0.054 deg;  0.1: 6.0e-4, 0.54 deg;
     //   alpha 0.5:  2.7e-3, 2.75 deg;   0.9: 4.5e-3, 5.09 deg.
-    // (EQUATIONS.md section 5 quotes about 0.3 % / 3 deg at 0.5 and 0.5 % / 5 deg at 0.9.) The
+    // (docs/equations.md, fractional operators, quotes these measured figures.) The
     // worst points are at the ends of [1e-2, 1e2], where the edge roll-off begins. Bounds:
     // measured values with about 20 % margin, so a change of poles, zeros, gain or of the
     // discretisation shows up.
@@ -317,7 +317,7 @@ fn affine_form_is_exact() {
     // The operators are linear and time-invariant with zero pre-history, so the output must
     // be the convolution of the input with the impulse response g (g_0 = d). Check
     // out_n = d x_n + e_n with e_n = sum_{k<n} g_{n-k} x_k computed independently, and check
-    // the impulse response against the formulas of EQUATIONS.md section 5.
+    // the impulse response against the formulas of docs/equations.md, fractional operators.
     let steps = 200;
     for (name, op0) in operators() {
         let mut imp = op0.clone();

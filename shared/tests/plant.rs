@@ -165,7 +165,7 @@ fn eq2_round_trips_for_each_geometry() {
 
 #[test]
 fn plus_inverse_is_the_printed_formula() {
-    // EQUATIONS.md section 2, inverse of eq. 2 as printed.
+    // docs/equations.md, eq. 2: the inverse as printed.
     let af = Airframe::paper();
     let (b, d, l) = (af.b, af.d, af.arm);
     let mixer = Mixer::new(&af, SaturationPriority::Px4);

@@ -68,7 +68,7 @@ impl Role {
     }
 }
 
-/// How the three processes are scheduled (DESIGN.md, timing model).
+/// How the three processes are scheduled (docs/design.md, timing model).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 #[repr(u32)]

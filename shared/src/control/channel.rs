@@ -1,4 +1,5 @@
-//! The four channel laws of the paper, in the common form of EQUATIONS.md section 4.
+//! The four channel laws of the paper, in the common form of docs/equations.md (channel
+//! laws).
 //!
 //! Each channel (x, y, z, phi, theta, psi) gets `e1 = q - q_d`, `e1d = qd - qd_d` and the
 //! reference acceleration `qdd_d`, and returns the commanded second derivative `a`.

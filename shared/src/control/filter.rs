@@ -1,4 +1,5 @@
-//! Second-order command filter for the attitude references (EQUATIONS.md section 3).
+//! Second-order command filter for the attitude references (docs/equations.md, command
+//! filter).
 
 /// A critically damped second-order filter `x'' = w^2 (r - x) - 2 w x'`, discretised
 /// exactly for a reference held over each step. Yields the reference and its first two

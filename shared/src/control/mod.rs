@@ -158,7 +158,7 @@ impl Tuning {
     /// - BC and BSMC, whose `-e1` term adds one to the stiffness: `k1 = w - 1`, `c = w + 1`
     ///   (then `k1 + c = 2w`, `1 + k1 c = w^2`; needs `w > 1`);
     /// - FOBSMC: `k1 = w`, `h = w / k2`, `eta_fo = eta (1 + k2) / k2`, so that as alpha -> 0 it
-    ///   is exactly that SMC (EQUATIONS.md section 4);
+    ///   is exactly that SMC (docs/equations.md, alpha to zero);
     /// - PID: position `kp = 1.5 w^2`, `kd = 2.25 w`, `ki = w^3 / 4` (error dynamics
     ///   `(s + w)^2 (s + w/4)`), its integral term limited to 3 m/s^2 (anti-windup);
     ///   attitude `kp = w / 2` and rate `kp = 2w` (the angle-rate cascade's double pole at
@@ -410,7 +410,7 @@ impl Controller {
                 }
             }
         }
-        // Attitude solving (EQUATIONS.md section 3).
+        // Attitude solving (docs/equations.md, eq. 4).
         let ux = model.mass * acc[0];
         let uy = model.mass * acc[1];
         let uz = (model.mass * (acc[2] + model.g)).max(0.1 * model.mass * model.g);
