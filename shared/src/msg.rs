@@ -48,7 +48,7 @@ pub struct PlantState {
     pub body_rates: [f64; 3],
     /// Motor speeds, rad/s (signed on an ideal actuator).
     pub motor_speeds: [f64; 4],
-    /// Plant flags: bit 0 on the ground, bit 1 crashed, bit 2 stale command used.
+    /// Flags ([`flags`]): ON_GROUND, CRASHED; the shell ORs in STALE, LOST and MISSED.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
@@ -71,7 +71,7 @@ pub struct ControlCmd {
     pub euler_ref: [f64; 3],
     /// Position reference r(kT), m.
     pub pos_ref: [f64; 3],
-    /// Flags: bit 0 the input state was stale.
+    /// Flags ([`flags`]): the shell ORs in STALE, LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
@@ -94,7 +94,8 @@ pub struct MotorCmd {
     pub wrench_applied: [f64; 4],
     /// Largest clamp this cycle, as a fraction of the motor's w^2 range (0 when unclamped).
     pub clamp_depth: f64,
-    /// Flags: bit 0 any motor clamped, bit 1 the input command was stale.
+    /// Flags ([`flags`]): SATURATED when any motor was clamped; the shell ORs in STALE,
+    /// LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
