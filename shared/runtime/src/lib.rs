@@ -10,11 +10,14 @@
 //! - [`wire`]: topic bytes (digests) and their exact text form;
 //! - [`log`]: the per-process cycle log;
 //! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
+//! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
+//!   slots, loss counts, the lockstep wait decision;
 //! - [`shell`]: the cycle loops of the three processes in the three modes;
 //! - [`bridge`]: the plant as a remote over UDP (hardware or external simulator).
 
 pub mod bridge;
 pub mod clock;
+pub mod cycle;
 pub mod handshake;
 pub mod ipc;
 pub mod log;
