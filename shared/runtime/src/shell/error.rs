@@ -1,0 +1,79 @@
+//! Why a process shell fails.
+
+use crate::ipc::IpcSetupError;
+use crate::signals;
+use crate::timing::HistCreateError;
+use quadrig::node::BackendError;
+
+/// Why a process shell failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    /// Signal handlers could not be installed.
+    #[error(transparent)]
+    Signals(#[from] signals::SignalInstallError),
+    /// iceoryx2 setup failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcSetupError),
+    /// A histogram could not be created.
+    #[error(transparent)]
+    Hist(#[from] HistCreateError),
+    /// No START arrived in time.
+    #[error("no START from the starter within {0} s (is `rig run` running with this --prefix?)")]
+    StartTimeout(u64),
+    /// The starter sent ABORT before the start.
+    #[error("the starter aborted the run before the start")]
+    Aborted,
+    /// START carried another configuration hash.
+    #[error(
+        "START is for configuration {theirs:016x}, this process has {ours:016x}: refusing to fly"
+    )]
+    HashMismatch {
+        /// Our hash.
+        ours: u64,
+        /// The starter's.
+        theirs: u64,
+    },
+    /// An input stopped arriving (lockstep and event mode).
+    #[error("no {topic} for {secs} s at cycle {cycle}: upstream process gone?")]
+    InputTimeout {
+        /// The topic.
+        topic: &'static str,
+        /// The cycle waited for.
+        cycle: u64,
+        /// Seconds waited.
+        secs: u64,
+    },
+    /// An iceoryx2 operation failed in the loop.
+    #[error("iceoryx2 {op} on {topic} failed: {reason}")]
+    Io {
+        /// Operation (receive, loan, send, notify, wait).
+        op: &'static str,
+        /// The topic.
+        topic: &'static str,
+        /// The error.
+        reason: String,
+    },
+    /// The plant backend failed.
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+    /// Writing the outputs failed.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// File.
+        path: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+}
+
+pub(super) fn io_err(
+    op: &'static str,
+    topic: &'static str,
+    e: impl core::fmt::Debug,
+) -> ShellError {
+    ShellError::Io {
+        op,
+        topic,
+        reason: format!("{e:?}"),
+    }
+}

@@ -1,0 +1,105 @@
+//! A process's outputs at exit: its cycle log, its timing summary and its histograms; then
+//! the final status to the starter.
+
+use super::error::ShellError;
+use super::handshake::Handshake;
+use super::report::{DigestReport, ProcTiming};
+use super::run::Run;
+use super::{Outcome, ShellOptions};
+use crate::handshake::state;
+use crate::log as cyclelog;
+use crate::sched::SchedReport;
+use crate::wire::{Digest, Wire};
+use crate::Role;
+use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use std::path::Path;
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ShellError> {
+    std::fs::write(path, bytes).map_err(|source| ShellError::Write {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Writes the log, the timing summary and the histograms; then tells the starter and
+/// lingers until STOP (not after `--exit-after`, which exits at once).
+pub(super) fn finish<O: Wire>(
+    opts: &ShellOptions,
+    hs: &mut Handshake,
+    run: &Run<O>,
+    scheduler: SchedReport,
+    sent: &Digest,
+    received: &Digest,
+    outcome: Outcome,
+) -> Result<Outcome, ShellError> {
+    let name = run.role().name();
+    let dir = &opts.out_dir;
+    let log_path = dir.join(format!("{name}.csv"));
+    cyclelog::write(&log_path, &run.log).map_err(|source| ShellError::Write {
+        path: log_path.display().to_string(),
+        source,
+    })?;
+    let h = &run.hists;
+    let first_wake = run.log.iter().find(|r| r.present).map_or(0, |r| r.wake_ns);
+    let last_end = run
+        .log
+        .iter()
+        .rev()
+        .find(|r| r.present)
+        .map_or(0, |r| r.end_ns);
+    let in_topic = match run.role() {
+        Role::Plant => MotorCmd::TOPIC,
+        Role::Ctrl => PlantState::TOPIC,
+        Role::Mixer => ControlCmd::TOPIC,
+    };
+    let t = ProcTiming {
+        schema_version: quadrig::config::SCHEMA_VERSION,
+        role: name.into(),
+        pid: std::process::id(),
+        mode: run.mode().name().into(),
+        outcome,
+        config_hash: format!("{:016x}", opts.config.hash()),
+        t0_ns: run.sched.t0,
+        period_ns: run.sched.period,
+        cycles: run.tally.cycles,
+        cycles_planned: run.log.len() as u64,
+        missing_cycles: run.missing(),
+        deadline_misses: run.tally.misses,
+        overruns: run.tally.overruns,
+        stale_inputs: run.tally.stale,
+        lost_samples: run.tally.lost,
+        wake_ns: h.wake.summary(),
+        exec_ns: h.exec.summary(),
+        input_age_ns: h.age.summary(),
+        ipc_ns: h.ipc.summary(),
+        ipc_publish_ns: h.publish.summary(),
+        ipc_receive_ns: h.receive.summary(),
+        notify_ns: h.notify.summary(),
+        scheduler,
+        sent: DigestReport::new(O::TOPIC, sent),
+        received: DigestReport::new(in_topic, received),
+        first_wake_ns: first_wake,
+        last_end_ns: last_end,
+    };
+    let json = serde_json::to_string_pretty(&t).unwrap_or_default();
+    write_file(&dir.join(format!("{name}.timing.json")), json.as_bytes())?;
+    for (what, hist) in [
+        ("wake", &h.wake),
+        ("exec", &h.exec),
+        ("input_age", &h.age),
+        ("ipc", &h.ipc),
+    ] {
+        let text = hist.hgrm(&format!("{name} {what} latency"));
+        write_file(&dir.join(format!("{name}.{what}.hgrm")), text.as_bytes())?;
+    }
+    let st = if outcome == Outcome::Done {
+        state::DONE
+    } else {
+        state::FAILED
+    };
+    match outcome {
+        Outcome::Done | Outcome::Terminated => hs.linger(st, run.tally.cycles, opts.linger_timeout),
+        Outcome::ExitedEarly | Outcome::Failed => hs.send(st, run.tally.cycles),
+    }
+    Ok(outcome)
+}

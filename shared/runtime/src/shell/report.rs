@@ -1,0 +1,89 @@
+//! What a process reports about its run: its timing summary (`<role>.timing.json`) and the
+//! digests of what it sent and received.
+
+use super::Outcome;
+use crate::sched::SchedReport;
+use crate::timing::Summary;
+use crate::wire::Digest;
+use serde::{Deserialize, Serialize};
+
+/// A digest as reported.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DigestReport {
+    /// The topic.
+    pub topic: String,
+    /// FNV-1a 64 over the bytes of every message, hex.
+    pub fnv: String,
+    /// Number of messages.
+    pub count: u64,
+}
+
+impl DigestReport {
+    pub(super) fn new(topic: &str, d: &Digest) -> Self {
+        DigestReport {
+            topic: topic.into(),
+            fnv: format!("{:016x}", d.value()),
+            count: d.count(),
+        }
+    }
+}
+
+/// A process's own timing summary (`<role>.timing.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProcTiming {
+    /// Schema version.
+    pub schema_version: u32,
+    /// plant, ctrl or mixer.
+    pub role: String,
+    /// Process id.
+    pub pid: u32,
+    /// realtime, lockstep or event.
+    pub mode: String,
+    /// How the run ended for this process.
+    pub outcome: Outcome,
+    /// Hash of the configuration flown.
+    pub config_hash: String,
+    /// Start epoch, CLOCK_MONOTONIC ns.
+    pub t0_ns: u64,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles planned (N; the plant adds the final step to x_N).
+    pub cycles_planned: u64,
+    /// Cycle ranges `[first, last]` this process did not run.
+    pub missing_cycles: Vec<[u64; 2]>,
+    /// Cycles whose work ended after the next phase's start.
+    pub deadline_misses: u64,
+    /// Cycles whose work ended after the next period's start.
+    pub overruns: u64,
+    /// Cycles with no new input.
+    pub stale_inputs: u64,
+    /// Input samples never used (sequence gaps and superseded samples).
+    pub lost_samples: u64,
+    /// Wake-up latency: actual wake minus deadline (lockstep/event stages: minus the
+    /// upstream publish stamp).
+    pub wake_ns: Summary,
+    /// Work time: wake to end of publish.
+    pub exec_ns: Summary,
+    /// Input age at read: read time minus the input's publish stamp.
+    pub input_age_ns: Summary,
+    /// iceoryx2 cost per cycle: receive plus publish.
+    pub ipc_ns: Summary,
+    /// iceoryx2 publish cost (loan, write, send).
+    pub ipc_publish_ns: Summary,
+    /// iceoryx2 receive cost (draining the subscriber).
+    pub ipc_receive_ns: Summary,
+    /// Event notify cost (lockstep and event mode).
+    pub notify_ns: Summary,
+    /// Scheduling obtained.
+    pub scheduler: SchedReport,
+    /// What this process sent.
+    pub sent: DigestReport,
+    /// What this process received.
+    pub received: DigestReport,
+    /// First wake, ns.
+    pub first_wake_ns: u64,
+    /// Last end of work, ns.
+    pub last_end_ns: u64,
+}

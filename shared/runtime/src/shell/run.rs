@@ -1,0 +1,123 @@
+//! The per-process record of a run: the preallocated cycle log, the histograms and the
+//! [`Tally`], filled once per cycle without allocating. The decisions (flags, lateness,
+//! counts) are [`crate::cycle`]'s.
+
+use crate::cycle::{self, Schedule, Tally};
+use crate::handshake::Command;
+use crate::log::CycleRecord;
+use crate::timing::{Hist, HistCreateError};
+use crate::wire::Wire;
+use crate::{Mode, Role};
+use quadrig::msg::flags;
+
+/// The histograms of a process.
+pub(super) struct Hists {
+    pub(super) wake: Hist,
+    pub(super) exec: Hist,
+    pub(super) age: Hist,
+    pub(super) ipc: Hist,
+    pub(super) publish: Hist,
+    pub(super) receive: Hist,
+    pub(super) notify: Hist,
+}
+
+impl Hists {
+    pub(super) fn new() -> Result<Self, HistCreateError> {
+        Ok(Hists {
+            wake: Hist::new()?,
+            exec: Hist::new()?,
+            age: Hist::new()?,
+            ipc: Hist::new()?,
+            publish: Hist::new()?,
+            receive: Hist::new()?,
+            notify: Hist::new()?,
+        })
+    }
+}
+
+/// Common per-process state of a run.
+pub(super) struct Run<O: Wire> {
+    /// The role's cycle grid (set from START by [`Run::arm`]).
+    pub(super) sched: Schedule,
+    pub(super) log: Vec<CycleRecord<O>>,
+    pub(super) hists: Hists,
+    pub(super) tally: Tally,
+}
+
+impl<O: Wire> Run<O> {
+    pub(super) fn new(role: Role, slots: usize, hists: Hists) -> Self {
+        let mut log = Vec::with_capacity(slots);
+        log.resize(slots, CycleRecord::default());
+        Run {
+            sched: Schedule {
+                mode: Mode::Realtime,
+                role,
+                t0: 0,
+                period: 0,
+                phase_c: 0,
+                phase_m: 0,
+            },
+            log,
+            hists,
+            tally: Tally::default(),
+        }
+    }
+
+    /// Takes the mode, epoch and phases from START.
+    pub(super) fn arm(&mut self, c: &Command, period: u64) {
+        let s = &mut self.sched;
+        s.mode = Mode::from_u32(c.mode).unwrap_or(Mode::Realtime);
+        s.t0 = c.t0_ns;
+        s.period = period;
+        s.phase_c = c.phase_c_ns;
+        s.phase_m = c.phase_m_ns;
+    }
+
+    /// The role.
+    #[inline]
+    pub(super) fn role(&self) -> Role {
+        self.sched.role
+    }
+
+    /// The mode.
+    #[inline]
+    pub(super) fn mode(&self) -> Mode {
+        self.sched.mode
+    }
+
+    /// Records cycle `k` and its timing (no allocation).
+    #[inline]
+    pub(super) fn record(&mut self, k: usize, mut rec: CycleRecord<O>) {
+        let end = rec.end_ns;
+        let late = self.sched.lateness(k as u64, end);
+        rec.flags = self.tally.cycle(rec.flags, late);
+        rec.overrun = late.overrun;
+        let h = &mut self.hists;
+        h.wake.record(rec.wake_ns.saturating_sub(rec.deadline_ns));
+        h.exec.record(end.saturating_sub(rec.wake_ns));
+        if rec.input.t_ns != 0 && rec.flags & flags::STALE == 0 {
+            h.age.record(rec.wake_ns.saturating_sub(rec.input.t_ns));
+        }
+        h.receive.record(u64::from(rec.receive_ns));
+        if rec.published {
+            h.publish.record(u64::from(rec.publish_ns));
+        }
+        h.ipc
+            .record(u64::from(rec.receive_ns) + u64::from(rec.publish_ns));
+        rec.present = true;
+        if let Some(slot) = self.log.get_mut(k) {
+            *slot = rec;
+        }
+    }
+
+    /// The cycle ranges not run.
+    pub(super) fn missing(&self) -> Vec<[u64; 2]> {
+        cycle::missing_ranges(self.log.iter().map(|r| r.present))
+    }
+}
+
+/// A duration in ns as a log field (saturating at `u32::MAX`).
+#[inline]
+pub(super) fn ns_as_u32(ns: u64) -> u32 {
+    ns.min(u64::from(u32::MAX)) as u32
+}
