@@ -1,0 +1,241 @@
+//! The process shell shared by `plant-proc`, `ctrl-proc` and `mixer-proc`: open the
+//! services, set up scheduling, take part in the [`crate::handshake`], run the cycle loop
+//! of the [`crate::Mode`] the starter chose, call the node's `step`, publish zero-copy,
+//! record timing, and write the process's own log, timing summary and histograms at exit.
+//!
+//! The hot loop does not allocate, log or lock: the cycle log and the histograms are
+//! allocated before the handshake, the inputs are copied out of shared memory (they are
+//! `Copy`), and errors are the only path that builds a string.
+//!
+//! The parts: `error` ([`ShellError`]), `report` ([`ProcTiming`], [`DigestReport`]), `ports`
+//! (the data ports and their drain), `handshake` (the process side of the handshake), `run`
+//! (the cycle log, histograms and counters), `plant_loop` and `stage_loop` (the two cycle
+//! loops), `output` (the files written at exit). The per-cycle decisions are
+//! [`crate::cycle`]'s.
+
+mod error;
+mod handshake;
+mod output;
+mod plant_loop;
+mod ports;
+mod report;
+mod run;
+mod stage_loop;
+
+pub use error::ShellError;
+pub use ports::PREROLL_NS;
+pub use report::{DigestReport, ProcTiming};
+
+use crate::clock::sleep_for;
+use crate::cycle;
+use crate::ipc as svc;
+use crate::sched::{self, SchedReport, SchedRequest};
+use crate::signals;
+use crate::wire::Wire;
+use crate::Role;
+use handshake::Handshake;
+use iceoryx2::prelude::*;
+use output::finish;
+use plant_loop::plant_loop;
+use ports::Io;
+use quadrig::config::RunConfig;
+use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig::node::{CtrlNode, MixerNode, PlantBackend};
+use run::{Hists, Run};
+use serde::{Deserialize, Serialize};
+use stage_loop::stage_loop;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Everything a process shell needs; the process's command line fills it.
+#[derive(Debug, Clone)]
+pub struct ShellOptions {
+    /// Service-name prefix of the run (`quadrig/<prefix>/...`).
+    pub prefix: String,
+    /// The resolved configuration.
+    pub config: RunConfig,
+    /// Where the process writes its log, timing summary and histograms.
+    pub out_dir: PathBuf,
+    /// Scheduling to set up.
+    pub sched: SchedRequest,
+    /// How long to wait for START.
+    pub start_timeout: Duration,
+    /// Lockstep and event mode: how long an input may be missing before giving up.
+    pub input_timeout: Duration,
+    /// How long to wait for STOP after DONE.
+    pub linger_timeout: Duration,
+    /// Diagnostic: sleep this long inside the work of every `inject_every`-th cycle.
+    pub inject_delay_us: u64,
+    /// Diagnostic: period of the injected delay, cycles (0 = never).
+    pub inject_every: u64,
+    /// Diagnostic: write the logs and exit with status 3 after this many cycles.
+    pub exit_after: Option<u64>,
+}
+
+impl ShellOptions {
+    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics.
+    pub fn new(prefix: String, config: RunConfig, out_dir: PathBuf, sched: SchedRequest) -> Self {
+        ShellOptions {
+            prefix,
+            config,
+            out_dir,
+            sched,
+            start_timeout: Duration::from_secs(30),
+            input_timeout: Duration::from_secs(5),
+            linger_timeout: Duration::from_secs(10),
+            inject_delay_us: 0,
+            inject_every: 0,
+            exit_after: None,
+        }
+    }
+}
+
+/// How a process's run ended (when it did not fail).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// All cycles flown.
+    Done,
+    /// SIGTERM/SIGINT or a STOP/ABORT command before the end (logs written, incomplete).
+    Terminated,
+    /// The diagnostic `--exit-after` fired (logs written, incomplete); exit status 3.
+    ExitedEarly,
+    /// The loop failed (logs written up to the failure); the error is returned.
+    Failed,
+}
+
+impl Outcome {
+    /// The process exit status for this outcome.
+    pub fn exit_code(self) -> i32 {
+        match self {
+            Outcome::Done | Outcome::Terminated => 0,
+            Outcome::ExitedEarly => 3,
+            Outcome::Failed => 2,
+        }
+    }
+}
+
+/// Shared setup of every role: signals, node, handshake ports.
+fn setup(role: Role, opts: &ShellOptions) -> Result<(Node<ipc::Service>, Handshake), ShellError> {
+    signals::install_termination_handlers()?;
+    svc::quiet_logs();
+    let node = svc::node(&format!("quadrig-{}-{}", role.name(), std::process::id()))?;
+    let hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash())?;
+    Ok((node, hs))
+}
+
+fn apply_sched(opts: &ShellOptions, hs: &mut Handshake, role: Role) -> SchedReport {
+    let rep = sched::apply(&opts.sched);
+    for w in &rep.warnings {
+        eprintln!("{}-proc: warning: {w}", role.name());
+    }
+    hs.me.fifo = u32::from(rep.policy == "SCHED_FIFO");
+    hs.me.priority = rep.priority.max(0) as u32;
+    hs.me.cpu = rep.cpu.map_or(-1, |c| c as i32);
+    rep
+}
+
+/// After the loop: back to SCHED_OTHER before writing the outputs (see
+/// [`sched::leave_realtime`]).
+fn back_to_other(role: Role) {
+    if let Err(e) = sched::leave_realtime() {
+        eprintln!("{}-proc: warning: {e}", role.name());
+    }
+}
+
+/// Diagnostic: sleeps `inject_delay_us` inside the work of every `inject_every`-th cycle.
+#[inline]
+pub(super) fn inject(opts: &ShellOptions, k: u64) {
+    if opts.inject_every > 0
+        && opts.inject_delay_us > 0
+        && k % opts.inject_every == opts.inject_every - 1
+    {
+        sleep_for(opts.inject_delay_us * 1000);
+    }
+}
+
+/// The life of one process around its cycle loop, shared by the three roles: open the
+/// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
+/// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
+/// (`fly`); drop back to SCHED_OTHER; write the outputs.
+fn run_role<I: Wire, O: Wire>(
+    opts: &ShellOptions,
+    role: Role,
+    log_cycles: usize,
+    fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
+) -> Result<Outcome, ShellError> {
+    let (node, mut hs) = setup(role, opts)?;
+    let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
+    let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
+    let rep = apply_sched(opts, &mut hs, role);
+    let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
+        return finish(
+            opts,
+            &mut hs,
+            &run,
+            rep,
+            &io.sent,
+            &io.received,
+            Outcome::Terminated,
+        );
+    };
+    run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
+    let timed = cycle::timer_driven(run.mode(), role);
+    io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period)))?;
+    let res = fly(&hs, &mut io, &mut run);
+    back_to_other(role);
+    let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
+    finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
+    res
+}
+
+/// Runs the plant process: `backend` produces the states (the simulator, or a bridge).
+pub fn run_plant(
+    opts: &ShellOptions,
+    backend: &mut dyn PlantBackend,
+) -> Result<Outcome, ShellError> {
+    // The plant logs x_0 .. x_N: one row more than the cycles.
+    run_role::<MotorCmd, PlantState>(
+        opts,
+        Role::Plant,
+        opts.config.sim.cycles() + 1,
+        |hs, io, run| plant_loop(opts, hs, io, run, backend),
+    )
+}
+
+/// A stage between two topics: the controller or the mixer.
+pub trait Stage {
+    /// The role.
+    const ROLE: Role;
+    /// Input topic.
+    type In: Wire;
+    /// Output topic.
+    type Out: Wire;
+    /// The pure step.
+    fn step(&mut self, input: &Self::In) -> Self::Out;
+}
+
+impl Stage for CtrlNode {
+    const ROLE: Role = Role::Ctrl;
+    type In = PlantState;
+    type Out = ControlCmd;
+    fn step(&mut self, input: &PlantState) -> ControlCmd {
+        CtrlNode::step(self, input)
+    }
+}
+
+impl Stage for MixerNode {
+    const ROLE: Role = Role::Mixer;
+    type In = ControlCmd;
+    type Out = MotorCmd;
+    fn step(&mut self, input: &ControlCmd) -> MotorCmd {
+        MixerNode::step(self, input)
+    }
+}
+
+/// Runs the controller or the mixer process.
+pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome, ShellError> {
+    run_role::<S::In, S::Out>(opts, S::ROLE, opts.config.sim.cycles(), |hs, io, run| {
+        stage_loop(opts, hs, io, run, stage)
+    })
+}
