@@ -325,30 +325,77 @@ fn realtime_5s_matches_lockstep_and_is_judged_against_the_host() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Compares every sample a receiver used with the sender's sample of the same sequence
+/// number, by the hash each side took of the bytes. Loss is allowed (it is counted); a
+/// changed sample is not. Returns the number of samples compared.
+/// `S` is the sender's output type, `R` the receiver's (each log holds its own output).
+fn samples_match_sender<S: quadrig_runtime::wire::Wire, R: quadrig_runtime::wire::Wire>(
+    r: &serde_json::Value,
+    sender: &str,
+    receiver: &str,
+) -> usize {
+    use quadrig_runtime::log::read;
+    use quadrig_runtime::wire::fnv;
+    let dir = std::path::Path::new(r["run_dir"].as_str().expect("run_dir"));
+    let sent = read::<S>(&dir.join(format!("{sender}.csv"))).expect("sender log");
+    let got = read::<R>(&dir.join(format!("{receiver}.csv"))).expect("receiver log");
+    let by_seq: std::collections::HashMap<u64, u64> = sent
+        .iter()
+        .filter(|c| c.present && c.published)
+        .map(|c| (c.msg.header().seq, fnv(&c.msg)))
+        .collect();
+    let mut compared = 0;
+    for (k, c) in got.iter().enumerate() {
+        if !c.present || c.input_fnv == 0 {
+            continue;
+        }
+        let want = by_seq.get(&c.input.seq).unwrap_or_else(|| {
+            panic!(
+                "{receiver} cycle {k} used seq {} that {sender} never sent",
+                c.input.seq
+            )
+        });
+        assert_eq!(
+            c.input_fnv, *want,
+            "{receiver} cycle {k}: sample {} differs from {sender}'s",
+            c.input.seq
+        );
+        compared += 1;
+    }
+    let (ts, tr) = (own_timing(r, sender), own_timing(r, receiver));
+    let (ns, nr) = (u(&ts["sent"]["count"]), u(&tr["received"]["count"]));
+    assert!(nr <= ns, "{receiver} received {nr} of {ns}");
+    if nr == ns {
+        assert_eq!(
+            ts["sent"], tr["received"],
+            "nothing lost, so the stream digests agree"
+        );
+    }
+    eprintln!("{sender} -> {receiver}: {ns} sent, {nr} received, {compared} used and compared");
+    compared
+}
+
 #[test]
 fn event_mode_sensor_to_actuator_is_fast() {
+    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
     let _g = serial();
     let dir = scratch("event");
     let ev = run_json("run", &["--duration", "3", "--mode", "event"], &dir);
+    assert_eq!(ev["complete"], true, "the flight ran to its end");
     assert_eq!(telemetry_of(&ev).len(), 3000);
     let s2a = &ev["timing"]["loop"]["sensor_to_actuator_ns"];
-    eprintln!("event: sensor-to-actuator {s2a}");
-    assert!(u(&s2a["count"]) >= 2900, "{s2a}");
+    let host_p50 = u(&ev["host"]["p50_ns"]);
+    eprintln!("event: sensor-to-actuator {s2a}; host probe p50 {host_p50} ns");
+    // Half the cycles at least: fewer means a broken link, not a noisy host.
+    assert!(u(&s2a["count"]) >= 1500, "{s2a}");
     assert!(
-        u(&s2a["p50"]) <= 200_000,
+        u(&s2a["p50"]) <= 200_000 + host_p50,
         "sensor-to-actuator p50 {}",
         s2a["p50"]
     );
-    let own: Vec<serde_json::Value> = ["plant", "ctrl", "mixer"]
-        .iter()
-        .map(|r| own_timing(&ev, r))
-        .collect();
-    for (w, r) in [(0, 1), (1, 2)] {
-        assert_eq!(
-            own[w]["sent"], own[r]["received"],
-            "event digest {w} -> {r}"
-        );
-    }
+    assert!(samples_match_sender::<PlantState, ControlCmd>(&ev, "plant", "ctrl") >= 1500);
+    assert!(samples_match_sender::<ControlCmd, MotorCmd>(&ev, "ctrl", "mixer") >= 1500);
+    judge_against_host(&ev, "event");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -27,6 +27,9 @@ pub struct CycleRecord<M> {
     pub end_ns: u64,
     /// The input's header (zero if none).
     pub input: Header,
+    /// The input's [`crate::wire::fnv`] hash, to compare with the sender's message of the
+    /// same sequence number (0 if none).
+    pub input_fnv: u64,
     /// iceoryx2 publish cost (loan, write, send), ns.
     pub publish_ns: u32,
     /// iceoryx2 receive cost (draining the subscriber), ns.
@@ -59,7 +62,7 @@ pub enum LogReadError {
 }
 
 const FIXED: &str = "cycle,present,published,flags,overrun,deadline_ns,wake_ns,end_ns,\
-in_seq,in_tick,in_t_ns,publish_ns,receive_ns,seq,tick,t_ns,msg_flags";
+in_seq,in_tick,in_t_ns,publish_ns,receive_ns,seq,tick,t_ns,msg_flags,in_fnv";
 
 /// The CSV header of a log of `M`.
 pub fn header<M: Wire>() -> String {
@@ -77,7 +80,7 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
         let h = r.msg.header();
         let _ = write!(
             line,
-            "{k},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{k},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             u8::from(r.present),
             u8::from(r.published),
             r.flags,
@@ -93,7 +96,8 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
             h.seq,
             h.tick,
             h.t_ns,
-            r.msg.flags()
+            r.msg.flags(),
+            r.input_fnv
         );
         for v in r.msg.floats() {
             let _ = write!(line, ",{v:?}");
@@ -130,9 +134,9 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
             continue;
         }
         let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() < 17 {
+        if cols.len() < 18 {
             return Err(perr(format!(
-                "expected at least 17 columns, got {}",
+                "expected at least 18 columns, got {}",
                 cols.len()
             )));
         }
@@ -141,11 +145,11 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
                 .parse()
                 .map_err(|_| perr(format!("column {}: bad integer `{}`", i + 1, cols[i])))
         };
-        let mut floats = Vec::with_capacity(cols.len() - 17);
-        for (i, c) in cols[17..].iter().enumerate() {
+        let mut floats = Vec::with_capacity(cols.len() - 18);
+        for (i, c) in cols[18..].iter().enumerate() {
             floats.push(
                 c.parse::<f64>()
-                    .map_err(|_| perr(format!("column {}: bad float `{c}`", i + 18)))?,
+                    .map_err(|_| perr(format!("column {}: bad float `{c}`", i + 19)))?,
             );
         }
         let header = Header {
@@ -168,6 +172,7 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
                 tick: u(9)?,
                 t_ns: u(10)?,
             },
+            input_fnv: u(17)?,
             publish_ns: u(11)? as u32,
             receive_ns: u(12)? as u32,
             msg,

@@ -95,6 +95,7 @@ pub(super) fn plant_loop(
             Some(io.newest.as_ref().unwrap_or(&zero))
         };
         rec.input = input.map_or_else(Default::default, |m| m.header);
+        rec.input_fnv = if input.is_some() { io.newest_fnv } else { 0 };
         let mut x = backend.step(input)?;
         x.flags |= rec.flags & cycle::FORWARDED;
         if k < n {

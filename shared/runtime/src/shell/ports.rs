@@ -7,7 +7,7 @@ use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{Arrivals, SeqTracker};
 use crate::ipc::{self as svc, Qos};
 use crate::signals::termination_requested;
-use crate::wire::{Digest, Wire};
+use crate::wire::{fnv, Digest, Wire};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -30,6 +30,8 @@ pub(super) struct Io<I: Wire, O: Wire> {
     pub(super) sent: Digest,
     seq: SeqTracker,
     pub(super) newest: Option<I>,
+    /// The [`fnv`] hash of `newest` (0 while there is none).
+    pub(super) newest_fnv: u64,
 }
 
 /// What a drain of the input found.
@@ -52,6 +54,7 @@ impl<I: Wire, O: Wire> Io<I, O> {
             sent: Digest::default(),
             seq: SeqTracker::default(),
             newest: None,
+            newest_fnv: 0,
         })
     }
 
@@ -77,9 +80,11 @@ impl<I: Wire, O: Wire> Io<I, O> {
                 .map(|s| *s.payload());
             cost_ns += now_ns() - t;
             let Some(m) = got else { break };
-            self.received.add(&m);
+            let h = fnv(&m);
+            self.received.add_hash(h);
             arrivals.add(self.seq.observe(m.header().seq));
             self.newest = Some(m);
+            self.newest_fnv = h;
         }
         Ok(Drained { arrivals, cost_ns })
     }

@@ -99,6 +99,7 @@ pub(super) fn stage_loop<S: Stage>(
         run.tally.input(&check);
         if let (true, Some(input)) = (dr.arrivals.fresh(), io.newest) {
             rec.input = *input.header();
+            rec.input_fnv = io.newest_fnv;
             let mut out = stage.step(&input);
             *out.flags_mut() |= (input.flags() | rec.flags) & cycle::FORWARDED;
             inject(opts, k);
