@@ -1,7 +1,8 @@
 //! `rig bench`: the real-time rig's wake-up latency, deadline misses and sensor-to-actuator
 //! latency across loop rates, schedulers (SCHED_OTHER, SCHED_FIFO) and background load
-//! (idle, `stress-ng`), with `cyclictest` run in the same session, one after the other, at
-//! the same priority and interval, so the rig's figures stand beside the machine's own.
+//! (idle, `stress-ng`), with the host probe ([`quadrig_runtime::probe`]) and, where
+//! installed, `cyclictest` run in the same session, one after the other, at the same
+//! priority, interval and CPU, so the rig's figures stand beside the machine's own.
 //!
 //! Each rig point is one [`crate::run::execute`] (realtime mode, fixed-point FOBSMC); its
 //! run directory lands inside the bench directory, next to `bench.csv`, `bench.json` and
@@ -10,22 +11,27 @@
 //! Definitions (also in `--help`):
 //! - rig wake: wake-up latency (actual wake minus the slot start), the worst of the three
 //!   processes at each percentile;
-//! - misses: deadline misses summed over the three processes (work that ended after the
-//!   next phase's start, plus slots skipped after a late wake-up); miss % is that over the
-//!   three processes' planned cycles;
+//! - misses: deadline misses per process (work that ended after the next phase's start,
+//!   plus slots skipped after a late wake-up), each of its own planned cycles; miss % is
+//!   the worst process's;
 //! - cyclictest late: wake-ups later than the rig's slot (T/3, the budget a process has
 //!   before the next phase starts), overflows of its histogram included. One cyclictest
 //!   thread wakes once per period, like each rig process, so its late count compares with
-//!   the misses of the worst single process (`worst_misses`).
+//!   the misses of the worst single process (`worst_misses`);
+//! - probe late: the same for the host probe, a plain loop built from the workspace, run
+//!   whether or not cyclictest is installed; the host verdict ([`run::host_verdict`], the
+//!   sentence `rig run` prints) judges the worst process against it.
 
 mod cyclictest;
 mod stress;
 
 use crate::cli::FlightOptions;
-use crate::run::{self, RunArgs, RunOutcome};
+use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
+use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
+use quadrig_runtime::sched::Policy;
 use quadrig_runtime::shell::ProcTiming;
 use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
 use quadrig_runtime::timing::Summary;
@@ -147,18 +153,20 @@ fn parse_stress_load(s: &str) -> Result<u32, String> {
 ///
 /// Each point (rate x scheduler x load) runs the rig once (realtime mode, fixed-point
 /// FOBSMC, for --seconds), then, where installed, `cyclictest -m [-p PRIO] -i 1e6/RATE -l
-/// RATE*S -q -h MAXUS` for as long. "rig wake" is the wake-up latency (wake minus slot
-/// start), the worst of the three processes at each percentile; "misses" are deadline
-/// misses summed over the three processes (skipped slots included), "miss %" that over
-/// their planned cycles; "ct late" counts cyclictest wake-ups later than the slot (T/3),
-/// compared with the worst single process's misses.
+/// RATE*S -q -h MAXUS` for as long, then the host probe for as long. "rig wake" is the
+/// wake-up latency (wake minus slot start), the worst of the three processes at each
+/// percentile; "misses" are deadline misses per process (skipped slots included), each of
+/// its own planned cycles, "miss %" the worst process's; "ct late" and "probe late" count
+/// cyclictest's and the probe's wake-ups later than the slot (T/3), compared with the worst
+/// single process's misses.
 #[derive(clap::Args, Debug, Default)]
 #[command(after_help = AFTER_HELP)]
 pub struct BenchArgs {
     /// Loop rates in Hz, comma-separated, each in (0, 100000] [default: 250,500,1000,2000,4000].
     #[arg(long, value_name = "HZ,...", value_delimiter = ',', value_parser = parse_rate, allow_negative_numbers = true)]
     pub rates: Option<Vec<f64>>,
-    /// Seconds per point, for the rig and again for cyclictest, in (0, 3600] [default: 10].
+    /// Seconds per point, for the rig and again for cyclictest and the host probe, in
+    /// (0, 3600] [default: 10].
     #[arg(long, value_name = "S", value_parser = parse_seconds, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
     /// Scheduling policies, comma-separated: other (SCHED_OTHER, 1 ns timer slack), fifo
@@ -206,13 +214,17 @@ const AFTER_HELP: &str = "\
 Each point (rate x scheduler x load) runs the rig once (realtime mode, fixed-point FOBSMC, for
 --seconds, the three processes pinned together on the last allowed CPU as `rig run` does by
 default; its run directory lands inside the bench directory), then, where installed,
-`cyclictest -m [-p PRIO] -i 1e6/RATE -l RATE*S -q -h MAXUS` for as long (SCHED_OTHER: no -p).
+`cyclictest -m [-p PRIO] -i 1e6/RATE -l RATE*S -q -h MAXUS` for as long (SCHED_OTHER: no -p),
+then the host probe (a plain loop of the same policy and priority) for as long, both on the
+rig's CPU with the same keep-awake thread.
 Columns (us): wake = rig wake-up latency (wake minus slot start), the worst of the three
-processes at each percentile; misses = deadline misses summed over the three processes (work
-ending after the next phase's start, skipped slots included), miss % of their planned cycles;
-worst = the misses of the worst single process; ovr = overruns (work ending after the next
-period); ct = cyclictest, late = its wake-ups later than the slot T/3 (histogram overflows
-included), to compare with worst; s2a = sensor-to-actuator latency.
+processes at each percentile; misses p/c/m = deadline misses of plant, ctrl and mixer (work
+ending after the next phase's start, skipped slots included); worst% = the worst process's
+misses, % of its own planned cycles; ovr = overruns (work ending after the next period);
+ct = cyclictest, pr = the host probe, late = their wake-ups later than the slot T/3
+(cyclictest's histogram overflows included), to compare with the worst process's misses;
+s2a = sensor-to-actuator latency. Below the table, per point: each process's misses of its
+own cycles and the host verdict (the sentence `rig run` prints).
 Writes bench.csv, bench.json and wake-*.svg/png plots into <OUT>/<stamp>-bench-<unique>/.
 Run it as root (or with CAP_SYS_NICE) for SCHED_FIFO; without, the processes fall back to
 SCHED_OTHER and the table says so.";
@@ -287,8 +299,19 @@ struct Row {
     wake_p99_us: Option<f64>,
     wake_p999_us: Option<f64>,
     wake_max_us: Option<f64>,
+    /// Deadline misses summed over the three processes (a count; see miss_pct).
     deadline_misses: Option<u64>,
+    plant_misses: Option<u64>,
+    /// % of the plant's own planned cycles.
+    plant_miss_pct: Option<f64>,
+    ctrl_misses: Option<u64>,
+    ctrl_miss_pct: Option<f64>,
+    mixer_misses: Option<u64>,
+    mixer_miss_pct: Option<f64>,
+    /// The process with the largest miss fraction.
+    worst_process: Option<&'static str>,
     worst_misses: Option<u64>,
+    /// The worst process's misses, % of its own planned cycles.
     miss_pct: Option<f64>,
     overruns: Option<u64>,
     stale_inputs: Option<u64>,
@@ -308,6 +331,21 @@ struct Row {
     ct_overflows: Option<u64>,
     /// Why cyclictest figures are missing.
     ct_note: Option<String>,
+    probe_policy: Option<String>,
+    probe_count: Option<u64>,
+    probe_p50_us: Option<f64>,
+    probe_p90_us: Option<f64>,
+    probe_p99_us: Option<f64>,
+    probe_p999_us: Option<f64>,
+    probe_max_us: Option<f64>,
+    probe_late: Option<u64>,
+    probe_late_pct: Option<f64>,
+    /// Why the probe figures are missing.
+    probe_note: Option<String>,
+    /// The worst process's miss fraction <= 2 x the probe's late fraction + 0.002.
+    host_explains_misses: Option<bool>,
+    /// The host verdict sentence (the one `rig run` prints).
+    host_verdict: Option<String>,
     stress_command: Option<String>,
 }
 
@@ -376,6 +414,8 @@ fn rig_args(a: &BenchArgs, plan: &Plan, dir: &Path, rate: f64, sched: Sched) -> 
         no_plots: true,
         bin_dir: a.bin_dir.clone(),
         no_keep_awake: a.no_keep_awake,
+        // The bench probes the host itself, beside cyclictest, for as long as the rig flew.
+        probe_seconds: Some(0.0),
         ..RunArgs::default()
     }
 }
@@ -408,15 +448,21 @@ fn fill_rig(row: &mut Row, out: &RunOutcome) {
     row.wake_p99_us = Some(worst(|s| s.p99));
     row.wake_p999_us = Some(worst(|s| s.p999));
     row.wake_max_us = Some(worst(|s| s.max));
-    let misses: u64 = procs.iter().map(|t| t.deadline_misses).sum();
-    let planned: u64 = procs.iter().map(|t| t.cycles_planned).sum();
-    row.deadline_misses = Some(misses);
-    row.worst_misses = procs.iter().map(|t| t.deadline_misses).max();
-    row.miss_pct = Some(if planned == 0 {
-        100.0
-    } else {
-        100.0 * misses as f64 / planned as f64
-    });
+    row.deadline_misses = Some(procs.iter().map(|t| t.deadline_misses).sum());
+    for m in run::host::proc_misses(&r.timing) {
+        let (count, pct) = match m.process {
+            "plant" => (&mut row.plant_misses, &mut row.plant_miss_pct),
+            "ctrl" => (&mut row.ctrl_misses, &mut row.ctrl_miss_pct),
+            _ => (&mut row.mixer_misses, &mut row.mixer_miss_pct),
+        };
+        *count = Some(m.misses);
+        *pct = Some(100.0 * m.fraction);
+    }
+    if let Some(w) = run::worst_misses(&r.timing) {
+        row.worst_process = Some(w.process);
+        row.worst_misses = Some(w.misses);
+        row.miss_pct = Some(100.0 * w.fraction);
+    }
     row.overruns = Some(procs.iter().map(|t| t.overruns).sum());
     row.stale_inputs = Some(procs.iter().map(|t| t.stale_inputs).sum());
     let policies: Vec<&str> = procs.iter().map(|t| t.scheduler.policy.as_str()).collect();
@@ -443,6 +489,22 @@ fn rig_curves(out: &RunOutcome) -> Vec<(String, Vec<(f64, f64)>)> {
         v.push((format!("rig {name} wake-up"), curve));
     }
     v
+}
+
+fn fill_probe(row: &mut Row, p: &ProbeResult, worst: Option<&ProcMisses>) {
+    row.probe_policy = Some(p.policy.clone());
+    row.probe_count = Some(p.wake_ns.count);
+    row.probe_p50_us = Some(us(p.wake_ns.p50));
+    row.probe_p90_us = Some(us(p.wake_ns.p90));
+    row.probe_p99_us = Some(us(p.wake_ns.p99));
+    row.probe_p999_us = Some(us(p.wake_ns.p999));
+    row.probe_max_us = Some(us(p.wake_ns.max));
+    row.probe_late = Some(p.late);
+    row.probe_late_pct = Some(100.0 * p.late_fraction);
+    if let Some(w) = worst {
+        row.host_explains_misses = Some(run::host::host_explains(w.fraction, p.late_fraction));
+        row.host_verdict = Some(run::host_verdict(p, p.late_fraction, w));
+    }
 }
 
 fn fill_ct(row: &mut Row, r: &cyclictest::CtResult) {
@@ -478,6 +540,9 @@ struct Comparison {
     p99_ratio: Option<f64>,
     /// rig wake p99 <= 1.5 x cyclictest p99.
     p99_within_1_5x: Option<bool>,
+    /// The host probe's wake-ups later than T/3, beside cyclictest's.
+    probe_late: Option<u64>,
+    probe_p99_us: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -546,6 +611,8 @@ fn comparison(rows: &[Row]) -> Option<Comparison> {
         ct_p99_us: r.ct_p99_us,
         p99_ratio: ratio,
         p99_within_1_5x: p99_ok,
+        probe_late: r.probe_late,
+        probe_p99_us: r.probe_p99_us,
     })
 }
 
@@ -579,17 +646,21 @@ fn render(rep: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "rig wake = worst of the 3 processes; misses = deadline misses summed over the 3 (skipped slots included), % of their planned cycles; worst = worst single process; ct = cyclictest, late = wake-ups later than the slot T/3"
+        "rig wake = worst of the 3 processes; misses p/c/m = deadline misses of plant/ctrl/mixer (skipped slots included); worst% = the worst process's misses, % of its own cycles; ct = cyclictest, pr = host probe, late = wake-ups later than the slot T/3"
     );
     let _ = writeln!(
         s,
-        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
-        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses", "miss%", "worst", "ovr", "ct50", "ct99", "ctmax", "late", "s2a50", "s2a99"
+        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses p/c/m", "worst%", "ovr", "ct50", "ct99", "ctmax", "late", "pr50", "pr99", "prmax", "late", "s2a50", "s2a99"
     );
     for r in &rep.rows {
+        let pcm = match (r.plant_misses, r.ctrl_misses, r.mixer_misses) {
+            (None, None, None) => "-".to_string(),
+            (p, c, m) => format!("{}/{}/{}", n(p), n(c), n(m)),
+        };
         let _ = writeln!(
             s,
-            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>6} {:>7} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
             r.rate_hz,
             r.scheduler,
             r.load,
@@ -597,20 +668,44 @@ fn render(rep: &BenchReport) -> String {
             f1(r.wake_p99_us),
             f1(r.wake_p999_us),
             f1(r.wake_max_us),
-            n(r.deadline_misses),
+            pcm,
             r.miss_pct.map_or_else(|| "-".into(), |m| format!("{m:.3}")),
-            n(r.worst_misses),
             n(r.overruns),
             f0(r.ct_p50_us),
             f0(r.ct_p99_us),
             f0(r.ct_max_us),
             n(r.ct_late),
+            f0(r.probe_p50_us),
+            f0(r.probe_p99_us),
+            f0(r.probe_max_us),
+            n(r.probe_late),
             f1(r.s2a_p50_us),
             f1(r.s2a_p99_us),
         );
     }
     for r in &rep.rows {
         let tag = format!("{} Hz {} {}", r.rate_hz, r.scheduler, r.load);
+        let per: Vec<String> = [
+            ("plant", r.plant_misses, r.plant_miss_pct),
+            ("ctrl", r.ctrl_misses, r.ctrl_miss_pct),
+            ("mixer", r.mixer_misses, r.mixer_miss_pct),
+        ]
+        .into_iter()
+        .filter_map(|(who, m, p)| Some(format!("{who} {} ({:.3} %)", m?, p?)))
+        .collect();
+        if !per.is_empty() {
+            let _ = writeln!(
+                s,
+                "{tag}: deadline misses of each process's own cycles: {}",
+                per.join(", ")
+            );
+        }
+        if let Some(v) = &r.host_verdict {
+            let _ = writeln!(s, "{tag}: host: {v}");
+        }
+        if let Some(c) = &r.probe_note {
+            let _ = writeln!(s, "note: {tag}: host probe: {c}");
+        }
         if let Some(e) = &r.rig_error {
             let _ = writeln!(s, "note: {tag}: rig: {e}");
         }
@@ -650,10 +745,12 @@ fn render(rep: &BenchReport) -> String {
         Some(c) => {
             let _ = writeln!(
                 s,
-                "1 kHz fifo idle: worst process's deadline misses {} <= cyclictest wake-ups later than T/3 {}: {}",
+                "1 kHz fifo idle: worst process's deadline misses {} <= cyclictest wake-ups later than T/3 {}: {} (host probe: {} late, p99 {} us)",
                 n(c.rig_worst_process_misses),
                 n(c.ct_late),
-                yes_no(c.misses_within_ct_late)
+                yes_no(c.misses_within_ct_late),
+                n(c.probe_late),
+                f1(c.probe_p99_us)
             );
             let _ = writeln!(
                 s,
@@ -794,6 +891,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     _ => None,
                 };
                 let mut series = Vec::new();
+                let mut worst = None;
                 match run::execute(&rig_args(&a, &plan, &dir, rate, sched)) {
                     Ok(out) => {
                         if machine.is_null() {
@@ -801,9 +899,18 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                         }
                         fill_rig(&mut row, &out);
                         series = rig_curves(&out);
+                        worst = run::worst_misses(&out.report.timing);
                     }
                     Err(e) => row.rig_error = Some(format!("{e:#}")),
                 }
+                // cyclictest and the probe are measured like the rig: same CPU, same
+                // keep-awake thread.
+                let awake = match (a.no_keep_awake, rig_cpu) {
+                    (false, Some(c)) if !termination_requested() => {
+                        quadrig_runtime::sched::KeepAwake::start(&[c]).ok()
+                    }
+                    _ => None,
+                };
                 match &ct_exe {
                     Some(exe) if !termination_requested() => {
                         let interval_us = ((1e6 / rate).round() as u64).max(1);
@@ -816,11 +923,6 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                             loops: cycles.max(1),
                             max_us: (4 * interval_us).max(10_000),
                             cpu: rig_cpu,
-                        };
-                        // Measured like the rig: same CPU, same keep-awake thread.
-                        let _awake = match (a.no_keep_awake, rig_cpu) {
-                            (false, Some(c)) => quadrig_runtime::sched::KeepAwake::start(&[c]).ok(),
-                            _ => None,
                         };
                         row.ct_command = Some(ct.command_line());
                         row.ct_interval_us = Some(interval_us);
@@ -836,6 +938,27 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     Some(_) => row.ct_note = Some("not run (interrupted)".into()),
                     None => row.ct_note = Some("not run (not installed or --no-cyclictest)".into()),
                 }
+                if termination_requested() {
+                    row.probe_note = Some("not run (interrupted)".into());
+                } else {
+                    let period_ns = (1e9 / rate).round() as u64;
+                    let mut cfg = ProbeConfig::for_rig(rate, plan.seconds, rig_cpu);
+                    cfg.period_ns = period_ns;
+                    cfg.cycles = cycles.max(1);
+                    cfg.late_ns = period_ns / 3;
+                    cfg.sched.priority = plan.prio;
+                    if sched == Sched::Other {
+                        cfg.sched.policy = Policy::Other;
+                    }
+                    match probe::run(&cfg) {
+                        Ok(p) => {
+                            fill_probe(&mut row, &p, worst.as_ref());
+                            series.push(("host probe".to_string(), summary_curve(&p.wake_ns)));
+                        }
+                        Err(e) => row.probe_note = Some(e.to_string()),
+                    }
+                }
+                drop(awake);
                 if let Some(s) = stress {
                     s.stop();
                 }

@@ -5,8 +5,11 @@
 //!
 //! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
 
+pub mod host;
 mod machine;
 mod merge;
+
+pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
@@ -23,6 +26,7 @@ use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::log as cyclelog;
+use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
 use quadrig_runtime::timing::Summary;
@@ -112,6 +116,21 @@ pub struct RunArgs {
     /// Seconds to wait for the three processes to report ready [default: 20].
     #[arg(long, value_name = "SEC")]
     pub ready_timeout: Option<f64>,
+    /// Seconds of the host probe just before and again just after the flight, in 0..=60
+    /// (0: off). A plain SCHED_FIFO loop at the run's rate on the plant's CPU, under the same
+    /// keep-awake thread, counting wake-ups later than the slot T/3: the host's own lateness,
+    /// reported beside the rig's misses (`host` in the report). Realtime and event mode only
+    /// [default: 1].
+    #[arg(long, value_name = "S", value_parser = parse_probe_seconds, allow_negative_numbers = true)]
+    pub probe_seconds: Option<f64>,
+    /// Exit non-zero (after writing every output) when the worst process missed more than
+    /// --max-miss-fraction of its own deadlines.
+    #[arg(long)]
+    pub strict: bool,
+    /// With --strict: the largest miss fraction of the worst process that still passes, in
+    /// 0..=1 [default: 0.001].
+    #[arg(long, value_name = "F", value_parser = parse_miss_fraction, requires = "strict", allow_negative_numbers = true)]
+    pub max_miss_fraction: Option<f64>,
     /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
     #[arg(long, value_name = "N", hide = true)]
     pub inject_delay_us: Option<u64>,
@@ -128,6 +147,24 @@ pub struct RunArgs {
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
     Mode::parse(s).ok_or_else(|| format!("unknown mode `{s}` (allowed: realtime, lockstep, event)"))
+}
+
+fn parse_probe_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=60.0).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "--probe-seconds {s} is outside 0..=60 (seconds per probe window; 0 turns the probe off)"
+        )),
+    }
+}
+
+fn parse_miss_fraction(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "--max-miss-fraction {s} is outside 0..=1 (a fraction of the worst process's cycles)"
+        )),
+    }
 }
 
 fn parse_role(s: &str) -> anyhow::Result<Role> {
@@ -178,12 +215,21 @@ pub struct RunReport {
     pub metrics: MetricsReport,
     /// realtime, lockstep or event.
     pub mode: String,
-    /// Whether every process flew every cycle and ended normally.
+    /// Whether the flight ran to its end: every process ran to DONE and wrote all its
+    /// outputs. Deadline misses and cycles not run are reported beside it (`timing`,
+    /// `not_run`, `host`), not folded into it.
     pub complete: bool,
     /// Why the run failed, if it did.
     pub failure: Option<String>,
-    /// What is missing from the record (process, cycles).
+    /// Outputs that are missing (a process wrote no log or no timing summary).
     pub missing: Vec<String>,
+    /// The cycles each process did not run (all of them in `not_run.csv`).
+    #[serde(default)]
+    pub not_run: NotRunReport,
+    /// The host probed just before and after the flight, judged against the rig's misses
+    /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
+    #[serde(default)]
+    pub host: Option<HostReport>,
     /// Per-process and loop timing.
     pub timing: TimingReport,
     /// Process ids.
@@ -505,6 +551,35 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("r{}-{:x}", std::process::id(), now_ns()));
+    let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
+    pinned.sort_unstable();
+    pinned.dedup();
+    let probe_s = a.probe_seconds.unwrap_or(1.0);
+    if !(0.0..=60.0).contains(&probe_s) {
+        bail!("--probe-seconds {probe_s} is outside 0..=60");
+    }
+    let max_miss = a.max_miss_fraction.unwrap_or(0.001);
+    if !(0.0..=1.0).contains(&max_miss) {
+        bail!("--max-miss-fraction {max_miss} is outside 0..=1");
+    }
+    // The host probe: the plant's CPU (else the first pinned one), its policy and priority,
+    // the run's period, late after the shortest slot (T/3 with the default phases).
+    let probe_cfg = (mode != Mode::Lockstep && probe_s > 0.0).then(|| {
+        let mut p = ProbeConfig::for_rig(
+            cfg.sim.rate_hz,
+            probe_s,
+            cpus[0].or(pinned.first().copied()),
+        );
+        p.period_ns = period_ns;
+        p.late_ns = phase_c.min(phase_m - phase_c).min(period_ns - phase_m);
+        p.sched.policy = if fifo {
+            quadrig_runtime::sched::Policy::Fifo
+        } else {
+            quadrig_runtime::sched::Policy::Other
+        };
+        p.sched.priority = prio[0].unwrap_or(80);
+        p
+    });
     let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
     let dir = output::fresh_run_dir(
         &root,
@@ -518,6 +593,28 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let cfg_path = dir.join("config.toml");
     output::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
     let hash = cfg.hash();
+
+    // Keep the rig's CPUs awake from the first probe window to the last: the probe is
+    // measured under the same conditions as the flight.
+    let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake {
+        match quadrig_runtime::sched::KeepAwake::start(&pinned) {
+            Ok(k) => Some(k),
+            Err(e) => {
+                eprintln!("rig run: warning: {e}; CPUs may halt between ticks");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let keep_awake_cpus = if keep_awake.is_some() {
+        pinned.clone()
+    } else {
+        Vec::new()
+    };
+    // The host, just before the flight (before the processes start, so that nothing of
+    // the rig runs beside it and no process waits for START meanwhile).
+    let before = host_probe(probe_cfg.as_ref(), "before");
 
     let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
     let mut st = Starter {
@@ -617,31 +714,11 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             .err()
             .map(|e| format!("{e:#}"));
     }
-    let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
-    pinned.sort_unstable();
-    pinned.dedup();
-    let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake && failure.is_none() {
-        match quadrig_runtime::sched::KeepAwake::start(&pinned) {
-            Ok(k) => Some(k),
-            Err(e) => {
-                eprintln!("rig run: warning: {e}; CPUs may halt between ticks");
-                None
-            }
-        }
-    } else {
-        None
-    };
-    let keep_awake_cpus = if keep_awake.is_some() {
-        pinned.clone()
-    } else {
-        Vec::new()
-    };
     if failure.is_none() {
         failure = supervise(&mut st, &mut procs, &cfg, mode)
             .err()
             .map(|e| format!("{e:#}"));
     }
-    drop(keep_awake);
     stop_all(
         &mut st,
         &mut procs,
@@ -653,6 +730,14 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     );
     drop(st);
     drop(node);
+    // The host again, just after the flight, under the same keep-awake thread.
+    let probes = match before {
+        Some(b) if !termination_requested() => {
+            host_probe(probe_cfg.as_ref(), "after").map(|after| (b, after))
+        }
+        _ => None,
+    };
+    drop(keep_awake);
 
     let src_dir = if a.external {
         a.external_dir.clone().unwrap_or_else(|| PathBuf::from("."))
@@ -680,7 +765,20 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         [period_ns, phase_c, phase_m],
         t0,
         keep_awake_cpus,
+        probes,
     )
+}
+
+/// One probe window (None when off or when it could not run, with a warning).
+fn host_probe(cfg: Option<&ProbeConfig>, when: &str) -> Option<ProbeResult> {
+    let cfg = cfg?;
+    match probe::run(cfg) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!("rig run: warning: the host probe {when} the flight did not run: {e}");
+            None
+        }
+    }
 }
 
 fn proc_files(r: Role) -> Vec<String> {
@@ -850,6 +948,7 @@ fn gather(
     schedule_ns: [u64; 3],
     t0: u64,
     keep_awake_cpus: Vec<usize>,
+    probes: Option<(ProbeResult, ProbeResult)>,
 ) -> anyhow::Result<RunOutcome> {
     let mut missing = Vec::new();
     let mut read = |r: Role, what: &str, e: Option<String>| {
@@ -891,15 +990,16 @@ fn gather(
         (Role::Ctrl, &timing.ctrl),
         (Role::Mixer, &timing.mixer),
     ] {
-        match t {
-            None => missing.push(format!("{}: no timing summary", r.binary())),
-            Some(t) => {
-                for [lo, hi] in &t.missing_cycles {
-                    missing.push(format!("{}: cycles {lo}..={hi} not run", r.binary()));
-                }
-            }
+        if t.is_none() {
+            missing.push(format!("{}: no timing summary", r.binary()));
         }
     }
+    let not_run = NotRunReport::of(&timing);
+    output::write_atomic(
+        &dir.join("not_run.csv"),
+        host::not_run_csv(&timing).as_bytes(),
+    )?;
+    let host = probes.and_then(|(b, a)| HostReport::new(b, a, &timing));
     let merged = merge::merge(cfg, &plant, &ctrl, &mixer)?;
     let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
     output::write_atomic(
@@ -928,7 +1028,9 @@ fn gather(
             }
         }
     }
-    let complete = failure.is_none() && missing.is_empty() && merged.rows.len() == cfg.sim.cycles();
+    // Complete: the flight ran to its end (every process ran to DONE, which `failure`
+    // covers, and every output is there). Misses and cycles not run are reported beside.
+    let complete = failure.is_none() && missing.is_empty();
     let pid = |r: Role| procs.iter().find(|p| p.role == r).map_or(0, |p| p.pid);
     let report = RunReport {
         schema_version: quadrig::config::SCHEMA_VERSION,
@@ -937,6 +1039,8 @@ fn gather(
         complete,
         failure,
         missing,
+        not_run,
+        host,
         timing,
         pids: Pids {
             plant: pid(Role::Plant),
@@ -1069,17 +1173,51 @@ pub fn render(r: &RunReport) -> String {
         "pids: plant {}, ctrl {}, mixer {}",
         r.pids.plant, r.pids.ctrl, r.pids.mixer
     );
+    for (name, n) in [
+        ("plant-proc", &r.not_run.plant),
+        ("ctrl-proc", &r.not_run.ctrl),
+        ("mixer-proc", &r.not_run.mixer),
+    ] {
+        if let Some(n) = n.as_ref().filter(|n| n.count > 0) {
+            let _ = writeln!(s, "{name}: {}", n.line());
+        }
+    }
+    if let Some(h) = &r.host {
+        let w = |p: &ProbeResult| {
+            format!(
+                "p50 {} p99 {} max {}, {}/{} late",
+                fmt_us(p.wake_ns.p50),
+                fmt_us(p.wake_ns.p99),
+                fmt_us(p.wake_ns.max),
+                p.late,
+                p.wake_ns.count
+            )
+        };
+        let _ = writeln!(
+            s,
+            "host probe (plain {} loop, CPU {}, late = {} us or more), us: before {}; after {}",
+            h.policy,
+            h.cpu.map_or("-".to_string(), |c| c.to_string()),
+            fmt_us(h.late_ns),
+            w(&h.before),
+            w(&h.after)
+        );
+        let _ = writeln!(s, "host: {}", h.verdict);
+    }
     for miss in &r.missing {
         let _ = writeln!(s, "missing: {miss}");
     }
-    if !r.complete {
-        let _ = writeln!(
-            s,
-            "INCOMPLETE run{}",
-            r.failure
-                .as_ref()
-                .map_or(String::new(), |f| format!(": {f}"))
-        );
+    const COMPLETE: &str =
+        "complete = every process ran to its end and wrote all its outputs; misses and cycles not run are reported above, not folded in";
+    if r.complete {
+        let _ = writeln!(s, "flight complete ({COMPLETE})");
+    } else {
+        let why = match (&r.failure, r.missing.is_empty()) {
+            (Some(f), _) => f.clone(),
+            (None, false) => "outputs missing".into(),
+            (None, true) => "not every process ran to its end".into(),
+        };
+        let _ = writeln!(s, "INCOMPLETE run: {why} ({COMPLETE})");
     }
     let _ = writeln!(s, "run directory: {}", r.run_dir);
     s
@@ -1099,6 +1237,21 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(f) = &out.report.failure {
         bail!("{f} (partial results in {})", out.dir.display());
+    }
+    if a.strict {
+        let max = a.max_miss_fraction.unwrap_or(0.001);
+        if let Some(w) = worst_misses(&out.report.timing) {
+            if w.fraction > max {
+                bail!(
+                    "--strict: the worst process ({}) missed {} of its {} deadlines ({}), more than --max-miss-fraction {max} (outputs in {})",
+                    w.process,
+                    w.misses,
+                    w.cycles,
+                    host::fmt_pct(w.fraction),
+                    out.dir.display()
+                );
+            }
+        }
     }
     Ok(())
 }

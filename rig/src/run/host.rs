@@ -1,0 +1,357 @@
+//! The host beside the rig: the probe windows before and after a flight
+//! ([`quadrig_runtime::probe`]), the rig's misses per process of its own cycles, the one
+//! verdict sentence (`rig run` and `rig bench` both print it), and the cycles not run.
+
+use super::TimingReport;
+use quadrig_runtime::probe::{fraction, ProbeResult};
+use quadrig_runtime::shell::ProcTiming;
+use serde::{Deserialize, Serialize};
+
+/// The host measured just before and just after the flight, judged against the rig's worst
+/// process (`host` in `timing.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HostReport {
+    /// The probe window just before the flight.
+    pub before: ProbeResult,
+    /// The probe window just after the flight.
+    pub after: ProbeResult,
+    /// Wake-up lateness p50 of the two windows pooled ([`ProbeResult::worse`]: the worse
+    /// window's), ns.
+    pub p50_ns: u64,
+    /// Wake-up lateness p99, the worse window's, ns.
+    pub p99_ns: u64,
+    /// Wake-up lateness max of both windows, ns.
+    pub max_ns: u64,
+    /// The LARGER of the two windows' late fractions (not the pooled one: a quiet window
+    /// must not dilute a bad one).
+    pub late_fraction: f64,
+    /// The lateness threshold: the rig's slot (T/3 with the default phases), ns.
+    pub late_ns: u64,
+    /// The CPU the probe ran on (the rig's: the plant's pinned CPU).
+    pub cpu: Option<usize>,
+    /// The policy the probe thread obtained (`SCHED_FIFO`, `SCHED_OTHER`).
+    pub policy: String,
+    /// The process with the largest share of missed deadlines: plant, ctrl or mixer.
+    pub worst_process: String,
+    /// Its deadline misses divided by its own planned cycles.
+    pub worst_miss_fraction: f64,
+    /// `worst_miss_fraction <= 2 * late_fraction + 0.002`.
+    pub host_explains_misses: bool,
+    /// One plain sentence saying all of the above.
+    pub verdict: String,
+}
+
+impl HostReport {
+    /// Pools the two windows and judges the rig's timing against them; None when no process
+    /// wrote a timing summary.
+    pub fn new(before: ProbeResult, after: ProbeResult, timing: &TimingReport) -> Option<Self> {
+        let worst = worst_misses(timing)?;
+        let pooled = before.worse(&after);
+        let late_fraction = before.late_fraction.max(after.late_fraction);
+        Some(HostReport {
+            p50_ns: pooled.wake_ns.p50,
+            p99_ns: pooled.wake_ns.p99,
+            max_ns: pooled.wake_ns.max,
+            late_fraction,
+            late_ns: pooled.late_ns,
+            cpu: pooled.cpu,
+            policy: pooled.policy.clone(),
+            worst_process: worst.process.to_string(),
+            worst_miss_fraction: worst.fraction,
+            host_explains_misses: host_explains(worst.fraction, late_fraction),
+            verdict: host_verdict(&pooled, late_fraction, &worst),
+            before,
+            after,
+        })
+    }
+}
+
+/// One process's deadline misses, of its own cycles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcMisses {
+    /// plant, ctrl or mixer.
+    pub process: &'static str,
+    /// Deadline misses (skipped slots included).
+    pub misses: u64,
+    /// Its planned cycles (the plant's include x_N).
+    pub cycles: u64,
+    /// `misses / cycles`.
+    pub fraction: f64,
+}
+
+/// The misses of each process that wrote a timing summary, in plant, ctrl, mixer order.
+pub fn proc_misses(t: &TimingReport) -> Vec<ProcMisses> {
+    [("plant", &t.plant), ("ctrl", &t.ctrl), ("mixer", &t.mixer)]
+        .into_iter()
+        .filter_map(|(process, t)| {
+            t.as_ref().map(|t| ProcMisses {
+                process,
+                misses: t.deadline_misses,
+                cycles: t.cycles_planned,
+                fraction: fraction(t.deadline_misses, t.cycles_planned),
+            })
+        })
+        .collect()
+}
+
+/// The process with the largest miss fraction (the first in plant, ctrl, mixer order on a
+/// tie); None when none wrote a timing summary.
+pub fn worst_misses(t: &TimingReport) -> Option<ProcMisses> {
+    proc_misses(t)
+        .into_iter()
+        .fold(None, |acc: Option<ProcMisses>, p| match acc {
+            Some(a) if a.fraction >= p.fraction => Some(a),
+            _ => Some(p),
+        })
+}
+
+/// Whether the host's lateness accounts for the rig's worst process: its miss fraction is
+/// at most twice the host's late fraction plus 0.2 % (a process can catch a host stall at
+/// each of its wake-ups, and one stall can cost it a few cycles).
+pub fn host_explains(worst_miss_fraction: f64, host_late_fraction: f64) -> bool {
+    worst_miss_fraction <= 2.0 * host_late_fraction + 0.002
+}
+
+/// A duration for a sentence: `12.3 us`, `333 us`, `1.2 ms`, `55 ms`.
+pub fn fmt_duration(ns: u64) -> String {
+    let us = ns as f64 / 1e3;
+    if us >= 10_000.0 {
+        format!("{:.0} ms", us / 1e3)
+    } else if us >= 1000.0 {
+        format!("{:.1} ms", us / 1e3)
+    } else if us >= 10.0 {
+        format!("{us:.0} us")
+    } else {
+        format!("{us:.1} us")
+    }
+}
+
+/// A fraction as a percentage with enough digits to stay non-zero: `7.0 %`, `0.32 %`,
+/// `0.033 %`, `0.0 %`.
+pub fn fmt_pct(f: f64) -> String {
+    let p = 100.0 * f;
+    if p == 0.0 || p >= 1.0 {
+        format!("{p:.1} %")
+    } else if p >= 0.1 {
+        format!("{p:.2} %")
+    } else {
+        format!("{p:.3} %")
+    }
+}
+
+/// The host verdict, one sentence: how late the host woke a plain loop (`probe`, pooled
+/// or a single window; `late_fraction` the one to quote), how much the rig's worst process
+/// missed, and whether the first explains the second ([`host_explains`]).
+pub fn host_verdict(probe: &ProbeResult, late_fraction: f64, worst: &ProcMisses) -> String {
+    let on = probe
+        .cpu
+        .map_or_else(|| "unpinned".to_string(), |c| format!("on CPU {c}"));
+    let slot = fmt_duration(probe.late_ns);
+    let host = if probe.late == 0 {
+        format!(
+            "the host woke a plain {} loop {on} within {} (p99, max {}), none of its {} wake-ups later than the {slot} slot",
+            probe.policy,
+            fmt_duration(probe.wake_ns.p99),
+            fmt_duration(probe.wake_ns.max),
+            probe.wake_ns.count
+        )
+    } else {
+        format!(
+            "the host delayed a plain {} loop {on} by up to {} (p99 {}), {} of its wake-ups later than the {slot} slot",
+            probe.policy,
+            fmt_duration(probe.wake_ns.max),
+            fmt_duration(probe.wake_ns.p99),
+            fmt_pct(late_fraction)
+        )
+    };
+    let rig = format!(
+        "the rig's worst process ({}) missed {} of its deadlines",
+        worst.process,
+        fmt_pct(worst.fraction)
+    );
+    let judgement = if worst.misses == 0 {
+        "nothing to explain"
+    } else if host_explains(worst.fraction, late_fraction) {
+        "the host explains the misses"
+    } else {
+        "the rig missed more than the host explains"
+    };
+    format!("{host}; {rig}: {judgement}.")
+}
+
+/// The cycles one process did not run (`not_run` in `timing.json`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NotRun {
+    /// Cycles not run.
+    pub count: u64,
+    /// Gaps (runs of consecutive cycles not run).
+    pub gaps: u64,
+    /// The longest gap, cycles.
+    pub longest: u64,
+    /// The first (up to three) gaps, `[first, last]`; all of them are in `not_run.csv`.
+    pub first_ranges: Vec<[u64; 2]>,
+}
+
+/// How many of the first gaps [`NotRun`] and the report quote.
+pub const FIRST_RANGES: usize = 3;
+
+impl NotRun {
+    /// Summarises a process's gaps.
+    pub fn of(t: &ProcTiming) -> Self {
+        let len = |[lo, hi]: [u64; 2]| hi.saturating_sub(lo) + 1;
+        let r = &t.missing_cycles;
+        NotRun {
+            count: r.iter().copied().map(len).sum(),
+            gaps: r.len() as u64,
+            longest: r.iter().copied().map(len).max().unwrap_or(0),
+            first_ranges: r.iter().take(FIRST_RANGES).copied().collect(),
+        }
+    }
+
+    /// `89 cycles not run in 31 gaps, longest 12 (first: 5302..=5304, 5410..=5411, ...)`.
+    pub fn line(&self) -> String {
+        let s = |n: u64, one: &str, many: &str| {
+            if n == 1 {
+                format!("{n} {one}")
+            } else {
+                format!("{n} {many}")
+            }
+        };
+        let mut first: Vec<String> = self
+            .first_ranges
+            .iter()
+            .map(|[lo, hi]| format!("{lo}..={hi}"))
+            .collect();
+        if self.gaps as usize > first.len() {
+            first.push("...".into());
+        }
+        format!(
+            "{} not run in {}, longest {} (first: {})",
+            s(self.count, "cycle", "cycles"),
+            s(self.gaps, "gap", "gaps"),
+            self.longest,
+            first.join(", ")
+        )
+    }
+}
+
+/// The cycles not run, per process (None: the process wrote no timing summary).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NotRunReport {
+    /// plant-proc.
+    pub plant: Option<NotRun>,
+    /// ctrl-proc.
+    pub ctrl: Option<NotRun>,
+    /// mixer-proc.
+    pub mixer: Option<NotRun>,
+}
+
+impl NotRunReport {
+    /// Summarises each process's gaps.
+    pub fn of(t: &TimingReport) -> Self {
+        NotRunReport {
+            plant: t.plant.as_ref().map(NotRun::of),
+            ctrl: t.ctrl.as_ref().map(NotRun::of),
+            mixer: t.mixer.as_ref().map(NotRun::of),
+        }
+    }
+}
+
+/// `not_run.csv`: every gap, `process,first,last`.
+pub fn not_run_csv(t: &TimingReport) -> String {
+    let mut s = String::from("process,first,last\n");
+    for (name, t) in [("plant", &t.plant), ("ctrl", &t.ctrl), ("mixer", &t.mixer)] {
+        for [lo, hi] in t.iter().flat_map(|t| t.missing_cycles.iter()) {
+            s.push_str(&format!("{name},{lo},{hi}\n"));
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use quadrig_runtime::timing::Summary;
+
+    fn probe(late: u64, count: u64, p99: u64, max: u64) -> ProbeResult {
+        ProbeResult {
+            wake_ns: Summary {
+                p50: 4_000,
+                p99,
+                max,
+                count,
+                ..Summary::default()
+            },
+            late,
+            late_fraction: fraction(late, count),
+            late_ns: 333_333,
+            period_ns: 1_000_000,
+            policy: "SCHED_FIFO".into(),
+            cpu: Some(1),
+        }
+    }
+
+    fn worst(misses: u64, cycles: u64) -> ProcMisses {
+        ProcMisses {
+            process: "plant",
+            misses,
+            cycles,
+            fraction: fraction(misses, cycles),
+        }
+    }
+
+    #[test]
+    fn verdicts() {
+        let noisy = probe(70, 1000, 30_000_000, 55_000_000);
+        let v = host_verdict(&noisy, 0.07, &worst(23, 1000));
+        assert_eq!(
+            v,
+            "the host delayed a plain SCHED_FIFO loop on CPU 1 by up to 55 ms (p99 30 ms), 7.0 % of its wake-ups later than the 333 us slot; the rig's worst process (plant) missed 2.3 % of its deadlines: the host explains the misses."
+        );
+        let v = host_verdict(&noisy, 0.01, &worst(300, 1000));
+        assert!(
+            v.ends_with("the rig missed more than the host explains."),
+            "{v}"
+        );
+        let quiet = probe(0, 2000, 12_300, 80_000);
+        let v = host_verdict(&quiet, 0.0, &worst(0, 1001));
+        assert!(
+            v.starts_with("the host woke a plain SCHED_FIFO loop on CPU 1 within 12 us (p99"),
+            "{v}"
+        );
+        assert!(
+            v.ends_with("missed 0.0 % of its deadlines: nothing to explain."),
+            "{v}"
+        );
+        assert!(host_explains(0.002, 0.0));
+        assert!(!host_explains(0.0021, 0.0));
+        assert!(host_explains(0.12, 0.059));
+    }
+
+    #[test]
+    fn not_run_lines() {
+        let n = NotRun {
+            count: 89,
+            gaps: 31,
+            longest: 12,
+            first_ranges: vec![[5302, 5304], [5410, 5411], [5500, 5500]],
+        };
+        assert_eq!(
+            n.line(),
+            "89 cycles not run in 31 gaps, longest 12 (first: 5302..=5304, 5410..=5411, 5500..=5500, ...)"
+        );
+        let one = NotRun {
+            count: 1,
+            gaps: 1,
+            longest: 1,
+            first_ranges: vec![[7, 7]],
+        };
+        assert_eq!(
+            one.line(),
+            "1 cycle not run in 1 gap, longest 1 (first: 7..=7)"
+        );
+        assert_eq!(fmt_pct(0.00033), "0.033 %");
+        assert_eq!(fmt_duration(333_333), "333 us");
+        assert_eq!(fmt_duration(1_234_000), "1.2 ms");
+    }
+}
