@@ -1164,7 +1164,7 @@ pub fn render(r: &RunReport) -> String {
     if !r.keep_awake_cpus.is_empty() {
         let _ = writeln!(
             s,
-            "keep-awake: SCHED_IDLE spinner on CPU {:?} during the flight (--no-keep-awake to turn off)",
+            "keep-awake: SCHED_IDLE spinner on CPU {:?} during the flight and the probe windows (--no-keep-awake to turn off)",
             r.keep_awake_cpus
         );
     }

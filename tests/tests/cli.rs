@@ -337,3 +337,42 @@ fn bad_input_is_refused_with_field_and_range() {
         &["scenario", "fixed-point"],
     );
 }
+
+/// `rig run` flags out of range are refused, naming the flag and its range, before any
+/// process starts or anything is written.
+#[test]
+fn run_refuses_probe_seconds_and_miss_fraction_out_of_range() {
+    for (args, must_say) in [
+        (
+            &["--probe-seconds", "99"][..],
+            &["--probe-seconds", "0..=60"][..],
+        ),
+        (
+            &["--probe-seconds=-1"][..],
+            &["--probe-seconds", "0..=60"][..],
+        ),
+        (
+            &["--strict", "--max-miss-fraction", "2"][..],
+            &["--max-miss-fraction", "0..=1"][..],
+        ),
+    ] {
+        let out = tmp("run-bad");
+        let out_s = out.display().to_string();
+        let mut argv = vec!["run", "--no-plots", "--out", &out_s];
+        argv.extend_from_slice(args);
+        let o = rig(&argv);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+        assert!(
+            !out.exists(),
+            "{args:?}: something was written to {}",
+            out.display()
+        );
+    }
+}

@@ -253,11 +253,32 @@ fn plant_keeps_cadence_while_ctrl_is_stopped() {
         "sigstop: plant stale {stale}, rows flagged stale {flagged}, ctrl missing {}",
         c["missing_cycles"]
     );
-    assert!(
-        !c["missing_cycles"].as_array().expect("array").is_empty(),
-        "ctrl skipped cycles are listed"
+    let gaps = c["missing_cycles"].as_array().expect("array");
+    assert!(!gaps.is_empty(), "ctrl skipped cycles are listed");
+    // The flight ran to its end: complete, with the skipped cycles reported beside it, one
+    // summary per process in the report and every gap in not_run.csv.
+    assert_eq!(r["complete"], true, "{r}");
+    assert!(r["failure"].is_null(), "{r}");
+    assert_eq!(r["missing"].as_array().map(Vec::len), Some(0), "{r}");
+    let nr = &r["not_run"]["ctrl"];
+    assert_eq!(u(&nr["gaps"]), gaps.len() as u64, "{nr}");
+    let count: u64 = gaps.iter().map(|g| u(&g[1]) - u(&g[0]) + 1).sum();
+    assert_eq!(u(&nr["count"]), count, "{nr}");
+    assert!(u(&nr["longest"]) >= 1 && u(&nr["longest"]) <= count, "{nr}");
+    assert_eq!(
+        nr["first_ranges"].as_array().map(Vec::len),
+        Some(gaps.len().min(3)),
+        "{nr}"
     );
-    assert_eq!(r["complete"], false);
+    let csv = std::fs::read_to_string(
+        std::path::Path::new(r["run_dir"].as_str().expect("run_dir")).join("not_run.csv"),
+    )
+    .expect("not_run.csv");
+    assert_eq!(csv.lines().next(), Some("process,first,last"));
+    assert!(
+        csv.lines().filter(|l| l.starts_with("ctrl,")).count() == gaps.len(),
+        "not_run.csv: {csv}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -313,7 +334,31 @@ fn early_exit_ends_the_run_naming_the_process() {
         "stderr: {}",
         o.stderr
     );
-    assert!(o.stdout.contains("INCOMPLETE"), "stdout: {}", o.stdout);
+    // Not complete (a process did not run to its end), said once; the cycles the others
+    // did not run are one summary line per process, not one line per gap.
+    assert!(
+        o.stdout.contains("INCOMPLETE run: "),
+        "stdout: {}",
+        o.stdout
+    );
+    assert_eq!(
+        o.stdout.matches("INCOMPLETE").count(),
+        1,
+        "stdout: {}",
+        o.stdout
+    );
+    assert!(
+        o.stdout
+            .lines()
+            .any(|l| l.starts_with("ctrl-proc: ") && l.contains("not run in")),
+        "stdout: {}",
+        o.stdout
+    );
+    assert!(
+        !o.stdout.lines().any(|l| l.starts_with("missing:")),
+        "every output was written: {}",
+        o.stdout
+    );
     assert!(children(rig_pid).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -585,6 +630,55 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
             "plant-udp-sim ignored SIGTERM"
         );
         std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_report_carries_the_host_probe_and_cycles_not_run() {
+    let _g = serial();
+    let dir = scratch("host-probe");
+    let r = run_json("run", &["--duration", "1"], &dir);
+    assert_eq!(r["complete"], true, "{r}");
+    let h = &r["host"];
+    assert!(h.is_object(), "no host: {r}");
+    // --probe-seconds defaults to 1: one window of 1 s at the run's 1 kHz, before and after.
+    for w in ["before", "after"] {
+        assert_eq!(u(&h[w]["wake_ns"]["count"]), 1000, "{w}: {h}");
+        assert_eq!(u(&h[w]["period_ns"]), 1_000_000, "{w}: {h}");
+        assert_eq!(u(&h[w]["late_ns"]), 333_333, "{w}: {h}");
+    }
+    for k in ["p50_ns", "p99_ns", "max_ns", "late_ns"] {
+        assert!(h[k].is_u64(), "host.{k}: {h}");
+    }
+    let late = h["late_fraction"].as_f64().expect("late_fraction");
+    let worse = h["before"]["late_fraction"]
+        .as_f64()
+        .unwrap()
+        .max(h["after"]["late_fraction"].as_f64().unwrap());
+    assert_eq!(late, worse, "late_fraction is the larger window's: {h}");
+    let worst = h["worst_process"].as_str().expect("worst_process");
+    assert!(["plant", "ctrl", "mixer"].contains(&worst), "{h}");
+    let t = proc_timing(&r, worst);
+    let frac = u(&t["deadline_misses"]) as f64 / u(&t["cycles_planned"]) as f64;
+    assert!(
+        (h["worst_miss_fraction"].as_f64().unwrap() - frac).abs() < 1e-12,
+        "{h}"
+    );
+    assert_eq!(
+        h["host_explains_misses"].as_bool(),
+        Some(frac <= 2.0 * late + 0.002),
+        "{h}"
+    );
+    let verdict = h["verdict"].as_str().expect("verdict");
+    assert!(!verdict.is_empty() && verdict.contains(worst), "{verdict}");
+    eprintln!("host: {verdict}");
+    for p in ["plant", "ctrl", "mixer"] {
+        let n = &r["not_run"][p];
+        for k in ["count", "gaps", "longest"] {
+            assert!(n[k].is_u64(), "not_run.{p}.{k}: {r}");
+        }
+        assert!(n["first_ranges"].is_array(), "not_run.{p}: {r}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
