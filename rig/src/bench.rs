@@ -821,7 +821,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         let f = cyclictest::find();
         if f.is_none() {
             notes.push(
-                "cyclictest not installed (Debian: apt-get install rt-tests): no machine baseline"
+                "cyclictest not installed (Debian: apt-get install rt-tests): the host probe alone is the machine baseline"
                     .into(),
             );
         }
