@@ -1,12 +1,14 @@
 //! `rig`: the quadrig launcher. Runs the paper's experiments in one process (`sim`,
 //! `compare`, `sweep-alpha`), the real-time three-process rig (`run`, `bench`), and
-//! re-renders reports (`report`).
+//! re-renders reports (`report`), and checks the host (`doctor`, `probe`).
 
 mod bench;
 mod cli;
+mod doctor;
 mod output;
 mod paper;
 mod plot;
+mod probe_cmd;
 mod run;
 
 use anyhow::Context;
@@ -43,6 +45,13 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Re-render the report and plots of an existing run directory.
     Report(ReportArgs),
+    /// Report what limits real-time behaviour on this machine (privileges, RT throttling,
+    /// isolated CPUs, frequency and idle states, preemption model, virtualization), each
+    /// finding with advice, then a short host probe on the rig's CPU. Always exits 0.
+    Doctor(doctor::DoctorArgs),
+    /// Measure how late this machine wakes a plain SCHED_FIFO loop (cyclictest-like) on the
+    /// rig's CPU: the floor under the rig's own timing figures.
+    Probe(probe_cmd::ProbeArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -126,6 +135,8 @@ fn main() {
         Some(Cmd::Run(a)) => run::main(a),
         Some(Cmd::Bench(a)) => bench::main(a),
         Some(Cmd::Report(a)) => report(a),
+        Some(Cmd::Doctor(a)) => doctor::main(a),
+        Some(Cmd::Probe(a)) => probe_cmd::main(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
