@@ -150,19 +150,23 @@ pub struct ProbeOutcome {
     pub kept_awake: bool,
 }
 
+/// Refuses a probe of more than [`MAX_CYCLES`] wake-ups, naming both flags.
+pub fn check_cycles(rate_hz: f64, seconds: f64) -> anyhow::Result<()> {
+    let cycles = ProbeConfig::for_rig(rate_hz, seconds, None).cycles;
+    if cycles > MAX_CYCLES {
+        anyhow::bail!(
+            "--seconds {seconds} at --rate {rate_hz} is {cycles} wake-ups; at most {MAX_CYCLES} (shorten --seconds)"
+        );
+    }
+    Ok(())
+}
+
 /// Runs the probe, with the keep-awake thread where asked (a keep-awake failure is a
 /// warning on stderr, the probe runs without it). The SCHED_FIFO fallback is reported by
 /// the result's `policy`.
 pub fn run_probe(p: &ProbeRun) -> anyhow::Result<ProbeOutcome> {
+    check_cycles(p.rate_hz, p.seconds)?;
     let mut cfg = ProbeConfig::for_rig(p.rate_hz, p.seconds, p.cpu);
-    if cfg.cycles > MAX_CYCLES {
-        anyhow::bail!(
-            "--seconds {} at --rate {} is {} wake-ups; at most {MAX_CYCLES} (shorten --seconds)",
-            p.seconds,
-            p.rate_hz,
-            cfg.cycles
-        );
-    }
     cfg.sched.policy = p.policy;
     cfg.sched.priority = p.priority;
     let awake = match (p.keep_awake, p.cpu) {
@@ -228,6 +232,7 @@ pub fn main(a: ProbeArgs) -> anyhow::Result<()> {
         policy: a.policy,
         keep_awake: !a.no_keep_awake,
     };
+    check_cycles(a.rate, a.seconds)?;
     if !a.json {
         eprintln!(
             "probing for {} s at {} Hz on {}...",

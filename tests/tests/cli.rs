@@ -1,6 +1,8 @@
 //! End-to-end tests of the in-process commands (`rig sim`, `compare`, `sweep-alpha`,
-//! `report`): outputs, JSON schema, bit-exact CSV, open-loop model check, and bad input.
+//! `report`, `doctor`, `probe`): outputs, JSON schema, bit-exact CSV, open-loop model
+//! check, and bad input.
 
+use quadrig_e2e::serial;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -336,4 +338,156 @@ fn bad_input_is_refused_with_field_and_range() {
         None,
         &["scenario", "fixed-point"],
     );
+}
+
+/// The findings of a `rig doctor --json` report, checked: each has a name, a status in
+/// {ok, warn, info}, a value and a non-empty advice.
+fn doctor_findings(report: &serde_json::Value) -> Vec<String> {
+    let list = report["findings"].as_array().expect("findings array");
+    assert!(list.len() >= 10, "too few findings: {report}");
+    list.iter()
+        .map(|f| {
+            let name = f["name"].as_str().expect("name").to_string();
+            assert!(!name.is_empty());
+            let status = f["status"].as_str().expect("status");
+            assert!(
+                ["ok", "warn", "info"].contains(&status),
+                "{name}: status `{status}`"
+            );
+            assert!(
+                f["value"].as_str().is_some_and(|v| !v.is_empty()),
+                "{name}: value"
+            );
+            assert!(
+                f["advice"].as_str().is_some_and(|a| !a.trim().is_empty()),
+                "{name}: empty advice"
+            );
+            name
+        })
+        .collect()
+}
+
+#[test]
+fn doctor_reports_findings_with_advice_and_a_probe_of_the_asked_length() {
+    let _g = serial(); // the SCHED_FIFO test thread and the probe
+    let out = rig(&["doctor", "--probe-seconds", "1", "--json"]);
+    let r = json(&out);
+    let names = doctor_findings(&r);
+    for n in [
+        "scheduler",
+        "sched_fifo",
+        "rlimit_rtprio",
+        "privilege",
+        "rt_throttling",
+        "isolated_cpus",
+        "nohz_full",
+        "cpufreq_governor",
+        "cpuidle",
+        "preemption",
+        "virtualization",
+        "cpus_allowed",
+        "rig_cpu",
+        "host_probe",
+    ] {
+        assert!(
+            names.iter().any(|x| x == n),
+            "finding `{n}` missing: {names:?}"
+        );
+    }
+    let p = &r["probe"];
+    let period = p["period_ns"].as_u64().expect("period_ns");
+    assert_eq!(period, 1_000_000, "the default probe rate is 1 kHz");
+    let rate = 1e9 / period as f64;
+    assert_eq!(p["wake_ns"]["count"].as_u64(), Some((1.0 * rate) as u64));
+    assert_eq!(p["late_ns"].as_u64(), Some(period / 3));
+    let f = p["late_fraction"].as_f64().expect("late_fraction");
+    assert!((0.0..=1.0).contains(&f));
+    assert!(p["policy"]
+        .as_str()
+        .is_some_and(|s| s.starts_with("SCHED_")));
+}
+
+#[test]
+fn doctor_text_names_every_finding_and_skipping_the_probe_gives_null() {
+    let _g = serial();
+    let r = json(&rig(&["doctor", "--probe-seconds", "0", "--json"]));
+    assert!(
+        r["probe"].is_null(),
+        "--probe-seconds 0 skips the probe: {r}"
+    );
+    let names = doctor_findings(&r);
+    let out = rig(&["doctor", "--probe-seconds", "0"]);
+    assert!(out.status.success(), "rig doctor exits 0 whatever it finds");
+    let text = String::from_utf8_lossy(&out.stdout);
+    for n in &names {
+        assert!(
+            text.contains(n.as_str()),
+            "text output does not name `{n}`:\n{text}"
+        );
+    }
+    for s in ["[ok", "->"] {
+        assert!(text.contains(s), "text output lacks `{s}`:\n{text}");
+    }
+}
+
+#[test]
+fn probe_measures_rate_times_seconds_wakeups() {
+    let _g = serial();
+    let p = json(&rig(&["probe", "--seconds", "0.5", "--json"]));
+    assert_eq!(p["wake_ns"]["count"].as_u64(), Some(500), "{p}");
+    assert_eq!(p["period_ns"].as_u64(), Some(1_000_000));
+    assert_eq!(p["late_ns"].as_u64(), Some(333_333));
+    assert!(p["wake_ns"]["p50"].as_u64() <= p["wake_ns"]["max"].as_u64());
+    assert!(p["cpu"].as_u64().is_some(), "pinned by default: {p}");
+    let human = rig(&[
+        "probe",
+        "--seconds",
+        "0.2",
+        "--policy",
+        "other",
+        "--no-keep-awake",
+    ]);
+    assert!(human.status.success());
+    let text = String::from_utf8_lossy(&human.stdout);
+    for s in [
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "max",
+        "late",
+        "SCHED_OTHER",
+        "CPU",
+    ] {
+        assert!(text.contains(s), "probe output lacks `{s}`:\n{text}");
+    }
+}
+
+#[test]
+fn probe_refuses_bad_flags_naming_the_flag_and_range() {
+    for (args, must_say) in [
+        (&["--rate", "0"][..], &["--rate", "1..=100000"][..]),
+        (&["--rate", "100001"], &["--rate", "1..=100000"]),
+        (&["--seconds", "0"], &["--seconds", "(0, 3600]"]),
+        (&["--priority", "100"], &["--priority", "1..=99"]),
+        (&["--priority", "0"], &["--priority", "1..=99"]),
+        (&["--cpu", "999"], &["--cpu", "allowed"]),
+        (&["--policy", "rr"], &["--policy", "fifo, other"]),
+    ] {
+        let mut all = vec!["probe"];
+        all.extend_from_slice(args);
+        let o = rig(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(o.stdout.is_empty(), "{args:?}: printed a result");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+    }
+    let o = rig(&["doctor", "--probe-seconds", "-1"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--probe-seconds"));
 }
