@@ -11,7 +11,9 @@ use quadrig_runtime::sched::{self, Policy};
 use serde::Serialize;
 use std::fmt::Write as _;
 
-/// Diagnose what limits real-time behaviour on this machine.
+/// Report what limits real-time behaviour on this machine (privileges, RT throttling,
+/// isolated CPUs, frequency and idle states, preemption model, virtualization), each
+/// finding with advice, then a short host probe on the rig's CPU. Always exits 0.
 ///
 /// Reads, from the running system: the scheduling policy of this process and whether
 /// SCHED_FIFO can be obtained (tried on a short-lived thread), RLIMIT_RTPRIO and
@@ -271,7 +273,7 @@ pub fn cpuinfo_has_flag(cpuinfo: &str, flag: &str) -> bool {
 }
 
 /// A resource limit, shown as `unlimited` or its number.
-pub fn fmt_limit(v: u64) -> String {
+pub fn fmt_limit(v: libc::rlim_t) -> String {
     if v == libc::RLIM_INFINITY {
         "unlimited".into()
     } else {
@@ -338,7 +340,7 @@ fn read_trim(path: &str) -> Option<String> {
     read(path).map(|s| s.trim().to_string())
 }
 
-fn rlimit(res: libc::__rlimit_resource_t) -> Option<(u64, u64)> {
+fn rlimit(res: libc::__rlimit_resource_t) -> Option<(libc::rlim_t, libc::rlim_t)> {
     let mut r = libc::rlimit {
         rlim_cur: 0,
         rlim_max: 0,
@@ -347,7 +349,7 @@ fn rlimit(res: libc::__rlimit_resource_t) -> Option<(u64, u64)> {
     if unsafe { libc::getrlimit(res, &mut r) } != 0 {
         return None;
     }
-    Some((r.rlim_cur as u64, r.rlim_max as u64))
+    Some((r.rlim_cur, r.rlim_max))
 }
 
 fn uname_version() -> Option<String> {

@@ -45,12 +45,8 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Re-render the report and plots of an existing run directory.
     Report(ReportArgs),
-    /// Report what limits real-time behaviour on this machine (privileges, RT throttling,
-    /// isolated CPUs, frequency and idle states, preemption model, virtualization), each
-    /// finding with advice, then a short host probe on the rig's CPU. Always exits 0.
+    // `doctor` and `probe` take their help (short and long) from their argument structs.
     Doctor(doctor::DoctorArgs),
-    /// Measure how late this machine wakes a plain SCHED_FIFO loop (cyclictest-like) on the
-    /// rig's CPU: the floor under the rig's own timing figures.
     Probe(probe_cmd::ProbeArgs),
 }
 

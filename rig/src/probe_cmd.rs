@@ -9,7 +9,8 @@ use serde::Serialize;
 /// Most wake-ups one probe may take (the limit of [`probe::run`]).
 pub const MAX_CYCLES: u64 = 100_000_000;
 
-/// Measure how late this machine wakes a real-time loop.
+/// Measure how late this machine wakes a plain SCHED_FIFO loop (cyclictest-like) on the
+/// rig's CPU: the floor under the rig's own timing figures.
 ///
 /// One thread, pinned to --cpu and in SCHED_FIFO at --priority (the scheduling `rig run`
 /// gives its processes), sleeps to absolute deadlines t0 + kT with
