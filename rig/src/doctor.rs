@@ -281,6 +281,19 @@ pub fn fmt_limit(v: libc::rlim_t) -> String {
     }
 }
 
+/// A memory limit in bytes, shown as `unlimited` or in KiB / MiB.
+pub fn fmt_bytes(v: libc::rlim_t) -> String {
+    if v == libc::RLIM_INFINITY {
+        "unlimited".into()
+    } else if v >= 1 << 20 && v.is_multiple_of(1 << 20) {
+        format!("{} MiB", v >> 20)
+    } else if v >= 1 << 10 && v.is_multiple_of(1 << 10) {
+        format!("{} KiB", v >> 10)
+    } else {
+        format!("{v} B")
+    }
+}
+
 /// The probe's verdict: warn when more than 0.1 % of wake-ups are late (>= T/3) or the
 /// worst one is later than the slot.
 pub fn probe_verdict(r: &ProbeResult) -> (Status, String, String) {
@@ -314,7 +327,7 @@ pub fn probe_verdict(r: &ProbeResult) -> (Status, String, String) {
         (false, true) => (
             Status::Warn,
             format!(
-                "rare stalls longer than the slot ({:.0} us max): occasional misses are to be expected; an isolated CPU, a PREEMPT_RT kernel or a dedicated (not virtual) host removes them",
+                "rare stalls longer than the slot ({:.0} us max): occasional misses are to be expected; an isolated CPU, a PREEMPT_RT kernel or a dedicated (not virtual) host makes them rarer",
                 us(w.max)
             ),
         ),
@@ -518,7 +531,7 @@ fn scheduling(ctx: &Ctx, out: &mut Vec<Finding>) {
             "getrlimit failed".to_string(),
         ),
         Some((soft, hard)) => {
-            let v = format!("soft {}, hard {}", fmt_limit(soft), fmt_limit(hard));
+            let v = format!("soft {}, hard {}", fmt_bytes(soft), fmt_bytes(hard));
             if soft == libc::RLIM_INFINITY || euid == 0 || caps_lock {
                 (
                     Status::Ok,
@@ -1160,6 +1173,10 @@ mod tests {
         assert!(!cpuinfo_has_flag("flags : fpu\n", "hypervisor"));
         assert_eq!(fmt_limit(libc::RLIM_INFINITY), "unlimited");
         assert_eq!(fmt_limit(95), "95");
+        assert_eq!(fmt_bytes(8 << 20), "8 MiB");
+        assert_eq!(fmt_bytes(64 << 10), "64 KiB");
+        assert_eq!(fmt_bytes(1000), "1000 B");
+        assert_eq!(fmt_bytes(libc::RLIM_INFINITY), "unlimited");
     }
 
     fn probe(late: u64, max: u64, policy: &str) -> ProbeResult {
