@@ -539,7 +539,7 @@ fn scheduling(ctx: &Ctx, out: &mut Vec<Finding>) {
                     "mlockall will succeed: no page faults in the loops".to_string(),
                 )
             } else {
-                (Status::Warn, v, "mlockall will fail (the rig warns and goes on); add `youruser - memlock unlimited` to limits.d".to_string())
+                (Status::Warn, v, format!("only {} may be locked: the processes' mlockall may fail (they warn and go on); add `youruser - memlock unlimited` to limits.d", fmt_bytes(soft)))
             }
         }
     };
