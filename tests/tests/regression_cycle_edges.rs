@@ -14,8 +14,12 @@ fn first_and_last_cycles_meet_their_deadlines() {
     let _g = serial();
     let dir = scratch("cycle-edges");
     let d = dir.display().to_string();
-    // Three short flights: the bug hit every run, a host stall hits a given cycle rarely.
+    // Three short flights: the bug hit every edge of every run; a host stall hits a given
+    // cycle with about the probability it hits any cycle, measured here in the same runs
+    // (interior cycles missed) and by the host probe beside them.
     let mut edge_misses = 0;
+    let (mut interior, mut interior_missed) = (0usize, 0usize);
+    let mut host_late = 0.0f64;
     for _ in 0..3 {
         let r = rig_json(
             &[
@@ -35,21 +39,36 @@ fn first_and_last_cycles_meet_their_deadlines() {
             std::fs::read_to_string(run_dir.join("cycle_timing.csv")).expect("cycle_timing.csv");
         let rows: Vec<&str> = text.lines().skip(1).collect();
         assert_eq!(rows.len(), 1000);
-        for row in [rows[0], rows[rows.len() - 1]] {
+        let missed = |row: &str| {
             let f: u32 = row
                 .split(',')
                 .nth(1)
                 .and_then(|v| v.parse().ok())
                 .expect("flags column");
-            if f & flags::MISSED != 0 {
+            f & flags::MISSED != 0
+        };
+        for row in [rows[0], rows[rows.len() - 1]] {
+            if missed(row) {
                 edge_misses += 1;
                 eprintln!("missed edge cycle: {row}");
             }
         }
+        interior += rows.len() - 2;
+        interior_missed += rows[1..rows.len() - 1].iter().filter(|r| missed(r)).count();
+        host_late = host_late.max(r["host"]["late_fraction"].as_f64().expect("host probe"));
     }
+    // One edge miss is always allowed; beyond it, three times the expected count at the
+    // worse of the interior miss rate and the probe's late fraction. The bug (6 of 6)
+    // still fails unless more than a quarter of all cycles miss.
+    let p = (interior_missed as f64 / interior as f64).max(host_late);
+    let allowed = 1 + (6.0 * 3.0 * p).ceil() as usize;
+    eprintln!(
+        "edge cycles missed: {edge_misses} of 6 (allowed {allowed}); interior {interior_missed} of {interior}, host late {:.3} %",
+        100.0 * host_late
+    );
     assert!(
-        edge_misses <= 1,
-        "{edge_misses} of 6 first/last cycles missed their deadline"
+        edge_misses <= allowed,
+        "{edge_misses} of 6 first/last cycles missed their deadline (allowed {allowed})"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
