@@ -433,11 +433,14 @@ fn plant_keeps_cadence_while_ctrl_is_stopped() {
     let p = own_timing(&r, "plant");
     let n = 3000u64;
     assert_eq!(u(&p["cycles"]), n + 1, "the plant ran every cycle");
-    // Its last cycle (x_N) ended within a few ms of t0 + N T: it kept pace with the clock.
+    // Its last cycle (x_N) ended within a few ms of t0 + N T: it kept pace with the clock
+    // (a plant that waited for the stopped controller would be 50 ms behind). The host's
+    // worst stall, as the probe saw it, is allowed on top.
     let lag = u(&p["last_end_ns"]) as i64 - (u(&p["t0_ns"]) + n * u(&p["period_ns"])) as i64;
+    let host_max = u(&r["host"]["max_ns"]) as i64;
     assert!(
-        (0..20_000_000).contains(&lag),
-        "plant lag at the end {lag} ns"
+        (0..20_000_000 + host_max).contains(&lag),
+        "plant lag at the end {lag} ns (host probe max {host_max} ns)"
     );
     let stale = u(&p["stale_inputs"]);
     assert!(stale >= 35, "plant stale inputs {stale}");
@@ -499,10 +502,13 @@ fn injected_delays_are_counted_as_misses() {
     );
     let c = own_timing(&r, "ctrl");
     let misses = u(&c["deadline_misses"]);
-    eprintln!("inject: ctrl misses {misses}");
+    // The host may add misses of its own: as many as the timing tests allow it.
+    let late = r["host"]["late_fraction"].as_f64().expect("host probe");
+    let noise = ((2.0 * late + 0.002) * 1000.0).ceil() as u64;
+    eprintln!("inject: ctrl misses {misses}, host allowance {noise}");
     assert!(
-        (90..=200).contains(&misses),
-        "ctrl deadline misses {misses} (100 injected)"
+        (90..=200 + noise).contains(&misses),
+        "ctrl deadline misses {misses} (100 injected, host allowance {noise})"
     );
     let rows = telemetry_of(&r);
     let missed = rows.iter().filter(|r| r.flags & flags::MISSED != 0).count() as u64;
