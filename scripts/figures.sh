@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# Regenerates the figures quoted in README.md. Each section prints the exact command
+# behind a README figure, runs it, and keeps its output in OUT/<section>.txt.
+#
+#   scripts/figures.sh [OUT] [SECTION...]
+#
+# Sections: results, sweep, robustness, core, bench, bench60, lockstep, probe, doctor,
+# suite. With no section, all of them run (about 25 minutes on a 2-vCPU VM; `bench60`
+# and `suite` are the long ones). The tracking results are deterministic: any machine
+# prints the same digits. The timing figures are this machine's and vary run to run;
+# the README names the machine they were measured on.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=${1:-figures}
+shift || true
+sections=("$@")
+[ ${#sections[@]} -gt 0 ] || sections=(results sweep robustness core bench bench60 lockstep probe doctor suite)
+mkdir -p "$out"
+rig=./target/release/rig
+cargo build --release --workspace --bins >/dev/null
+
+run() { # run SECTION COMMAND...: print the command, run it, keep its output
+  local sec=$1
+  shift
+  echo "\$ $*" | tee -a "$out/$sec.txt"
+  "$@" 2>&1 | tee -a "$out/$sec.txt"
+  echo | tee -a "$out/$sec.txt"
+}
+
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+for sec in "${sections[@]}"; do
+  : >"$out/$sec.txt"
+  case $sec in
+    results) # "Results: ours beside the paper's Table 2" (all four tables)
+      run "$sec" $rig compare --scenario fixed-point --no-plots --out "$tmp"
+      run "$sec" $rig compare --scenario spiral --no-plots --out "$tmp"
+      run "$sec" $rig compare --airframe hummingbird --scenario fixed-point --no-plots --out "$tmp"
+      run "$sec" $rig compare --airframe hummingbird --scenario spiral-feasible --no-plots --out "$tmp"
+      run "$sec" $rig compare --airframe hummingbird --scenario spiral --no-plots --out "$tmp"
+      ;;
+    sweep) # "Alpha sweep"
+      run "$sec" $rig sweep-alpha --scenario spiral --alphas 0.01,0.05,0.1,0.2 --no-plots --out "$tmp"
+      ;;
+    robustness) # "Robustness" bullet: mass mismatch, gust, noise
+      run "$sec" $rig compare --airframe hummingbird --scenario spiral-feasible \
+        --config examples/gusty-mismatch.toml --no-plots --out "$tmp"
+      ;;
+    core) # "Speed: the pure core"
+      run "$sec" cargo bench -p quadrig --bench steps
+      ;;
+    bench) # "Speed: the three-process rig", 5 s per point
+      run "$sec" $rig bench --rates 250,500,1000,2000,4000 --seconds 5 --no-plots --out "$tmp"
+      ;;
+    bench60) # "Speed: the three-process rig", the 60 s rows at 1 kHz
+      run "$sec" $rig bench --rates 1000 --seconds 60 --load idle --no-plots --out "$tmp"
+      ;;
+    lockstep) # "Lockstep" steps per second
+      run "$sec" $rig run --mode lockstep --duration 10 --no-plots --out "$tmp"
+      ;;
+    probe) # "Checking the host": the probe with and without keep-awake
+      run "$sec" $rig probe --seconds 5
+      run "$sec" $rig probe --seconds 5 --no-keep-awake
+      ;;
+    doctor) # "Checking the host": rig doctor
+      run "$sec" $rig doctor
+      ;;
+    suite) # "Tests on a noisy host": the test command 10 times quiet, 10 beside stress-ng
+      for load in quiet stress; do
+        pid=
+        if [ $load = stress ]; then
+          command -v stress-ng >/dev/null || { echo "stress-ng not installed" | tee -a "$out/$sec.txt"; continue; }
+          stress-ng --cpu 2 --timeout 0 >/dev/null 2>&1 &
+          pid=$!
+        fi
+        for i in $(seq 1 10); do
+          log="$tmp/suite-$load-$i.log"
+          set +e
+          cargo test --release --workspace >"$log" 2>&1
+          rc=$?
+          set -e
+          awk -v l="$load" -v i="$i" -v rc="$rc" '/^test result:/ { p += $4; f += $6 }
+            END { printf "%s run %d: exit %d, %d passed, %d failed\n", l, i, rc, p, f }' "$log" |
+            tee -a "$out/$sec.txt"
+        done
+        [ -z "$pid" ] || kill "$pid"
+      done
+      ;;
+    *)
+      echo "unknown section: $sec" >&2
+      exit 2
+      ;;
+  esac
+done
+echo "outputs in $out/"
