@@ -714,11 +714,42 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             .err()
             .map(|e| format!("{e:#}"));
     }
+    // The host beside the flight: from t0 to the end, above the rig's priorities (so it
+    // measures the host, not the rig's work), its grid halfway between the plant's and the
+    // controller's phases (so it seldom preempts either).
+    let during = match (&probe_cfg, &failure) {
+        (Some(p), None) => {
+            let mut d = *p;
+            d.cycles = cfg.sim.cycles() as u64 + 1;
+            d.first_deadline_ns = Some(t0 + phase_c / 2);
+            d.sched.priority = prio
+                .iter()
+                .flatten()
+                .copied()
+                .max()
+                .unwrap_or(80)
+                .saturating_add(1)
+                .min(99);
+            probe::spawn(&d)
+                .map_err(|e| {
+                    eprintln!("rig run: warning: the host probe during the flight did not run: {e}")
+                })
+                .ok()
+        }
+        _ => None,
+    };
     if failure.is_none() {
         failure = supervise(&mut st, &mut procs, &cfg, mode)
             .err()
             .map(|e| format!("{e:#}"));
     }
+    let during = during.and_then(|d| {
+        d.finish()
+            .map_err(|e| {
+                eprintln!("rig run: warning: the host probe during the flight failed: {e}")
+            })
+            .ok()
+    });
     stop_all(
         &mut st,
         &mut procs,
@@ -733,7 +764,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     // The host again, just after the flight, under the same keep-awake thread.
     let probes = match before {
         Some(b) if !termination_requested() => {
-            host_probe(probe_cfg.as_ref(), "after").map(|after| (b, after))
+            host_probe(probe_cfg.as_ref(), "after").map(|after| (b, during, after))
         }
         _ => None,
     };
@@ -948,7 +979,7 @@ fn gather(
     schedule_ns: [u64; 3],
     t0: u64,
     keep_awake_cpus: Vec<usize>,
-    probes: Option<(ProbeResult, ProbeResult)>,
+    probes: Option<(ProbeResult, Option<ProbeResult>, ProbeResult)>,
 ) -> anyhow::Result<RunOutcome> {
     let mut missing = Vec::new();
     let mut read = |r: Role, what: &str, e: Option<String>| {
@@ -999,7 +1030,7 @@ fn gather(
         &dir.join("not_run.csv"),
         host::not_run_csv(&timing).as_bytes(),
     )?;
-    let host = probes.and_then(|(b, a)| HostReport::new(b, a, &timing));
+    let host = probes.and_then(|(b, d, a)| HostReport::new(b, d, a, &timing));
     let merged = merge::merge(cfg, &plant, &ctrl, &mixer)?;
     let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
     output::write_atomic(
@@ -1195,11 +1226,12 @@ pub fn render(r: &RunReport) -> String {
         };
         let _ = writeln!(
             s,
-            "host probe (plain {} loop, CPU {}, late = {} us or more), us: before {}; after {}",
+            "host probe (plain {} loop, CPU {}, late = {} us or more), us: before {}; during {}; after {}",
             h.policy,
             h.cpu.map_or("-".to_string(), |c| c.to_string()),
             fmt_us(h.late_ns),
             w(&h.before),
+            h.during.as_ref().map_or_else(|| "-".to_string(), w),
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);

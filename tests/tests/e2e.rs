@@ -118,20 +118,14 @@ const WAKE_P99_FACTOR: u64 = 4;
 /// others' work, which the probe (alone on its CPU) never does.
 const WAKE_P99_SLACK_NS: u64 = 100_000;
 
-/// Misses (deadlines missed plus cycles not run) as a fraction of a process's own planned
-/// cycles.
+/// Misses (deadlines missed, skipped slots included) as a fraction of a process's own
+/// planned cycles.
 fn miss_fraction(t: &serde_json::Value) -> f64 {
-    let not_run: u64 = t["missing_cycles"]
-        .as_array()
-        .expect("missing_cycles")
-        .iter()
-        .map(|r| u(&r[1]) - u(&r[0]) + 1)
-        .sum();
-    (u(&t["deadline_misses"]) + not_run) as f64 / u(&t["cycles_planned"]) as f64
+    u(&t["deadline_misses"]) as f64 / u(&t["cycles_planned"]) as f64
 }
 
 /// Judges a realtime or event flight against the host probe that `rig run` measured on the
-/// processes' CPU just before and just after it: the worst process misses at most twice the
+/// processes' CPU just before, during and just after it: the worst process misses at most twice the
 /// probe's late fraction plus 0.2 %, and wakes with a p99 within a stated multiple of the
 /// probe's. Prints the probe's figures beside the rig's.
 fn judge_against_host(r: &serde_json::Value, what: &str) {
@@ -143,6 +137,13 @@ fn judge_against_host(r: &serde_json::Value, what: &str) {
     assert!(
         probed >= 1000,
         "{what}: the probe measured only {probed} wake-ups"
+    );
+    // The probe beside the flight ran from t0 to the end of the flight.
+    let beside = u(&host["during"]["wake_ns"]["count"]);
+    let cycles = u(&own_timing(r, "plant")["cycles_planned"]);
+    assert!(
+        beside + 50 >= cycles && beside <= cycles,
+        "{what}: the probe beside the flight woke {beside} times in {cycles} cycles"
     );
     eprintln!(
         "{what}: host probe on CPU {} ({}), {probed} wake-ups: p50/p99/max {}/{p99}/{} ns, {:.3} % later than {} ns",
@@ -229,30 +230,21 @@ fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::Telemetr
         }
         flagged += usize::from(expect != 0);
     }
+    // A process counts as missed every cycle it ran late and every slot it skipped.
+    fn misses<M>(log: &[quadrig_runtime::log::CycleRecord<M>]) -> u64 {
+        log.iter()
+            .filter(|c| !c.present || c.flags & flags::MISSED != 0)
+            .count() as u64
+    }
     for (role, n) in [
-        (
-            "plant",
-            plant
-                .iter()
-                .filter(|c| c.flags & flags::MISSED != 0)
-                .count(),
-        ),
-        (
-            "ctrl",
-            ctrl.iter().filter(|c| c.flags & flags::MISSED != 0).count(),
-        ),
-        (
-            "mixer",
-            mixer
-                .iter()
-                .filter(|c| c.flags & flags::MISSED != 0)
-                .count(),
-        ),
+        ("plant", misses(&plant)),
+        ("ctrl", misses(&ctrl)),
+        ("mixer", misses(&mixer)),
     ] {
         assert_eq!(
             u(&own_timing(r, role)["deadline_misses"]),
-            n as u64,
-            "{role}: deadline misses reported against MISSED cycles in its log"
+            n,
+            "{role}: deadline misses reported against its log (MISSED or skipped cycles)"
         );
     }
     flagged
@@ -847,7 +839,8 @@ fn realtime_report_carries_the_host_probe_and_cycles_not_run() {
     assert_eq!(r["complete"], true, "{r}");
     let h = &r["host"];
     assert!(h.is_object(), "no host: {r}");
-    // --probe-seconds defaults to 1: one window of 1 s at the run's 1 kHz, before and after.
+    // --probe-seconds defaults to 1: one window of 1 s at the run's 1 kHz, before and after;
+    // a third window beside the flight itself.
     for w in ["before", "after"] {
         assert_eq!(u(&h[w]["wake_ns"]["count"]), 1000, "{w}: {h}");
         assert_eq!(u(&h[w]["period_ns"]), 1_000_000, "{w}: {h}");
@@ -857,11 +850,11 @@ fn realtime_report_carries_the_host_probe_and_cycles_not_run() {
         assert!(h[k].is_u64(), "host.{k}: {h}");
     }
     let late = h["late_fraction"].as_f64().expect("late_fraction");
-    let worse = h["before"]["late_fraction"]
-        .as_f64()
-        .unwrap()
-        .max(h["after"]["late_fraction"].as_f64().unwrap());
-    assert_eq!(late, worse, "late_fraction is the larger window's: {h}");
+    let worse = ["before", "during", "after"]
+        .iter()
+        .map(|w| h[w]["late_fraction"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert_eq!(late, worse, "late_fraction is the largest window's: {h}");
     let worst = h["worst_process"].as_str().expect("worst_process");
     assert!(["plant", "ctrl", "mixer"].contains(&worst), "{h}");
     let t = proc_timing(&r, worst);

@@ -1,4 +1,4 @@
-//! The host beside the rig: the probe windows before and after a flight
+//! The host beside the rig: the probe windows before, during and after a flight
 //! ([`quadrig_runtime::probe`]), the rig's misses per process of its own cycles, the one
 //! verdict sentence (`rig run` and `rig bench` both print it), and the cycles not run.
 
@@ -7,23 +7,26 @@ use quadrig_runtime::probe::{fraction, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use serde::{Deserialize, Serialize};
 
-/// The host measured just before and just after the flight, judged against the rig's worst
-/// process (`host` in `timing.json`).
+/// The host measured just before, during and just after the flight, judged against the
+/// rig's worst process (`host` in `timing.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HostReport {
     /// The probe window just before the flight.
     pub before: ProbeResult,
+    /// The probe beside the flight, from its start to its end: above the rig's priorities,
+    /// its grid between their phases (None if it could not run).
+    pub during: Option<ProbeResult>,
     /// The probe window just after the flight.
     pub after: ProbeResult,
-    /// Wake-up lateness p50 of the two windows pooled ([`ProbeResult::worse`]: the worse
+    /// Wake-up lateness p50 of the windows pooled ([`ProbeResult::worse`]: the worst
     /// window's), ns.
     pub p50_ns: u64,
-    /// Wake-up lateness p99, the worse window's, ns.
+    /// Wake-up lateness p99, the worst window's, ns.
     pub p99_ns: u64,
-    /// Wake-up lateness max of both windows, ns.
+    /// Wake-up lateness max of all windows, ns.
     pub max_ns: u64,
-    /// The LARGER of the two windows' late fractions (not the pooled one: a quiet window
-    /// must not dilute a bad one).
+    /// The LARGEST of the windows' late fractions (not the pooled one: a quiet window must
+    /// not dilute a bad one; the window during the flight saw the flight's own stalls).
     pub late_fraction: f64,
     /// The lateness threshold: the rig's slot (T/3 with the default phases), ns.
     pub late_ns: u64,
@@ -42,12 +45,21 @@ pub struct HostReport {
 }
 
 impl HostReport {
-    /// Pools the two windows and judges the rig's timing against them; None when no process
+    /// Pools the windows and judges the rig's timing against them; None when no process
     /// wrote a timing summary.
-    pub fn new(before: ProbeResult, after: ProbeResult, timing: &TimingReport) -> Option<Self> {
+    pub fn new(
+        before: ProbeResult,
+        during: Option<ProbeResult>,
+        after: ProbeResult,
+        timing: &TimingReport,
+    ) -> Option<Self> {
         let worst = worst_misses(timing)?;
-        let pooled = before.worse(&after);
-        let late_fraction = before.late_fraction.max(after.late_fraction);
+        let mut pooled = before.worse(&after);
+        let mut late_fraction = before.late_fraction.max(after.late_fraction);
+        if let Some(d) = &during {
+            pooled = pooled.worse(d);
+            late_fraction = late_fraction.max(d.late_fraction);
+        }
         Some(HostReport {
             p50_ns: pooled.wake_ns.p50,
             p99_ns: pooled.wake_ns.p99,
@@ -61,6 +73,7 @@ impl HostReport {
             host_explains_misses: host_explains(worst.fraction, late_fraction),
             verdict: host_verdict(&pooled, late_fraction, &worst),
             before,
+            during,
             after,
         })
     }

@@ -5,12 +5,16 @@
 //! the rig's processes use), sleeps to absolute deadlines `t0 + i T` and records how late
 //! each wake-up was in an HDR histogram. It does no work in its loop, so whatever lateness
 //! it sees is the host's (hypervisor, other load, interrupts), not the rig's. The rig's
-//! timing is judged against it: measured in the same run, on the same CPU.
+//! timing is judged against it: measured in the same run, on the same CPU. Beside a flight
+//! ([`spawn`]) it runs above the rig's priorities with its grid between their phases, so
+//! it sees the host's stalls as they happen and costs the rig one short preemption at most.
 
 use crate::clock::{now_ns, sleep_until};
 use crate::sched::{self, Policy, SchedRequest};
 use crate::timing::{Hist, HistCreateError, Summary};
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 /// What to measure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +27,9 @@ pub struct ProbeConfig {
     pub late_ns: u64,
     /// Scheduling of the probe thread (policy, priority, CPU).
     pub sched: SchedRequest,
+    /// The first deadline, CLOCK_MONOTONIC ns (None: four periods after the start). A
+    /// probe beside a flight puts its grid between the processes' phases.
+    pub first_deadline_ns: Option<u64>,
 }
 
 impl ProbeConfig {
@@ -40,6 +47,7 @@ impl ProbeConfig {
                 cpu,
                 lock_memory: false,
             },
+            first_deadline_ns: None,
         }
     }
 }
@@ -128,9 +136,35 @@ pub fn fraction(n: u64, of: u64) -> f64 {
     }
 }
 
+/// A probe running on its own thread ([`spawn`]).
+#[derive(Debug)]
+pub struct RunningProbe {
+    handle: std::thread::JoinHandle<Result<ProbeResult, ProbeError>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl RunningProbe {
+    /// Waits until the probe has measured all its cycles.
+    pub fn wait(self) -> Result<ProbeResult, ProbeError> {
+        self.handle.join().map_err(|_| ProbeError::Panicked)?
+    }
+
+    /// Stops the probe at its next wake-up and returns what it measured so far.
+    pub fn finish(self) -> Result<ProbeResult, ProbeError> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.wait()
+    }
+}
+
 /// Runs the probe on its own thread and waits for it (about `cycles x period`). The caller's
 /// thread keeps its own scheduling.
 pub fn run(cfg: &ProbeConfig) -> Result<ProbeResult, ProbeError> {
+    spawn(cfg)?.wait()
+}
+
+/// Starts the probe on its own thread: it measures up to `cycles` wake-ups, or until
+/// [`RunningProbe::finish`]. The caller's thread keeps its own scheduling.
+pub fn spawn(cfg: &ProbeConfig) -> Result<RunningProbe, ProbeError> {
     if !(10_000..=1_000_000_000).contains(&cfg.period_ns) {
         return Err(ProbeError::Invalid {
             field: "period_ns",
@@ -147,15 +181,19 @@ pub fn run(cfg: &ProbeConfig) -> Result<ProbeResult, ProbeError> {
     }
     let mut hist = Hist::new()?;
     let cfg = *cfg;
+    let stop = Arc::new(AtomicBool::new(false));
+    let stopped = Arc::clone(&stop);
     let handle = std::thread::Builder::new()
         .name("host-probe".into())
         .spawn(move || {
             let report = sched::apply(&cfg.sched);
             let mut late = 0u64;
             // Start a few periods out, so the first deadline is not already past.
-            let t0 = now_ns() + 4 * cfg.period_ns;
+            let t0 = cfg
+                .first_deadline_ns
+                .unwrap_or_else(|| now_ns() + 4 * cfg.period_ns);
             let mut i = 0u64;
-            while i < cfg.cycles {
+            while i < cfg.cycles && !stopped.load(Ordering::Relaxed) {
                 let deadline = t0 + i * cfg.period_ns;
                 sleep_until(deadline);
                 let now = now_ns();
@@ -170,20 +208,19 @@ pub fn run(cfg: &ProbeConfig) -> Result<ProbeResult, ProbeError> {
                 }
                 i += 1;
             }
-            (hist, late, report)
+            let wake_ns = hist.summary();
+            Ok(ProbeResult {
+                late_fraction: fraction(late, wake_ns.count),
+                wake_ns,
+                late,
+                late_ns: cfg.late_ns,
+                period_ns: cfg.period_ns,
+                policy: report.policy,
+                cpu: report.cpu,
+            })
         })
         .map_err(ProbeError::Spawn)?;
-    let (hist, late, report) = handle.join().map_err(|_| ProbeError::Panicked)?;
-    let wake_ns = hist.summary();
-    Ok(ProbeResult {
-        late_fraction: fraction(late, wake_ns.count),
-        wake_ns,
-        late,
-        late_ns: cfg.late_ns,
-        period_ns: cfg.period_ns,
-        policy: report.policy,
-        cpu: report.cpu,
-    })
+    Ok(RunningProbe { handle, stop })
 }
 
 #[cfg(test)]
@@ -203,6 +240,16 @@ mod tests {
         };
         let e = run(&bad).unwrap_err().to_string();
         assert!(e.contains("period_ns") && e.contains("10000"), "{e}");
+    }
+
+    #[test]
+    fn a_spawned_probe_stops_when_asked() {
+        let mut cfg = ProbeConfig::for_rig(1000.0, 100.0, None);
+        cfg.first_deadline_ns = Some(now_ns() + 1_000_000);
+        let p = spawn(&cfg).expect("probe");
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let r = p.finish().expect("finish");
+        assert!(r.wake_ns.count >= 5 && r.wake_ns.count < 100_000, "{r:?}");
     }
 
     #[test]
