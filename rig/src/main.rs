@@ -3,11 +3,15 @@
 //! re-renders reports (`report`).
 
 mod bench;
+mod campaign;
+mod campaign_plot;
 mod cli;
+mod montecarlo;
 mod output;
 mod paper;
 mod plot;
 mod run;
+mod tune;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -43,6 +47,12 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// Re-render the report and plots of an existing run directory.
     Report(ReportArgs),
+    /// Tune every controller's gains with CMA-ES on one cost, same budget and seeds.
+    Tune(tune::TuneArgs),
+    /// N seeded flights per controller over model, wind, noise, motor and initial-state draws.
+    Montecarlo(montecarlo::MonteCarloArgs),
+    /// Combine the shard files of a tune, montecarlo or sweep-alpha --tuned campaign.
+    Merge(campaign::MergeArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -97,6 +107,21 @@ struct SweepArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Re-tune FOBSMC at each alpha (rig tune's options) and plot the held-out cost with its
+    /// CI against alpha; needs --out-dir.
+    #[arg(long)]
+    tuned: bool,
+    #[command(flatten)]
+    tune: tune::TuneOptions,
+    /// Seed, --shard, --threads of the --tuned campaign.
+    #[arg(long, value_name = "DIR")]
+    out_dir: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_name = "I/N", value_parser = campaign::parse_shard)]
+    shard: Option<campaign::Shard>,
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -126,6 +151,9 @@ fn main() {
         Some(Cmd::Run(a)) => run::main(a),
         Some(Cmd::Bench(a)) => bench::main(a),
         Some(Cmd::Report(a)) => report(a),
+        Some(Cmd::Tune(a)) => tune::main(a),
+        Some(Cmd::Montecarlo(a)) => montecarlo::main(a),
+        Some(Cmd::Merge(a)) => campaign::merge_main(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
@@ -260,6 +288,17 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
 }
 
 fn sweep(a: SweepArgs) -> anyhow::Result<()> {
+    if a.tuned {
+        let c = campaign::CampaignOptions {
+            seed: a.seed,
+            shard: a.shard,
+            threads: a.threads,
+            out: a.out_dir.clone().context("--tuned needs --out-dir DIR")?,
+            json: a.json,
+            no_plots: a.no_plots,
+        };
+        return tune::sweep_main(&a.flight, &a.alphas, &a.tune, &c);
+    }
     let cfgs = a
         .alphas
         .iter()

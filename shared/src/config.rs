@@ -4,7 +4,7 @@
 //! (`deny_unknown_fields`), then command-line flags. The result is validated before
 //! anything starts: every error names the field and its allowed range.
 
-use crate::control::{ControllerConfig, ControllerKind, FoConfig, Tuning};
+use crate::control::{ControllerConfig, ControllerKind, FoConfig, GainOverrides, Tuning};
 use crate::disturbance::DisturbanceConfig;
 use crate::fractional::FoMethod;
 use crate::mixer::SaturationPriority;
@@ -155,6 +155,7 @@ impl RunConfig {
                 tuning,
                 fo: FoConfig::default(),
                 gains: Default::default(),
+                tuned: Default::default(),
                 motor_speeds: [0.0; 4],
             },
             sim: SimConfig {
@@ -237,6 +238,14 @@ impl RunConfig {
         }
         if let Some(v) = ov.duration_s {
             cfg.sim.duration_s = v;
+        }
+        if let Some(a) = cfg
+            .controller
+            .tuned
+            .get(&cfg.controller.kind)
+            .and_then(|t| t.alpha)
+        {
+            cfg.controller.fo.alpha = a;
         }
         if let Some(v) = ov.alpha {
             cfg.controller.fo.alpha = v;
@@ -432,46 +441,16 @@ impl RunConfig {
             Lo::Closed(0.0),
             Hi::Open(90.0),
         )?;
-        let g = &c.gains;
-        for (name, ch) in crate::control::CHANNELS
-            .iter()
-            .zip([g.x, g.y, g.z, g.phi, g.theta, g.psi])
-        {
-            if let Some(ch) = ch {
-                for (k, v) in [("k1", ch.k1), ("c", ch.c), ("eta", ch.eta), ("h", ch.h)] {
-                    range(
-                        &format!("controller.gains.{name}.{k}"),
-                        v,
-                        Lo::Closed(0.0),
-                        Hi::Finite,
-                    )?;
-                }
-                if c.kind == ControllerKind::Fobsmc {
-                    range(
-                        &format!("controller.gains.{name}.k2"),
-                        ch.k2,
-                        Lo::Open(0.0),
-                        Hi::Finite,
-                    )?;
-                }
-            }
-        }
-        if let Some(p) = g.pid {
-            for (k, v) in [
-                ("position.kp", p.position.kp),
-                ("position.ki", p.position.ki),
-                ("position.kd", p.position.kd),
-                ("attitude_kp", p.attitude_kp),
-                ("rate.kp", p.rate.kp),
-                ("rate.ki", p.rate.ki),
-                ("rate.kd", p.rate.kd),
-            ] {
-                range(
-                    &format!("controller.gains.pid.{k}"),
-                    v,
-                    Lo::Closed(0.0),
-                    Hi::Finite,
-                )?;
+        validate_gains(
+            "controller.gains",
+            &c.gains,
+            c.kind == ControllerKind::Fobsmc,
+        )?;
+        for (kind, t) in &c.tuned {
+            let prefix = format!("controller.tuned.{}", kind.as_str());
+            validate_gains(&prefix, &t.overrides(), *kind == ControllerKind::Fobsmc)?;
+            if let Some(a) = t.alpha {
+                range(&format!("{prefix}.alpha"), a, Lo::Open(0.0), Hi::Open(1.0))?;
             }
         }
         for (i, w) in c.motor_speeds.iter().enumerate() {
@@ -527,6 +506,54 @@ impl RunConfig {
             range(
                 &format!("disturbance.noise.{k}"),
                 v,
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+        }
+        let w = &d.wind;
+        range("disturbance.wind.drag", w.drag, Lo::Closed(0.0), Hi::Finite)?;
+        for i in 0..3 {
+            range(
+                &format!("disturbance.wind.mean[{i}]"),
+                w.mean[i],
+                Lo::Finite,
+                Hi::Finite,
+            )?;
+            range(
+                &format!("disturbance.wind.gust_amplitude[{i}]"),
+                w.gust_amplitude[i],
+                Lo::Finite,
+                Hi::Finite,
+            )?;
+        }
+        for (k, v) in [
+            ("gust_start_s", w.gust_start_s),
+            ("gust_duration_s", w.gust_duration_s),
+            ("turbulence_sigma", w.turbulence_sigma),
+            ("turbulence_tau_s", w.turbulence_tau_s),
+        ] {
+            range(
+                &format!("disturbance.wind.{k}"),
+                v,
+                Lo::Closed(0.0),
+                Hi::Finite,
+            )?;
+        }
+        let init = &d.initial;
+        for (k, v) in [("pos", init.pos), ("vel", init.vel), ("euler", init.euler)] {
+            for (i, x) in v.iter().enumerate() {
+                range(
+                    &format!("disturbance.initial.{k}[{i}]"),
+                    *x,
+                    Lo::Finite,
+                    Hi::Finite,
+                )?;
+            }
+        }
+        if a.ground {
+            range(
+                "disturbance.initial.pos[2]",
+                init.pos[2],
                 Lo::Closed(0.0),
                 Hi::Finite,
             )?;
@@ -592,6 +619,47 @@ impl RunConfig {
             }
         }
     }
+}
+
+/// Checks explicit gains under `prefix` (`controller.gains` or `controller.tuned.<kind>`).
+fn validate_gains(prefix: &str, g: &GainOverrides, fobsmc: bool) -> Result<(), ConfigError> {
+    for (name, ch) in crate::control::CHANNELS
+        .iter()
+        .zip([g.x, g.y, g.z, g.phi, g.theta, g.psi])
+    {
+        if let Some(ch) = ch {
+            for (k, v) in [("k1", ch.k1), ("c", ch.c), ("eta", ch.eta), ("h", ch.h)] {
+                range(
+                    &format!("{prefix}.{name}.{k}"),
+                    v,
+                    Lo::Closed(0.0),
+                    Hi::Finite,
+                )?;
+            }
+            if fobsmc {
+                range(
+                    &format!("{prefix}.{name}.k2"),
+                    ch.k2,
+                    Lo::Open(0.0),
+                    Hi::Finite,
+                )?;
+            }
+        }
+    }
+    if let Some(p) = g.pid {
+        for (k, v) in [
+            ("position.kp", p.position.kp),
+            ("position.ki", p.position.ki),
+            ("position.kd", p.position.kd),
+            ("attitude_kp", p.attitude_kp),
+            ("rate.kp", p.rate.kp),
+            ("rate.ki", p.rate.ki),
+            ("rate.kd", p.rate.kd),
+        ] {
+            range(&format!("{prefix}.pid.{k}"), v, Lo::Closed(0.0), Hi::Finite)?;
+        }
+    }
+    Ok(())
 }
 
 /// Parses a scenario file (TOML: `name`, `kind`, and the kind's fields).

@@ -1,6 +1,7 @@
 //! Disturbances for robustness tests: external force and torque (constant, sinusoidal,
-//! random), controller-model parameter mismatch, and sensor noise. All off by default;
-//! random ones are seeded, so every run is reproducible.
+//! random), wind (constant, a 1-cos gust, Gauss-Markov turbulence), controller-model
+//! parameter mismatch, sensor noise and the initial state. All off by default; random ones
+//! are seeded, so every run is reproducible.
 
 use serde::{Deserialize, Serialize};
 
@@ -68,6 +69,44 @@ pub struct SensorNoise {
     pub seed: u64,
 }
 
+/// Wind, world frame: `w(t) = mean + gust(t) + turbulence(t)`, acting on the vehicle as the
+/// linear drag force `F = drag (w - v)` (v the vehicle's velocity at the start of the cycle,
+/// held over it). The gust is the 1-cos shape `g/2 (1 - cos(2 pi (t - t0) / d))` on
+/// `[t0, t0 + d]`; turbulence is a first-order Gauss-Markov process per axis with standard
+/// deviation `turbulence_sigma` and correlation time `turbulence_tau_s`, discretised exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Wind {
+    /// Drag coefficient from air-relative velocity to force, N s/m (0 = no wind force).
+    pub drag: f64,
+    /// Constant wind, m/s.
+    pub mean: [f64; 3],
+    /// Gust peak per axis, m/s.
+    pub gust_amplitude: [f64; 3],
+    /// Gust start, s.
+    pub gust_start_s: f64,
+    /// Gust duration, s (0 = no gust).
+    pub gust_duration_s: f64,
+    /// Turbulence standard deviation per axis, m/s.
+    pub turbulence_sigma: f64,
+    /// Turbulence correlation time, s.
+    pub turbulence_tau_s: f64,
+    /// Seed of the turbulence.
+    pub seed: u64,
+}
+
+/// The plant's state at cycle 0 (motor speeds start at zero).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitialState {
+    /// Position, m.
+    pub pos: [f64; 3],
+    /// Velocity, m/s.
+    pub vel: [f64; 3],
+    /// Euler angles (phi, theta, psi), rad.
+    pub euler: [f64; 3],
+}
+
 /// All disturbances of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,6 +119,16 @@ pub struct DisturbanceConfig {
     pub mismatch: Mismatch,
     /// Sensor noise.
     pub noise: SensorNoise,
+    /// Wind.
+    #[serde(skip_serializing_if = "is_default")]
+    pub wind: Wind,
+    /// Initial state.
+    #[serde(skip_serializing_if = "is_default")]
+    pub initial: InitialState,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 /// SplitMix64 with Box-Muller: a small, seeded, allocation-free Gaussian source.
@@ -104,7 +153,8 @@ impl Gaussian {
         z ^ (z >> 31)
     }
 
-    fn uniform(&mut self) -> f64 {
+    /// A uniform sample in (0, 1).
+    pub fn uniform(&mut self) -> f64 {
         ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
 
@@ -149,5 +199,61 @@ impl SignalGen {
                 out
             }
         }
+    }
+}
+
+/// A running wind model (see [`Wind`]).
+#[derive(Debug, Clone, Copy)]
+pub struct WindGen {
+    w: Wind,
+    rng: Gaussian,
+    turb: [f64; 3],
+    started: bool,
+}
+
+impl WindGen {
+    /// Starts the wind.
+    pub fn new(w: Wind) -> Self {
+        WindGen {
+            w,
+            rng: Gaussian::new(w.seed),
+            turb: [0.0; 3],
+            started: false,
+        }
+    }
+
+    /// The force at time `t` on a vehicle moving at `vel`, with cycle period `h`; call once
+    /// per cycle (the turbulence advances by `h`). `None` when the wind is off (`drag = 0`).
+    pub fn force(&mut self, t: f64, h: f64, vel: &[f64; 3]) -> Option<[f64; 3]> {
+        let w = &self.w;
+        if w.drag == 0.0 {
+            return None;
+        }
+        if w.turbulence_sigma > 0.0 && w.turbulence_tau_s > 0.0 {
+            if self.started {
+                let a = (-h / w.turbulence_tau_s).exp();
+                let b = w.turbulence_sigma * (1.0 - a * a).sqrt();
+                for v in &mut self.turb {
+                    *v = a * *v + b * self.rng.sample();
+                }
+            } else {
+                for v in &mut self.turb {
+                    *v = w.turbulence_sigma * self.rng.sample();
+                }
+            }
+        }
+        self.started = true;
+        let gust = if w.gust_duration_s > 0.0
+            && t >= w.gust_start_s
+            && t <= w.gust_start_s + w.gust_duration_s
+        {
+            0.5 * (1.0 - (std::f64::consts::TAU * (t - w.gust_start_s) / w.gust_duration_s).cos())
+        } else {
+            0.0
+        };
+        Some(std::array::from_fn(|i| {
+            let wind = w.mean[i] + w.gust_amplitude[i] * gust + self.turb[i];
+            w.drag * (wind - vel[i])
+        }))
     }
 }

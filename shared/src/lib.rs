@@ -9,6 +9,7 @@
 //! - [`control`]: channel laws, attitude solving, command filter, PID (section 4);
 //! - [`scenario`], [`metrics`]: references and IAE / ISE / settling time (section 5);
 //! - [`node`]: the three nodes, one pure `step` each; [`sim`]: them chained in one process.
+//! - [`campaign`]: tuning cost, Monte Carlo distributions, gain vectors, statistics.
 //!
 //! Nothing here reads a clock, a file or a socket, and nothing here depends on a transport:
 //! the process side (iceoryx2 ports, scheduling, timing histograms, the loops) is the
@@ -16,6 +17,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod campaign;
 pub mod config;
 pub mod control;
 pub mod disturbance;

@@ -4,7 +4,7 @@
 
 use crate::config::RunConfig;
 use crate::control::{ControlModel, Controller, ControllerKind, Measured};
-use crate::disturbance::{Gaussian, SignalGen};
+use crate::disturbance::{Gaussian, SignalGen, WindGen};
 use crate::mixer::Mixer;
 use crate::model::{idx, signed_sq, ExternalWrench, Plant, StateVec};
 use crate::msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
@@ -39,22 +39,29 @@ pub struct PlantNode {
     seq: u64,
     force: SignalGen,
     torque: SignalGen,
+    wind: WindGen,
     crashed: bool,
     started: bool,
 }
 
 impl PlantNode {
-    /// The plant of a run, at rest at the origin.
+    /// The plant of a run, at rest at the origin unless `disturbance.initial` says otherwise.
     pub fn new(cfg: &RunConfig) -> Self {
+        let init = cfg.disturbance.initial;
+        let mut x = [0.0; 16];
+        x[idx::POS..idx::POS + 3].copy_from_slice(&init.pos);
+        x[idx::VEL..idx::VEL + 3].copy_from_slice(&init.vel);
+        x[idx::EUL..idx::EUL + 3].copy_from_slice(&init.euler);
         PlantNode {
             plant: Plant::new(cfg.airframe.clone()),
-            x: [0.0; 16],
+            x,
             h: cfg.sim.period(),
             substeps: cfg.sim.substeps.max(1),
             tick: 0,
             seq: 0,
             force: SignalGen::new(cfg.disturbance.force),
             torque: SignalGen::new(cfg.disturbance.torque),
+            wind: WindGen::new(cfg.disturbance.wind),
             crashed: false,
             started: false,
         }
@@ -64,8 +71,15 @@ impl PlantNode {
     pub fn step(&mut self, cmd: Option<&MotorCmd>) -> PlantState {
         if let (true, Some(cmd)) = (self.started, cmd) {
             let t = self.tick as f64 * self.h;
+            let mut force = self.force.at(t);
+            let vel = [self.x[idx::VEL], self.x[idx::VEL + 1], self.x[idx::VEL + 2]];
+            if let Some(wind) = self.wind.force(t, self.h, &vel) {
+                for (f, w) in force.iter_mut().zip(wind) {
+                    *f += w;
+                }
+            }
             let ext = ExternalWrench {
-                force: self.force.at(t),
+                force,
                 torque: self.torque.at(t),
             };
             let dt = self.h / self.substeps as f64;

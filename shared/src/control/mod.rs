@@ -13,7 +13,7 @@ use pid::{CascadeGains, Pid, PidGains};
 use serde::{Deserialize, Serialize};
 
 /// Controller families.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControllerKind {
     /// Backstepping.
@@ -121,6 +121,44 @@ pub struct GainOverrides {
     pub pid: Option<CascadeGains>,
 }
 
+/// Explicit gains for one controller family, as `rig tune` writes them
+/// (`[controller.tuned.<kind>]`): they replace the tuning rule's gains when that family flies.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TunedGains {
+    /// FOBSMC's order alpha (applied unless `--alpha` is given).
+    pub alpha: Option<f64>,
+    /// x channel.
+    pub x: Option<ChannelGains>,
+    /// y channel.
+    pub y: Option<ChannelGains>,
+    /// z channel.
+    pub z: Option<ChannelGains>,
+    /// roll channel.
+    pub phi: Option<ChannelGains>,
+    /// pitch channel.
+    pub theta: Option<ChannelGains>,
+    /// yaw channel.
+    pub psi: Option<ChannelGains>,
+    /// The PID cascade.
+    pub pid: Option<CascadeGains>,
+}
+
+impl TunedGains {
+    /// The channel gains as overrides.
+    pub fn overrides(&self) -> GainOverrides {
+        GainOverrides {
+            x: self.x,
+            y: self.y,
+            z: self.z,
+            phi: self.phi,
+            theta: self.theta,
+            psi: self.psi,
+            pid: self.pid,
+        }
+    }
+}
+
 /// Controller configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -131,9 +169,13 @@ pub struct ControllerConfig {
     pub tuning: Tuning,
     /// FOBSMC's fractional operators.
     pub fo: FoConfig,
-    /// Explicit gains, where given.
+    /// Explicit gains, where given (applied after `tuned`).
     #[serde(default)]
     pub gains: GainOverrides,
+    /// Explicit gains per controller family (`rig tune` output); the entry of the flying
+    /// family replaces the tuning rule's gains.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub tuned: std::collections::BTreeMap<ControllerKind, TunedGains>,
     /// Constant motor speeds for `open-loop`, rad/s.
     #[serde(default)]
     pub motor_speeds: [f64; 4],
@@ -217,21 +259,24 @@ impl Tuning {
 }
 
 impl ControllerConfig {
-    /// Gains after the tuning rule and the explicit overrides.
+    /// Gains after the tuning rule, the flying family's `tuned` entry and the explicit
+    /// overrides, in that order.
     pub fn resolved_gains(&self) -> ResolvedGains {
         let mut g = self.tuning.gains(self.kind);
-        let o = &self.gains;
-        for (slot, ov) in g
-            .channels
-            .iter_mut()
-            .zip([o.x, o.y, o.z, o.phi, o.theta, o.psi])
-        {
-            if let Some(v) = ov {
-                *slot = v;
+        let tuned = self.tuned.get(&self.kind).map(TunedGains::overrides);
+        for o in tuned.iter().chain([&self.gains]) {
+            for (slot, ov) in g
+                .channels
+                .iter_mut()
+                .zip([o.x, o.y, o.z, o.phi, o.theta, o.psi])
+            {
+                if let Some(v) = ov {
+                    *slot = v;
+                }
             }
-        }
-        if let Some(p) = o.pid {
-            g.pid = p;
+            if let Some(p) = o.pid {
+                g.pid = p;
+            }
         }
         g
     }

@@ -1,0 +1,377 @@
+//! `rig montecarlo`: N seeded flights per controller over the stated distributions, with
+//! per-metric mean, median, 5/95 % quantiles and bootstrap confidence intervals. Flight `i`
+//! of every controller flies the same draw (paired), and crashed or diverged flights are
+//! counted, never averaged in.
+
+use crate::campaign::{f4, write_shard, CampaignOptions, Finish};
+use crate::cli::FlightOptions;
+use anyhow::Context;
+use quadrig::campaign::{
+    derive_seed, fly, stream, summarize, Cost, Distributions, Outcome, Summary,
+};
+use quadrig::control::ControllerKind;
+use quadrig::sim::Status;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+
+/// Shard-file kind.
+pub const KIND: &str = "montecarlo";
+
+/// `rig montecarlo` options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct MonteCarloArgs {
+    #[command(flatten)]
+    pub flight: FlightOptions,
+    /// Controllers, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
+          value_parser = crate::cli::parse_controller)]
+    pub controllers: Vec<ControllerKind>,
+    /// Flights per controller.
+    #[arg(short = 'n', long, default_value_t = 200)]
+    pub flights: usize,
+    /// Weight lambda of the effort term in the reported cost.
+    #[arg(long, default_value_t = 0.1)]
+    pub lambda: f64,
+    /// No randomness (every flight nominal; a determinism check).
+    #[arg(long)]
+    pub nominal: bool,
+    #[command(flatten)]
+    pub campaign: CampaignOptions,
+}
+
+/// Everything the result depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MonteCarloSpec {
+    /// Airframe preset.
+    pub airframe: String,
+    /// Scenario.
+    pub scenario: String,
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Controllers.
+    pub controllers: Vec<ControllerKind>,
+    /// Flights per controller.
+    pub flights: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Cost.
+    pub cost: Cost,
+    /// Distributions.
+    pub distributions: Distributions,
+    /// FNV-1a of the resolved base configurations (gains from a `--config` file included).
+    pub base_hash: String,
+}
+
+/// One metric's statistics over the flights that flew (`ok`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Metric {
+    /// Name.
+    pub name: String,
+    /// Statistics.
+    pub stats: Summary,
+}
+
+/// One controller's statistics.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ControllerStats {
+    /// Controller.
+    pub controller: ControllerKind,
+    /// Flights.
+    pub flights: usize,
+    /// Flights that flew the whole duration.
+    pub ok: usize,
+    /// Crashed flights (not in the statistics).
+    pub crashed: usize,
+    /// Diverged flights (not in the statistics).
+    pub diverged: usize,
+    /// Metrics over the `ok` flights.
+    pub metrics: Vec<Metric>,
+}
+
+/// A paired comparison with FOBSMC on the flights both flew.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Paired {
+    /// The other controller.
+    pub other: ControllerKind,
+    /// Flights both flew `ok`.
+    pub n: usize,
+    /// cost(fobsmc) - cost(other) per flight: statistics with the bootstrap CI of the mean.
+    pub cost_diff: Summary,
+    /// Whether the CI excludes 0: "fobsmc-better", "other-better" or "no-significant-difference".
+    pub verdict: String,
+}
+
+/// The result (`montecarlo.json`).
+#[derive(Debug, Serialize, Deserialize)]
+pub struct MonteCarloResult {
+    /// The campaign.
+    pub spec: MonteCarloSpec,
+    /// Per controller.
+    pub controllers: Vec<ControllerStats>,
+    /// FOBSMC against each other controller (when FOBSMC flew).
+    pub paired: Vec<Paired>,
+    /// Every flight, controller-major.
+    pub flights: Vec<Outcome>,
+}
+
+/// Runs `rig montecarlo`.
+pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
+    crate::campaign::init_threads(a.campaign.threads)?;
+    if a.flights == 0 {
+        anyhow::bail!("--flights must be at least 1");
+    }
+    if a.controllers.contains(&ControllerKind::OpenLoop) {
+        anyhow::bail!("open-loop is not a Monte Carlo controller");
+    }
+    let bases = a
+        .controllers
+        .iter()
+        .map(|&k| a.flight.resolve(Some(k), None))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let first = bases.first().context("no controller")?;
+    let all: String = bases.iter().map(|c| c.to_toml()).collect();
+    let spec = MonteCarloSpec {
+        airframe: first.airframe.preset.clone(),
+        scenario: first.scenario.name.clone(),
+        rate_hz: first.sim.rate_hz,
+        duration_s: first.sim.duration_s,
+        controllers: a.controllers.clone(),
+        flights: a.flights,
+        seed: a.campaign.seed,
+        cost: Cost {
+            lambda: a.lambda,
+            ..Cost::default()
+        },
+        distributions: if a.nominal {
+            Distributions::nominal()
+        } else {
+            Distributions::default()
+        },
+        base_hash: format!(
+            "{:016x}",
+            all.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+            })
+        ),
+    };
+    let total = spec.controllers.len() * spec.flights;
+    let range = a.campaign.shard.map_or(0..total, |s| s.range(total));
+    let units: Vec<(usize, Outcome)> = range
+        .into_par_iter()
+        .map(|u| {
+            let (c, i) = (u / spec.flights, u % spec.flights);
+            let seed = derive_seed(spec.seed, stream::MONTECARLO, i as u64);
+            let cfg = spec.distributions.sample(&bases[c], seed);
+            (u, fly(&cfg, &spec.cost))
+        })
+        .collect();
+    if let Some(s) = a.campaign.shard {
+        let p = write_shard(&a.campaign.out, KIND, &spec, s, total, units)?;
+        println!("{}", p.display());
+        return Ok(());
+    }
+    finish(
+        &spec,
+        units.into_iter().map(|u| u.1).collect(),
+        &Finish::from(&a.campaign),
+    )
+}
+
+/// The metrics reported, with how each is read from an outcome.
+type Getter = fn(&Outcome) -> f64;
+const METRICS: [(&str, Getter); 9] = [
+    ("cost", |o| o.cost),
+    ("iae_sum", |o| o.iae.iter().sum()),
+    ("iae_x", |o| o.iae[0]),
+    ("iae_y", |o| o.iae[1]),
+    ("iae_z", |o| o.iae[2]),
+    ("iae_psi", |o| o.iae[3]),
+    ("effort", |o| o.effort),
+    ("chattering_tv", |o| o.chattering),
+    ("saturation", |o| o.saturation),
+];
+
+/// Builds the result from all flights and writes `montecarlo.{json,txt}` and the plots.
+pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyhow::Result<()> {
+    let n = spec.flights;
+    let bs = |c: usize, m: usize| derive_seed(spec.seed, stream::BOOTSTRAP, (c * 100 + m) as u64);
+    let mut stats = Vec::new();
+    for (c, &kind) in spec.controllers.iter().enumerate() {
+        let fl = &flights[c * n..(c + 1) * n];
+        let ok: Vec<&Outcome> = fl.iter().filter(|f| f.status == Status::Ok).collect();
+        let count = |s: Status| fl.iter().filter(|f| f.status == s).count();
+        let metrics = METRICS
+            .iter()
+            .enumerate()
+            .map(|(m, (name, get))| {
+                let v: Vec<f64> = ok.iter().map(|f| get(f)).collect();
+                Metric {
+                    name: (*name).into(),
+                    stats: summarize(&v, bs(c, m)),
+                }
+            })
+            .collect();
+        stats.push(ControllerStats {
+            controller: kind,
+            flights: n,
+            ok: ok.len(),
+            crashed: count(Status::Crashed),
+            diverged: count(Status::Diverged),
+            metrics,
+        });
+    }
+    let mut paired = Vec::new();
+    if let Some(fi) = spec
+        .controllers
+        .iter()
+        .position(|&k| k == ControllerKind::Fobsmc)
+    {
+        for (c, &kind) in spec.controllers.iter().enumerate() {
+            if c == fi {
+                continue;
+            }
+            let d: Vec<f64> = (0..n)
+                .filter_map(|i| {
+                    let (f, x) = (&flights[fi * n + i], &flights[c * n + i]);
+                    (f.status == Status::Ok && x.status == Status::Ok).then(|| f.cost - x.cost)
+                })
+                .collect();
+            let s = summarize(&d, bs(c, 99));
+            let verdict = if s.ci_hi < 0.0 {
+                "fobsmc-better"
+            } else if s.ci_lo > 0.0 {
+                "other-better"
+            } else {
+                "no-significant-difference"
+            };
+            paired.push(Paired {
+                other: kind,
+                n: d.len(),
+                cost_diff: s,
+                verdict: verdict.into(),
+            });
+        }
+    }
+    let text = table(spec, &stats, &paired);
+    let r = MonteCarloResult {
+        spec: spec.clone(),
+        controllers: stats,
+        paired,
+        flights,
+    };
+    let json = serde_json::to_string_pretty(&r)?;
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    crate::output::write_atomic(&o.out.join("montecarlo.json"), json.as_bytes())?;
+    crate::output::write_atomic(&o.out.join("montecarlo.txt"), text.as_bytes())?;
+    if o.plots {
+        for (m, title) in [
+            ("cost", "cost J (ok flights)"),
+            ("iae_sum", "sum of IAE x, y, z, psi (ok flights)"),
+            ("effort", "normalised effort E (ok flights)"),
+        ] {
+            let boxes: Vec<(String, Summary)> = r
+                .controllers
+                .iter()
+                .filter_map(|c| {
+                    let s = c.metrics.iter().find(|x| x.name == m)?.stats;
+                    Some((
+                        format!(
+                            "{} ({} fail)",
+                            c.controller.as_str(),
+                            c.crashed + c.diverged
+                        ),
+                        s,
+                    ))
+                })
+                .collect();
+            crate::campaign_plot::boxes(
+                &o.out,
+                &format!("montecarlo-{m}"),
+                &format!(
+                    "{title}, {} / {}, N = {}",
+                    spec.scenario, spec.airframe, spec.flights
+                ),
+                &boxes,
+            )?;
+        }
+    }
+    if o.json {
+        println!("{json}");
+    } else {
+        print!("{text}");
+        println!("output: {}", o.out.display());
+    }
+    Ok(())
+}
+
+fn table(spec: &MonteCarloSpec, stats: &[ControllerStats], paired: &[Paired]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Monte Carlo: {} / {}, {} flights per controller, {} s at {} Hz, seed {}",
+        spec.scenario, spec.airframe, spec.flights, spec.duration_s, spec.rate_hz, spec.seed
+    );
+    let _ = writeln!(
+        s,
+        "{:<8}{:>5}{:>8}{:>9}  {:<14}{:>10}{:>10}{:>10}{:>10}{:>22}",
+        "ctrl",
+        "ok",
+        "crashed",
+        "diverged",
+        "metric",
+        "mean",
+        "median",
+        "q05",
+        "q95",
+        "95% CI of mean"
+    );
+    for c in stats {
+        for (j, m) in c.metrics.iter().enumerate() {
+            let head = if j == 0 {
+                format!(
+                    "{:<8}{:>5}{:>8}{:>9}",
+                    c.controller.as_str(),
+                    c.ok,
+                    c.crashed,
+                    c.diverged
+                )
+            } else {
+                format!("{:<30}", "")
+            };
+            let st = &m.stats;
+            let _ = writeln!(
+                s,
+                "{head}  {:<14}{:>10}{:>10}{:>10}{:>10}{:>22}",
+                m.name,
+                f4(st.mean),
+                f4(st.median),
+                f4(st.q05),
+                f4(st.q95),
+                format!("[{}, {}]", f4(st.ci_lo), f4(st.ci_hi))
+            );
+        }
+    }
+    if !paired.is_empty() {
+        let _ = writeln!(
+            s,
+            "paired cost difference fobsmc - other on flights both flew (95 % bootstrap CI):"
+        );
+        for p in paired {
+            let d = &p.cost_diff;
+            let _ = writeln!(
+                s,
+                "  vs {:<6} n={:<5} mean {:>10} [{}, {}]  {}",
+                p.other.as_str(),
+                p.n,
+                f4(d.mean),
+                f4(d.ci_lo),
+                f4(d.ci_hi),
+                p.verdict
+            );
+        }
+    }
+    s
+}
