@@ -236,7 +236,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
             let d: Vec<f64> = (0..n)
                 .filter_map(|i| {
                     let (f, x) = (&flights[fi * n + i], &flights[c * n + i]);
-                    (f.status == Status::Ok && x.status == Status::Ok).then(|| f.cost - x.cost)
+                    (f.status == Status::Ok && x.status == Status::Ok).then_some(f.cost - x.cost)
                 })
                 .collect();
             let s = summarize(&d, bs(c, 99));

@@ -141,6 +141,9 @@ pub struct TuneUnit {
     pub gains: TunedGains,
 }
 
+/// Base configuration per (controller, scenario index).
+type Bases = BTreeMap<(ControllerKind, usize), RunConfig>;
+
 fn fnv(s: &str) -> String {
     format!(
         "{:016x}",
@@ -155,7 +158,7 @@ fn bases(
     flight: &FlightOptions,
     scenarios: &[String],
     kinds: &[ControllerKind],
-) -> anyhow::Result<BTreeMap<(ControllerKind, usize), RunConfig>> {
+) -> anyhow::Result<Bases> {
     let mut m = BTreeMap::new();
     for &k in kinds {
         for (i, s) in scenarios.iter().enumerate() {
@@ -173,8 +176,8 @@ fn make_spec(
     seed: u64,
     kinds: &[ControllerKind],
     alphas: &[f64],
-) -> anyhow::Result<(TuneSpec, BTreeMap<(ControllerKind, usize), RunConfig>)> {
-    if t.population < 2 || t.budget < t.population || t.budget % t.population != 0 {
+) -> anyhow::Result<(TuneSpec, Bases)> {
+    if t.population < 2 || t.budget < t.population || !t.budget.is_multiple_of(t.population) {
         anyhow::bail!(
             "--budget ({}) must be a positive multiple of --population ({}, at least 2)",
             t.budget,
@@ -225,7 +228,7 @@ fn make_spec(
 /// The flights of one stream for one controller: every scenario x `count` seeds.
 fn flights(
     spec: &TuneSpec,
-    b: &BTreeMap<(ControllerKind, usize), RunConfig>,
+    b: &Bases,
     kind: ControllerKind,
     which: u64,
     count: usize,
@@ -253,7 +256,7 @@ fn cost_on(set: &[RunConfig], tuned: Option<&TunedGains>, cost: &Cost) -> Vec<f6
 /// Tunes one controller (unit of either campaign).
 fn tune_unit(
     spec: &TuneSpec,
-    b: &BTreeMap<(ControllerKind, usize), RunConfig>,
+    b: &Bases,
     kind: ControllerKind,
     alpha_fixed: Option<f64>,
 ) -> anyhow::Result<TuneUnit> {
