@@ -121,7 +121,12 @@ fn draw_boxes<DB: DrawingBackend>(
     Ok(())
 }
 
-/// Held-out cost (mean and its 95 % CI) against alpha. Writes `cost-vs-alpha.svg` / `.png`.
+/// The paper's Figure 4 claim, stated beside the tuned sweep (in the plot and the text).
+pub const FIGURE4_CLAIM: &str =
+    "paper, Figure 4: the yaw error grows with alpha; the smallest alpha (0.01) is best";
+
+/// Held-out cost (mean and its 95 % CI) against alpha, with the paper's Figure 4 claim in
+/// the legend. Writes `cost-vs-alpha.svg` / `.png`.
 pub fn cost_vs_alpha(dir: &Path, title: &str, pts: &[(f64, Summary)]) -> anyhow::Result<()> {
     ensure_font()?;
     let lo = pts.iter().map(|p| p.1.ci_lo).fold(f64::INFINITY, f64::min);
@@ -177,6 +182,22 @@ fn draw_alpha<DB: DrawingBackend>(
             pts.iter().map(|p| (p.0, p.1.mean)),
             BLUE.stroke_width(2),
         ))
+        .map_err(|e| anyhow!("{e}"))?
+        .label("ours: FOBSMC re-tuned at each alpha, held-out cost")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    // The paper's claim beside ours: its Figure 4 shows the yaw error growing with alpha,
+    // the smallest alpha (0.01) best. It gives no numbers we could plot on this cost.
+    chart
+        .draw_series([PathElement::new(vec![(amin, hi), (amin, hi)], RED)])
+        .map_err(|e| anyhow!("{e}"))?
+        .label(FIGURE4_CLAIM)
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for p in pts {
         chart

@@ -519,6 +519,10 @@ pub fn finish_sweep(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow
         "FOBSMC re-tuned at each alpha (held-out cost, 95 % bootstrap CI of the mean)\n",
     );
     text.push_str(&table(&units));
+    text.push_str(&format!(
+        "beside it, {}\n",
+        crate::campaign_plot::FIGURE4_CLAIM
+    ));
     let pts: Vec<(f64, Summary)> = units
         .iter()
         .map(|u| (u.alpha_fixed.unwrap_or(f64::NAN), u.holdout_tuned))

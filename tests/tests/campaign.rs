@@ -3,19 +3,9 @@
 //! tuned gains are no worse than the tuning rule's on held-out flights of the realistic
 //! airframe, and crashed flights are counted as crashed, never averaged in.
 
+use quadrig_e2e::bin_dir;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-fn bin_dir() -> PathBuf {
-    if let Ok(d) = std::env::var("QUADRIG_BIN_DIR") {
-        return PathBuf::from(d);
-    }
-    let exe = std::env::current_exe().expect("current exe");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target dir")
-        .to_path_buf()
-}
 
 fn rig(args: &[&str], threads: Option<&str>) -> Output {
     let path = bin_dir().join("rig");

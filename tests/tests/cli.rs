@@ -2,21 +2,9 @@
 //! `report`, `doctor`, `probe`): outputs, JSON schema, bit-exact CSV, open-loop model
 //! check, and bad input.
 
-use quadrig_e2e::serial;
-use std::path::{Path, PathBuf};
+use quadrig_e2e::{bin_dir, serial};
+use std::path::PathBuf;
 use std::process::{Command, Output};
-
-fn bin_dir() -> PathBuf {
-    if let Ok(d) = std::env::var("QUADRIG_BIN_DIR") {
-        return PathBuf::from(d);
-    }
-    // target/<profile>/deps/cli-xxxx -> target/<profile>
-    let exe = std::env::current_exe().expect("current exe");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target dir")
-        .to_path_buf()
-}
 
 fn rig(args: &[&str]) -> Output {
     let path = bin_dir().join("rig");
