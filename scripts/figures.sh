@@ -4,9 +4,9 @@
 #
 #   scripts/figures.sh [OUT] [SECTION...]
 #
-# Sections: results, sweep, robustness, core, bench, bench60, lockstep, probe, doctor,
-# suite. With no section, all of them run (about 25 minutes on a 2-vCPU VM; `bench60`
-# and `suite` are the long ones). The tracking results are deterministic: any machine
+# Sections: results, sweep, robustness, core, bench, bench60, scale, verdict, lockstep,
+# probe, doctor, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
+# VM; `bench60`, `verdict` and `suite` are the long ones). The tracking results are deterministic: any machine
 # prints the same digits. The timing figures are this machine's and vary run to run;
 # the README names the machine they were measured on.
 set -euo pipefail
@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 out=${1:-figures}
 shift || true
 sections=("$@")
-[ ${#sections[@]} -gt 0 ] || sections=(results sweep robustness core bench bench60 lockstep probe doctor suite)
+[ ${#sections[@]} -gt 0 ] || sections=(results sweep robustness core bench bench60 scale verdict lockstep probe doctor suite)
 mkdir -p "$out"
 rig=./target/release/rig
 cargo build --release --workspace --bins >/dev/null
@@ -55,6 +55,20 @@ for sec in "${sections[@]}"; do
       ;;
     bench60) # "Speed: the three-process rig", the 60 s rows at 1 kHz
       run "$sec" $rig bench --rates 1000 --seconds 60 --load idle --no-plots --out "$tmp"
+      ;;
+    scale) # "Scale": 5 controllers x 1000 Monte Carlo flights of 10 s at 1 kHz
+      run "$sec" /usr/bin/time -f "%e s wall, %U s user" $rig montecarlo -n 1000 \
+        --airframe hummingbird --scenario spiral-feasible --no-plots --out "$tmp/scale"
+      ;;
+    verdict) # "Does FOBSMC beat BC, SMC and BSMC when all are tuned alike?" (about 10 min)
+      for af in hummingbird:spiral-feasible paper:fixed-point; do
+        a=${af%%:*}
+        s=${af##*:}
+        run "$sec" $rig tune --airframe "$a" --scenario "$s" --budget 240 --train 8 \
+          --holdout 32 --seed 1 --out "$tmp/$a-tune"
+        run "$sec" $rig montecarlo --config "$tmp/$a-tune/tuned.toml" --airframe "$a" \
+          --scenario "$s" -n 200 --seed 2 --no-plots --out "$tmp/$a-mc"
+      done
       ;;
     lockstep) # "Lockstep" steps per second
       run "$sec" $rig run --mode lockstep --duration 10 --no-plots --out "$tmp"
