@@ -61,9 +61,14 @@ fn parse_policy(s: &str) -> Result<Policy, String> {
     Policy::parse(s).ok_or_else(|| format!("unknown policy `{s}` (allowed: fifo, other)"))
 }
 
+/// The longest timeout any process accepts, s (one day).
+const MAX_TIMEOUT_S: f64 = 86_400.0;
+
+/// A timeout flag in seconds, refused outside (0, [`MAX_TIMEOUT_S`]] (it would otherwise
+/// overflow `Duration`).
 fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
-    if !(v.is_finite() && v > 0.0) {
-        anyhow::bail!("--{name}: {v} is not a positive number of seconds");
+    if !(v > 0.0 && v <= MAX_TIMEOUT_S) {
+        anyhow::bail!("--{name} {v} is outside (0, {MAX_TIMEOUT_S}] seconds");
     }
     Ok(Duration::from_secs_f64(v))
 }

@@ -518,3 +518,50 @@ fn probe_refuses_bad_flags_naming_the_flag_and_range() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--probe-seconds"));
 }
+
+/// Timeout flags of the process binaries that would overflow a `Duration` (they used to
+/// panic) are refused, naming the flag and its range, before anything starts.
+#[test]
+fn process_timeouts_out_of_range_are_refused_not_a_panic() {
+    let cases: [(&str, &[&str], &str); 4] = [
+        (
+            "plant-proc",
+            &["--start-timeout", "1e30"],
+            "--start-timeout",
+        ),
+        ("ctrl-proc", &["--input-timeout", "inf"], "--input-timeout"),
+        ("mixer-proc", &["--linger-timeout", "0"], "--linger-timeout"),
+        (
+            "plant-udp-sim",
+            &["--idle-timeout", "inf"],
+            "--idle-timeout",
+        ),
+    ];
+    let d = tmp("timeouts");
+    std::fs::create_dir_all(&d).expect("tmp");
+    let cfg = d.join("c.toml");
+    let printed = rig(&["run", "--print-config"]);
+    assert!(printed.status.success());
+    std::fs::write(&cfg, &printed.stdout).expect("config");
+    let cfg = cfg.display().to_string();
+    let out = d.display().to_string();
+    for (bin, args, flag) in cases {
+        let mut all: Vec<&str> = vec!["--config", &cfg];
+        if bin != "plant-udp-sim" {
+            all.extend(["--prefix", "quadrig-timeout-test", "--out-dir", &out]);
+        }
+        all.extend_from_slice(args);
+        let o = Command::new(bin_dir().join(bin))
+            .args(&all)
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{bin} {args:?} was accepted");
+        assert!(!err.contains("panicked"), "{bin} {args:?} panicked:\n{err}");
+        assert!(
+            err.contains(flag) && err.contains("86400"),
+            "{bin} {args:?}: error does not name {flag} and its range:\n{err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

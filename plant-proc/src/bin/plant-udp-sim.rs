@@ -35,7 +35,14 @@ fn run(a: &Args) -> anyhow::Result<()> {
     let cfg = RunConfig::from_toml(&a.config.display().to_string(), &text)?;
     let sock = UdpSocket::bind(&a.listen).with_context(|| format!("binding {}", a.listen))?;
     println!("listening on {}", sock.local_addr()?);
-    let idle = Duration::from_secs_f64(a.idle_timeout.max(0.1));
+    // Refused outside (0, one day], as the processes' own timeouts are.
+    if !(a.idle_timeout > 0.0 && a.idle_timeout <= 86_400.0) {
+        anyhow::bail!(
+            "--idle-timeout {} is outside (0, 86400] seconds",
+            a.idle_timeout
+        );
+    }
+    let idle = Duration::from_secs_f64(a.idle_timeout);
     let n = serve(&sock, || PlantNode::new(&cfg), idle)?;
     eprintln!("plant-udp-sim: served {n} requests");
     Ok(())
