@@ -70,7 +70,20 @@ impl Mixer {
         [u[0], u[1], u[2], u[3]]
     }
 
-    /// Mixes a demanded wrench `(U1, U2, U3, U4)` into motor speeds within limits.
+    /// Every motor at its lower limit (zero speed on an ideal actuator): what goes out when
+    /// no valid command has been seen.
+    pub fn idle(&self) -> Mix {
+        let sq = if self.ideal { [0.0; 4] } else { [self.lo; 4] };
+        Mix {
+            omega: sq.map(f64::sqrt),
+            wrench: self.forward(&sq),
+            saturated: false,
+            clamp_depth: 0.0,
+        }
+    }
+
+    /// Mixes a demanded wrench `(U1, U2, U3, U4)` into motor speeds within limits. The input
+    /// must be finite ([`crate::node::MixerNode`] refuses any other).
     pub fn mix(&self, u: &[f64; 4]) -> Mix {
         let want = self.inverse(u);
         if self.ideal {

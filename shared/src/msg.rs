@@ -94,7 +94,8 @@ pub struct MotorCmd {
     pub wrench_applied: [f64; 4],
     /// Largest clamp this cycle, as a fraction of the motor's w^2 range (0 when unclamped).
     pub clamp_depth: f64,
-    /// Flags ([`flags`]): SATURATED when any motor was clamped; the shell ORs in STALE,
+    /// Flags ([`flags`]): SATURATED when any motor was clamped, REJECTED when the command
+    /// was not finite and the last valid one was held; the shell ORs in STALE,
     /// LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
@@ -115,6 +116,9 @@ pub mod flags {
     pub const MISSED: u32 = 1 << 4;
     /// Mixer: at least one motor was clamped.
     pub const SATURATED: u32 = 1 << 5;
+    /// Mixer: the command held a non-finite value; the last valid motor command (idle if
+    /// none yet) went out instead.
+    pub const REJECTED: u32 = 1 << 6;
 }
 
 const _: () = assert!(core::mem::size_of::<Header>() == 24);

@@ -213,10 +213,14 @@ impl CtrlNode {
     }
 }
 
-/// The mixer/limiter node.
+/// The mixer/limiter node. A command with a non-finite value, or one whose mix is not
+/// finite, never reaches the motors: the last valid mix is held instead (motors at their lower limit if there is none yet), and
+/// the output is flagged REJECTED. The configurable failsafe (hold, land, cut) on stale or
+/// invalid commands is not built yet.
 pub struct MixerNode {
     mixer: Mixer,
     seq: u64,
+    last_valid: Option<crate::mixer::Mix>,
 }
 
 impl MixerNode {
@@ -225,12 +229,34 @@ impl MixerNode {
         MixerNode {
             mixer: Mixer::new(&cfg.airframe, cfg.mixer.priority),
             seq: 0,
+            last_valid: None,
         }
     }
 
     /// `m_k = mixer(u_k)`.
     pub fn step(&mut self, c: &ControlCmd) -> MotorCmd {
-        let mix = self.mixer.mix(&c.wrench);
+        // A command is valid when it is finite and mixes to finite speeds (a finite but
+        // absurd wrench can overflow the allocation to inf and the priority scaling to NaN).
+        let fresh = c
+            .wrench
+            .iter()
+            .all(|v| v.is_finite())
+            .then(|| self.mixer.mix(&c.wrench))
+            .filter(|m| {
+                m.clamp_depth.is_finite() && m.omega.iter().chain(&m.wrench).all(|v| v.is_finite())
+            });
+        let valid = fresh.is_some();
+        let mix = match fresh {
+            Some(m) => {
+                self.last_valid = Some(m);
+                m
+            }
+            None => self.last_valid.unwrap_or_else(|| self.mixer.idle()),
+        };
+        let mut f = if mix.saturated { flags::SATURATED } else { 0 };
+        if !valid {
+            f |= flags::REJECTED;
+        }
         let msg = MotorCmd {
             header: Header {
                 seq: self.seq,
@@ -240,7 +266,7 @@ impl MixerNode {
             omega: mix.omega,
             wrench_applied: mix.wrench,
             clamp_depth: mix.clamp_depth,
-            flags: if mix.saturated { flags::SATURATED } else { 0 },
+            flags: f,
             _pad: 0,
         };
         self.seq += 1;
