@@ -1,15 +1,20 @@
 //! `rig`: the quadrig launcher. Runs the paper's experiments in one process (`sim`,
 //! `compare`, `sweep-alpha`), the real-time three-process rig (`run`, `bench`), and
-//! re-renders reports (`report`), and checks the host (`doctor`, `probe`).
+//! re-renders reports (`report`), checks the host (`doctor`, `probe`), and runs tuning and
+//! Monte Carlo campaigns (`tune`, `montecarlo`, `merge`).
 
 mod bench;
+mod campaign;
+mod campaign_plot;
 mod cli;
 mod doctor;
+mod montecarlo;
 mod output;
 mod paper;
 mod plot;
 mod probe_cmd;
 mod run;
+mod tune;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -48,6 +53,12 @@ enum Cmd {
     // `doctor` and `probe` take their help (short and long) from their argument structs.
     Doctor(doctor::DoctorArgs),
     Probe(probe_cmd::ProbeArgs),
+    /// Tune every controller's gains with CMA-ES on one cost, same budget and seeds.
+    Tune(tune::TuneArgs),
+    /// N seeded flights per controller over model, wind, noise, motor and initial-state draws.
+    Montecarlo(montecarlo::MonteCarloArgs),
+    /// Combine the shard files of a tune, montecarlo or sweep-alpha --tuned campaign.
+    Merge(campaign::MergeArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -102,6 +113,21 @@ struct SweepArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Re-tune FOBSMC at each alpha (rig tune's options) and plot the held-out cost with its
+    /// CI against alpha; needs --out-dir.
+    #[arg(long)]
+    tuned: bool,
+    #[command(flatten)]
+    tune: tune::TuneOptions,
+    /// Seed, --shard, --threads of the --tuned campaign.
+    #[arg(long, value_name = "DIR")]
+    out_dir: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_name = "I/N", value_parser = campaign::parse_shard)]
+    shard: Option<campaign::Shard>,
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -133,6 +159,9 @@ fn main() {
         Some(Cmd::Report(a)) => report(a),
         Some(Cmd::Doctor(a)) => doctor::main(a),
         Some(Cmd::Probe(a)) => probe_cmd::main(a),
+        Some(Cmd::Tune(a)) => tune::main(a),
+        Some(Cmd::Montecarlo(a)) => montecarlo::main(a),
+        Some(Cmd::Merge(a)) => campaign::merge_main(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
@@ -267,6 +296,17 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
 }
 
 fn sweep(a: SweepArgs) -> anyhow::Result<()> {
+    if a.tuned {
+        let c = campaign::CampaignOptions {
+            seed: a.seed,
+            shard: a.shard,
+            threads: a.threads,
+            out: a.out_dir.clone().context("--tuned needs --out-dir DIR")?,
+            json: a.json,
+            no_plots: a.no_plots,
+        };
+        return tune::sweep_main(&a.flight, &a.alphas, &a.tune, &c);
+    }
     let cfgs = a
         .alphas
         .iter()
