@@ -13,6 +13,7 @@ mod output;
 mod paper;
 mod plot;
 mod probe_cmd;
+mod recording;
 mod run;
 mod tune;
 
@@ -48,8 +49,10 @@ enum Cmd {
     /// Benchmark the rig's latency and jitter across rates and schedulers (with cyclictest
     /// beside it where installed).
     Bench(bench::BenchArgs),
-    /// Re-render the report and plots of an existing run directory.
+    /// Re-render the report and plots of an existing run directory (from its flight.mcap).
     Report(ReportArgs),
+    /// Export the recording of a run directory (flight.mcap) to other formats.
+    Export(ExportArgs),
     // `doctor` and `probe` take their help (short and long) from their argument structs.
     Doctor(doctor::DoctorArgs),
     Probe(probe_cmd::ProbeArgs),
@@ -80,6 +83,9 @@ struct SimArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
+    #[arg(long)]
+    csv: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -95,6 +101,9 @@ struct CompareArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
+    #[arg(long)]
+    csv: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -113,6 +122,9 @@ struct SweepArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
+    #[arg(long)]
+    csv: bool,
     /// Re-tune FOBSMC at each alpha (rig tune's options) and plot the held-out cost with its
     /// CI against alpha; needs --out-dir.
     #[arg(long)]
@@ -142,6 +154,16 @@ struct ReportArgs {
     no_plots: bool,
 }
 
+#[derive(clap::Args, Debug)]
+struct ExportArgs {
+    /// A run directory written by rig sim, compare, sweep-alpha or run.
+    run_dir: PathBuf,
+    /// Write telemetry.csv (the same bytes `--csv` writes) into the run directory and each
+    /// flight's sub-directory.
+    #[arg(long)]
+    csv: bool,
+}
+
 fn main() {
     // Behave like a Unix tool when stdout is closed early (`rig compare | head`).
     // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
@@ -157,6 +179,7 @@ fn main() {
         Some(Cmd::Run(a)) => run::main(a),
         Some(Cmd::Bench(a)) => bench::main(a),
         Some(Cmd::Report(a)) => report(a),
+        Some(Cmd::Export(a)) => export(a),
         Some(Cmd::Doctor(a)) => doctor::main(a),
         Some(Cmd::Probe(a)) => probe_cmd::main(a),
         Some(Cmd::Tune(a)) => tune::main(a),
@@ -197,7 +220,7 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
         &a.out,
         &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
     )?;
-    output::write_flight(&dir, &cfg, &flight.rows, &m)?;
+    output::write_flight(&dir, &cfg, &flight.rows, &m, a.csv)?;
     if !a.no_plots {
         plot::flight_plots(
             &dir,
@@ -237,6 +260,7 @@ fn batch(
     stem: &str,
     cfgs: &[(String, quadrig::config::RunConfig)],
     json: bool,
+    csv: bool,
     plots: Option<BatchPlot>,
     table: impl Fn(&[Flown]) -> String,
 ) -> anyhow::Result<()> {
@@ -248,7 +272,7 @@ fn batch(
         let m = evaluate(cfg, &flight.rows, &flight.final_state);
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
-        output::write_flight(&sub, cfg, &flight.rows, &m)?;
+        output::write_flight(&sub, cfg, &flight.rows, &m, csv)?;
         flown.push((label.clone(), flight.rows, m));
     }
     let text = table(&flown);
@@ -290,7 +314,7 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
         .map(|k| Ok((k.as_str().to_string(), a.flight.resolve(Some(k), None)?)))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let plots = (!a.no_plots).then_some(BatchPlot::Flights);
-    batch(&a.out, "compare", &cfgs, a.json, plots, |flown| {
+    batch(&a.out, "compare", &cfgs, a.json, a.csv, plots, |flown| {
         paper::comparison_table(&flown.iter().map(|f| &f.2).collect::<Vec<_>>())
     })
 }
@@ -320,14 +344,22 @@ fn sweep(a: SweepArgs) -> anyhow::Result<()> {
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let plots = (!a.no_plots).then_some(BatchPlot::YawError);
-    batch(&a.out, "sweep-alpha", &cfgs, a.json, plots, |flown| {
-        paper::sweep_table(
-            &flown
-                .iter()
-                .map(|f| (f.2.fo.alpha, &f.1[..], &f.2))
-                .collect::<Vec<_>>(),
-        )
-    })
+    batch(
+        &a.out,
+        "sweep-alpha",
+        &cfgs,
+        a.json,
+        a.csv,
+        plots,
+        |flown| {
+            paper::sweep_table(
+                &flown
+                    .iter()
+                    .map(|f| (f.2.fo.alpha, &f.1[..], &f.2))
+                    .collect::<Vec<_>>(),
+            )
+        },
+    )
 }
 
 fn report(a: ReportArgs) -> anyhow::Result<()> {
@@ -374,7 +406,7 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
         let m: MetricsReport =
             serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
                 .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
-        let rows = output::read_telemetry(&sub.join("telemetry.csv"))?;
+        let rows = output::read_flight_rows(sub)?;
         let label = if single {
             m.controller.clone()
         } else {
@@ -406,6 +438,40 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
         print!("{}", output::metrics_table(metrics[0]));
     } else {
         print!("{}", paper::comparison_table(&metrics));
+    }
+    Ok(())
+}
+
+/// The flight directories of a run directory: itself, or its sub-directories (batches).
+fn flight_dirs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if dir.join(recording::FILE).exists() {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join(recording::FILE).exists())
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        anyhow::bail!(
+            "{}: no {} found (not a run directory)",
+            dir.display(),
+            recording::FILE
+        );
+    }
+    Ok(v)
+}
+
+fn export(a: ExportArgs) -> anyhow::Result<()> {
+    if !a.csv {
+        anyhow::bail!("nothing to export: pass --csv");
+    }
+    for d in flight_dirs(&a.run_dir)? {
+        let rows = recording::read_rows(&d)?;
+        let path = d.join("telemetry.csv");
+        output::write_telemetry(&path, &rows)?;
+        println!("{}", path.display());
     }
     Ok(())
 }

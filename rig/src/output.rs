@@ -82,6 +82,15 @@ pub fn write_telemetry(path: &Path, rows: &[TelemetryRow]) -> anyhow::Result<()>
     Ok(())
 }
 
+/// The telemetry of a run directory: from `flight.mcap`, else (older runs) `telemetry.csv`.
+pub fn read_flight_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
+    if dir.join(crate::recording::FILE).exists() || !dir.join("telemetry.csv").exists() {
+        crate::recording::read_rows(dir)
+    } else {
+        read_telemetry(&dir.join("telemetry.csv"))
+    }
+}
+
 /// Reads a telemetry CSV written by [`write_telemetry`].
 pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
@@ -118,15 +127,20 @@ pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     Ok(rows)
 }
 
-/// Writes `config.toml`, `telemetry.csv` and `metrics.json` of one flight into `dir`.
+/// Writes `config.toml`, `flight.mcap` and `metrics.json` of one flight into `dir`, and
+/// `telemetry.csv` with `csv`.
 pub fn write_flight(
     dir: &Path,
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     m: &MetricsReport,
+    csv: bool,
 ) -> anyhow::Result<()> {
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
-    write_telemetry(&dir.join("telemetry.csv"), rows)?;
+    crate::recording::write(dir, cfg, rows, None)?;
+    if csv {
+        write_telemetry(&dir.join("telemetry.csv"), rows)?;
+    }
     write_atomic(
         &dir.join("metrics.json"),
         serde_json::to_string_pretty(m)?.as_bytes(),

@@ -91,6 +91,9 @@ pub struct RunArgs {
     /// Skip the plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
+    #[arg(long)]
+    pub csv: bool,
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
@@ -1054,7 +1057,21 @@ fn gather(
         keep_awake_cpus,
         run_dir: dir.display().to_string(),
     };
-    output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
+    // The recording, after the flight, from the processes' own logs.
+    crate::recording::write(
+        dir,
+        cfg,
+        &merged.rows,
+        Some(&crate::recording::ProcLogs {
+            plant: &plant,
+            ctrl: &ctrl,
+            mixer: &mixer,
+            verdict: report.host.as_ref().map(|h| h.verdict.clone()),
+        }),
+    )?;
+    if a.csv {
+        output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
+    }
     output::write_atomic(
         &dir.join("metrics.json"),
         serde_json::to_string_pretty(&report.metrics)?.as_bytes(),
@@ -1264,7 +1281,7 @@ pub fn report(dir: &Path, json: bool, no_plots: bool) -> anyhow::Result<()> {
     )
     .with_context(|| format!("parsing {}", path.display()))?;
     if !no_plots {
-        let rows = output::read_telemetry(&dir.join("telemetry.csv"))?;
+        let rows = output::read_flight_rows(dir)?;
         if !rows.is_empty() {
             let title = format!(
                 "{} / {} / rig {}",
