@@ -173,10 +173,24 @@ pub fn read_telemetry(path: &Path) -> Vec<TelemetryRow> {
     rows
 }
 
-/// The telemetry of the run directory named in a report (`run_dir`).
+/// The telemetry of the run directory named in a report (`run_dir`): read from its
+/// recording (`flight.mcap`) through `rig export --csv`, or from the `telemetry.csv` that
+/// `--csv` wrote.
 pub fn telemetry_of(report: &serde_json::Value) -> Vec<TelemetryRow> {
-    let dir = report["run_dir"].as_str().expect("run_dir in report");
-    read_telemetry(&Path::new(dir).join("telemetry.csv"))
+    let dir = Path::new(report["run_dir"].as_str().expect("run_dir in report"));
+    let csv = dir.join("telemetry.csv");
+    if !csv.exists() {
+        let d = dir.to_str().expect("utf-8 run directory");
+        let o = rig(&["export", d, "--csv"], Duration::from_secs(120));
+        assert_eq!(
+            o.code,
+            Some(0),
+            "rig export {d} --csv failed\nstdout:\n{}\nstderr:\n{}",
+            o.stdout,
+            o.stderr
+        );
+    }
+    read_telemetry(&csv)
 }
 
 /// Whether a process exists and is not a zombie.

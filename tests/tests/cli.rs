@@ -106,6 +106,7 @@ fn sim_writes_a_run_directory_and_schema_complete_json() {
         "--out",
         out.to_str().unwrap(),
         "--json",
+        "--csv",
     ]));
     check_schema(&m);
     assert_eq!(m["status"], "ok");
@@ -113,7 +114,12 @@ fn sim_writes_a_run_directory_and_schema_complete_json() {
     assert_eq!(m["controller"], "fobsmc");
     assert_eq!(m["fo"]["method"], "oustaloup");
     let dir = PathBuf::from(m["run_dir"].as_str().expect("run_dir"));
-    for f in ["config.toml", "telemetry.csv", "metrics.json"] {
+    for f in [
+        "config.toml",
+        "telemetry.csv",
+        "flight.mcap",
+        "metrics.json",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing in {}", dir.display());
     }
     // Telemetry reads back bit-exact: the metrics recomputed from the CSV equal metrics.json.

@@ -1,0 +1,126 @@
+//! The flight recording (`flight.mcap`): written by default instead of the CSV, exported
+//! back to the same CSV bytes, deterministic, and read by the official Python reader.
+
+use quadrig_e2e::{rig, rig_json, scratch, serial};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(120);
+
+fn run_dir(v: &serde_json::Value) -> PathBuf {
+    PathBuf::from(v["run_dir"].as_str().expect("run_dir"))
+}
+
+fn sim(out: &Path, extra: &[&str]) -> PathBuf {
+    let mut args = vec![
+        "sim",
+        "--scenario",
+        "spiral",
+        "--duration",
+        "3",
+        "--no-plots",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    run_dir(&rig_json(&args, T))
+}
+
+#[test]
+fn sim_records_mcap_and_no_csv_by_default() {
+    let out = scratch("rec-default");
+    let d = sim(&out, &[]);
+    assert!(d.join("flight.mcap").is_file());
+    assert!(
+        !d.join("telemetry.csv").exists(),
+        "CSV written without --csv"
+    );
+    let bytes = std::fs::read(d.join("flight.mcap")).unwrap();
+    assert_eq!(&bytes[..8], b"\x89MCAP0\r\n", "MCAP magic");
+}
+
+#[test]
+fn export_csv_is_byte_identical_to_sim_csv() {
+    let out = scratch("rec-export");
+    let with_csv = sim(&out, &["--csv"]);
+    let plain = sim(&out, &[]);
+    let o = rig(&["export", plain.to_str().unwrap(), "--csv"], T);
+    assert_eq!(o.code, Some(0), "rig export failed: {}", o.stderr);
+    let a = std::fs::read(with_csv.join("telemetry.csv")).unwrap();
+    let b = std::fs::read(plain.join("telemetry.csv")).unwrap();
+    assert!(a.len() > 1000);
+    assert!(a == b, "rig export --csv differs from rig sim --csv");
+    // And the recordings themselves are byte-identical (no wall clock in them).
+    let ma = std::fs::read(with_csv.join("flight.mcap")).unwrap();
+    let mb = std::fs::read(plain.join("flight.mcap")).unwrap();
+    assert!(
+        ma == mb,
+        "two identical flights gave different flight.mcap bytes"
+    );
+}
+
+#[test]
+fn report_rebuilds_from_the_recording_alone() {
+    let out = scratch("rec-report");
+    let d = sim(&out, &[]);
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
+    let o = rig(&["report", d.to_str().unwrap(), "--json"], T);
+    assert_eq!(o.code, Some(0), "rig report failed: {}", o.stderr);
+    for f in ["position.png", "attitude.png", "motors.png", "path3d.png"] {
+        assert!(d.join(f).is_file(), "{f} not rebuilt from flight.mcap");
+    }
+    let r: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
+    assert_eq!(r[0]["channels"], m["channels"]);
+}
+
+/// The official Python MCAP reader (PyPI `mcap`) in `.venv-ci` (made by .ci/run) reads
+/// every message of a `rig sim` and a `rig run --mode lockstep` recording, validates each
+/// against its embedded JSON Schema and recomputes IAE equal to metrics.json.
+#[test]
+fn official_python_reader_reads_sim_and_run_recordings() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let py = root.join(".venv-ci/bin/python");
+    if !py.exists() {
+        eprintln!(
+            "SKIPPED: {} is absent; create it with `python3 -m venv .venv-ci && \
+             .venv-ci/bin/pip install --only-binary=:all: mcap jsonschema` (.ci/run does)",
+            py.display()
+        );
+        return;
+    }
+    let _g = serial();
+    let out = scratch("rec-python");
+    let s = sim(&out, &[]);
+    let r = rig_json(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--scenario",
+            "spiral",
+            "--duration",
+            "2",
+            "--no-plots",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        T,
+    );
+    assert_eq!(r["complete"], true, "{r}");
+    let o = std::process::Command::new(&py)
+        .arg(root.join("tests/python/check_flight.py"))
+        .arg(&s)
+        .arg(run_dir(&r))
+        .output()
+        .expect("run python");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "check_flight.py failed\nstdout:\n{stdout}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(stdout.lines().count(), 2, "{stdout}");
+}
