@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""Reads a quadrig flight (flight.mcap) with the official MCAP reader and plots it.
+
+    python3 -m venv .venv && .venv/bin/pip install --only-binary=:all: mcap matplotlib
+    .venv/bin/python examples/read_flight.py runs/<run-dir> [out.png]
+
+Messages are JSON (schemas embedded as JSON Schema); the log time of every message is the
+rig's clock, tick x period. Without matplotlib it prints a summary instead of a plot.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+
+def load(run_dir: Path):
+    topics = {}
+    with (run_dir / "flight.mcap").open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            topics.setdefault(channel.topic, []).append(
+                (message.log_time, json.loads(message.data))
+            )
+    return topics
+
+
+def main() -> None:
+    if len(sys.argv) < 2:
+        raise SystemExit(__doc__)
+    run_dir = Path(sys.argv[1])
+    topics = load(run_dir)
+    states = [m for _, m in topics.get("/plant/state", [])]
+    refs = [m for _, m in topics.get("/reference", [])]
+    events = [m for _, m in topics.get("/events", [])]
+    print(f"{run_dir / 'flight.mcap'}:")
+    for name, msgs in sorted(topics.items()):
+        print(f"  {name:<20} {len(msgs):>8} messages")
+    if states:
+        last, ref = states[-1], refs[-1]
+        err = [last["pos"][i] - ref["pos"][i] for i in range(3)]
+        print(f"  {len(states)} cycles, t = {states[0]['t']} .. {last['t']} s")
+        print(f"  final position {last['pos']}, error {err}")
+    for e in events[:20]:
+        state = "enter" if e["active"] else "leave"
+        print(f"  event tick {e['tick']}: {e['process']} {e['kind']} {state} {e['detail']}")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(matplotlib not installed: summary only)")
+        return
+    t = [s["t"] for s in states]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for i, name in enumerate(["x", "y", "z"]):
+        axes[i].plot(t, [s["pos"][i] for s in states], label=name)
+        axes[i].plot(t, [r["pos"][i] for r in refs], "--", label=f"{name} ref")
+        axes[i].set_ylabel(f"{name} (m)")
+        axes[i].legend(loc="upper right")
+    axes[3].plot(t, [s["euler"][2] for s in states], label="psi")
+    axes[3].plot(t, [r["euler"][2] for r in refs], "--", label="psi ref")
+    axes[3].set_ylabel("psi (rad)")
+    axes[3].set_xlabel("t (s)")
+    axes[3].legend(loc="upper right")
+    out = Path(sys.argv[2]) if len(sys.argv) > 2 else run_dir / "read_flight.png"
+    fig.tight_layout()
+    fig.savefig(out)
+    print(f"plot: {out}")
+
+
+if __name__ == "__main__":
+    main()
