@@ -1,21 +1,31 @@
-//! `flight.mcap`: every flight as an MCAP recording (JSON messages, JSON Schema schemas
-//! embedded), written by the launcher after the flight from the merged telemetry and, for
-//! `rig run`, the three processes' own cycle logs. Nothing here runs in a cycle.
+//! `flight.mcap`: every flight as an MCAP recording, written by the launcher after the
+//! flight from the merged telemetry and, for `rig run`, the three processes' own cycle
+//! logs. Nothing here runs in a cycle.
+//!
+//! The full-rate channels (state, commands, reference, per-process timing) are **CDR**
+//! messages with **ros2msg** schemas embedded (plain little-endian CDR, fixed-size arrays,
+//! every field naturally aligned so there is no padding): 8 bytes per f64, bit-exact. The
+//! Foxglove channels and the events are JSON with JSON Schema. Chunks are LZ4 frames
+//! (`lz4_flex`, pure Rust), compressed in parallel with rayon; the records are written
+//! here, since the `mcap` crate's writer takes no compressor other than its C-backed zstd
+//! and lz4 (its record parser reads the file back). The writer reads no clock and the
+//! chunks are cut at fixed cycle counts, so two identical flights give byte-identical
+//! files whatever the number of threads.
 //!
 //! Log time of every message is the rig's clock: tick x period, in ns. Publish time is the
 //! same in the simulator; in `rig run` it is the sending process's own CLOCK_MONOTONIC
-//! publish stamp. Chunks are uncompressed (the `mcap` crate is built without zstd and lz4,
-//! which bring C libraries). The writer takes no wall-clock time, so two identical flights
-//! give byte-identical files.
+//! publish stamp.
 
-use anyhow::{bail, Context};
+use anyhow::{bail, ensure, Context};
 use quadrig::config::RunConfig;
 use quadrig::msg::{flags, Header};
 use quadrig::telemetry::TelemetryRow;
 use quadrig_runtime::log::CycleRecord;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Read, Write};
 use std::path::Path;
 
 /// The recording's file name inside a run directory.
@@ -23,30 +33,95 @@ pub const FILE: &str = "flight.mcap";
 
 /// Topics.
 pub mod topic {
-    /// `quadrig.PlantState`.
+    /// `quadrig/msg/PlantState`.
     pub const STATE: &str = "/plant/state";
-    /// `quadrig.ControlCmd`.
+    /// `quadrig/msg/ControlCmd`.
     pub const CONTROL: &str = "/control/command";
-    /// `quadrig.MotorCmd`.
+    /// `quadrig/msg/MotorCmd`.
     pub const MOTOR: &str = "/motor/command";
-    /// `quadrig.Reference`.
+    /// `quadrig/msg/Reference`.
     pub const REFERENCE: &str = "/reference";
-    /// `quadrig.Event`.
+    /// `quadrig.Event` (JSON).
     pub const EVENTS: &str = "/events";
-    /// `foxglove.FrameTransform`, world to body.
+    /// `foxglove.FrameTransform`, world to body (JSON).
     pub const TF: &str = "/tf";
-    /// `foxglove.PoseInFrame` of the body in the world frame.
+    /// `foxglove.PoseInFrame` of the body in the world frame (JSON).
     pub const POSE: &str = "/pose";
-    /// `foxglove.SceneUpdate`: the reference path as a line strip.
+    /// `foxglove.SceneUpdate`: the reference path as a line strip (JSON).
     pub const PATH: &str = "/reference/path";
+    /// `quadrig/msg/CycleTiming` of each process (`rig run`).
+    pub const TIMING: [&str; 3] = ["/timing/plant", "/timing/ctrl", "/timing/mixer"];
 }
 
 /// Every `POSE_EVERY`-th cycle carries a `/tf` and a `/pose` message (the 3D view needs no
 /// more; the full-rate state is on `/plant/state`).
 pub const POSE_EVERY: u64 = 10;
 
-/// `quadrig.PlantState`: the state x_k of cycle k.
-#[derive(Debug, Serialize, Deserialize)]
+/// Cycles per chunk: about 1.9 MB of messages in `rig sim`, 3.3 MB in `rig run`, before
+/// compression. Fixed, so the file does not depend on the number of threads.
+pub const CYCLES_PER_CHUNK: usize = 4096;
+
+/// The CDR encapsulation header: plain CDR, little endian.
+const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// The ros2msg schemas of the full-rate channels: (name, definition). The field order is
+/// the order on the wire.
+pub const ROS2_SCHEMAS: [(&str, &str); 5] = [
+    (
+        "quadrig/msg/PlantState",
+        "# The state x_k of cycle k.\n\
+         uint64 tick # cycle index k\n\
+         float64 t # simulated time k T, s\n\
+         float64[3] pos # position (world, z up), m\n\
+         float64[3] vel # velocity, m/s\n\
+         float64[3] euler # phi, theta, psi (ZYX), rad\n\
+         float64[3] rates # body rates p, q, r, rad/s\n\
+         float64[4] motor_speeds # rad/s\n\
+         uint32 flags # union of the cycle's flags over the three processes\n",
+    ),
+    (
+        "quadrig/msg/ControlCmd",
+        "# The wrench u_k.\n\
+         uint64 tick\n\
+         float64[4] wrench # U1 (N), U2..U4 (N m)\n",
+    ),
+    (
+        "quadrig/msg/MotorCmd",
+        "# The motor command m_k.\n\
+         uint64 tick\n\
+         float64[4] omega # commanded motor speeds, rad/s\n\
+         float64[4] wrench_applied # the wrench after the limiter\n\
+         float64 clamp_depth # largest clamp, fraction of the w^2 range\n",
+    ),
+    (
+        "quadrig/msg/Reference",
+        "# r(kT) and the filtered attitude reference.\n\
+         uint64 tick\n\
+         float64[3] pos # position reference, m\n\
+         float64[3] euler # phi_d, theta_d (filtered), psi_d, rad\n",
+    ),
+    (
+        "quadrig/msg/CycleTiming",
+        "# What one process did in one cycle (rig run).\n\
+         uint64 tick\n\
+         uint64 deadline_ns # when the cycle should have started, CLOCK_MONOTONIC\n\
+         uint64 wake_ns # when it woke\n\
+         uint64 end_ns # when its work ended\n\
+         int64 wake_latency_ns # wake minus deadline\n\
+         uint64 publish_t_ns # its own publish stamp of its message (the header's t_ns)\n\
+         uint64 input_t_ns # the publish stamp of the input it received\n\
+         uint64 input_seq # the input's sequence number\n\
+         uint32 flags # its shell flags (STALE, LOST, MISSED) and its message's flags\n\
+         uint32 publish_cost_ns # iceoryx2 publish cost\n\
+         uint32 receive_cost_ns # iceoryx2 receive cost\n\
+         bool present # the process ran this cycle\n\
+         bool published # it published a new message\n\
+         bool overrun # its work ended after the next period's start\n",
+    ),
+];
+
+/// `quadrig/msg/PlantState`: the state x_k of cycle k.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -66,8 +141,8 @@ pub struct StateMsg {
     pub flags: u32,
 }
 
-/// `quadrig.ControlCmd`: the wrench u_k.
-#[derive(Debug, Serialize, Deserialize)]
+/// `quadrig/msg/ControlCmd`: the wrench u_k.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -75,8 +150,8 @@ pub struct ControlMsg {
     pub wrench: [f64; 4],
 }
 
-/// `quadrig.MotorCmd`: the motor command m_k.
-#[derive(Debug, Serialize, Deserialize)]
+/// `quadrig/msg/MotorCmd`: the motor command m_k.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotorMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -88,8 +163,8 @@ pub struct MotorMsg {
     pub clamp_depth: f64,
 }
 
-/// `quadrig.Reference`: r(kT) and the filtered attitude reference.
-#[derive(Debug, Serialize, Deserialize)]
+/// `quadrig/msg/Reference`: r(kT) and the filtered attitude reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReferenceMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -99,8 +174,8 @@ pub struct ReferenceMsg {
     pub euler: [f64; 3],
 }
 
-/// `quadrig.CycleTiming`: what one process did in one cycle (`rig run` only).
-#[derive(Debug, Serialize, Deserialize)]
+/// `quadrig/msg/CycleTiming`: what one process did in one cycle (`rig run` only).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TimingMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -132,7 +207,7 @@ pub struct TimingMsg {
     pub receive_cost_ns: u32,
 }
 
-/// `quadrig.Event`.
+/// `quadrig.Event` (JSON).
 #[derive(Debug, Serialize, Deserialize)]
 pub struct EventMsg {
     /// Cycle index k.
@@ -147,118 +222,230 @@ pub struct EventMsg {
     pub detail: String,
 }
 
-const NUM: &str = r#"{"type":"number"}"#;
-const TICK: &str = r#"{"type":"integer","minimum":0}"#;
+// ---- CDR -------------------------------------------------------------------------------
 
-fn vec_schema(n: usize) -> String {
-    format!(r#"{{"type":"array","items":{NUM},"minItems":{n},"maxItems":{n}}}"#)
+fn put_f64s(b: &mut Vec<u8>, xs: &[f64]) {
+    for x in xs {
+        b.extend_from_slice(&x.to_le_bytes());
+    }
 }
 
-fn object_schema(title: &str, fields: &[(&str, String)]) -> String {
-    let props: Vec<String> = fields
-        .iter()
-        .map(|(k, v)| format!(r#""{k}":{v}"#))
-        .collect();
-    let req: Vec<String> = fields.iter().map(|(k, _)| format!(r#""{k}""#)).collect();
-    format!(
-        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"{title}","type":"object","properties":{{{}}},"required":[{}],"additionalProperties":false}}"#,
-        props.join(","),
-        req.join(",")
-    )
+impl StateMsg {
+    fn encode(&self, b: &mut Vec<u8>) {
+        b.extend_from_slice(&CDR_LE);
+        b.extend_from_slice(&self.tick.to_le_bytes());
+        put_f64s(b, &[self.t]);
+        put_f64s(b, &self.pos);
+        put_f64s(b, &self.vel);
+        put_f64s(b, &self.euler);
+        put_f64s(b, &self.rates);
+        put_f64s(b, &self.motor_speeds);
+        b.extend_from_slice(&self.flags.to_le_bytes());
+    }
+
+    /// Decodes a CDR message of `quadrig/msg/PlantState`.
+    pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
+        let mut r = Cdr::new(data)?;
+        let m = Self {
+            tick: r.u64()?,
+            t: r.f64()?,
+            pos: r.f64s()?,
+            vel: r.f64s()?,
+            euler: r.f64s()?,
+            rates: r.f64s()?,
+            motor_speeds: r.f64s()?,
+            flags: r.u32()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
 }
 
-fn s(x: &str) -> String {
-    x.to_string()
+impl ControlMsg {
+    fn encode(&self, b: &mut Vec<u8>) {
+        b.extend_from_slice(&CDR_LE);
+        b.extend_from_slice(&self.tick.to_le_bytes());
+        put_f64s(b, &self.wrench);
+    }
+
+    /// Decodes a CDR message of `quadrig/msg/ControlCmd`.
+    pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
+        let mut r = Cdr::new(data)?;
+        let m = Self {
+            tick: r.u64()?,
+            wrench: r.f64s()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
 }
 
-fn quadrig_schemas() -> [(&'static str, String); 6] {
-    let u32s = s(r#"{"type":"integer","minimum":0,"maximum":4294967295}"#);
-    let int = s(r#"{"type":"integer"}"#);
-    let boolean = s(r#"{"type":"boolean"}"#);
-    let string = s(r#"{"type":"string"}"#);
-    [
-        (
-            "quadrig.PlantState",
-            object_schema(
-                "quadrig.PlantState",
-                &[
-                    ("tick", s(TICK)),
-                    ("t", s(NUM)),
-                    ("pos", vec_schema(3)),
-                    ("vel", vec_schema(3)),
-                    ("euler", vec_schema(3)),
-                    ("rates", vec_schema(3)),
-                    ("motor_speeds", vec_schema(4)),
-                    ("flags", u32s.clone()),
-                ],
-            ),
-        ),
-        (
-            "quadrig.ControlCmd",
-            object_schema(
-                "quadrig.ControlCmd",
-                &[("tick", s(TICK)), ("wrench", vec_schema(4))],
-            ),
-        ),
-        (
-            "quadrig.MotorCmd",
-            object_schema(
-                "quadrig.MotorCmd",
-                &[
-                    ("tick", s(TICK)),
-                    ("omega", vec_schema(4)),
-                    ("wrench_applied", vec_schema(4)),
-                    ("clamp_depth", s(NUM)),
-                ],
-            ),
-        ),
-        (
-            "quadrig.Reference",
-            object_schema(
-                "quadrig.Reference",
-                &[
-                    ("tick", s(TICK)),
-                    ("pos", vec_schema(3)),
-                    ("euler", vec_schema(3)),
-                ],
-            ),
-        ),
-        (
-            "quadrig.CycleTiming",
-            object_schema(
-                "quadrig.CycleTiming",
-                &[
-                    ("tick", s(TICK)),
-                    ("present", boolean.clone()),
-                    ("published", boolean.clone()),
-                    ("flags", u32s.clone()),
-                    ("overrun", boolean.clone()),
-                    ("deadline_ns", s(TICK)),
-                    ("wake_ns", s(TICK)),
-                    ("end_ns", s(TICK)),
-                    ("wake_latency_ns", int),
-                    ("publish_t_ns", s(TICK)),
-                    ("input_t_ns", s(TICK)),
-                    ("input_seq", s(TICK)),
-                    ("publish_cost_ns", u32s.clone()),
-                    ("receive_cost_ns", u32s),
-                ],
-            ),
-        ),
-        (
-            "quadrig.Event",
-            object_schema(
-                "quadrig.Event",
-                &[
-                    ("tick", s(TICK)),
-                    ("kind", string.clone()),
-                    ("process", string.clone()),
-                    ("active", boolean),
-                    ("detail", string),
-                ],
-            ),
-        ),
-    ]
+impl MotorMsg {
+    fn encode(&self, b: &mut Vec<u8>) {
+        b.extend_from_slice(&CDR_LE);
+        b.extend_from_slice(&self.tick.to_le_bytes());
+        put_f64s(b, &self.omega);
+        put_f64s(b, &self.wrench_applied);
+        put_f64s(b, &[self.clamp_depth]);
+    }
+
+    /// Decodes a CDR message of `quadrig/msg/MotorCmd`.
+    pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
+        let mut r = Cdr::new(data)?;
+        let m = Self {
+            tick: r.u64()?,
+            omega: r.f64s()?,
+            wrench_applied: r.f64s()?,
+            clamp_depth: r.f64()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
+}
+
+impl ReferenceMsg {
+    fn encode(&self, b: &mut Vec<u8>) {
+        b.extend_from_slice(&CDR_LE);
+        b.extend_from_slice(&self.tick.to_le_bytes());
+        put_f64s(b, &self.pos);
+        put_f64s(b, &self.euler);
+    }
+
+    /// Decodes a CDR message of `quadrig/msg/Reference`.
+    pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
+        let mut r = Cdr::new(data)?;
+        let m = Self {
+            tick: r.u64()?,
+            pos: r.f64s()?,
+            euler: r.f64s()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
+}
+
+impl TimingMsg {
+    fn encode(&self, b: &mut Vec<u8>) {
+        b.extend_from_slice(&CDR_LE);
+        for x in [
+            self.tick,
+            self.deadline_ns,
+            self.wake_ns,
+            self.end_ns,
+            self.wake_latency_ns as u64,
+            self.publish_t_ns,
+            self.input_t_ns,
+            self.input_seq,
+        ] {
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+        for x in [self.flags, self.publish_cost_ns, self.receive_cost_ns] {
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+        b.extend_from_slice(&[self.present as u8, self.published as u8, self.overrun as u8]);
+    }
+
+    /// Decodes a CDR message of `quadrig/msg/CycleTiming`.
+    pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
+        let mut r = Cdr::new(data)?;
+        let tick = r.u64()?;
+        let deadline_ns = r.u64()?;
+        let wake_ns = r.u64()?;
+        let end_ns = r.u64()?;
+        let wake_latency_ns = r.u64()? as i64;
+        let publish_t_ns = r.u64()?;
+        let input_t_ns = r.u64()?;
+        let input_seq = r.u64()?;
+        let flags = r.u32()?;
+        let publish_cost_ns = r.u32()?;
+        let receive_cost_ns = r.u32()?;
+        let m = Self {
+            tick,
+            deadline_ns,
+            wake_ns,
+            end_ns,
+            wake_latency_ns,
+            publish_t_ns,
+            input_t_ns,
+            input_seq,
+            flags,
+            publish_cost_ns,
+            receive_cost_ns,
+            present: r.bool()?,
+            published: r.bool()?,
+            overrun: r.bool()?,
+        };
+        r.end()?;
+        Ok(m)
+    }
+}
+
+/// A CDR reader of the fixed, padding-free layouts above.
+struct Cdr<'a> {
+    b: &'a [u8],
+    p: usize,
+}
+
+impl<'a> Cdr<'a> {
+    fn new(b: &'a [u8]) -> anyhow::Result<Self> {
+        ensure!(
+            b.len() >= 4 && b[..4] == CDR_LE,
+            "not a little-endian plain CDR message"
+        );
+        Ok(Self { b, p: 4 })
+    }
+
+    fn take<const N: usize>(&mut self) -> anyhow::Result<[u8; N]> {
+        let s = self
+            .b
+            .get(self.p..self.p + N)
+            .context("CDR message too short")?;
+        self.p += N;
+        Ok(s.try_into().expect("N bytes"))
+    }
+
+    fn u64(&mut self) -> anyhow::Result<u64> {
+        Ok(u64::from_le_bytes(self.take()?))
+    }
+
+    fn u32(&mut self) -> anyhow::Result<u32> {
+        Ok(u32::from_le_bytes(self.take()?))
+    }
+
+    fn f64(&mut self) -> anyhow::Result<f64> {
+        Ok(f64::from_le_bytes(self.take()?))
+    }
+
+    fn bool(&mut self) -> anyhow::Result<bool> {
+        match self.take::<1>()?[0] {
+            0 => Ok(false),
+            1 => Ok(true),
+            x => bail!("CDR bool {x}"),
+        }
+    }
+
+    fn f64s<const N: usize>(&mut self) -> anyhow::Result<[f64; N]> {
+        let mut a = [0.0; N];
+        for x in &mut a {
+            *x = self.f64()?;
+        }
+        Ok(a)
+    }
+
+    fn end(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.p == self.b.len(),
+            "CDR message has {} bytes left over",
+            self.b.len() - self.p
+        );
+        Ok(())
+    }
+}
+
+// ---- JSON schemas of the low-rate channels ---------------------------------------------
+
+fn event_schema() -> String {
+    r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"quadrig.Event","type":"object","properties":{"tick":{"type":"integer","minimum":0},"kind":{"type":"string"},"process":{"type":"string"},"active":{"type":"boolean"},"detail":{"type":"string"}},"required":["tick","kind","process","active","detail"],"additionalProperties":false}"#.to_string()
 }
 
 /// The JSON Schema forms of the Foxglove schemas used here (their field names and types).
@@ -327,37 +514,8 @@ pub struct ProcLogs<'a> {
     pub verdict: Option<String>,
 }
 
-struct Out<W: Write + std::io::Seek> {
-    w: mcap::Writer<W>,
-    seq: BTreeMap<u16, u32>,
-    buf: Vec<u8>,
-}
-
-impl<W: Write + std::io::Seek> Out<W> {
-    fn put<T: Serialize>(&mut self, ch: u16, log: u64, publ: u64, msg: &T) -> anyhow::Result<()> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg)?;
-        let seq = self.seq.entry(ch).or_insert(0);
-        self.w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ch,
-                sequence: *seq,
-                log_time: log,
-                publish_time: publ,
-            },
-            &self.buf,
-        )?;
-        *seq += 1;
-        Ok(())
-    }
-}
-
 fn period_ns(cfg: &RunConfig) -> u64 {
     (1e9 / cfg.sim.rate_hz).round() as u64
-}
-
-fn stamp(ns: u64) -> serde_json::Value {
-    serde_json::json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
 
 const FLAG_NAMES: [(u32, &str); 6] = [
@@ -410,104 +568,347 @@ fn timing_msg<M>(k: u64, r: &CycleRecord<M>, header: &Header) -> TimingMsg {
     }
 }
 
-/// Writes `dir/flight.mcap` for one flight.
-pub fn write(
-    dir: &Path,
-    cfg: &RunConfig,
-    rows: &[TelemetryRow],
-    procs: Option<&ProcLogs>,
-) -> anyhow::Result<()> {
-    let path = dir.join(FILE);
-    let tmp = path.with_extension("mcap.tmp");
-    let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let opts = mcap::WriteOptions::new()
-        .compression(None)
-        .profile("")
-        .library(concat!("quadrig-rig ", env!("CARGO_PKG_VERSION")))
-        .chunk_size(Some(4 << 20));
-    let mut w = opts.create(BufWriter::with_capacity(1 << 20, f))?;
-    let mut ids = BTreeMap::new();
-    for (name, schema) in quadrig_schemas().into_iter().chain(foxglove_schemas()) {
-        ids.insert(name, w.add_schema(name, "jsonschema", schema.as_bytes())?);
-    }
-    let none = BTreeMap::new();
-    let mut chan = |topic: &str, schema: &str| -> anyhow::Result<u16> {
-        Ok(w.add_channel(ids[schema], topic, "json", &none)?)
-    };
-    let c_state = chan(topic::STATE, "quadrig.PlantState")?;
-    let c_ctrl = chan(topic::CONTROL, "quadrig.ControlCmd")?;
-    let c_motor = chan(topic::MOTOR, "quadrig.MotorCmd")?;
-    let c_ref = chan(topic::REFERENCE, "quadrig.Reference")?;
-    let c_ev = chan(topic::EVENTS, "quadrig.Event")?;
-    let c_tf = chan(topic::TF, "foxglove.FrameTransform")?;
-    let c_pose = chan(topic::POSE, "foxglove.PoseInFrame")?;
-    let c_path = chan(topic::PATH, "foxglove.SceneUpdate")?;
-    let c_timing = if procs.is_some() {
-        Some([
-            chan("/timing/plant", "quadrig.CycleTiming")?,
-            chan("/timing/ctrl", "quadrig.CycleTiming")?,
-            chan("/timing/mixer", "quadrig.CycleTiming")?,
-        ])
-    } else {
-        None
-    };
-    let mut meta = BTreeMap::new();
-    meta.insert("rate_hz".to_string(), format!("{:?}", cfg.sim.rate_hz));
-    meta.insert("period_s".to_string(), format!("{:?}", cfg.sim.period()));
-    meta.insert("scenario".to_string(), cfg.scenario.name.clone());
-    meta.insert(
-        "controller".to_string(),
-        cfg.controller.kind.as_str().into(),
-    );
-    meta.insert("airframe".to_string(), cfg.airframe.preset.clone());
-    meta.insert("config.toml".to_string(), cfg.to_toml());
-    w.write_metadata(&mcap::records::Metadata {
-        name: "quadrig".into(),
-        metadata: meta,
-    })?;
-    let mut o = Out {
-        w,
-        seq: BTreeMap::new(),
-        buf: Vec::with_capacity(1024),
-    };
-    let pn = period_ns(cfg);
+// ---- JSON messages of the Foxglove channels -------------------------------------------
 
-    // Events, by tick: edges of the merged flags, and of each process's own.
-    let mut events = Vec::new();
-    edges("rig", rows.iter().map(|r| (r.tick, r.flags)), &mut events);
-    if let Some(p) = procs {
-        let n = rows.len();
-        let own = |log: &[(bool, u32)]| -> Vec<(u64, u32)> {
-            log.iter()
-                .take(n)
-                .enumerate()
-                .map(|(k, &(present, f))| (k as u64, if present { f } else { flags::MISSED }))
-                .collect()
-        };
-        let pf: Vec<(bool, u32)> = p.plant.iter().map(|r| (r.present, r.flags)).collect();
-        let cf: Vec<(bool, u32)> = p.ctrl.iter().map(|r| (r.present, r.flags)).collect();
-        let mf: Vec<(bool, u32)> = p.mixer.iter().map(|r| (r.present, r.flags)).collect();
-        edges("plant", own(&pf).into_iter(), &mut events);
-        edges("ctrl", own(&cf).into_iter(), &mut events);
-        edges("mixer", own(&mf).into_iter(), &mut events);
-        if let Some(v) = &p.verdict {
-            events.push((
-                rows.last().map_or(0, |r| r.tick),
-                EventMsg {
-                    tick: rows.last().map_or(0, |r| r.tick),
-                    kind: "host_verdict".into(),
-                    process: "rig".into(),
-                    active: true,
-                    detail: v.clone(),
-                },
-            ));
+#[derive(Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
+}
+
+impl Time {
+    fn of(ns: u64) -> Self {
+        Self {
+            sec: ns / 1_000_000_000,
+            nsec: ns % 1_000_000_000,
         }
     }
-    events.sort_by_key(|e| e.0);
-    let mut ev = events.into_iter().peekable();
+}
 
-    // The reference path, once, at the first tick.
-    let t0 = rows.first().map_or(0, |r| r.tick) * pn;
+#[derive(Serialize, Clone, Copy)]
+struct Xyz {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(Serialize, Clone, Copy)]
+struct Quat {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+#[derive(Serialize)]
+struct FrameTransform {
+    timestamp: Time,
+    parent_frame_id: &'static str,
+    child_frame_id: &'static str,
+    translation: Xyz,
+    rotation: Quat,
+}
+
+#[derive(Serialize)]
+struct Pose {
+    position: Xyz,
+    orientation: Quat,
+}
+
+#[derive(Serialize)]
+struct PoseInFrame {
+    timestamp: Time,
+    frame_id: &'static str,
+    pose: Pose,
+}
+
+// ---- MCAP records ------------------------------------------------------------------------
+
+/// MCAP opcodes (<https://mcap.dev/spec>).
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const STATISTICS: u8 = 0x0B;
+    pub const METADATA: u8 = 0x0C;
+    pub const METADATA_INDEX: u8 = 0x0D;
+    pub const SUMMARY_OFFSET: u8 = 0x0E;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// Little-endian MCAP primitives appended to a byte buffer.
+trait Put {
+    fn u16(&mut self, x: u16);
+    fn u32(&mut self, x: u32);
+    fn u64(&mut self, x: u64);
+    fn string(&mut self, s: &str);
+    /// Opens a record: the opcode and a length to be patched by [`Put::close`].
+    fn open(&mut self, op: u8) -> usize;
+    /// Patches the length of the record opened at `at`.
+    fn close(&mut self, at: usize);
+}
+
+impl Put for Vec<u8> {
+    fn u16(&mut self, x: u16) {
+        self.extend_from_slice(&x.to_le_bytes());
+    }
+    fn u32(&mut self, x: u32) {
+        self.extend_from_slice(&x.to_le_bytes());
+    }
+    fn u64(&mut self, x: u64) {
+        self.extend_from_slice(&x.to_le_bytes());
+    }
+    fn string(&mut self, s: &str) {
+        self.u32(s.len() as u32);
+        self.extend_from_slice(s.as_bytes());
+    }
+    fn open(&mut self, op: u8) -> usize {
+        let at = self.len();
+        self.push(op);
+        self.u64(0);
+        at
+    }
+    fn close(&mut self, at: usize) {
+        let len = (self.len() - at - 9) as u64;
+        self[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+    }
+}
+
+fn string_map(b: &mut Vec<u8>, m: &BTreeMap<String, String>) {
+    let at = b.len();
+    b.u32(0);
+    for (k, v) in m {
+        b.string(k);
+        b.string(v);
+    }
+    let n = (b.len() - at - 4) as u32;
+    b[at..at + 4].copy_from_slice(&n.to_le_bytes());
+}
+
+struct SchemaRec {
+    id: u16,
+    name: &'static str,
+    encoding: &'static str,
+    data: Vec<u8>,
+}
+
+struct ChannelRec {
+    id: u16,
+    schema_id: u16,
+    topic: &'static str,
+    encoding: &'static str,
+}
+
+fn schema_record(b: &mut Vec<u8>, s: &SchemaRec) {
+    let at = b.open(op::SCHEMA);
+    b.u16(s.id);
+    b.string(s.name);
+    b.string(s.encoding);
+    b.u32(s.data.len() as u32);
+    b.extend_from_slice(&s.data);
+    b.close(at);
+}
+
+fn channel_record(b: &mut Vec<u8>, c: &ChannelRec) {
+    let at = b.open(op::CHANNEL);
+    b.u16(c.id);
+    b.u16(c.schema_id);
+    b.string(c.topic);
+    b.string(c.encoding);
+    b.u32(0); // no channel metadata
+    b.close(at);
+}
+
+/// The messages of one chunk being built, with their index.
+struct ChunkBuf {
+    raw: Vec<u8>,
+    /// Per channel id: (log time, offset of the message record in `raw`).
+    index: Vec<Vec<(u64, u64)>>,
+    start: u64,
+    end: u64,
+}
+
+impl ChunkBuf {
+    fn new(channels: usize, capacity: usize) -> Self {
+        Self {
+            raw: Vec::with_capacity(capacity),
+            index: vec![Vec::new(); channels + 1],
+            start: u64::MAX,
+            end: 0,
+        }
+    }
+
+    /// Appends one message record; `data` writes the payload.
+    fn put(&mut self, ch: u16, seq: u32, log: u64, publ: u64, data: impl FnOnce(&mut Vec<u8>)) {
+        let at = self.raw.open(op::MESSAGE);
+        self.raw.u16(ch);
+        self.raw.u32(seq);
+        self.raw.u64(log);
+        self.raw.u64(publ);
+        data(&mut self.raw);
+        self.raw.close(at);
+        self.index[ch as usize].push((log, at as u64));
+        self.start = self.start.min(log);
+        self.end = self.end.max(log);
+    }
+
+    fn json<T: Serialize>(&mut self, ch: u16, seq: u32, log: u64, publ: u64, msg: &T) {
+        self.put(ch, seq, log, publ, |b| {
+            serde_json::to_writer(b, msg).expect("JSON into a Vec cannot fail")
+        });
+    }
+}
+
+/// A compressed chunk and its message indexes, ready to be written.
+struct BuiltChunk {
+    start: u64,
+    end: u64,
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compressed: Vec<u8>,
+    /// Message index records (channel id, record bytes), by channel id.
+    indexes: Vec<(u16, Vec<u8>)>,
+    /// Messages per channel id.
+    counts: Vec<(u16, u64)>,
+}
+
+/// The chunk compression: an LZ4 frame ("lz4" in MCAP), one independent 4 MB block.
+fn lz4(raw: &[u8]) -> anyhow::Result<Vec<u8>> {
+    use lz4_flex::frame::{BlockMode, BlockSize, FrameEncoder, FrameInfo};
+    let info = FrameInfo::new()
+        .block_size(BlockSize::Max4MB)
+        .block_mode(BlockMode::Independent);
+    let mut enc = FrameEncoder::with_frame_info(info, Vec::with_capacity(raw.len() / 2 + 64));
+    enc.write_all(raw)?;
+    Ok(enc.finish()?)
+}
+
+impl ChunkBuf {
+    fn finish(self) -> anyhow::Result<BuiltChunk> {
+        let compressed = lz4(&self.raw)?;
+        let mut indexes = Vec::new();
+        let mut counts = Vec::new();
+        for (ch, entries) in self.index.iter().enumerate() {
+            if entries.is_empty() {
+                continue;
+            }
+            let mut b = Vec::with_capacity(entries.len() * 16 + 32);
+            let at = b.open(op::MESSAGE_INDEX);
+            b.u16(ch as u16);
+            b.u32((entries.len() * 16) as u32);
+            for &(t, off) in entries {
+                b.u64(t);
+                b.u64(off);
+            }
+            b.close(at);
+            indexes.push((ch as u16, b));
+            counts.push((ch as u16, entries.len() as u64));
+        }
+        Ok(BuiltChunk {
+            start: if self.start == u64::MAX {
+                0
+            } else {
+                self.start
+            },
+            end: self.end,
+            uncompressed_size: self.raw.len() as u64,
+            uncompressed_crc: crc32fast::hash(&self.raw),
+            compressed,
+            indexes,
+            counts,
+        })
+    }
+}
+
+/// A byte sink that knows its position.
+struct Sink<W: Write> {
+    w: W,
+    pos: u64,
+}
+
+impl<W: Write> Sink<W> {
+    fn put(&mut self, b: &[u8]) -> std::io::Result<()> {
+        self.pos += b.len() as u64;
+        self.w.write_all(b)
+    }
+}
+
+/// Channel ids. Schemas 1..=5 are [`ROS2_SCHEMAS`], 6 `quadrig.Event`, 7..=9 Foxglove's.
+mod id {
+    pub const STATE: u16 = 1;
+    pub const CTRL: u16 = 2;
+    pub const MOTOR: u16 = 3;
+    pub const REF: u16 = 4;
+    pub const EVENTS: u16 = 5;
+    pub const TF: u16 = 6;
+    pub const POSE: u16 = 7;
+    pub const PATH: u16 = 8;
+    pub const TIMING: [u16; 3] = [9, 10, 11];
+    pub const COUNT: usize = 11;
+}
+
+fn schemas() -> Vec<SchemaRec> {
+    let mut v: Vec<SchemaRec> = ROS2_SCHEMAS
+        .iter()
+        .enumerate()
+        .map(|(i, (name, def))| SchemaRec {
+            id: i as u16 + 1,
+            name,
+            encoding: "ros2msg",
+            data: def.as_bytes().to_vec(),
+        })
+        .collect();
+    v.push(SchemaRec {
+        id: 6,
+        name: "quadrig.Event",
+        encoding: "jsonschema",
+        data: event_schema().into_bytes(),
+    });
+    for (i, (name, s)) in foxglove_schemas().into_iter().enumerate() {
+        v.push(SchemaRec {
+            id: 7 + i as u16,
+            name,
+            encoding: "jsonschema",
+            data: s.into_bytes(),
+        });
+    }
+    v
+}
+
+fn channels(timing: bool) -> Vec<ChannelRec> {
+    let c = |id, schema_id, topic, encoding| ChannelRec {
+        id,
+        schema_id,
+        topic,
+        encoding,
+    };
+    let mut v = vec![
+        c(id::STATE, 1, topic::STATE, "cdr"),
+        c(id::CTRL, 2, topic::CONTROL, "cdr"),
+        c(id::MOTOR, 3, topic::MOTOR, "cdr"),
+        c(id::REF, 4, topic::REFERENCE, "cdr"),
+        c(id::EVENTS, 6, topic::EVENTS, "json"),
+        c(id::TF, 7, topic::TF, "json"),
+        c(id::POSE, 8, topic::POSE, "json"),
+        c(id::PATH, 9, topic::PATH, "json"),
+    ];
+    if timing {
+        for (i, t) in topic::TIMING.iter().enumerate() {
+            v.push(c(id::TIMING[i], 5, t, "cdr"));
+        }
+    }
+    v
+}
+
+/// The reference path as a `foxglove.SceneUpdate` line strip (at most about 2000 points).
+fn path_scene(rows: &[TelemetryRow], t0: u64) -> serde_json::Value {
     let step = (rows.len() / 2000).max(1);
     let points: Vec<serde_json::Value> = rows
         .iter()
@@ -515,10 +916,11 @@ pub fn write(
         .chain(rows.last())
         .map(|r| serde_json::json!({"x": r.pos_ref[0], "y": r.pos_ref[1], "z": r.pos_ref[2]}))
         .collect();
-    let scene = serde_json::json!({
+    serde_json::json!({
         "deletions": [],
         "entities": [{
-            "timestamp": stamp(t0), "frame_id": "world", "id": "reference",
+            "timestamp": {"sec": t0 / 1_000_000_000, "nsec": t0 % 1_000_000_000},
+            "frame_id": "world", "id": "reference",
             "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
             "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
             "lines": [{
@@ -530,28 +932,94 @@ pub fn write(
             }],
             "triangles": [], "texts": [], "models": []
         }]
-    });
-    o.put(c_path, t0, t0, &scene)?;
+    })
+}
 
-    for (i, r) in rows.iter().enumerate() {
-        let k = r.tick;
-        let log = k * pn;
-        let (pp, cp, mp) = match procs {
-            Some(p) => {
-                let t = |h: Option<&Header>| h.map_or(log, |h| h.t_ns);
-                (
-                    t(p.plant.get(i).map(|x| &x.msg.header)),
-                    t(p.ctrl.get(i).map(|x| &x.msg.header)),
-                    t(p.mixer.get(i).map(|x| &x.msg.header)),
-                )
-            }
-            None => (log, log, log),
+/// Events, by tick: edges of the merged flags, and of each process's own; the host
+/// verdict last.
+fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg)> {
+    let mut events = Vec::new();
+    edges("rig", rows.iter().map(|r| (r.tick, r.flags)), &mut events);
+    if let Some(p) = procs {
+        let n = rows.len();
+        let own = |log: Vec<(bool, u32)>| -> Vec<(u64, u32)> {
+            log.into_iter()
+                .take(n)
+                .enumerate()
+                .map(|(k, (present, f))| (k as u64, if present { f } else { flags::MISSED }))
+                .collect()
         };
-        o.put(
-            c_state,
-            log,
-            pp,
-            &StateMsg {
+        let pf = own(p.plant.iter().map(|r| (r.present, r.flags)).collect());
+        let cf = own(p.ctrl.iter().map(|r| (r.present, r.flags)).collect());
+        let mf = own(p.mixer.iter().map(|r| (r.present, r.flags)).collect());
+        edges("plant", pf.into_iter(), &mut events);
+        edges("ctrl", cf.into_iter(), &mut events);
+        edges("mixer", mf.into_iter(), &mut events);
+        if let Some(v) = &p.verdict {
+            let tick = rows.last().map_or(0, |r| r.tick);
+            events.push((
+                tick,
+                EventMsg {
+                    tick,
+                    kind: "host_verdict".into(),
+                    process: "rig".into(),
+                    active: true,
+                    detail: v.clone(),
+                },
+            ));
+        }
+    }
+    events.sort_by_key(|e| e.0);
+    events
+}
+
+/// What every chunk builder reads.
+struct Flight<'a> {
+    rows: &'a [TelemetryRow],
+    procs: Option<&'a ProcLogs<'a>>,
+    pn: u64,
+    /// Events with the index of the row they are written at (`rows.len()`: after the last).
+    events: Vec<(usize, EventMsg)>,
+}
+
+impl Flight<'_> {
+    fn pose_due(&self, i: usize) -> bool {
+        self.rows[i].tick % POSE_EVERY == 0 || i + 1 == self.rows.len()
+    }
+
+    /// Builds and compresses the chunk of rows `r0..r1` (`last`: with the events after the
+    /// last row); `pose_seq` is the sequence number of its first `/tf` and `/pose` message.
+    fn chunk(
+        &self,
+        r0: usize,
+        r1: usize,
+        last: bool,
+        mut pose_seq: u32,
+    ) -> anyhow::Result<BuiltChunk> {
+        let per_cycle = if self.procs.is_some() { 900 } else { 520 };
+        let mut b = ChunkBuf::new(id::COUNT, (r1 - r0) * per_cycle + 4096);
+        let rows = self.rows;
+        if r0 == 0 {
+            let t0 = rows.first().map_or(0, |r| r.tick) * self.pn;
+            b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
+        }
+        let mut ev = self.events.partition_point(|e| e.0 < r0);
+        for (i, r) in rows.iter().enumerate().take(r1).skip(r0) {
+            let k = r.tick;
+            let log = k * self.pn;
+            let seq = i as u32;
+            let (pp, cp, mp) = match self.procs {
+                Some(p) => {
+                    let t = |h: Option<&Header>| h.map_or(log, |h| h.t_ns);
+                    (
+                        t(p.plant.get(i).map(|x| &x.msg.header)),
+                        t(p.ctrl.get(i).map(|x| &x.msg.header)),
+                        t(p.mixer.get(i).map(|x| &x.msg.header)),
+                    )
+                }
+                None => (log, log, log),
+            };
+            let state = StateMsg {
                 tick: k,
                 t: r.t,
                 pos: r.pos,
@@ -560,119 +1028,456 @@ pub fn write(
                 rates: r.rates,
                 motor_speeds: r.motor_speeds,
                 flags: r.flags,
-            },
-        )?;
-        o.put(
-            c_ref,
-            log,
-            cp,
-            &ReferenceMsg {
+            };
+            b.put(id::STATE, seq, log, pp, |w| state.encode(w));
+            let reference = ReferenceMsg {
                 tick: k,
                 pos: r.pos_ref,
                 euler: r.euler_ref,
-            },
-        )?;
-        o.put(
-            c_ctrl,
-            log,
-            cp,
-            &ControlMsg {
+            };
+            b.put(id::REF, seq, log, cp, |w| reference.encode(w));
+            let control = ControlMsg {
                 tick: k,
                 wrench: r.wrench,
-            },
-        )?;
-        o.put(
-            c_motor,
-            log,
-            mp,
-            &MotorMsg {
+            };
+            b.put(id::CTRL, seq, log, cp, |w| control.encode(w));
+            let motor = MotorMsg {
                 tick: k,
                 omega: r.omega_cmd,
                 wrench_applied: r.wrench_applied,
                 clamp_depth: r.clamp_depth,
-            },
-        )?;
-        if let (Some(p), Some(ch)) = (procs, c_timing) {
-            if let Some(x) = p.plant.get(i) {
-                o.put(ch[0], log, pp, &timing_msg(k, x, &x.msg.header))?;
+            };
+            b.put(id::MOTOR, seq, log, mp, |w| motor.encode(w));
+            if let Some(p) = self.procs {
+                if let Some(x) = p.plant.get(i) {
+                    let m = timing_msg(k, x, &x.msg.header);
+                    b.put(id::TIMING[0], seq, log, pp, |w| m.encode(w));
+                }
+                if let Some(x) = p.ctrl.get(i) {
+                    let m = timing_msg(k, x, &x.msg.header);
+                    b.put(id::TIMING[1], seq, log, cp, |w| m.encode(w));
+                }
+                if let Some(x) = p.mixer.get(i) {
+                    let m = timing_msg(k, x, &x.msg.header);
+                    b.put(id::TIMING[2], seq, log, mp, |w| m.encode(w));
+                }
             }
-            if let Some(x) = p.ctrl.get(i) {
-                o.put(ch[1], log, cp, &timing_msg(k, x, &x.msg.header))?;
+            if self.pose_due(i) {
+                let q = quaternion(&r.euler);
+                let p = Xyz {
+                    x: r.pos[0],
+                    y: r.pos[1],
+                    z: r.pos[2],
+                };
+                let q = Quat {
+                    x: q[0],
+                    y: q[1],
+                    z: q[2],
+                    w: q[3],
+                };
+                let tf = FrameTransform {
+                    timestamp: Time::of(log),
+                    parent_frame_id: "world",
+                    child_frame_id: "body",
+                    translation: p,
+                    rotation: q,
+                };
+                b.json(id::TF, pose_seq, log, pp, &tf);
+                let pose = PoseInFrame {
+                    timestamp: Time::of(log),
+                    frame_id: "world",
+                    pose: Pose {
+                        position: p,
+                        orientation: q,
+                    },
+                };
+                b.json(id::POSE, pose_seq, log, pp, &pose);
+                pose_seq += 1;
             }
-            if let Some(x) = p.mixer.get(i) {
-                o.put(ch[2], log, mp, &timing_msg(k, x, &x.msg.header))?;
+            while ev < self.events.len() && self.events[ev].0 == i {
+                b.json(id::EVENTS, ev as u32, log, log, &self.events[ev].1);
+                ev += 1;
             }
         }
-        if k % POSE_EVERY == 0 || i + 1 == rows.len() {
-            let q = quaternion(&r.euler);
-            let ts = stamp(log);
-            let p = serde_json::json!({"x": r.pos[0], "y": r.pos[1], "z": r.pos[2]});
-            let q = serde_json::json!({"x": q[0], "y": q[1], "z": q[2], "w": q[3]});
-            let tf = serde_json::json!({
-                "timestamp": ts, "parent_frame_id": "world", "child_frame_id": "body",
-                "translation": p, "rotation": q,
-            });
-            o.put(c_tf, log, pp, &tf)?;
-            let pose = serde_json::json!({
-                "timestamp": ts, "frame_id": "world",
-                "pose": {"position": p, "orientation": q},
-            });
-            o.put(c_pose, log, pp, &pose)?;
+        if last {
+            while ev < self.events.len() {
+                let e = &self.events[ev].1;
+                b.json(id::EVENTS, ev as u32, e.tick * self.pn, e.tick * self.pn, e);
+                ev += 1;
+            }
         }
-        while ev.peek().is_some_and(|e| e.0 <= k) {
-            let (_, e) = ev.next().expect("peeked");
-            o.put(c_ev, log, log, &e)?;
-        }
+        b.finish()
     }
-    for (k, e) in ev {
-        o.put(c_ev, k * pn, k * pn, &e)?;
+}
+
+/// Writes `dir/flight.mcap` for one flight.
+pub fn write(
+    dir: &Path,
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    procs: Option<&ProcLogs>,
+) -> anyhow::Result<()> {
+    let path = dir.join(FILE);
+    let tmp = path.with_extension("mcap.tmp");
+    let pn = period_ns(cfg);
+    let schemas = schemas();
+    let channels = channels(procs.is_some());
+    let flight = Flight {
+        rows,
+        procs,
+        pn,
+        events: events(rows, procs)
+            .into_iter()
+            .map(|(tick, e)| (rows.partition_point(|r| r.tick < tick), e))
+            .collect(),
+    };
+
+    // Chunks of CYCLES_PER_CHUNK rows, built and compressed in parallel, in order.
+    let n = rows.len();
+    let nchunks = n.div_ceil(CYCLES_PER_CHUNK).max(1);
+    let mut pose_seq = Vec::with_capacity(nchunks);
+    let mut seen = 0u32;
+    for i in 0..n {
+        if i % CYCLES_PER_CHUNK == 0 {
+            pose_seq.push(seen);
+        }
+        seen += flight.pose_due(i) as u32;
     }
-    o.w.finish()?;
-    let mut bw = o.w.into_inner();
-    bw.flush()?;
-    drop(bw);
+    pose_seq.resize(nchunks, seen);
+    let built: Vec<BuiltChunk> = (0..nchunks)
+        .into_par_iter()
+        .map(|c| {
+            let r0 = (c * CYCLES_PER_CHUNK).min(n);
+            let r1 = ((c + 1) * CYCLES_PER_CHUNK).min(n);
+            flight.chunk(r0, r1, c + 1 == nchunks, pose_seq[c])
+        })
+        .collect::<anyhow::Result<_>>()?;
+
+    let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let mut s = Sink {
+        w: BufWriter::with_capacity(1 << 20, f),
+        pos: 0,
+    };
+    s.put(MAGIC)?;
+    let mut b = Vec::with_capacity(64 << 10);
+    let at = b.open(op::HEADER);
+    b.string("");
+    b.string(concat!("quadrig-rig ", env!("CARGO_PKG_VERSION")));
+    b.close(at);
+    for x in &schemas {
+        schema_record(&mut b, x);
+    }
+    for c in &channels {
+        channel_record(&mut b, c);
+    }
+    let mut meta = BTreeMap::new();
+    meta.insert("rate_hz".to_string(), format!("{:?}", cfg.sim.rate_hz));
+    meta.insert("period_s".to_string(), format!("{:?}", cfg.sim.period()));
+    meta.insert("scenario".to_string(), cfg.scenario.name.clone());
+    meta.insert(
+        "controller".to_string(),
+        cfg.controller.kind.as_str().into(),
+    );
+    meta.insert("airframe".to_string(), cfg.airframe.preset.clone());
+    meta.insert("config.toml".to_string(), cfg.to_toml());
+    let meta_at = b.len();
+    let at = b.open(op::METADATA);
+    b.string("quadrig");
+    string_map(&mut b, &meta);
+    b.close(at);
+    let meta_offset = s.pos + meta_at as u64;
+    let meta_len = (b.len() - meta_at) as u64;
+    s.put(&b)?;
+
+    struct Index {
+        start: u64,
+        end: u64,
+        offset: u64,
+        length: u64,
+        mi: Vec<(u16, u64)>,
+        mi_length: u64,
+        compressed: u64,
+        uncompressed: u64,
+    }
+    let mut index = Vec::with_capacity(built.len());
+    let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
+    for c in &built {
+        let offset = s.pos;
+        let mut h = Vec::with_capacity(64);
+        let at = h.open(op::CHUNK);
+        h.u64(c.start);
+        h.u64(c.end);
+        h.u64(c.uncompressed_size);
+        h.u32(c.uncompressed_crc);
+        h.string("lz4");
+        h.u64(c.compressed.len() as u64);
+        let len = (h.len() - at - 9 + c.compressed.len()) as u64;
+        h[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+        s.put(&h)?;
+        s.put(&c.compressed)?;
+        let length = s.pos - offset;
+        let mi_start = s.pos;
+        let mut mi = Vec::with_capacity(c.indexes.len());
+        for (ch, rec) in &c.indexes {
+            mi.push((*ch, s.pos));
+            s.put(rec)?;
+        }
+        for &(ch, k) in &c.counts {
+            *counts.entry(ch).or_insert(0) += k;
+        }
+        index.push(Index {
+            start: c.start,
+            end: c.end,
+            offset,
+            length,
+            mi,
+            mi_length: s.pos - mi_start,
+            compressed: c.compressed.len() as u64,
+            uncompressed: c.uncompressed_size,
+        });
+    }
+    let mut b = Vec::new();
+    let at = b.open(op::DATA_END);
+    b.u32(0); // the data section's CRC is not computed (each chunk has its own)
+    b.close(at);
+    s.put(&b)?;
+
+    // The summary: schemas, channels, statistics, metadata index, chunk indexes; then the
+    // summary offsets and the footer.
+    let summary_start = s.pos;
+    let mut sm = Vec::with_capacity(64 << 10);
+    let mut groups = Vec::new();
+    let mut group = |sm: &Vec<u8>, opcode: u8, from: usize| {
+        groups.push((
+            opcode,
+            summary_start + from as u64,
+            (sm.len() - from) as u64,
+        ));
+    };
+    let from = sm.len();
+    for x in &schemas {
+        schema_record(&mut sm, x);
+    }
+    group(&sm, op::SCHEMA, from);
+    let from = sm.len();
+    for c in &channels {
+        channel_record(&mut sm, c);
+    }
+    group(&sm, op::CHANNEL, from);
+    let from = sm.len();
+    let at = sm.open(op::STATISTICS);
+    sm.u64(counts.values().sum());
+    sm.u16(schemas.len() as u16);
+    sm.u32(channels.len() as u32);
+    sm.u32(0); // attachments
+    sm.u32(1); // metadata
+    sm.u32(built.len() as u32);
+    sm.u64(
+        built
+            .iter()
+            .filter(|c| !c.counts.is_empty())
+            .map(|c| c.start)
+            .min()
+            .unwrap_or(0),
+    );
+    sm.u64(
+        built
+            .iter()
+            .filter(|c| !c.counts.is_empty())
+            .map(|c| c.end)
+            .max()
+            .unwrap_or(0),
+    );
+    sm.u32((counts.len() * 10) as u32);
+    for (&ch, &k) in &counts {
+        sm.u16(ch);
+        sm.u64(k);
+    }
+    sm.close(at);
+    group(&sm, op::STATISTICS, from);
+    let from = sm.len();
+    let at = sm.open(op::METADATA_INDEX);
+    sm.u64(meta_offset);
+    sm.u64(meta_len);
+    sm.string("quadrig");
+    sm.close(at);
+    group(&sm, op::METADATA_INDEX, from);
+    let from = sm.len();
+    for c in &index {
+        let at = sm.open(op::CHUNK_INDEX);
+        sm.u64(c.start);
+        sm.u64(c.end);
+        sm.u64(c.offset);
+        sm.u64(c.length);
+        sm.u32((c.mi.len() * 10) as u32);
+        for &(ch, off) in &c.mi {
+            sm.u16(ch);
+            sm.u64(off);
+        }
+        sm.u64(c.mi_length);
+        sm.string("lz4");
+        sm.u64(c.compressed);
+        sm.u64(c.uncompressed);
+        sm.close(at);
+    }
+    group(&sm, op::CHUNK_INDEX, from);
+    let summary_offset_start = summary_start + sm.len() as u64;
+    for (opcode, start, length) in groups {
+        let at = sm.open(op::SUMMARY_OFFSET);
+        sm.push(opcode);
+        sm.u64(start);
+        sm.u64(length);
+        sm.close(at);
+    }
+    let at = sm.open(op::FOOTER);
+    sm.u64(summary_start);
+    sm.u64(summary_offset_start);
+    let crc = crc32fast::hash(&sm);
+    sm.u32(crc);
+    sm.close(at);
+    sm.extend_from_slice(MAGIC);
+    s.put(&sm)?;
+    let mut w = s.w;
+    w.flush()?;
+    drop(w);
     std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
     Ok(())
+}
+
+/// The records of an MCAP byte range: (opcode, body).
+fn records(mut b: &[u8]) -> impl Iterator<Item = anyhow::Result<(u8, &[u8])>> {
+    std::iter::from_fn(move || {
+        if b.is_empty() {
+            return None;
+        }
+        if b.len() < 9 {
+            b = &[];
+            return Some(Err(anyhow::anyhow!("truncated record")));
+        }
+        let opcode = b[0];
+        let len = u64::from_le_bytes(b[1..9].try_into().expect("8 bytes")) as usize;
+        if b.len() - 9 < len {
+            b = &[];
+            return Some(Err(anyhow::anyhow!(
+                "record 0x{opcode:02x} runs past the end"
+            )));
+        }
+        let body = &b[9..9 + len];
+        b = &b[9 + len..];
+        Some(Ok((opcode, body)))
+    })
+}
+
+/// The telemetry columns read back from the recording.
+#[derive(Default)]
+struct Reader {
+    topics: BTreeMap<u16, String>,
+    rows: Vec<TelemetryRow>,
+    ctrl: Vec<ControlMsg>,
+    motor: Vec<MotorMsg>,
+    refs: Vec<ReferenceMsg>,
+}
+
+impl Reader {
+    fn record(&mut self, opcode: u8, body: &[u8]) -> anyhow::Result<()> {
+        match opcode {
+            op::CHANNEL | op::CHUNK | op::MESSAGE => {}
+            _ => return Ok(()),
+        }
+        match mcap::parse_record(opcode, body)? {
+            mcap::records::Record::Channel(c) => {
+                self.topics.insert(c.id, c.topic);
+            }
+            mcap::records::Record::Chunk { header, data } => {
+                let raw: Cow<[u8]> = match header.compression.as_str() {
+                    "" => data,
+                    "lz4" => {
+                        let mut out = Vec::with_capacity(header.uncompressed_size as usize);
+                        lz4_flex::frame::FrameDecoder::new(&data[..])
+                            .read_to_end(&mut out)
+                            .context("decompressing an lz4 chunk")?;
+                        Cow::Owned(out)
+                    }
+                    c => bail!("chunk compression {c:?} not supported (lz4 or none)"),
+                };
+                ensure!(
+                    raw.len() as u64 == header.uncompressed_size,
+                    "chunk of {} bytes, its header says {}",
+                    raw.len(),
+                    header.uncompressed_size
+                );
+                ensure!(
+                    header.uncompressed_crc == 0
+                        || crc32fast::hash(&raw) == header.uncompressed_crc,
+                    "chunk CRC mismatch"
+                );
+                for r in records(&raw) {
+                    let (o, b) = r?;
+                    ensure!(o != op::CHUNK, "a chunk inside a chunk");
+                    self.record(o, b)?;
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                let t = self
+                    .topics
+                    .get(&header.channel_id)
+                    .map(String::as_str)
+                    .unwrap_or("");
+                let bad = || format!("bad message on {t}");
+                match t {
+                    topic::STATE => {
+                        let s = StateMsg::decode(&data).with_context(bad)?;
+                        self.rows.push(TelemetryRow {
+                            tick: s.tick,
+                            t: s.t,
+                            pos: s.pos,
+                            vel: s.vel,
+                            euler: s.euler,
+                            rates: s.rates,
+                            motor_speeds: s.motor_speeds,
+                            flags: s.flags,
+                            ..TelemetryRow::default()
+                        });
+                    }
+                    topic::CONTROL => self.ctrl.push(ControlMsg::decode(&data).with_context(bad)?),
+                    topic::MOTOR => self.motor.push(MotorMsg::decode(&data).with_context(bad)?),
+                    topic::REFERENCE => self
+                        .refs
+                        .push(ReferenceMsg::decode(&data).with_context(bad)?),
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
 }
 
 /// Reads the telemetry rows back from `dir/flight.mcap` (bit-exact).
 pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     let path = dir.join(FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut rows: Vec<TelemetryRow> = Vec::new();
-    let mut ctrl = Vec::new();
-    let mut motor = Vec::new();
-    let mut refs = Vec::new();
-    for m in mcap::MessageStream::new(&bytes)? {
-        let m = m.with_context(|| format!("reading {}", path.display()))?;
-        let bad = || format!("{}: bad message on {}", path.display(), m.channel.topic);
-        match m.channel.topic.as_str() {
-            topic::STATE => {
-                let s: StateMsg = serde_json::from_slice(&m.data).with_context(bad)?;
-                rows.push(TelemetryRow {
-                    tick: s.tick,
-                    t: s.t,
-                    pos: s.pos,
-                    vel: s.vel,
-                    euler: s.euler,
-                    rates: s.rates,
-                    motor_speeds: s.motor_speeds,
-                    flags: s.flags,
-                    ..TelemetryRow::default()
-                });
-            }
-            topic::CONTROL => {
-                ctrl.push(serde_json::from_slice::<ControlMsg>(&m.data).with_context(bad)?)
-            }
-            topic::MOTOR => {
-                motor.push(serde_json::from_slice::<MotorMsg>(&m.data).with_context(bad)?)
-            }
-            topic::REFERENCE => {
-                refs.push(serde_json::from_slice::<ReferenceMsg>(&m.data).with_context(bad)?)
-            }
-            _ => {}
+    ensure!(
+        bytes.len() >= 16 && bytes.starts_with(MAGIC),
+        "{}: not an MCAP file",
+        path.display()
+    );
+    let mut rd = Reader::default();
+    for r in records(&bytes[8..]) {
+        let (opcode, body) = r.with_context(|| format!("reading {}", path.display()))?;
+        if opcode == op::DATA_END || opcode == op::FOOTER {
+            break;
         }
+        rd.record(opcode, body)
+            .with_context(|| format!("reading {}", path.display()))?;
     }
+    let Reader {
+        mut rows,
+        ctrl,
+        motor,
+        refs,
+        ..
+    } = rd;
     if ctrl.len() != rows.len() || motor.len() != rows.len() || refs.len() != rows.len() {
         bail!(
             "{}: {} states but {} control, {} motor and {} reference messages",
