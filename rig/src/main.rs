@@ -21,7 +21,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use quadrig::control::ControllerKind;
-use quadrig::sim::{evaluate, simulate, MetricsReport};
+use quadrig::sim::{evaluate, MetricsReport};
 use std::path::{Path, PathBuf};
 
 /// quadrig: a hardware-in-the-loop style rig for quadrotor flight control (FOBSMC and
@@ -199,6 +199,15 @@ fn with_dir(mut v: serde_json::Value, dir: &Path) -> serde_json::Value {
     v
 }
 
+/// Flies `cfg` in the simulator while another thread builds the recording's chunks.
+fn fly_recorded(cfg: &quadrig::config::RunConfig) -> (quadrig::sim::Flight, recording::Streamer) {
+    let mut rec = recording::Streamer::start(cfg);
+    let flight = quadrig::sim::simulate_blocks(cfg, recording::CYCLES_PER_CHUNK, &mut |b| {
+        rec.push(b)
+    });
+    (flight, rec)
+}
+
 fn sim(a: SimArgs) -> anyhow::Result<()> {
     let controller = match (a.controller, a.motor_speeds) {
         (None, Some(_)) => Some(ControllerKind::OpenLoop),
@@ -214,13 +223,13 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
         (k, _) => k,
     };
     let cfg = a.flight.resolve(controller, a.motor_speeds)?;
-    let flight = simulate(&cfg);
+    let (flight, rec) = fly_recorded(&cfg);
     let m = evaluate(&cfg, &flight.rows, &flight.final_state);
     let dir = output::fresh_run_dir(
         &a.out,
         &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
     )?;
-    output::write_flight(&dir, &cfg, &flight.rows, &m, a.csv)?;
+    output::write_flight_with(&dir, &cfg, &flight.rows, &m, a.csv, Some(rec))?;
     if !a.no_plots {
         plot::flight_plots(
             &dir,
@@ -268,11 +277,11 @@ fn batch(
     let dir = output::fresh_run_dir(out, &format!("{}-{stem}", first.scenario.name))?;
     let mut flown: Vec<Flown> = Vec::new();
     for (label, cfg) in cfgs {
-        let flight = simulate(cfg);
+        let (flight, rec) = fly_recorded(cfg);
         let m = evaluate(cfg, &flight.rows, &flight.final_state);
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
-        output::write_flight(&sub, cfg, &flight.rows, &m, csv)?;
+        output::write_flight_with(&sub, cfg, &flight.rows, &m, csv, Some(rec))?;
         flown.push((label.clone(), flight.rows, m));
     }
     let text = table(&flown);

@@ -136,8 +136,20 @@ pub fn write_flight(
     m: &MetricsReport,
     csv: bool,
 ) -> anyhow::Result<()> {
+    write_flight_with(dir, cfg, rows, m, csv, None)
+}
+
+/// [`write_flight`], with the recording's chunks that `streamed` built during the flight.
+pub fn write_flight_with(
+    dir: &Path,
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    m: &MetricsReport,
+    csv: bool,
+    streamed: Option<crate::recording::Streamer>,
+) -> anyhow::Result<()> {
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
-    crate::recording::write(dir, cfg, rows, None)?;
+    crate::recording::write_with(dir, cfg, rows, None, streamed)?;
     if csv {
         write_telemetry(&dir.join("telemetry.csv"), rows)?;
     }

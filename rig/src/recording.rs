@@ -736,10 +736,12 @@ struct ChunkBuf {
 }
 
 impl ChunkBuf {
-    fn new(channels: usize, capacity: usize) -> Self {
+    /// A chunk built into `raw` (cleared; its capacity is reused).
+    fn new(mut raw: Vec<u8>) -> Self {
+        raw.clear();
         Self {
-            raw: Vec::with_capacity(capacity),
-            index: vec![Vec::new(); channels + 1],
+            raw,
+            index: vec![Vec::new(); id::COUNT + 1],
             start: u64::MAX,
             end: 0,
         }
@@ -779,19 +781,62 @@ struct BuiltChunk {
     counts: Vec<(u16, u64)>,
 }
 
-/// The chunk compression: an LZ4 frame ("lz4" in MCAP), one independent 4 MB block.
+/// The largest LZ4 block of the frames written (the frame header's block maximum).
+const LZ4_BLOCK: usize = 4 << 20;
+
+/// The LZ4 frame header of every chunk: independent blocks of at most 4 MiB, no checksums,
+/// no content size (the chunk record has it). Taken from `lz4_flex`'s own frame encoder (an
+/// empty frame is the header and the 4-byte end mark), so its header checksum is right.
+fn lz4_header() -> &'static [u8] {
+    static HEADER: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    HEADER.get_or_init(|| {
+        use lz4_flex::frame::{BlockMode, BlockSize, FrameEncoder, FrameInfo};
+        let info = FrameInfo::new()
+            .block_size(BlockSize::Max4MB)
+            .block_mode(BlockMode::Independent);
+        let mut empty = FrameEncoder::with_frame_info(info, Vec::new())
+            .finish()
+            .expect("an empty LZ4 frame into a Vec");
+        empty.truncate(empty.len() - 4);
+        empty
+    })
+}
+
+/// The chunk compression: one LZ4 frame ("lz4" in MCAP: the LZ4 frame format) of
+/// independent blocks, each compressed straight into the output with `lz4_flex`'s block
+/// compressor (a block that would not shrink is stored as it is, as the format allows).
 fn lz4(raw: &[u8]) -> anyhow::Result<Vec<u8>> {
-    use lz4_flex::frame::{BlockMode, BlockSize, FrameEncoder, FrameInfo};
-    let info = FrameInfo::new()
-        .block_size(BlockSize::Max4MB)
-        .block_mode(BlockMode::Independent);
-    let mut enc = FrameEncoder::with_frame_info(info, Vec::with_capacity(raw.len() / 2 + 64));
-    enc.write_all(raw)?;
-    Ok(enc.finish()?)
+    let header = lz4_header();
+    let blocks = raw.len().div_ceil(LZ4_BLOCK).max(1);
+    let bound = header.len()
+        + blocks * 4
+        + 4
+        + lz4_flex::block::get_maximum_output_size(raw.len())
+        + blocks * 16;
+    let mut out = vec![0u8; bound];
+    out[..header.len()].copy_from_slice(header);
+    let mut pos = header.len();
+    for src in raw.chunks(LZ4_BLOCK) {
+        let n = lz4_flex::block::compress_into(src, &mut out[pos + 4..])
+            .map_err(|e| anyhow::anyhow!("LZ4 compression: {e}"))?;
+        if n < src.len() {
+            out[pos..pos + 4].copy_from_slice(&(n as u32).to_le_bytes());
+            pos += 4 + n;
+        } else {
+            // Stored: the high bit of the size marks an uncompressed block.
+            out[pos..pos + 4].copy_from_slice(&(src.len() as u32 | 0x8000_0000).to_le_bytes());
+            out[pos + 4..pos + 4 + src.len()].copy_from_slice(src);
+            pos += 4 + src.len();
+        }
+    }
+    out[pos..pos + 4].copy_from_slice(&0u32.to_le_bytes()); // end mark
+    out.truncate(pos + 4);
+    Ok(out)
 }
 
 impl ChunkBuf {
-    fn finish(self) -> anyhow::Result<BuiltChunk> {
+    /// Compresses the chunk and makes its message indexes; gives back the raw buffer.
+    fn finish(self) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
         let compressed = lz4(&self.raw)?;
         let mut indexes = Vec::new();
         let mut counts = Vec::new();
@@ -811,7 +856,7 @@ impl ChunkBuf {
             indexes.push((ch as u16, b));
             counts.push((ch as u16, entries.len() as u64));
         }
-        Ok(BuiltChunk {
+        let built = BuiltChunk {
             start: if self.start == u64::MAX {
                 0
             } else {
@@ -823,7 +868,8 @@ impl ChunkBuf {
             compressed,
             indexes,
             counts,
-        })
+        };
+        Ok((built, self.raw))
     }
 }
 
@@ -973,140 +1019,235 @@ fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg
     events
 }
 
-/// What every chunk builder reads.
-struct Flight<'a> {
-    rows: &'a [TelemetryRow],
-    procs: Option<&'a ProcLogs<'a>>,
-    pn: u64,
-    /// Events with the index of the row they are written at (`rows.len()`: after the last).
-    events: Vec<(usize, EventMsg)>,
+/// The `/tf` and `/pose` messages of row `r`.
+fn put_pose(b: &mut ChunkBuf, r: &TelemetryRow, seq: u32, log: u64, publ: u64) {
+    let q = quaternion(&r.euler);
+    let p = Xyz {
+        x: r.pos[0],
+        y: r.pos[1],
+        z: r.pos[2],
+    };
+    let q = Quat {
+        x: q[0],
+        y: q[1],
+        z: q[2],
+        w: q[3],
+    };
+    let tf = FrameTransform {
+        timestamp: Time::of(log),
+        parent_frame_id: "world",
+        child_frame_id: "body",
+        translation: p,
+        rotation: q,
+    };
+    b.json(id::TF, seq, log, publ, &tf);
+    let pose = PoseInFrame {
+        timestamp: Time::of(log),
+        frame_id: "world",
+        pose: Pose {
+            position: p,
+            orientation: q,
+        },
+    };
+    b.json(id::POSE, seq, log, publ, &pose);
 }
 
-impl Flight<'_> {
-    fn pose_due(&self, i: usize) -> bool {
-        self.rows[i].tick % POSE_EVERY == 0 || i + 1 == self.rows.len()
+/// A row carries a `/tf` and `/pose` message in its row chunk when its tick is a multiple
+/// of [`POSE_EVERY`] (the last row also gets one, in the last chunk, if it is not).
+fn pose_due(r: &TelemetryRow) -> bool {
+    r.tick % POSE_EVERY == 0
+}
+
+/// The publish stamps of row `i`: plant, ctrl, mixer (the log time in the simulator).
+fn publish_times(procs: Option<&ProcLogs>, i: usize, log: u64) -> (u64, u64, u64) {
+    match procs {
+        Some(p) => {
+            let t = |h: Option<&Header>| h.map_or(log, |h| h.t_ns);
+            (
+                t(p.plant.get(i).map(|x| &x.msg.header)),
+                t(p.ctrl.get(i).map(|x| &x.msg.header)),
+                t(p.mixer.get(i).map(|x| &x.msg.header)),
+            )
+        }
+        None => (log, log, log),
+    }
+}
+
+/// The chunk of `rows` (row `r0` of the flight first): the full-rate messages and the
+/// tick-due poses, the first of which has sequence number `pose_seq`. `raw` is a buffer
+/// to build in; it comes back with the chunk.
+fn row_chunk(
+    rows: &[TelemetryRow],
+    r0: usize,
+    procs: Option<&ProcLogs>,
+    pn: u64,
+    mut pose_seq: u32,
+    raw: Vec<u8>,
+) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
+    let mut b = ChunkBuf::new(raw);
+    let per_cycle = if procs.is_some() { 900 } else { 520 };
+    b.raw.reserve(rows.len() * per_cycle);
+    for (j, r) in rows.iter().enumerate() {
+        let i = r0 + j;
+        let k = r.tick;
+        let log = k * pn;
+        let seq = i as u32;
+        let (pp, cp, mp) = publish_times(procs, i, log);
+        let state = StateMsg {
+            tick: k,
+            t: r.t,
+            pos: r.pos,
+            vel: r.vel,
+            euler: r.euler,
+            rates: r.rates,
+            motor_speeds: r.motor_speeds,
+            flags: r.flags,
+        };
+        b.put(id::STATE, seq, log, pp, |w| state.encode(w));
+        let reference = ReferenceMsg {
+            tick: k,
+            pos: r.pos_ref,
+            euler: r.euler_ref,
+        };
+        b.put(id::REF, seq, log, cp, |w| reference.encode(w));
+        let control = ControlMsg {
+            tick: k,
+            wrench: r.wrench,
+        };
+        b.put(id::CTRL, seq, log, cp, |w| control.encode(w));
+        let motor = MotorMsg {
+            tick: k,
+            omega: r.omega_cmd,
+            wrench_applied: r.wrench_applied,
+            clamp_depth: r.clamp_depth,
+        };
+        b.put(id::MOTOR, seq, log, mp, |w| motor.encode(w));
+        if let Some(p) = procs {
+            if let Some(x) = p.plant.get(i) {
+                let m = timing_msg(k, x, &x.msg.header);
+                b.put(id::TIMING[0], seq, log, pp, |w| m.encode(w));
+            }
+            if let Some(x) = p.ctrl.get(i) {
+                let m = timing_msg(k, x, &x.msg.header);
+                b.put(id::TIMING[1], seq, log, cp, |w| m.encode(w));
+            }
+            if let Some(x) = p.mixer.get(i) {
+                let m = timing_msg(k, x, &x.msg.header);
+                b.put(id::TIMING[2], seq, log, mp, |w| m.encode(w));
+            }
+        }
+        if pose_due(r) {
+            put_pose(&mut b, r, pose_seq, log, pp);
+            pose_seq += 1;
+        }
+    }
+    b.finish()
+}
+
+/// The last chunk: the reference path (at the first tick), the events (each at the first
+/// row at or after its tick), and the last row's pose if its tick was not due. Its time
+/// range overlaps the row chunks', which MCAP allows.
+fn final_chunk(
+    rows: &[TelemetryRow],
+    procs: Option<&ProcLogs>,
+    pn: u64,
+) -> anyhow::Result<BuiltChunk> {
+    let mut b = ChunkBuf::new(Vec::with_capacity(64 << 10));
+    let t0 = rows.first().map_or(0, |r| r.tick) * pn;
+    b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
+    let events = events(rows, procs);
+    let n = rows.len();
+    let mut last_pose = rows.last().filter(|r| !pose_due(r)).map(|r| {
+        let log = r.tick * pn;
+        (r, log, publish_times(procs, n - 1, log).0)
+    });
+    let poses = rows.iter().filter(|r| pose_due(r)).count() as u32;
+    for (seq, (tick, e)) in events.iter().enumerate() {
+        let i = rows.partition_point(|r| r.tick < *tick);
+        let log = rows.get(i).map_or(tick * pn, |r| r.tick * pn);
+        if let Some((r, plog, publ)) = last_pose.filter(|x| x.1 < log) {
+            put_pose(&mut b, r, poses, plog, publ);
+            last_pose = None;
+        }
+        b.json(id::EVENTS, seq as u32, log, log, e);
+    }
+    if let Some((r, plog, publ)) = last_pose {
+        put_pose(&mut b, r, poses, plog, publ);
+    }
+    Ok(b.finish()?.0)
+}
+
+/// Builds the row chunks of a flight on its own thread while the flight runs
+/// ([`Streamer::push`] each completed block of [`CYCLES_PER_CHUNK`] rows), so that only the
+/// last, partial chunk is left for [`write_with`]. The file is the same as [`write`]'s.
+pub struct Streamer {
+    tx: Option<std::sync::mpsc::Sender<Vec<TelemetryRow>>>,
+    back: std::sync::mpsc::Receiver<Vec<TelemetryRow>>,
+    worker: Option<std::thread::JoinHandle<anyhow::Result<Vec<BuiltChunk>>>>,
+    rows: usize,
+}
+
+impl Streamer {
+    /// Starts the chunk thread for a flight of `cfg` (the simulator: no process logs).
+    pub fn start(cfg: &RunConfig) -> Self {
+        let pn = period_ns(cfg);
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<TelemetryRow>>();
+        let (back_tx, back) = std::sync::mpsc::channel();
+        let worker = std::thread::Builder::new()
+            .name("mcap-chunks".into())
+            .spawn(move || {
+                let mut out = Vec::new();
+                let mut r0 = 0;
+                let mut pose_seq = 0u32;
+                let mut raw = Vec::new();
+                for block in rx {
+                    let (c, r) = row_chunk(&block, r0, None, pn, pose_seq, raw)?;
+                    raw = r;
+                    r0 += block.len();
+                    pose_seq += block.iter().filter(|r| pose_due(r)).count() as u32;
+                    out.push(c);
+                    let _ = back_tx.send(block);
+                }
+                Ok(out)
+            })
+            .ok();
+        Self {
+            tx: worker.as_ref().map(|_| tx),
+            back,
+            worker,
+            rows: 0,
+        }
     }
 
-    /// Builds and compresses the chunk of rows `r0..r1` (`last`: with the events after the
-    /// last row); `pose_seq` is the sequence number of its first `/tf` and `/pose` message.
-    fn chunk(
-        &self,
-        r0: usize,
-        r1: usize,
-        last: bool,
-        mut pose_seq: u32,
-    ) -> anyhow::Result<BuiltChunk> {
-        let per_cycle = if self.procs.is_some() { 900 } else { 520 };
-        let mut b = ChunkBuf::new(id::COUNT, (r1 - r0) * per_cycle + 4096);
-        let rows = self.rows;
-        if r0 == 0 {
-            let t0 = rows.first().map_or(0, |r| r.tick) * self.pn;
-            b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
+    /// Hands over the next block of exactly [`CYCLES_PER_CHUNK`] rows (copied; the copies'
+    /// buffers are recycled). Without a chunk thread this does nothing, and
+    /// [`write_with`] builds every chunk itself.
+    pub fn push(&mut self, block: &[TelemetryRow]) {
+        debug_assert_eq!(block.len(), CYCLES_PER_CHUNK);
+        let Some(tx) = &self.tx else { return };
+        let mut v = self
+            .back
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(CYCLES_PER_CHUNK));
+        v.clear();
+        v.extend_from_slice(block);
+        if tx.send(v).is_ok() {
+            self.rows += block.len();
         }
-        let mut ev = self.events.partition_point(|e| e.0 < r0);
-        for (i, r) in rows.iter().enumerate().take(r1).skip(r0) {
-            let k = r.tick;
-            let log = k * self.pn;
-            let seq = i as u32;
-            let (pp, cp, mp) = match self.procs {
-                Some(p) => {
-                    let t = |h: Option<&Header>| h.map_or(log, |h| h.t_ns);
-                    (
-                        t(p.plant.get(i).map(|x| &x.msg.header)),
-                        t(p.ctrl.get(i).map(|x| &x.msg.header)),
-                        t(p.mixer.get(i).map(|x| &x.msg.header)),
-                    )
-                }
-                None => (log, log, log),
-            };
-            let state = StateMsg {
-                tick: k,
-                t: r.t,
-                pos: r.pos,
-                vel: r.vel,
-                euler: r.euler,
-                rates: r.rates,
-                motor_speeds: r.motor_speeds,
-                flags: r.flags,
-            };
-            b.put(id::STATE, seq, log, pp, |w| state.encode(w));
-            let reference = ReferenceMsg {
-                tick: k,
-                pos: r.pos_ref,
-                euler: r.euler_ref,
-            };
-            b.put(id::REF, seq, log, cp, |w| reference.encode(w));
-            let control = ControlMsg {
-                tick: k,
-                wrench: r.wrench,
-            };
-            b.put(id::CTRL, seq, log, cp, |w| control.encode(w));
-            let motor = MotorMsg {
-                tick: k,
-                omega: r.omega_cmd,
-                wrench_applied: r.wrench_applied,
-                clamp_depth: r.clamp_depth,
-            };
-            b.put(id::MOTOR, seq, log, mp, |w| motor.encode(w));
-            if let Some(p) = self.procs {
-                if let Some(x) = p.plant.get(i) {
-                    let m = timing_msg(k, x, &x.msg.header);
-                    b.put(id::TIMING[0], seq, log, pp, |w| m.encode(w));
-                }
-                if let Some(x) = p.ctrl.get(i) {
-                    let m = timing_msg(k, x, &x.msg.header);
-                    b.put(id::TIMING[1], seq, log, cp, |w| m.encode(w));
-                }
-                if let Some(x) = p.mixer.get(i) {
-                    let m = timing_msg(k, x, &x.msg.header);
-                    b.put(id::TIMING[2], seq, log, mp, |w| m.encode(w));
-                }
+    }
+
+    /// Stops the thread and takes its chunks: those of the first `rows` rows.
+    fn join(mut self) -> anyhow::Result<(Vec<BuiltChunk>, usize)> {
+        drop(self.tx.take());
+        match self.worker.take() {
+            Some(w) => {
+                let chunks = w
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the MCAP chunk thread panicked"))??;
+                Ok((chunks, self.rows))
             }
-            if self.pose_due(i) {
-                let q = quaternion(&r.euler);
-                let p = Xyz {
-                    x: r.pos[0],
-                    y: r.pos[1],
-                    z: r.pos[2],
-                };
-                let q = Quat {
-                    x: q[0],
-                    y: q[1],
-                    z: q[2],
-                    w: q[3],
-                };
-                let tf = FrameTransform {
-                    timestamp: Time::of(log),
-                    parent_frame_id: "world",
-                    child_frame_id: "body",
-                    translation: p,
-                    rotation: q,
-                };
-                b.json(id::TF, pose_seq, log, pp, &tf);
-                let pose = PoseInFrame {
-                    timestamp: Time::of(log),
-                    frame_id: "world",
-                    pose: Pose {
-                        position: p,
-                        orientation: q,
-                    },
-                };
-                b.json(id::POSE, pose_seq, log, pp, &pose);
-                pose_seq += 1;
-            }
-            while ev < self.events.len() && self.events[ev].0 == i {
-                b.json(id::EVENTS, ev as u32, log, log, &self.events[ev].1);
-                ev += 1;
-            }
+            None => Ok((Vec::new(), 0)),
         }
-        if last {
-            while ev < self.events.len() {
-                let e = &self.events[ev].1;
-                b.json(id::EVENTS, ev as u32, e.tick * self.pn, e.tick * self.pn, e);
-                ev += 1;
-            }
-        }
-        b.finish()
     }
 }
 
@@ -1117,45 +1258,61 @@ pub fn write(
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
 ) -> anyhow::Result<()> {
+    write_with(dir, cfg, rows, procs, None)
+}
+
+/// Writes `dir/flight.mcap` for one flight, taking the chunks a [`Streamer`] built while
+/// it flew (it must have been given the first blocks of these `rows`).
+pub fn write_with(
+    dir: &Path,
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    procs: Option<&ProcLogs>,
+    streamed: Option<Streamer>,
+) -> anyhow::Result<()> {
     let path = dir.join(FILE);
     let tmp = path.with_extension("mcap.tmp");
     let pn = period_ns(cfg);
     let schemas = schemas();
     let channels = channels(procs.is_some());
-    let flight = Flight {
-        rows,
-        procs,
-        pn,
-        events: events(rows, procs)
-            .into_iter()
-            .map(|(tick, e)| (rows.partition_point(|r| r.tick < tick), e))
-            .collect(),
-    };
 
-    // Chunks of CYCLES_PER_CHUNK rows, built and compressed in parallel, in order.
-    let n = rows.len();
-    let nchunks = n.div_ceil(CYCLES_PER_CHUNK).max(1);
-    let mut pose_seq = Vec::with_capacity(nchunks);
+    // The row chunks not streamed (CYCLES_PER_CHUNK rows each, from row 0, so the cuts do
+    // not depend on how they were built), in parallel and in order; then the last chunk.
+    // The streamer's thread finishes its backlog meanwhile.
+    let done = streamed.as_ref().map_or(0, |s| s.rows.min(rows.len()));
+    let mut starts = Vec::new();
     let mut seen = 0u32;
-    for i in 0..n {
-        if i % CYCLES_PER_CHUNK == 0 {
-            pose_seq.push(seen);
+    for (i, r) in rows.iter().enumerate() {
+        if i >= done && (i - done) % CYCLES_PER_CHUNK == 0 {
+            starts.push((i, seen));
         }
-        seen += flight.pose_due(i) as u32;
+        seen += pose_due(r) as u32;
     }
-    pose_seq.resize(nchunks, seen);
-    let built: Vec<BuiltChunk> = (0..nchunks)
-        .into_par_iter()
-        .map(|c| {
-            let r0 = (c * CYCLES_PER_CHUNK).min(n);
-            let r1 = ((c + 1) * CYCLES_PER_CHUNK).min(n);
-            flight.chunk(r0, r1, c + 1 == nchunks, pose_seq[c])
-        })
-        .collect::<anyhow::Result<_>>()?;
+    let (tail, last) = rayon::join(
+        || {
+            starts
+                .par_iter()
+                .map_init(Vec::new, |raw, &(r0, pose_seq)| {
+                    let r1 = (r0 + CYCLES_PER_CHUNK).min(rows.len());
+                    let (c, r) =
+                        row_chunk(&rows[r0..r1], r0, procs, pn, pose_seq, std::mem::take(raw))?;
+                    *raw = r;
+                    Ok(c)
+                })
+                .collect::<anyhow::Result<Vec<BuiltChunk>>>()
+        },
+        || final_chunk(rows, procs, pn),
+    );
+    let mut built = match streamed {
+        Some(s) => s.join()?.0,
+        None => Vec::new(),
+    };
+    built.extend(tail?);
+    built.push(last?);
 
     let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let mut s = Sink {
-        w: BufWriter::with_capacity(1 << 20, f),
+        w: BufWriter::with_capacity(64 << 10, f),
         pos: 0,
     };
     s.put(MAGIC)?;

@@ -69,6 +69,19 @@ pub struct Flight {
 /// Runs the three nodes chained in one process, in lockstep (docs/design.md, timing model).
 /// Stops early if the state diverges.
 pub fn simulate(cfg: &RunConfig) -> Flight {
+    simulate_blocks(cfg, usize::MAX, &mut |_| {})
+}
+
+/// [`simulate`], handing each completed block of `block` rows (rows `j * block ..
+/// (j + 1) * block`) to `sink` as soon as its last row is computed, so that a caller can
+/// work on them while the flight goes on. A last, shorter block is not handed over; all
+/// rows are in the returned [`Flight`] as well.
+pub fn simulate_blocks(
+    cfg: &RunConfig,
+    block: usize,
+    sink: &mut dyn FnMut(&[TelemetryRow]),
+) -> Flight {
+    let block = block.max(1);
     let n = cfg.sim.cycles();
     let h = cfg.sim.period();
     let mut plant = PlantNode::new(cfg);
@@ -87,6 +100,9 @@ pub fn simulate(cfg: &RunConfig) -> Flight {
         let c = ctrl.step(&s);
         let m = mixer.step(&c);
         rows.push(TelemetryRow::from_msgs(&s, &c, &m, h));
+        if rows.len() % block == 0 {
+            sink(&rows[rows.len() - block..]);
+        }
         last = Some(m);
     }
     let final_state = plant.step(last.as_ref());
