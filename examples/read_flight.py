@@ -1,26 +1,45 @@
 #!/usr/bin/env python3
 """Reads a quadrig flight (flight.mcap) with the official MCAP reader and plots it.
 
-    python3 -m venv .venv && .venv/bin/pip install --only-binary=:all: mcap matplotlib
+    python3 -m venv .venv
+    .venv/bin/pip install --only-binary=:all: mcap mcap-ros2-support matplotlib
     .venv/bin/python examples/read_flight.py runs/<run-dir> [out.png]
 
-Messages are JSON (schemas embedded as JSON Schema); the log time of every message is the
-rig's clock, tick x period. Without matplotlib it prints a summary instead of a plot.
+The full-rate channels are CDR with ros2msg schemas (decoded by mcap-ros2-support), the
+others JSON; chunks are LZ4, which the reader decompresses. The log time of every message
+is the rig's clock, tick x period. Without matplotlib it prints a summary instead of a plot.
 """
 
 import json
 import sys
 from pathlib import Path
 
+from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+
+class JsonDecoderFactory(DecoderFactory):
+    """Decodes the JSON channels (/events, /tf, /pose, /reference/path)."""
+
+    def decoder_for(self, message_encoding, schema):
+        return json.loads if message_encoding == "json" else None
+
+
+def as_dict(m):
+    """A decoded message as a dict (ROS 2 messages have their fields as __slots__)."""
+    return m if isinstance(m, dict) else {k: getattr(m, k) for k in m.__slots__}
 
 
 def load(run_dir: Path):
     topics = {}
     with (run_dir / "flight.mcap").open("rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages():
+        reader = make_reader(
+            f, decoder_factories=[Ros2DecoderFactory(), JsonDecoderFactory()]
+        )
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
             topics.setdefault(channel.topic, []).append(
-                (message.log_time, json.loads(message.data))
+                (message.log_time, as_dict(decoded))
             )
     return topics
 

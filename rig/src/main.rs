@@ -199,13 +199,16 @@ fn with_dir(mut v: serde_json::Value, dir: &Path) -> serde_json::Value {
     v
 }
 
-/// Flies `cfg` in the simulator while another thread builds the recording's chunks.
-fn fly_recorded(cfg: &quadrig::config::RunConfig) -> (quadrig::sim::Flight, recording::Streamer) {
-    let mut rec = recording::Streamer::start(cfg);
-    let flight = quadrig::sim::simulate_blocks(cfg, recording::CYCLES_PER_CHUNK, &mut |b| {
-        rec.push(b)
-    });
-    (flight, rec)
+/// Flies `cfg` in the simulator while another thread writes the recording's chunks into
+/// `dir` ([`output::write_flight`] finishes it).
+fn fly_recorded(
+    dir: &Path,
+    cfg: &quadrig::config::RunConfig,
+) -> anyhow::Result<(quadrig::sim::Flight, recording::Streamer)> {
+    let mut rec = recording::Streamer::start(dir, cfg)?;
+    let flight =
+        quadrig::sim::simulate_blocks(cfg, recording::CYCLES_PER_CHUNK, &mut |b| rec.push(b));
+    Ok((flight, rec))
 }
 
 fn sim(a: SimArgs) -> anyhow::Result<()> {
@@ -223,13 +226,13 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
         (k, _) => k,
     };
     let cfg = a.flight.resolve(controller, a.motor_speeds)?;
-    let (flight, rec) = fly_recorded(&cfg);
-    let m = evaluate(&cfg, &flight.rows, &flight.final_state);
     let dir = output::fresh_run_dir(
         &a.out,
         &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
     )?;
-    output::write_flight_with(&dir, &cfg, &flight.rows, &m, a.csv, Some(rec))?;
+    let (flight, rec) = fly_recorded(&dir, &cfg)?;
+    let m = evaluate(&cfg, &flight.rows, &flight.final_state);
+    output::write_flight(&dir, &cfg, &flight.rows, &m, a.csv, Some(rec))?;
     if !a.no_plots {
         plot::flight_plots(
             &dir,
@@ -277,11 +280,11 @@ fn batch(
     let dir = output::fresh_run_dir(out, &format!("{}-{stem}", first.scenario.name))?;
     let mut flown: Vec<Flown> = Vec::new();
     for (label, cfg) in cfgs {
-        let (flight, rec) = fly_recorded(cfg);
-        let m = evaluate(cfg, &flight.rows, &flight.final_state);
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
-        output::write_flight_with(&sub, cfg, &flight.rows, &m, csv, Some(rec))?;
+        let (flight, rec) = fly_recorded(&sub, cfg)?;
+        let m = evaluate(cfg, &flight.rows, &flight.final_state);
+        output::write_flight(&sub, cfg, &flight.rows, &m, csv, Some(rec))?;
         flown.push((label.clone(), flight.rows, m));
     }
     let text = table(&flown);

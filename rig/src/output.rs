@@ -128,19 +128,9 @@ pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
 }
 
 /// Writes `config.toml`, `flight.mcap` and `metrics.json` of one flight into `dir`, and
-/// `telemetry.csv` with `csv`.
+/// `telemetry.csv` with `csv`; the recording takes the chunks `streamed` built during the
+/// flight, if any.
 pub fn write_flight(
-    dir: &Path,
-    cfg: &RunConfig,
-    rows: &[TelemetryRow],
-    m: &MetricsReport,
-    csv: bool,
-) -> anyhow::Result<()> {
-    write_flight_with(dir, cfg, rows, m, csv, None)
-}
-
-/// [`write_flight`], with the recording's chunks that `streamed` built during the flight.
-pub fn write_flight_with(
     dir: &Path,
     cfg: &RunConfig,
     rows: &[TelemetryRow],

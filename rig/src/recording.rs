@@ -1177,51 +1177,270 @@ fn final_chunk(
     Ok(b.finish()?.0)
 }
 
-/// Builds the row chunks of a flight on its own thread while the flight runs
-/// ([`Streamer::push`] each completed block of [`CYCLES_PER_CHUNK`] rows), so that only the
-/// last, partial chunk is left for [`write_with`]. The file is the same as [`write`]'s.
+/// Where a written chunk is, for its chunk index.
+struct Index {
+    start: u64,
+    end: u64,
+    offset: u64,
+    length: u64,
+    mi: Vec<(u16, u64)>,
+    mi_length: u64,
+    compressed: u64,
+    uncompressed: u64,
+}
+
+/// `flight.mcap.tmp` being written: the data section as chunks come, then the summary.
+struct FileWriter {
+    tmp: std::path::PathBuf,
+    path: std::path::PathBuf,
+    s: Sink<BufWriter<std::fs::File>>,
+    schemas: Vec<SchemaRec>,
+    channels: Vec<ChannelRec>,
+    meta_offset: u64,
+    meta_len: u64,
+    index: Vec<Index>,
+    counts: BTreeMap<u16, u64>,
+}
+
+impl FileWriter {
+    /// Creates `dir/flight.mcap.tmp` and writes the magic, the header, the schemas, the
+    /// channels and the `quadrig` metadata record.
+    fn create(dir: &Path, cfg: &RunConfig, timing: bool) -> anyhow::Result<Self> {
+        let path = dir.join(FILE);
+        let tmp = path.with_extension("mcap.tmp");
+        let f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut s = Sink {
+            w: BufWriter::with_capacity(64 << 10, f),
+            pos: 0,
+        };
+        let schemas = schemas();
+        let channels = channels(timing);
+        s.put(MAGIC)?;
+        let mut b = Vec::with_capacity(64 << 10);
+        let at = b.open(op::HEADER);
+        b.string("");
+        b.string(concat!("quadrig-rig ", env!("CARGO_PKG_VERSION")));
+        b.close(at);
+        for x in &schemas {
+            schema_record(&mut b, x);
+        }
+        for c in &channels {
+            channel_record(&mut b, c);
+        }
+        let mut meta = BTreeMap::new();
+        meta.insert("rate_hz".to_string(), format!("{:?}", cfg.sim.rate_hz));
+        meta.insert("period_s".to_string(), format!("{:?}", cfg.sim.period()));
+        meta.insert("scenario".to_string(), cfg.scenario.name.clone());
+        meta.insert(
+            "controller".to_string(),
+            cfg.controller.kind.as_str().into(),
+        );
+        meta.insert("airframe".to_string(), cfg.airframe.preset.clone());
+        meta.insert("config.toml".to_string(), cfg.to_toml());
+        let meta_at = b.len();
+        let at = b.open(op::METADATA);
+        b.string("quadrig");
+        string_map(&mut b, &meta);
+        b.close(at);
+        let meta_offset = s.pos + meta_at as u64;
+        let meta_len = (b.len() - meta_at) as u64;
+        s.put(&b)?;
+        Ok(Self {
+            tmp,
+            path,
+            s,
+            schemas,
+            channels,
+            meta_offset,
+            meta_len,
+            index: Vec::new(),
+            counts: BTreeMap::new(),
+        })
+    }
+
+    /// Writes one chunk record and its message indexes.
+    fn chunk(&mut self, c: &BuiltChunk) -> anyhow::Result<()> {
+        let s = &mut self.s;
+        let offset = s.pos;
+        let mut h = Vec::with_capacity(64);
+        let at = h.open(op::CHUNK);
+        h.u64(c.start);
+        h.u64(c.end);
+        h.u64(c.uncompressed_size);
+        h.u32(c.uncompressed_crc);
+        h.string("lz4");
+        h.u64(c.compressed.len() as u64);
+        let len = (h.len() - at - 9 + c.compressed.len()) as u64;
+        h[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+        s.put(&h)?;
+        s.put(&c.compressed)?;
+        let length = s.pos - offset;
+        let mi_start = s.pos;
+        let mut mi = Vec::with_capacity(c.indexes.len());
+        for (ch, rec) in &c.indexes {
+            mi.push((*ch, s.pos));
+            s.put(rec)?;
+        }
+        for &(ch, k) in &c.counts {
+            *self.counts.entry(ch).or_insert(0) += k;
+        }
+        self.index.push(Index {
+            start: c.start,
+            end: c.end,
+            offset,
+            length,
+            mi,
+            mi_length: s.pos - mi_start,
+            compressed: c.compressed.len() as u64,
+            uncompressed: c.uncompressed_size,
+        });
+        Ok(())
+    }
+
+    /// Ends the data section, writes the summary (schemas, channels, statistics, metadata
+    /// index, chunk indexes), the summary offsets and the footer, and renames the file
+    /// into place.
+    fn finish(mut self) -> anyhow::Result<()> {
+        let mut b = Vec::new();
+        let at = b.open(op::DATA_END);
+        b.u32(0); // the data section's CRC is not computed (each chunk has its own)
+        b.close(at);
+        self.s.put(&b)?;
+        let summary_start = self.s.pos;
+        let mut sm = Vec::with_capacity(64 << 10);
+        let mut groups = Vec::new();
+        let mut group = |sm: &Vec<u8>, opcode: u8, from: usize| {
+            groups.push((
+                opcode,
+                summary_start + from as u64,
+                (sm.len() - from) as u64,
+            ));
+        };
+        let from = sm.len();
+        for x in &self.schemas {
+            schema_record(&mut sm, x);
+        }
+        group(&sm, op::SCHEMA, from);
+        let from = sm.len();
+        for c in &self.channels {
+            channel_record(&mut sm, c);
+        }
+        group(&sm, op::CHANNEL, from);
+        let from = sm.len();
+        let with_messages = || self.index.iter().filter(|c| c.uncompressed > 0);
+        let at = sm.open(op::STATISTICS);
+        sm.u64(self.counts.values().sum());
+        sm.u16(self.schemas.len() as u16);
+        sm.u32(self.channels.len() as u32);
+        sm.u32(0); // attachments
+        sm.u32(1); // metadata
+        sm.u32(self.index.len() as u32);
+        sm.u64(with_messages().map(|c| c.start).min().unwrap_or(0));
+        sm.u64(with_messages().map(|c| c.end).max().unwrap_or(0));
+        sm.u32((self.counts.len() * 10) as u32);
+        for (&ch, &k) in &self.counts {
+            sm.u16(ch);
+            sm.u64(k);
+        }
+        sm.close(at);
+        group(&sm, op::STATISTICS, from);
+        let from = sm.len();
+        let at = sm.open(op::METADATA_INDEX);
+        sm.u64(self.meta_offset);
+        sm.u64(self.meta_len);
+        sm.string("quadrig");
+        sm.close(at);
+        group(&sm, op::METADATA_INDEX, from);
+        let from = sm.len();
+        for c in &self.index {
+            let at = sm.open(op::CHUNK_INDEX);
+            sm.u64(c.start);
+            sm.u64(c.end);
+            sm.u64(c.offset);
+            sm.u64(c.length);
+            sm.u32((c.mi.len() * 10) as u32);
+            for &(ch, off) in &c.mi {
+                sm.u16(ch);
+                sm.u64(off);
+            }
+            sm.u64(c.mi_length);
+            sm.string("lz4");
+            sm.u64(c.compressed);
+            sm.u64(c.uncompressed);
+            sm.close(at);
+        }
+        group(&sm, op::CHUNK_INDEX, from);
+        let summary_offset_start = summary_start + sm.len() as u64;
+        for (opcode, start, length) in groups {
+            let at = sm.open(op::SUMMARY_OFFSET);
+            sm.push(opcode);
+            sm.u64(start);
+            sm.u64(length);
+            sm.close(at);
+        }
+        let at = sm.open(op::FOOTER);
+        sm.u64(summary_start);
+        sm.u64(summary_offset_start);
+        let crc = crc32fast::hash(&sm);
+        sm.u32(crc);
+        sm.close(at);
+        sm.extend_from_slice(MAGIC);
+        self.s.put(&sm)?;
+        let mut w = self.s.w;
+        w.flush()?;
+        drop(w);
+        std::fs::rename(&self.tmp, &self.path)
+            .with_context(|| format!("renaming to {}", self.path.display()))?;
+        Ok(())
+    }
+}
+
+/// Records a simulator flight while it flies: a thread builds, compresses and writes each
+/// completed block of [`CYCLES_PER_CHUNK`] rows ([`Streamer::push`]) to the run
+/// directory's `flight.mcap.tmp`, so that only the last, partial chunk and the summary are
+/// left for [`write_with`]. The file is byte for byte the one [`write`] makes.
 pub struct Streamer {
     tx: Option<std::sync::mpsc::Sender<Vec<TelemetryRow>>>,
     back: std::sync::mpsc::Receiver<Vec<TelemetryRow>>,
-    worker: Option<std::thread::JoinHandle<anyhow::Result<Vec<BuiltChunk>>>>,
+    worker: Option<std::thread::JoinHandle<anyhow::Result<FileWriter>>>,
     rows: usize,
 }
 
 impl Streamer {
-    /// Starts the chunk thread for a flight of `cfg` (the simulator: no process logs).
-    pub fn start(cfg: &RunConfig) -> Self {
+    /// Starts recording a flight of `cfg` (the simulator: no process logs) into `dir`.
+    pub fn start(dir: &Path, cfg: &RunConfig) -> anyhow::Result<Self> {
         let pn = period_ns(cfg);
+        let mut file = FileWriter::create(dir, cfg, false)?;
         let (tx, rx) = std::sync::mpsc::channel::<Vec<TelemetryRow>>();
         let (back_tx, back) = std::sync::mpsc::channel();
         let worker = std::thread::Builder::new()
             .name("mcap-chunks".into())
-            .spawn(move || {
-                let mut out = Vec::new();
+            .spawn(move || -> anyhow::Result<FileWriter> {
                 let mut r0 = 0;
                 let mut pose_seq = 0u32;
                 let mut raw = Vec::new();
                 for block in rx {
                     let (c, r) = row_chunk(&block, r0, None, pn, pose_seq, raw)?;
                     raw = r;
+                    file.chunk(&c)?;
                     r0 += block.len();
                     pose_seq += block.iter().filter(|r| pose_due(r)).count() as u32;
-                    out.push(c);
                     let _ = back_tx.send(block);
                 }
-                Ok(out)
+                Ok(file)
             })
-            .ok();
-        Self {
-            tx: worker.as_ref().map(|_| tx),
+            .context("starting the recording thread")?;
+        Ok(Self {
+            tx: Some(tx),
             back,
-            worker,
+            worker: Some(worker),
             rows: 0,
-        }
+        })
     }
 
     /// Hands over the next block of exactly [`CYCLES_PER_CHUNK`] rows (copied; the copies'
-    /// buffers are recycled). Without a chunk thread this does nothing, and
-    /// [`write_with`] builds every chunk itself.
+    /// buffers are recycled).
     pub fn push(&mut self, block: &[TelemetryRow]) {
         debug_assert_eq!(block.len(), CYCLES_PER_CHUNK);
         let Some(tx) = &self.tx else { return };
@@ -1233,21 +1452,20 @@ impl Streamer {
         v.extend_from_slice(block);
         if tx.send(v).is_ok() {
             self.rows += block.len();
+        } else {
+            // The thread stopped on an error; join reports it.
+            self.tx = None;
         }
     }
 
-    /// Stops the thread and takes its chunks: those of the first `rows` rows.
-    fn join(mut self) -> anyhow::Result<(Vec<BuiltChunk>, usize)> {
+    /// Stops the thread and takes the file, with the chunks of the first `rows` rows in it.
+    fn join(mut self) -> anyhow::Result<(FileWriter, usize)> {
         drop(self.tx.take());
-        match self.worker.take() {
-            Some(w) => {
-                let chunks = w
-                    .join()
-                    .map_err(|_| anyhow::anyhow!("the MCAP chunk thread panicked"))??;
-                Ok((chunks, self.rows))
-            }
-            None => Ok((Vec::new(), 0)),
-        }
+        let w = self.worker.take().expect("joined once");
+        let file = w
+            .join()
+            .map_err(|_| anyhow::anyhow!("the recording thread panicked"))??;
+        Ok((file, self.rows))
     }
 }
 
@@ -1261,8 +1479,8 @@ pub fn write(
     write_with(dir, cfg, rows, procs, None)
 }
 
-/// Writes `dir/flight.mcap` for one flight, taking the chunks a [`Streamer`] built while
-/// it flew (it must have been given the first blocks of these `rows`).
+/// Writes `dir/flight.mcap` for one flight, continuing the file a [`Streamer`] started in
+/// `dir` for these `rows` (it has the chunks of the blocks it was given).
 pub fn write_with(
     dir: &Path,
     cfg: &RunConfig,
@@ -1270,12 +1488,11 @@ pub fn write_with(
     procs: Option<&ProcLogs>,
     streamed: Option<Streamer>,
 ) -> anyhow::Result<()> {
-    let path = dir.join(FILE);
-    let tmp = path.with_extension("mcap.tmp");
+    ensure!(
+        streamed.is_none() || procs.is_none(),
+        "a streamed recording has no process logs"
+    );
     let pn = period_ns(cfg);
-    let schemas = schemas();
-    let channels = channels(procs.is_some());
-
     // The row chunks not streamed (CYCLES_PER_CHUNK rows each, from row 0, so the cuts do
     // not depend on how they were built), in parallel and in order; then the last chunk.
     // The streamer's thread finishes its backlog meanwhile.
@@ -1303,202 +1520,15 @@ pub fn write_with(
         },
         || final_chunk(rows, procs, pn),
     );
-    let mut built = match streamed {
+    let mut file = match streamed {
         Some(s) => s.join()?.0,
-        None => Vec::new(),
+        None => FileWriter::create(dir, cfg, procs.is_some())?,
     };
-    built.extend(tail?);
-    built.push(last?);
-
-    let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let mut s = Sink {
-        w: BufWriter::with_capacity(64 << 10, f),
-        pos: 0,
-    };
-    s.put(MAGIC)?;
-    let mut b = Vec::with_capacity(64 << 10);
-    let at = b.open(op::HEADER);
-    b.string("");
-    b.string(concat!("quadrig-rig ", env!("CARGO_PKG_VERSION")));
-    b.close(at);
-    for x in &schemas {
-        schema_record(&mut b, x);
+    for c in tail? {
+        file.chunk(&c)?;
     }
-    for c in &channels {
-        channel_record(&mut b, c);
-    }
-    let mut meta = BTreeMap::new();
-    meta.insert("rate_hz".to_string(), format!("{:?}", cfg.sim.rate_hz));
-    meta.insert("period_s".to_string(), format!("{:?}", cfg.sim.period()));
-    meta.insert("scenario".to_string(), cfg.scenario.name.clone());
-    meta.insert(
-        "controller".to_string(),
-        cfg.controller.kind.as_str().into(),
-    );
-    meta.insert("airframe".to_string(), cfg.airframe.preset.clone());
-    meta.insert("config.toml".to_string(), cfg.to_toml());
-    let meta_at = b.len();
-    let at = b.open(op::METADATA);
-    b.string("quadrig");
-    string_map(&mut b, &meta);
-    b.close(at);
-    let meta_offset = s.pos + meta_at as u64;
-    let meta_len = (b.len() - meta_at) as u64;
-    s.put(&b)?;
-
-    struct Index {
-        start: u64,
-        end: u64,
-        offset: u64,
-        length: u64,
-        mi: Vec<(u16, u64)>,
-        mi_length: u64,
-        compressed: u64,
-        uncompressed: u64,
-    }
-    let mut index = Vec::with_capacity(built.len());
-    let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
-    for c in &built {
-        let offset = s.pos;
-        let mut h = Vec::with_capacity(64);
-        let at = h.open(op::CHUNK);
-        h.u64(c.start);
-        h.u64(c.end);
-        h.u64(c.uncompressed_size);
-        h.u32(c.uncompressed_crc);
-        h.string("lz4");
-        h.u64(c.compressed.len() as u64);
-        let len = (h.len() - at - 9 + c.compressed.len()) as u64;
-        h[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
-        s.put(&h)?;
-        s.put(&c.compressed)?;
-        let length = s.pos - offset;
-        let mi_start = s.pos;
-        let mut mi = Vec::with_capacity(c.indexes.len());
-        for (ch, rec) in &c.indexes {
-            mi.push((*ch, s.pos));
-            s.put(rec)?;
-        }
-        for &(ch, k) in &c.counts {
-            *counts.entry(ch).or_insert(0) += k;
-        }
-        index.push(Index {
-            start: c.start,
-            end: c.end,
-            offset,
-            length,
-            mi,
-            mi_length: s.pos - mi_start,
-            compressed: c.compressed.len() as u64,
-            uncompressed: c.uncompressed_size,
-        });
-    }
-    let mut b = Vec::new();
-    let at = b.open(op::DATA_END);
-    b.u32(0); // the data section's CRC is not computed (each chunk has its own)
-    b.close(at);
-    s.put(&b)?;
-
-    // The summary: schemas, channels, statistics, metadata index, chunk indexes; then the
-    // summary offsets and the footer.
-    let summary_start = s.pos;
-    let mut sm = Vec::with_capacity(64 << 10);
-    let mut groups = Vec::new();
-    let mut group = |sm: &Vec<u8>, opcode: u8, from: usize| {
-        groups.push((
-            opcode,
-            summary_start + from as u64,
-            (sm.len() - from) as u64,
-        ));
-    };
-    let from = sm.len();
-    for x in &schemas {
-        schema_record(&mut sm, x);
-    }
-    group(&sm, op::SCHEMA, from);
-    let from = sm.len();
-    for c in &channels {
-        channel_record(&mut sm, c);
-    }
-    group(&sm, op::CHANNEL, from);
-    let from = sm.len();
-    let at = sm.open(op::STATISTICS);
-    sm.u64(counts.values().sum());
-    sm.u16(schemas.len() as u16);
-    sm.u32(channels.len() as u32);
-    sm.u32(0); // attachments
-    sm.u32(1); // metadata
-    sm.u32(built.len() as u32);
-    sm.u64(
-        built
-            .iter()
-            .filter(|c| !c.counts.is_empty())
-            .map(|c| c.start)
-            .min()
-            .unwrap_or(0),
-    );
-    sm.u64(
-        built
-            .iter()
-            .filter(|c| !c.counts.is_empty())
-            .map(|c| c.end)
-            .max()
-            .unwrap_or(0),
-    );
-    sm.u32((counts.len() * 10) as u32);
-    for (&ch, &k) in &counts {
-        sm.u16(ch);
-        sm.u64(k);
-    }
-    sm.close(at);
-    group(&sm, op::STATISTICS, from);
-    let from = sm.len();
-    let at = sm.open(op::METADATA_INDEX);
-    sm.u64(meta_offset);
-    sm.u64(meta_len);
-    sm.string("quadrig");
-    sm.close(at);
-    group(&sm, op::METADATA_INDEX, from);
-    let from = sm.len();
-    for c in &index {
-        let at = sm.open(op::CHUNK_INDEX);
-        sm.u64(c.start);
-        sm.u64(c.end);
-        sm.u64(c.offset);
-        sm.u64(c.length);
-        sm.u32((c.mi.len() * 10) as u32);
-        for &(ch, off) in &c.mi {
-            sm.u16(ch);
-            sm.u64(off);
-        }
-        sm.u64(c.mi_length);
-        sm.string("lz4");
-        sm.u64(c.compressed);
-        sm.u64(c.uncompressed);
-        sm.close(at);
-    }
-    group(&sm, op::CHUNK_INDEX, from);
-    let summary_offset_start = summary_start + sm.len() as u64;
-    for (opcode, start, length) in groups {
-        let at = sm.open(op::SUMMARY_OFFSET);
-        sm.push(opcode);
-        sm.u64(start);
-        sm.u64(length);
-        sm.close(at);
-    }
-    let at = sm.open(op::FOOTER);
-    sm.u64(summary_start);
-    sm.u64(summary_offset_start);
-    let crc = crc32fast::hash(&sm);
-    sm.u32(crc);
-    sm.close(at);
-    sm.extend_from_slice(MAGIC);
-    s.put(&sm)?;
-    let mut w = s.w;
-    w.flush()?;
-    drop(w);
-    std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    file.chunk(&last?)?;
+    file.finish()
 }
 
 /// The records of an MCAP byte range: (opcode, body).
@@ -1601,6 +1631,10 @@ impl Reader {
                     topic::REFERENCE => self
                         .refs
                         .push(ReferenceMsg::decode(&data).with_context(bad)?),
+                    t if topic::TIMING.contains(&t) => {
+                        // Not part of the telemetry, but checked against its layout.
+                        TimingMsg::decode(&data).with_context(bad)?;
+                    }
                     _ => {}
                 }
             }
@@ -1661,4 +1695,158 @@ pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
         r.euler_ref = x.euler;
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unlz4(b: &[u8]) -> Vec<u8> {
+        let mut out = Vec::new();
+        lz4_flex::frame::FrameDecoder::new(b)
+            .read_to_end(&mut out)
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn lz4_frames_decode_with_the_frame_decoder() {
+        // Empty, short, incompressible, and several blocks (one of them stored).
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut noise = |n: usize| -> Vec<u8> {
+            (0..n)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x as u8
+                })
+                .collect()
+        };
+        let mut big: Vec<u8> = (0..LZ4_BLOCK + 12345).map(|i| (i % 251) as u8).collect();
+        big.extend(noise(LZ4_BLOCK));
+        for data in [Vec::new(), b"abcabcabcabcabcabc".to_vec(), noise(1000), big] {
+            let c = lz4(&data).unwrap();
+            assert_eq!(&c[..lz4_header().len()], lz4_header());
+            assert_eq!(unlz4(&c), data);
+        }
+    }
+
+    #[test]
+    fn cdr_round_trips_bit_exact_with_the_schema_sizes() {
+        let f = |i: u64| f64::from_bits(0x3ff0_0000_0000_0001 + i * 0x1234_5678_9abc);
+        let s = StateMsg {
+            tick: 7,
+            t: f(0),
+            pos: [f(1), -0.0, f64::MIN_POSITIVE],
+            vel: [f(2), f(3), f(4)],
+            euler: [f(5), f(6), f(7)],
+            rates: [f(8), f(9), f(10)],
+            motor_speeds: [f(11), f(12), f(13), f(14)],
+            flags: 0x8000_0001,
+        };
+        let c = ControlMsg {
+            tick: 7,
+            wrench: [f(1), f(2), f(3), f(4)],
+        };
+        let m = MotorMsg {
+            tick: 7,
+            omega: [f(5), f(6), f(7), f(8)],
+            wrench_applied: [f(1), f(2), f(3), f(4)],
+            clamp_depth: f(9),
+        };
+        let r = ReferenceMsg {
+            tick: 7,
+            pos: [f(1), f(2), f(3)],
+            euler: [f(4), f(5), f(6)],
+        };
+        let t = TimingMsg {
+            tick: 7,
+            present: true,
+            published: false,
+            flags: 3,
+            overrun: true,
+            deadline_ns: 1,
+            wake_ns: 2,
+            end_ns: 3,
+            wake_latency_ns: -4,
+            publish_t_ns: 5,
+            input_t_ns: 6,
+            input_seq: 7,
+            publish_cost_ns: 8,
+            receive_cost_ns: 9,
+        };
+        let mut b = Vec::new();
+        s.encode(&mut b);
+        assert_eq!(b.len(), 4 + 8 + 8 + 12 * 8 + 4 * 8 + 4);
+        let d = StateMsg::decode(&b).unwrap();
+        assert_eq!(d.pos[1].to_bits(), (-0.0f64).to_bits());
+        assert_eq!(d, s);
+        b.push(0);
+        assert!(StateMsg::decode(&b).is_err(), "a byte left over");
+        b.clear();
+        c.encode(&mut b);
+        assert_eq!(b.len(), 4 + 8 + 32);
+        assert_eq!(ControlMsg::decode(&b).unwrap(), c);
+        b.clear();
+        m.encode(&mut b);
+        assert_eq!(b.len(), 4 + 8 + 72);
+        assert_eq!(MotorMsg::decode(&b).unwrap(), m);
+        b.clear();
+        r.encode(&mut b);
+        assert_eq!(b.len(), 4 + 8 + 48);
+        assert_eq!(ReferenceMsg::decode(&b).unwrap(), r);
+        b.clear();
+        t.encode(&mut b);
+        assert_eq!(b.len(), 4 + 64 + 12 + 3);
+        assert_eq!(TimingMsg::decode(&b).unwrap(), t);
+    }
+
+    #[test]
+    fn every_channel_has_a_schema_of_its_encoding() {
+        let s = schemas();
+        let c = channels(true);
+        for ch in &c {
+            let x = s.iter().find(|x| x.id == ch.schema_id).expect(ch.topic);
+            assert_eq!(
+                x.encoding == "ros2msg",
+                ch.encoding == "cdr",
+                "{}",
+                ch.topic
+            );
+        }
+        assert_eq!(c.len(), id::COUNT);
+    }
+
+    #[test]
+    fn streamed_and_whole_writes_give_the_same_file_and_read_back_bit_exact() {
+        use quadrig::config::Overrides;
+        // Two full blocks and a tail; exactly two blocks (the last row's pose in the last
+        // chunk).
+        for duration in [9.0, 8.192] {
+            let ov = Overrides {
+                duration_s: Some(duration),
+                ..Overrides::default()
+            };
+            let cfg = RunConfig::resolve(None, &ov).unwrap();
+            let base = std::env::temp_dir().join(format!(
+                "quadrig-recording-test-{}-{duration}",
+                std::process::id()
+            ));
+            let (a, b) = (base.join("a"), base.join("b"));
+            std::fs::create_dir_all(&a).unwrap();
+            std::fs::create_dir_all(&b).unwrap();
+            let mut rec = Streamer::start(&a, &cfg).unwrap();
+            let flight =
+                quadrig::sim::simulate_blocks(&cfg, CYCLES_PER_CHUNK, &mut |b| rec.push(b));
+            assert!(rec.rows >= 2 * CYCLES_PER_CHUNK);
+            write_with(&a, &cfg, &flight.rows, None, Some(rec)).unwrap();
+            write(&b, &cfg, &flight.rows, None).unwrap();
+            let fa = std::fs::read(a.join(FILE)).unwrap();
+            assert!(fa == std::fs::read(b.join(FILE)).unwrap(), "{duration} s");
+            let back = read_rows(&a).unwrap();
+            assert_eq!(format!("{back:?}"), format!("{:?}", flight.rows));
+            std::fs::remove_dir_all(&base).unwrap();
+        }
+    }
 }

@@ -76,8 +76,9 @@ fn report_rebuilds_from_the_recording_alone() {
 }
 
 /// The official Python MCAP reader (PyPI `mcap`) in `.venv-ci` (made by .ci/run) reads
-/// every message of a `rig sim` and a `rig run --mode lockstep` recording, validates each
-/// against its embedded JSON Schema and recomputes IAE equal to metrics.json.
+/// every message of a `rig sim` and a `rig run --mode lockstep` recording and decodes each
+/// against its embedded schema (CDR from ros2msg with PyPI `mcap-ros2-support`, JSON with
+/// its JSON Schema), and recomputes IAE equal to metrics.json.
 #[test]
 fn official_python_reader_reads_sim_and_run_recordings() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -85,7 +86,7 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     if !py.exists() {
         eprintln!(
             "SKIPPED: {} is absent; create it with `python3 -m venv .venv-ci && \
-             .venv-ci/bin/pip install --only-binary=:all: mcap jsonschema` (.ci/run does)",
+             .venv-ci/bin/pip install --only-binary=:all: mcap mcap-ros2-support jsonschema` (.ci/run does)",
             py.display()
         );
         return;
