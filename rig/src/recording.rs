@@ -1055,7 +1055,7 @@ fn put_pose(b: &mut ChunkBuf, r: &TelemetryRow, seq: u32, log: u64, publ: u64) {
 /// A row carries a `/tf` and `/pose` message in its row chunk when its tick is a multiple
 /// of [`POSE_EVERY`] (the last row also gets one, in the last chunk, if it is not).
 fn pose_due(r: &TelemetryRow) -> bool {
-    r.tick % POSE_EVERY == 0
+    r.tick.is_multiple_of(POSE_EVERY)
 }
 
 /// The publish stamps of row `i`: plant, ctrl, mixer (the log time in the simulator).
@@ -1500,7 +1500,7 @@ pub fn write_with(
     let mut starts = Vec::new();
     let mut seen = 0u32;
     for (i, r) in rows.iter().enumerate() {
-        if i >= done && (i - done) % CYCLES_PER_CHUNK == 0 {
+        if i >= done && (i - done).is_multiple_of(CYCLES_PER_CHUNK) {
             starts.push((i, seen));
         }
         seen += pose_due(r) as u32;

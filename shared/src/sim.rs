@@ -100,7 +100,7 @@ pub fn simulate_blocks(
         let c = ctrl.step(&s);
         let m = mixer.step(&c);
         rows.push(TelemetryRow::from_msgs(&s, &c, &m, h));
-        if rows.len() % block == 0 {
+        if rows.len().is_multiple_of(block) {
             sink(&rows[rows.len() - block..]);
         }
         last = Some(m);
