@@ -1,6 +1,7 @@
-//! `flight.mcap`: every flight as an MCAP recording, written by the launcher after the
-//! flight from the merged telemetry and, for `rig run`, the three processes' own cycle
-//! logs. Nothing here runs in a cycle.
+//! `flight.mcap`: every flight as an MCAP recording. For `rig run` the launcher writes it
+//! after the flight from the merged telemetry and the three processes' own cycle logs;
+//! for the in-process simulator a thread ([`Streamer`]) writes each chunk while the flight
+//! goes on and the launcher finishes the file. Nothing here runs in a real-time cycle.
 //!
 //! The full-rate channels (state, commands, reference, per-process timing) are **CDR**
 //! messages with **ros2msg** schemas embedded (plain little-endian CDR, fixed-size arrays,
