@@ -60,15 +60,9 @@ pub struct CampaignOptions {
     /// depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
-    /// Output directory (created if missing; files in it are overwritten).
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
-    /// Print only the result JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
-    /// Skip the plots.
-    #[arg(long)]
-    pub no_plots: bool,
+    /// Where and how the result is written.
+    #[command(flatten)]
+    pub output: Finish,
 }
 
 /// Sets up rayon's global pool once.
@@ -205,15 +199,9 @@ pub struct MergeArgs {
     /// Shard files (`*.shard-I-of-N.json`) of one campaign, or directories holding them.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
-    /// Output directory of the merged result.
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
-    /// Print only the result JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
-    /// Skip the plots.
-    #[arg(long)]
-    pub no_plots: bool,
+    /// Where and how the merged result is written.
+    #[command(flatten)]
+    pub output: Finish,
 }
 
 /// Runs `rig merge`.
@@ -236,45 +224,52 @@ pub fn merge_main(a: MergeArgs) -> anyhow::Result<()> {
     }
     let first = paths.first().context("no shard files found")?;
     let kind = shard_kind(first)?;
-    let opts = Finish {
-        out: a.out.clone(),
-        json: a.json,
-        plots: !a.no_plots,
-    };
+    let opts = &a.output;
     match kind.as_str() {
         crate::montecarlo::KIND => {
             let (spec, units) = read_shards(&paths, &kind)?;
-            crate::montecarlo::finish(&spec, units, &opts)
+            crate::montecarlo::finish(&spec, units, opts)
         }
         crate::tune::KIND => {
             let (spec, units) = read_shards(&paths, &kind)?;
-            crate::tune::finish(&spec, units, &opts)
+            crate::tune::finish(&spec, units, opts)
         }
         crate::tune::SWEEP_KIND => {
             let (spec, units) = read_shards(&paths, &kind)?;
-            crate::tune::finish_sweep(&spec, units, &opts)
+            crate::tune::finish_sweep(&spec, units, opts)
         }
         k => bail!("{}: unknown campaign kind `{k}`", first.display()),
     }
 }
 
-/// Where and how a finished campaign is written.
+/// Where and how a finished campaign is written (`--out`, `--json`, `--no-plots`).
+#[derive(clap::Args, Debug, Clone)]
 pub struct Finish {
-    /// Output directory.
+    /// Output directory (created if missing; files in it are overwritten).
+    #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Print JSON only.
+    /// Print only the result JSON on stdout.
+    #[arg(long)]
     pub json: bool,
-    /// Draw plots.
-    pub plots: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    pub no_plots: bool,
 }
 
 impl Finish {
-    /// From the campaign options.
-    pub fn from(o: &CampaignOptions) -> Self {
-        Finish {
-            out: o.out.clone(),
-            json: o.json,
-            plots: !o.no_plots,
+    /// Whether to draw plots.
+    pub fn plots(&self) -> bool {
+        !self.no_plots
+    }
+
+    /// Prints the result: only `json` with `--json`, else the `text` table and one line
+    /// naming `what` at `path`.
+    pub fn print(&self, json: &str, text: &str, what: &str, path: &Path) {
+        if self.json {
+            println!("{json}");
+        } else {
+            print!("{text}");
+            println!("{what}: {}", path.display());
         }
     }
 }

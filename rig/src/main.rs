@@ -337,9 +337,11 @@ fn sweep(a: SweepArgs) -> anyhow::Result<()> {
             seed: a.seed,
             shard: a.shard,
             threads: a.threads,
-            out: a.out_dir.clone().context("--tuned needs --out-dir DIR")?,
-            json: a.json,
-            no_plots: a.no_plots,
+            output: campaign::Finish {
+                out: a.out_dir.clone().context("--tuned needs --out-dir DIR")?,
+                json: a.json,
+                no_plots: a.no_plots,
+            },
         };
         return tune::sweep_main(&a.flight, &a.alphas, &a.tune, &c);
     }

@@ -169,14 +169,14 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
         })
         .collect();
     if let Some(s) = a.campaign.shard {
-        let p = write_shard(&a.campaign.out, KIND, &spec, s, total, units)?;
+        let p = write_shard(&a.campaign.output.out, KIND, &spec, s, total, units)?;
         println!("{}", p.display());
         return Ok(());
     }
     finish(
         &spec,
         units.into_iter().map(|u| u.1).collect(),
-        &Finish::from(&a.campaign),
+        &a.campaign.output,
     )
 }
 
@@ -266,7 +266,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     crate::output::write_atomic(&o.out.join("montecarlo.json"), json.as_bytes())?;
     crate::output::write_atomic(&o.out.join("montecarlo.txt"), text.as_bytes())?;
-    if o.plots {
+    if o.plots() {
         for (m, title) in [
             ("cost", "cost J (ok flights)"),
             ("iae_sum", "sum of IAE x, y, z, psi (ok flights)"),
@@ -298,12 +298,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
             )?;
         }
     }
-    if o.json {
-        println!("{json}");
-    } else {
-        print!("{text}");
-        println!("output: {}", o.out.display());
-    }
+    o.print(&json, &text, "output", &o.out);
     Ok(())
 }
 

@@ -355,14 +355,14 @@ pub fn main(a: TuneArgs) -> anyhow::Result<()> {
         units.push((i, tune_unit(&spec, &b, kinds[i], None)?));
     }
     if let Some(s) = a.campaign.shard {
-        let p = write_shard(&a.campaign.out, KIND, &spec, s, kinds.len(), units)?;
+        let p = write_shard(&a.campaign.output.out, KIND, &spec, s, kinds.len(), units)?;
         println!("{}", p.display());
         return Ok(());
     }
     finish(
         &spec,
         units.into_iter().map(|u| u.1).collect(),
-        &Finish::from(&a.campaign),
+        &a.campaign.output,
     )
 }
 
@@ -468,12 +468,7 @@ pub fn finish(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow::Resu
     let json = serde_json::to_string_pretty(&r)?;
     write_out(&o.out, "tune", &json, &text)?;
     crate::output::write_atomic(&o.out.join("tuned.toml"), toml_text.as_bytes())?;
-    if o.json {
-        println!("{json}");
-    } else {
-        print!("{text}");
-        println!("tuned gains: {}", o.out.join("tuned.toml").display());
-    }
+    o.print(&json, &text, "tuned gains", &o.out.join("tuned.toml"));
     Ok(())
 }
 
@@ -502,15 +497,11 @@ pub fn sweep_main(
         ));
     }
     if let Some(s) = c.shard {
-        let p = write_shard(&c.out, SWEEP_KIND, &spec, s, alphas.len(), units)?;
+        let p = write_shard(&c.output.out, SWEEP_KIND, &spec, s, alphas.len(), units)?;
         println!("{}", p.display());
         return Ok(());
     }
-    finish_sweep(
-        &spec,
-        units.into_iter().map(|u| u.1).collect(),
-        &Finish::from(c),
-    )
+    finish_sweep(&spec, units.into_iter().map(|u| u.1).collect(), &c.output)
 }
 
 /// Writes `sweep-alpha-tuned.{json,txt}` and the cost-against-alpha plot.
@@ -533,7 +524,7 @@ pub fn finish_sweep(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow
     };
     let json = serde_json::to_string_pretty(&r)?;
     write_out(&o.out, SWEEP_KIND, &json, &text)?;
-    if o.plots {
+    if o.plots() {
         crate::campaign_plot::cost_vs_alpha(
             &o.out,
             &format!(
@@ -544,11 +535,6 @@ pub fn finish_sweep(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow
             &pts,
         )?;
     }
-    if o.json {
-        println!("{json}");
-    } else {
-        print!("{text}");
-        println!("output: {}", o.out.display());
-    }
+    o.print(&json, &text, "output", &o.out);
     Ok(())
 }
