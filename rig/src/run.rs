@@ -8,8 +8,10 @@
 pub mod host;
 mod machine;
 mod merge;
+pub mod supervise;
 
 pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
+pub use supervise::{Fault, Restart};
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
@@ -134,6 +136,20 @@ pub struct RunArgs {
     /// 0..=1 [default: 0.001].
     #[arg(long, value_name = "F", value_parser = parse_miss_fraction, requires = "strict", allow_negative_numbers = true)]
     pub max_miss_fraction: Option<f64>,
+    /// A process armed for the flight that sends no heartbeat (each sends one at least
+    /// every 10 ms) for this long is declared hung, named and killed; its role's failsafe
+    /// holds [default: 100 in realtime and event mode, 1000 in lockstep].
+    #[arg(long, value_name = "MS", value_parser = parse_hang_timeout)]
+    pub hang_timeout_ms: Option<f64>,
+    /// What to do with a controller or mixer that died or hung: `never` start it again
+    /// (the failsafe holds to the end of the flight, and the run fails), or restart it
+    /// `on-failure`, up to --max-restarts times; it rejoins the running flight. A lost
+    /// plant always ends the run [default: never].
+    #[arg(long, value_name = "POLICY", value_enum)]
+    pub restart: Option<Restart>,
+    /// With --restart on-failure: restarts allowed per process, in 0..=1000 [default: 3].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=1000))]
+    pub max_restarts: Option<u32>,
     /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
     #[arg(long, value_name = "N", hide = true)]
     pub inject_delay_us: Option<u64>,
@@ -159,6 +175,14 @@ fn parse_probe_seconds(s: &str) -> Result<f64, String> {
             "--probe-seconds {s} is outside 0..=60 (seconds per probe window; 0 turns the probe off)"
         )),
     }
+}
+
+fn parse_hang_timeout(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(10.0..=60_000.0).contains(&v) {
+        return Err(format!("{v} is outside 10..=60000 ms"));
+    }
+    Ok(v)
 }
 
 fn parse_miss_fraction(s: &str) -> Result<f64, String> {
@@ -226,6 +250,9 @@ pub struct RunReport {
     pub failure: Option<String>,
     /// Outputs that are missing (a process wrote no log or no timing summary).
     pub missing: Vec<String>,
+    /// Processes that died or hung during the flight, and what became of them.
+    #[serde(default)]
+    pub faults: Vec<Fault>,
     /// The cycles each process did not run (all of them in `not_run.csv`).
     #[serde(default)]
     pub not_run: NotRunReport,
@@ -373,6 +400,16 @@ struct Proc {
     state: u32,
     status: Option<Status>,
     exit: Option<std::process::ExitStatus>,
+    /// When the launcher last received a status from it, CLOCK_MONOTONIC ns.
+    last_heard: u64,
+    /// The binary and arguments it was started with (for a restart).
+    cmdline: Option<(PathBuf, Vec<String>)>,
+    /// Restarts so far.
+    restarts: u32,
+    /// Lost for good (died or hung, not restarted): its failsafe holds.
+    lost: bool,
+    /// Restarted and not armed yet: since when, ns.
+    rejoining: Option<u64>,
 }
 
 impl Proc {
@@ -381,6 +418,35 @@ impl Proc {
             format!("{} (pid {})", self.role.binary(), self.pid)
         } else {
             self.role.binary().to_string()
+        }
+    }
+
+    fn new(role: Role) -> Self {
+        Proc {
+            role,
+            child: None,
+            pid: 0,
+            state: 0,
+            status: None,
+            exit: None,
+            last_heard: 0,
+            cmdline: None,
+            restarts: 0,
+            lost: false,
+            rejoining: None,
+        }
+    }
+
+    /// Kills a hung process (`SIGKILL`, which a stopped process cannot ignore either) and
+    /// reaps it within a second.
+    fn kill_hung(&mut self) {
+        if self.pid != 0 && self.exit.is_none() {
+            // SAFETY: plain kill(2) on a process of this run.
+            unsafe { libc::kill(self.pid as i32, libc::SIGKILL) };
+        }
+        let until = now_ns() + 1_000_000_000;
+        while !self.gone() && now_ns() < until {
+            sleep_for(2_000_000);
         }
     }
 
@@ -626,20 +692,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         seq: 0,
     };
 
-    let mut procs: Vec<Proc> = Role::ALL
-        .iter()
-        .map(|r| Proc {
-            role: *r,
-            child: None,
-            pid: 0,
-            state: 0,
-            status: None,
-            exit: None,
-        })
-        .collect();
+    let mut procs: Vec<Proc> = Role::ALL.iter().map(|r| Proc::new(*r)).collect();
     let mut failure: Option<String> = None;
+    let mut pgid = 0;
     if let Some(bins) = &bins {
-        let mut pgid = 0;
         for (i, p) in procs.iter_mut().enumerate() {
             let role = p.role;
             let mut args: Vec<String> = vec![
@@ -685,6 +741,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                         pgid = c.id() as i32;
                     }
                     p.child = Some(c);
+                    p.cmdline = Some((bins[i].clone(), args));
                 }
                 Err(e) => {
                     failure = Some(format!("{e:#}"));
@@ -695,24 +752,27 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     }
 
     // Handshake: READY from all three with matching hashes.
-    let mut t0 = 0;
     if failure.is_none() {
         failure = handshake(&mut st, &mut procs, hash, ready_timeout)
             .err()
             .map(|e| format!("{e:#}"));
     }
+    let lead = (200_000_000u64).max(20 * period_ns);
+    let t0 = if failure.is_none() {
+        now_ns() + lead
+    } else {
+        0
+    };
+    let start = Command {
+        kind: command::START,
+        mode: mode as u32,
+        t0_ns: t0,
+        config_hash: hash,
+        phase_c_ns: phase_c,
+        phase_m_ns: phase_m,
+        seq: 0,
+    };
     if failure.is_none() {
-        let lead = (200_000_000u64).max(20 * period_ns);
-        t0 = now_ns() + lead;
-        let start = Command {
-            kind: command::START,
-            mode: mode as u32,
-            t0_ns: t0,
-            config_hash: hash,
-            phase_c_ns: phase_c,
-            phase_m_ns: phase_m,
-            seq: 0,
-        };
         failure = arm(&mut st, &mut procs, start, t0)
             .err()
             .map(|e| format!("{e:#}"));
@@ -741,10 +801,39 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         }
         _ => None,
     };
+    let mut faults = Vec::new();
     if failure.is_none() {
-        failure = supervise(&mut st, &mut procs, &cfg, mode)
-            .err()
-            .map(|e| format!("{e:#}"));
+        let policy = supervise::Policy {
+            hang_ns: (a.hang_timeout_ms.unwrap_or(if mode == Mode::Lockstep {
+                1000.0
+            } else {
+                100.0
+            }) * 1e6) as u64,
+            restart: a.restart.unwrap_or_default(),
+            max_restarts: a.max_restarts.unwrap_or(3),
+            rejoin_ns: (ready_timeout * 1e9) as u64,
+        };
+        let (f, res) = supervise::supervise(
+            &mut st,
+            &mut procs,
+            &cfg,
+            mode,
+            start,
+            policy,
+            |p: &mut Proc| {
+                let (bin, args) = p.cmdline.clone().context("no command line to restart")?;
+                let c = spawn(&bin, &args, pgid)?;
+                p.pid = c.id();
+                p.child = Some(c);
+                p.state = 0;
+                p.status = None;
+                p.exit = None;
+                p.last_heard = now_ns();
+                Ok(())
+            },
+        );
+        faults = f;
+        failure = res.err().map(|e| format!("{e:#}"));
     }
     let during = during.and_then(|d| {
         d.finish()
@@ -795,6 +884,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         &dir,
         &procs,
         failure,
+        faults,
         &prefix,
         [period_ns, phase_c, phase_m],
         t0,
@@ -833,7 +923,12 @@ fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
                 continue; // a stranger on our prefix
             }
             p.pid = s.pid;
-            p.state = p.state.max(s.state);
+            p.last_heard = now_ns();
+            // The heartbeat (FLYING) says the process is alive, not where it is in the
+            // handshake.
+            if s.state != state::FLYING {
+                p.state = p.state.max(s.state);
+            }
             p.status = Some(s);
         }
     }
@@ -916,55 +1011,6 @@ fn arm(st: &mut Starter, procs: &mut [Proc], start: Command, t0: u64) -> anyhow:
     }
 }
 
-fn supervise(
-    st: &mut Starter,
-    procs: &mut [Proc],
-    cfg: &RunConfig,
-    mode: Mode,
-) -> anyhow::Result<()> {
-    let dur = cfg.sim.duration_s;
-    let budget = if mode == Mode::Lockstep {
-        30.0 + dur * 2.0
-    } else {
-        30.0 + dur * 1.5
-    };
-    let end = now_ns() + (budget * 1e9) as u64;
-    loop {
-        drain_status(st, procs);
-        if procs.iter().all(|p| p.state == state::DONE) {
-            return Ok(());
-        }
-        if let Some(p) = procs.iter_mut().find(|p| p.state == state::FAILED) {
-            let cycles = p.status.map_or(0, |s| s.cycles);
-            let until = now_ns() + 1_000_000_000;
-            while !p.gone() && now_ns() < until {
-                sleep_for(5_000_000);
-            }
-            let how = p.exit.as_ref().map_or_else(
-                || "stopped".to_string(),
-                |s| format!("exited early with {}", describe_exit(s)),
-            );
-            bail!("{} {how} after {cycles} cycles", p.label());
-        }
-        for p in procs.iter_mut() {
-            if p.state != state::DONE && p.gone() {
-                let how = p.exit.as_ref().map_or_else(
-                    || "is gone".to_string(),
-                    |s| format!("exited early with {}", describe_exit(s)),
-                );
-                bail!("{} {how} during the run", p.label());
-            }
-        }
-        if termination_requested() {
-            bail!("interrupted by a signal during the run");
-        }
-        if now_ns() > end {
-            bail!("the run did not finish within {budget:.0} s");
-        }
-        sleep_for(10_000_000);
-    }
-}
-
 fn read_timing(dir: &Path, r: Role) -> Option<ProcTiming> {
     let text = std::fs::read_to_string(dir.join(format!("{}.timing.json", r.name()))).ok()?;
     serde_json::from_str(&text).ok()
@@ -978,6 +1024,7 @@ fn gather(
     dir: &Path,
     procs: &[Proc],
     mut failure: Option<String>,
+    faults: Vec<Fault>,
     prefix: &str,
     schedule_ns: [u64; 3],
     t0: u64,
@@ -1073,6 +1120,7 @@ fn gather(
         complete,
         failure,
         missing,
+        faults,
         not_run,
         host,
         timing,
@@ -1252,6 +1300,9 @@ pub fn render(r: &RunReport) -> String {
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);
+    }
+    for f in &r.faults {
+        let _ = writeln!(s, "{}", f.line());
     }
     for miss in &r.missing {
         let _ = writeln!(s, "missing: {miss}");

@@ -47,6 +47,23 @@ pub struct MixerConfig {
     pub priority: SaturationPriority,
 }
 
+/// Failsafe settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeConfig {
+    /// Plant: the command age limit K, periods without a fresh motor command before the
+    /// plant applies its safe output (1..=100000, default 10).
+    pub plant_age_periods: u64,
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        FailsafeConfig {
+            plant_age_periods: 10,
+        }
+    }
+}
+
 /// A fully resolved run configuration: everything the three nodes need.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -64,6 +81,9 @@ pub struct RunConfig {
     /// Disturbances (all off by default).
     #[serde(default)]
     pub disturbance: DisturbanceConfig,
+    /// Failsafe timeouts and actions.
+    #[serde(default)]
+    pub failsafe: FailsafeConfig,
 }
 
 /// Why a configuration was refused.
@@ -164,6 +184,7 @@ impl RunConfig {
                 substeps: 1,
             },
             mixer: MixerConfig::default(),
+            failsafe: FailsafeConfig::default(),
             disturbance: DisturbanceConfig::default(),
         }
     }
@@ -303,6 +324,12 @@ impl RunConfig {
             s.substeps as f64,
             Lo::Closed(1.0),
             Hi::Closed(1000.0),
+        )?;
+        range(
+            "failsafe.plant_age_periods",
+            self.failsafe.plant_age_periods as f64,
+            Lo::Closed(1.0),
+            Hi::Closed(100_000.0),
         )?;
         if s.cycles() < 1 {
             return Err(out(

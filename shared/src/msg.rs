@@ -119,6 +119,9 @@ pub mod flags {
     /// Mixer: the command held a non-finite value; the last valid motor command (idle if
     /// none yet) went out instead.
     pub const REJECTED: u32 = 1 << 6;
+    /// Plant: no fresh motor command for the command age limit's periods; the safe output
+    /// (every motor at its lower limit) was applied instead.
+    pub const CMD_EXPIRED: u32 = 1 << 10;
 }
 
 const _: () = assert!(core::mem::size_of::<Header>() == 24);

@@ -39,6 +39,35 @@ pub const fn seq_gap(last: u64, seq: u64) -> u64 {
     }
 }
 
+/// Whether the plant's command age limit fires: the command for period `due` is needed, the
+/// newest one received belongs to period `newest` (`None`: none yet), and `limit` periods
+/// or more have passed without a fresh one. Counts periods of the rig's clock, never
+/// wall time; a newest command ahead of `due` is not expired.
+#[inline]
+pub const fn command_expired(newest: Option<u64>, due: u64, limit: u64) -> bool {
+    match newest {
+        Some(t) => due.saturating_sub(t) >= limit,
+        None => due >= limit,
+    }
+}
+
+/// The clock of a plant backend's far end (a bridge's remote), kept apart from the plant's
+/// own cycle count: only checked for going backwards.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RemoteClock {
+    last: Option<u64>,
+}
+
+impl RemoteClock {
+    /// Takes the far end's time of the newest state; true when it is behind the previous one.
+    #[inline]
+    pub fn observe(&mut self, t: u64) -> bool {
+        let back = self.last.is_some_and(|l| t < l);
+        self.last = Some(t);
+        back
+    }
+}
+
 /// The last sequence number received on one input.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SeqTracker {
@@ -309,6 +338,10 @@ pub struct Tally {
     pub stale: u64,
     /// Input samples lost (gaps and superseded samples).
     pub lost: u64,
+    /// Plant: cycles in which the command age limit fired and the safe output went out.
+    pub expired: u64,
+    /// Plant: states whose far-end clock went backwards (a bridge's remote reset).
+    pub remote_time_backwards: u64,
 }
 
 impl Tally {

@@ -10,7 +10,9 @@
 //!    publishes [`Command`] `START {mode, t0, hash, phases}` on `command` (history 1), again
 //!    every 5 ms until each process has answered `ARMED`. A process refuses a `START`
 //!    whose hash is not its own.
-//! 4. Each process flies, then publishes `DONE` (or `FAILED`) and waits for `STOP`
+//! 4. In flight, each process publishes `FLYING` with its cycle counter, at most every
+//!    [`HEARTBEAT_NS`] (the heartbeat the starter's hang detection watches).
+//! 5. Each process flies, then publishes `DONE` (or `FAILED`) and waits for `STOP`
 //!    (bounded by a linger timeout), so that no sample still in flight loses its reader.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -71,7 +73,13 @@ pub mod state {
     pub const DONE: u32 = 3;
     /// The process stopped on an error or a termination request (logs written).
     pub const FAILED: u32 = 4;
+    /// In flight: the heartbeat, with [`super::Status::cycles`] the cycle counter. Sent at
+    /// most every [`super::HEARTBEAT_NS`], from the cycle loop and from its waits.
+    pub const FLYING: u32 = 5;
 }
+
+/// The shortest interval between two heartbeats of a process, ns (10 ms).
+pub const HEARTBEAT_NS: u64 = 10_000_000;
 
 /// [`Command::kind`] values.
 pub mod command {

@@ -4,7 +4,7 @@
 
 use super::error::ShellError;
 use crate::clock::{now_ns, sleep_for};
-use crate::handshake::{command, state, Command, Status};
+use crate::handshake::{command, state, Command, Status, HEARTBEAT_NS};
 use crate::ipc::{self as svc, Qos};
 use crate::signals::termination_requested;
 use crate::Role;
@@ -18,6 +18,8 @@ pub(super) struct Handshake {
     status: Publisher<ipc::Service, Status, ()>,
     commands: Subscriber<ipc::Service, Command, ()>,
     pub(super) me: Status,
+    /// When the next heartbeat is due, CLOCK_MONOTONIC ns.
+    next_beat: u64,
 }
 
 impl Handshake {
@@ -37,6 +39,7 @@ impl Handshake {
                 config_hash: cfg_hash,
                 ..Status::default()
             },
+            next_beat: 0,
         })
     }
 
@@ -46,6 +49,16 @@ impl Handshake {
         self.me.cycles = cycles;
         self.me.seq += 1;
         let _ = self.status.send_copy(self.me);
+    }
+
+    /// The in-flight heartbeat: publishes `FLYING` with `cycles` when the last one is at
+    /// least [`HEARTBEAT_NS`] old at `now` (one comparison otherwise; no allocation).
+    #[inline]
+    pub(super) fn heartbeat(&mut self, now: u64, cycles: u64) {
+        if now >= self.next_beat {
+            self.send(state::FLYING, cycles);
+            self.next_beat = now + HEARTBEAT_NS;
+        }
     }
 
     /// The newest command, if any arrived.

@@ -143,6 +143,10 @@ fn back_to_other(role: Role) {
     }
 }
 
+/// How long a lockstep or event wait blocks at a time before it checks for STOP and sends
+/// its heartbeat: the heartbeat interval, so that a waiting process never looks hung.
+pub(super) const WAIT_SLICE: Duration = Duration::from_nanos(crate::handshake::HEARTBEAT_NS);
+
 /// Diagnostic: sleeps `inject_delay_us` inside the work of every `inject_every`-th cycle.
 #[inline]
 pub(super) fn inject(opts: &ShellOptions, k: u64) {
@@ -162,7 +166,7 @@ fn run_role<I: Wire, O: Wire>(
     opts: &ShellOptions,
     role: Role,
     log_cycles: usize,
-    fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
+    fly: impl FnOnce(&mut Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
     let (node, mut hs) = setup(role, opts)?;
     let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
@@ -182,7 +186,7 @@ fn run_role<I: Wire, O: Wire>(
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
     let timed = cycle::timer_driven(run.mode(), role);
     io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period)))?;
-    let res = fly(&hs, &mut io, &mut run);
+    let res = fly(&mut hs, &mut io, &mut run);
     back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;

@@ -5,26 +5,30 @@ use super::error::ShellError;
 use super::handshake::Handshake;
 use super::ports::Io;
 use super::run::{ns_as_u32, Run};
-use super::{inject, Outcome, ShellOptions};
+use super::{inject, Outcome, ShellOptions, WAIT_SLICE};
 use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{self, check_input, wait_step, Expect, InputCheck, WaitStep};
 use crate::log::CycleRecord;
 use crate::signals::termination_requested;
 use crate::wire::Wire;
 use crate::Mode;
-use quadrig::msg::{MotorCmd, PlantState};
+use quadrig::config::RunConfig;
+use quadrig::mixer::Mixer;
+use quadrig::msg::{flags, Header, MotorCmd, PlantState};
 use quadrig::node::PlantBackend;
-use std::time::Duration;
 
 pub(super) fn plant_loop(
     opts: &ShellOptions,
-    hs: &Handshake,
+    hs: &mut Handshake,
     io: &mut Io<MotorCmd, PlantState>,
     run: &mut Run<PlantState>,
     backend: &mut dyn PlantBackend,
 ) -> Result<Outcome, ShellError> {
     let n = opts.config.sim.cycles() as u64;
     let zero = MotorCmd::default();
+    let age_limit = opts.config.failsafe.plant_age_periods;
+    let safe = safe_output(&opts.config);
+    let mut clock = cycle::RemoteClock::default();
     let input_timeout = opts.input_timeout.as_nanos() as u64;
     let mode = run.mode();
     let mut outcome = Outcome::Done;
@@ -50,7 +54,10 @@ pub(super) fn plant_loop(
                     input_timeout,
                 ) {
                     WaitStep::Proceed => break dr,
-                    WaitStep::Idle => io.wait(Duration::from_millis(50))?,
+                    WaitStep::Idle => {
+                        hs.heartbeat(now_ns(), run.tally.cycles);
+                        io.wait(WAIT_SLICE)?
+                    }
                     WaitStep::Terminate => {
                         outcome = Outcome::Terminated;
                         break 'cycles;
@@ -89,15 +96,34 @@ pub(super) fn plant_loop(
         rec.flags |= check.flags;
         run.tally.input(&check);
         rec.deadline_ns = d;
+        // The command age limit: m_{k-1} is due; after `age_limit` periods without a fresh
+        // one (the mixer hung or died) the safe output goes out instead, flagged.
+        let expired = k > 0 && cycle::command_expired(io.newest_tick(), k - 1, age_limit);
         let input = if k == 0 {
             None
+        } else if expired {
+            Some(&safe)
         } else {
             Some(io.newest.as_ref().unwrap_or(&zero))
         };
+        if expired {
+            rec.flags |= flags::CMD_EXPIRED;
+            run.tally.expired += 1;
+        }
         rec.input = input.map_or_else(Default::default, |m| m.header);
-        rec.input_fnv = if input.is_some() { io.newest_fnv } else { 0 };
+        rec.input_fnv = match (input.is_some(), expired) {
+            (true, false) => io.newest_fnv,
+            _ => 0,
+        };
         let mut x = backend.step(input)?;
-        x.flags |= rec.flags & cycle::FORWARDED;
+        // The plant is the time authority: its own sequence number and cycle, whatever a
+        // bridge's far end sent. The far end's clock is only checked for going backwards.
+        if clock.observe(x.header.tick) {
+            run.tally.remote_time_backwards += 1;
+        }
+        x.header.seq = k;
+        x.header.tick = k;
+        x.flags |= rec.flags & (cycle::FORWARDED | flags::CMD_EXPIRED);
         if k < n {
             inject(opts, k);
             rec.publish_ns = ns_as_u32(io.publish(&mut x)?);
@@ -110,6 +136,7 @@ pub(super) fn plant_loop(
         rec.msg = x;
         rec.end_ns = now_ns();
         run.record(k as usize, rec);
+        hs.heartbeat(rec.end_ns, run.tally.cycles);
         k += 1;
         if opts.exit_after.is_some_and(|e| k >= e) && k <= n {
             outcome = Outcome::ExitedEarly;
@@ -117,4 +144,19 @@ pub(super) fn plant_loop(
         }
     }
     Ok(outcome)
+}
+
+/// The plant's safe output when the command age limit fires: every motor at its lower
+/// limit (the mixer's idle), flagged CMD_EXPIRED so that a bridge can send its disarm
+/// frame instead.
+fn safe_output(cfg: &RunConfig) -> MotorCmd {
+    let idle = Mixer::new(&cfg.airframe, cfg.mixer.priority).idle();
+    MotorCmd {
+        header: Header::default(),
+        omega: idle.omega,
+        wrench_applied: idle.wrench,
+        clamp_depth: 0.0,
+        flags: flags::CMD_EXPIRED,
+        _pad: 0,
+    }
 }

@@ -61,6 +61,15 @@ pub struct ProcTiming {
     pub stale_inputs: u64,
     /// Input samples never used (sequence gaps and superseded samples).
     pub lost_samples: u64,
+    /// A restarted process that joined a running flight: its first cycle (0 otherwise).
+    #[serde(default)]
+    pub joined_at_cycle: u64,
+    /// Plant: cycles in which the command age limit applied the safe output.
+    #[serde(default)]
+    pub cmd_expired: u64,
+    /// Plant: states whose far-end clock went backwards.
+    #[serde(default)]
+    pub remote_time_backwards: u64,
     /// Wake-up latency: actual wake minus deadline (lockstep/event stages: minus the
     /// upstream publish stamp).
     pub wake_ns: Summary,

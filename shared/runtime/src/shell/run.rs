@@ -42,6 +42,12 @@ pub(super) struct Run<O: Wire> {
     pub(super) log: Vec<CycleRecord<O>>,
     pub(super) hists: Hists,
     pub(super) tally: Tally,
+    /// START came after the flight's epoch: this process is a restart joining a running
+    /// flight.
+    pub(super) rejoining: bool,
+    /// The first cycle of a rejoining process (the ones before were another process's, or
+    /// not run), 0 otherwise.
+    pub(super) joined_at: u64,
 }
 
 impl<O: Wire> Run<O> {
@@ -60,6 +66,8 @@ impl<O: Wire> Run<O> {
             log,
             hists,
             tally: Tally::default(),
+            rejoining: false,
+            joined_at: 0,
         }
     }
 
@@ -71,6 +79,7 @@ impl<O: Wire> Run<O> {
         s.period = period;
         s.phase_c = c.phase_c_ns;
         s.phase_m = c.phase_m_ns;
+        self.rejoining = crate::clock::now_ns() > c.t0_ns;
     }
 
     /// The role.

@@ -6,18 +6,17 @@ use super::error::ShellError;
 use super::handshake::Handshake;
 use super::ports::Io;
 use super::run::{ns_as_u32, Run};
-use super::{inject, Outcome, ShellOptions, Stage};
+use super::{inject, Outcome, ShellOptions, Stage, WAIT_SLICE};
 use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{self, check_input, wait_step, woken_cycle, Expect, WaitStep};
 use crate::log::CycleRecord;
 use crate::signals::termination_requested;
 use crate::wire::Wire;
 use crate::Mode;
-use std::time::Duration;
 
 pub(super) fn stage_loop<S: Stage>(
     opts: &ShellOptions,
-    hs: &Handshake,
+    hs: &mut Handshake,
     io: &mut Io<S::In, S::Out>,
     run: &mut Run<S::Out>,
     stage: &mut S,
@@ -29,6 +28,14 @@ pub(super) fn stage_loop<S: Stage>(
     let mut outcome = Outcome::Done;
     let mut k: u64 = 0;
     let mut last_input = now_ns();
+    if run.rejoining && cycle::timer_driven(mode, run.role()) {
+        // A restart joining a running flight: it starts at the current slot. The slots
+        // before were another process's (or not run): not this process's misses.
+        if let Some(skip) = run.sched.catch_up(0, now_ns(), n) {
+            run.joined_at = skip.end;
+            k = skip.end;
+        }
+    }
     'cycles: while k < n {
         if hs.stop_requested() {
             outcome = Outcome::Terminated;
@@ -70,7 +77,8 @@ pub(super) fn stage_loop<S: Stage>(
                             outcome = Outcome::Terminated;
                             break 'cycles;
                         }
-                        io.wait(Duration::from_millis(50))?;
+                        hs.heartbeat(now_ns(), run.tally.cycles);
+                        io.wait(WAIT_SLICE)?;
                     }
                     WaitStep::Terminate => {
                         outcome = Outcome::Terminated;
@@ -114,6 +122,7 @@ pub(super) fn stage_loop<S: Stage>(
         rec.msg = held;
         rec.end_ns = now_ns();
         run.record(k as usize, rec);
+        hs.heartbeat(rec.end_ns, run.tally.cycles);
         k += 1;
         if opts.exit_after.is_some_and(|e| run.tally.cycles >= e) && k < n {
             outcome = Outcome::ExitedEarly;

@@ -1,0 +1,235 @@
+//! Supervision of a running flight: heartbeats, hang detection, what happens when a process
+//! dies or hangs, and restarts.
+//!
+//! Each process publishes a heartbeat (`FLYING` with its cycle counter) at most every 10 ms,
+//! from its cycle loop and from its waits. A process armed for the flight whose last
+//! status is older than the hang bound is declared hung, named and killed (`SIGKILL`).
+//! Whether it died or hung, its role's failsafe holds while the others fly on: the mixer's
+//! for a lost controller, the plant's command age limit for a lost mixer. A lost plant ends
+//! the run at once, as does any loss in lockstep (the others would wait for it).
+//! With `--restart on-failure` a lost controller or mixer is started again (up to
+//! `--max-restarts` times per role) and rejoins the running flight at the current slot.
+
+use super::{describe_exit, Proc, Starter};
+use anyhow::bail;
+use quadrig::config::RunConfig;
+use quadrig_runtime::clock::{now_ns, sleep_for};
+use quadrig_runtime::handshake::{state, Command};
+use quadrig_runtime::signals::termination_requested;
+use quadrig_runtime::{Mode, Role};
+use serde::{Deserialize, Serialize};
+
+/// What the launcher does with a process that died or hung.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    /// Never start it again: the failsafe holds to the end of the flight.
+    #[default]
+    Never,
+    /// Start a lost controller or mixer again, up to the restart cap.
+    OnFailure,
+}
+
+/// The supervision settings of a run.
+#[derive(Debug, Clone, Copy)]
+pub struct Policy {
+    /// A process armed for the flight with no status for this long is hung, ns.
+    pub hang_ns: u64,
+    /// Restart policy.
+    pub restart: Restart,
+    /// Restarts allowed per role.
+    pub max_restarts: u32,
+    /// How long a restarted process may take to accept START, ns.
+    pub rejoin_ns: u64,
+}
+
+/// One process lost during the flight, as the report lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fault {
+    /// The binary, e.g. `ctrl-proc`.
+    pub process: String,
+    /// Its pid.
+    pub pid: u32,
+    /// `exited` (it died: a signal or an exit status) or `hung` (no heartbeat within the
+    /// bound; the launcher killed it).
+    pub kind: String,
+    /// The exit status, or how long the heartbeat had been silent.
+    pub detail: String,
+    /// When the launcher noticed, seconds after the start epoch.
+    pub at_s: f64,
+    /// The process's cycle counter in its last heartbeat.
+    pub cycles: u64,
+    /// The pid of the process started in its place, if any.
+    pub restarted_pid: Option<u32>,
+    /// When the restarted process accepted START, seconds after the start epoch.
+    pub rejoined_at_s: Option<f64>,
+}
+
+impl Fault {
+    /// One line for the text report.
+    pub fn line(&self) -> String {
+        let mut s = format!(
+            "fault: {} (pid {}) {} ({}) at t = {:.3} s after {} cycles",
+            self.process, self.pid, self.kind, self.detail, self.at_s, self.cycles
+        );
+        match (self.restarted_pid, self.rejoined_at_s) {
+            (Some(p), Some(t)) => s += &format!("; restarted as pid {p}, rejoined at t = {t:.3} s"),
+            (Some(p), None) => s += &format!("; restarted as pid {p}, never rejoined"),
+            _ => s += "; not restarted, its failsafe held",
+        }
+        s
+    }
+}
+
+/// Watches the flight until every process is DONE or lost. Returns the faults seen, and
+/// an error when the run must be reported as failed: a process lost and not brought back,
+/// a lost plant, a lost process in lockstep, a signal, or the time budget exceeded.
+/// `respawn` starts a lost process's binary again with its arguments.
+pub(super) fn supervise(
+    st: &mut Starter,
+    procs: &mut [Proc],
+    cfg: &RunConfig,
+    mode: Mode,
+    start: Command,
+    policy: Policy,
+    mut respawn: impl FnMut(&mut Proc) -> anyhow::Result<()>,
+) -> (Vec<Fault>, anyhow::Result<()>) {
+    let mut faults: Vec<Fault> = Vec::new();
+    let res = watch(
+        st,
+        procs,
+        cfg,
+        mode,
+        start,
+        policy,
+        &mut respawn,
+        &mut faults,
+    );
+    (faults, res)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn watch(
+    st: &mut Starter,
+    procs: &mut [Proc],
+    cfg: &RunConfig,
+    mode: Mode,
+    start: Command,
+    policy: Policy,
+    respawn: &mut impl FnMut(&mut Proc) -> anyhow::Result<()>,
+    faults: &mut Vec<Fault>,
+) -> anyhow::Result<()> {
+    let t0 = start.t0_ns;
+    let dur = cfg.sim.duration_s;
+    let budget = if mode == Mode::Lockstep {
+        30.0 + dur * 2.0
+    } else {
+        30.0 + dur * 1.5
+    };
+    let end = now_ns() + (budget * 1e9) as u64;
+    let since_t0 = |t: u64| t.saturating_sub(t0) as f64 * 1e-9;
+    loop {
+        super::drain_status(st, procs);
+        let now = now_ns();
+        for i in 0..procs.len() {
+            let p = &mut procs[i];
+            if p.lost || p.state == state::DONE {
+                continue;
+            }
+            // A restarted process: START again (the running ones ignore it) until it arms.
+            if let Some(since) = p.rejoining {
+                if p.state >= state::ARMED {
+                    p.rejoining = None;
+                    if let Some(f) = faults
+                        .iter_mut()
+                        .rev()
+                        .find(|f| f.restarted_pid == Some(p.pid))
+                    {
+                        f.rejoined_at_s = Some(since_t0(now));
+                    }
+                } else if !p.gone() {
+                    st.send(start);
+                    if now > since + policy.rejoin_ns {
+                        bail!(
+                            "{} was restarted but did not rejoin within {:.1} s",
+                            p.label(),
+                            policy.rejoin_ns as f64 * 1e-9
+                        );
+                    }
+                    continue;
+                }
+            }
+            let (kind, detail) = if p.gone() || p.state == state::FAILED {
+                // Give a FAILED process a moment to exit, for its status.
+                let until = now_ns() + 1_000_000_000;
+                while !p.gone() && now_ns() < until {
+                    sleep_for(5_000_000);
+                }
+                let how = p
+                    .exit
+                    .as_ref()
+                    .map_or_else(|| "stopped".to_string(), describe_exit);
+                ("exited", how)
+            } else if p.state == state::ARMED && now > p.last_heard.max(t0) + policy.hang_ns {
+                let silent = now - p.last_heard.max(t0);
+                p.kill_hung();
+                (
+                    "hung",
+                    format!(
+                        "no heartbeat for {:.0} ms, bound {:.0} ms; killed",
+                        silent as f64 * 1e-6,
+                        policy.hang_ns as f64 * 1e-6
+                    ),
+                )
+            } else {
+                continue;
+            };
+            let fault = Fault {
+                process: p.role.binary().into(),
+                pid: p.pid,
+                kind: kind.into(),
+                detail,
+                at_s: since_t0(now),
+                cycles: p.status.map_or(0, |s| s.cycles),
+                restarted_pid: None,
+                rejoined_at_s: None,
+            };
+            let summary = fault.line();
+            faults.push(fault);
+            let can_restart = policy.restart == Restart::OnFailure
+                && p.role != Role::Plant
+                && p.restarts < policy.max_restarts
+                && p.child.is_some();
+            if can_restart {
+                p.restarts += 1;
+                respawn(p)?;
+                p.rejoining = Some(now_ns());
+                if let Some(f) = faults.last_mut() {
+                    f.restarted_pid = Some(p.pid);
+                }
+                continue;
+            }
+            p.lost = true;
+            if p.role == Role::Plant || mode == Mode::Lockstep {
+                bail!("{}", summary.trim_start_matches("fault: "));
+            }
+        }
+        if procs.iter().all(|p| p.lost || p.state == state::DONE) {
+            return match procs.iter().find(|p| p.lost) {
+                Some(p) => bail!(
+                    "{} was lost during the flight and not brought back; the flight went on under its failsafe ({} fault(s) in all)",
+                    p.role.binary(),
+                    faults.len()
+                ),
+                None => Ok(()),
+            };
+        }
+        if termination_requested() {
+            bail!("interrupted by a signal during the run");
+        }
+        if now_ns() > end {
+            bail!("the run did not finish within {budget:.0} s");
+        }
+        sleep_for(10_000_000);
+    }
+}
