@@ -131,8 +131,7 @@ fn watch(
     loop {
         super::drain_status(st, procs);
         let now = now_ns();
-        for i in 0..procs.len() {
-            let p = &mut procs[i];
+        for p in procs.iter_mut() {
             if p.lost || p.state == state::DONE {
                 continue;
             }
