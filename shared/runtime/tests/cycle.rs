@@ -3,8 +3,9 @@
 
 use quadrig::msg::flags::{LOST, MISSED, STALE};
 use quadrig_runtime::cycle::{
-    check_input, missing_ranges, seq_gap, timer_driven, wait_step, waits_for_upstream, woken_cycle,
-    Arrivals, Expect, InputCheck, Lateness, Schedule, SeqTracker, Tally, WaitStep,
+    check_input, command_expired, missing_ranges, seq_gap, timer_driven, wait_step,
+    waits_for_upstream, woken_cycle, Arrivals, Expect, InputCheck, Lateness, RemoteClock, Schedule,
+    SeqTracker, Tally, WaitStep,
 };
 use quadrig_runtime::{Mode, Role};
 
@@ -364,8 +365,43 @@ fn tally_counts() {
             overruns: 2,
             stale: 2,
             lost: 3,
+            ..Tally::default()
         }
     );
+}
+
+#[test]
+fn command_age_limit_table() {
+    // (newest command's period, period due, limit, expired)
+    let cases: &[(Option<u64>, u64, u64, bool)] = &[
+        (Some(9), 9, 3, false),  // fresh
+        (Some(9), 11, 3, false), // two periods old
+        (Some(9), 12, 3, true),  // three: the limit
+        (Some(9), 40, 3, true),
+        (Some(12), 9, 3, false), // ahead of the one due (a lockstep pre-send): not expired
+        (None, 0, 3, false),     // none yet, at the start
+        (None, 2, 3, false),
+        (None, 3, 3, true),
+        (Some(u64::MAX - 1), u64::MAX, 1, true),
+        (Some(0), 0, 1, false),
+    ];
+    for &(newest, due, limit, want) in cases {
+        assert_eq!(
+            command_expired(newest, due, limit),
+            want,
+            "newest {newest:?} due {due} limit {limit}"
+        );
+    }
+}
+
+#[test]
+fn remote_clock_flags_only_going_backwards() {
+    let mut c = RemoteClock::default();
+    let seen: Vec<bool> = [0u64, 1, 1, 5, 4, 4, 9, 0]
+        .iter()
+        .map(|&t| c.observe(t))
+        .collect();
+    assert_eq!(seen, [false, false, false, false, true, false, false, true]);
 }
 
 #[test]
