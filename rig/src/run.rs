@@ -410,6 +410,8 @@ struct Proc {
     lost: bool,
     /// Restarted and not armed yet: since when, ns.
     rejoining: Option<u64>,
+    /// Its cycle loop is over and it is writing its outputs (not judged for hangs).
+    writing: bool,
 }
 
 impl Proc {
@@ -434,6 +436,7 @@ impl Proc {
             restarts: 0,
             lost: false,
             rejoining: None,
+            writing: false,
         }
     }
 
@@ -826,6 +829,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                 p.pid = c.id();
                 p.child = Some(c);
                 p.state = 0;
+                p.writing = false;
                 p.status = None;
                 p.exit = None;
                 p.last_heard = now_ns();
@@ -925,9 +929,11 @@ fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
             p.pid = s.pid;
             p.last_heard = now_ns();
             // The heartbeat (FLYING) says the process is alive, not where it is in the
-            // handshake.
-            if s.state != state::FLYING {
-                p.state = p.state.max(s.state);
+            // handshake; WRITING that its loop is over (no more heartbeats).
+            match s.state {
+                state::FLYING => {}
+                state::WRITING => p.writing = true,
+                st => p.state = p.state.max(st),
             }
             p.status = Some(s);
         }

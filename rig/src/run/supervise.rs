@@ -169,7 +169,10 @@ fn watch(
                     .as_ref()
                     .map_or_else(|| "stopped".to_string(), describe_exit);
                 ("exited", how)
-            } else if p.state == state::ARMED && now > p.last_heard.max(t0) + policy.hang_ns {
+            } else if p.state == state::ARMED
+                && !p.writing
+                && now > p.last_heard.max(t0) + policy.hang_ns
+            {
                 let silent = now - p.last_heard.max(t0);
                 p.kill_hung();
                 (

@@ -76,6 +76,9 @@ pub mod state {
     /// In flight: the heartbeat, with [`super::Status::cycles`] the cycle counter. Sent at
     /// most every [`super::HEARTBEAT_NS`], from the cycle loop and from its waits.
     pub const FLYING: u32 = 5;
+    /// The cycle loop is over; the process is writing its outputs (no more heartbeats;
+    /// `DONE` or `FAILED` follows).
+    pub const WRITING: u32 = 6;
 }
 
 /// The shortest interval between two heartbeats of a process, ns (10 ms).

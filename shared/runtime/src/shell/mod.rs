@@ -187,6 +187,7 @@ fn run_role<I: Wire, O: Wire>(
     let timed = cycle::timer_driven(run.mode(), role);
     io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period)))?;
     let res = fly(&mut hs, &mut io, &mut run);
+    hs.send(crate::handshake::state::WRITING, run.tally.cycles);
     back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
