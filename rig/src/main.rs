@@ -8,6 +8,7 @@ mod campaign;
 mod campaign_plot;
 mod cli;
 mod doctor;
+mod live;
 mod montecarlo;
 mod output;
 mod paper;

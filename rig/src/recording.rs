@@ -450,7 +450,7 @@ fn event_schema() -> String {
 }
 
 /// The JSON Schema forms of the Foxglove schemas used here (their field names and types).
-fn foxglove_schemas() -> [(&'static str, String); 3] {
+pub(crate) fn foxglove_schemas() -> [(&'static str, String); 3] {
     const DEF: &str = r#""$schema":"https://json-schema.org/draft/2020-12/schema""#;
     let time = r#"{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"required":["sec","nsec"]}"#;
     let vec3 = r#"{"type":"object","title":"foxglove.Vector3","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}},"required":["x","y","z"]}"#;

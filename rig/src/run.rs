@@ -115,6 +115,12 @@ pub struct RunArgs {
     /// hardware or an external simulator such as `plant-udp-sim`) [default: sim].
     #[arg(long, value_name = "BACKEND")]
     pub plant_backend: Option<String>,
+    /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
+    /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
+    /// 50 messages per second per channel, read through extra subscribers from a thread
+    /// kept off the rig's CPUs [default ADDR: 127.0.0.1:8765].
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
     /// Print the resolved configuration TOML (what the processes take with --config) and exit.
     #[arg(long)]
     pub print_config: bool,
@@ -250,6 +256,9 @@ pub struct RunReport {
     pub failure: Option<String>,
     /// Outputs that are missing (a process wrote no log or no timing summary).
     pub missing: Vec<String>,
+    /// What the live view did (`--live`), if it ran.
+    #[serde(default)]
+    pub live: Option<crate::live::LiveStats>,
     /// Processes that died or hung during the flight, and what became of them.
     #[serde(default)]
     pub faults: Vec<Fault>,
@@ -760,6 +769,25 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             .err()
             .map(|e| format!("{e:#}"));
     }
+    // The live view reads the topics the processes have opened by now.
+    let live = match (&a.live, &failure) {
+        (Some(addr), None) => match crate::live::Live::start(addr, &prefix, period_ns, &pinned) {
+            Ok(l) => {
+                if !a.json {
+                    eprintln!(
+                        "rig run: live on ws://{} (Foxglove: Open connection)",
+                        l.addr()
+                    );
+                }
+                Some(l)
+            }
+            Err(e) => {
+                failure = Some(format!("{e:#}"));
+                None
+            }
+        },
+        _ => None,
+    };
     let lead = (200_000_000u64).max(20 * period_ns);
     let t0 = if failure.is_none() {
         now_ns() + lead
@@ -839,6 +867,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         faults = f;
         failure = res.err().map(|e| format!("{e:#}"));
     }
+    let live = live.map(crate::live::Live::stop);
     let during = during.and_then(|d| {
         d.finish()
             .map_err(|e| {
@@ -889,6 +918,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         &procs,
         failure,
         faults,
+        live,
         &prefix,
         [period_ns, phase_c, phase_m],
         t0,
@@ -1031,6 +1061,7 @@ fn gather(
     procs: &[Proc],
     mut failure: Option<String>,
     faults: Vec<Fault>,
+    live: Option<crate::live::LiveStats>,
     prefix: &str,
     schedule_ns: [u64; 3],
     t0: u64,
@@ -1126,6 +1157,7 @@ fn gather(
         complete,
         failure,
         missing,
+        live,
         faults,
         not_run,
         host,
@@ -1306,6 +1338,13 @@ pub fn render(r: &RunReport) -> String {
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);
+    }
+    if let Some(l) = &r.live {
+        let _ = writeln!(
+            s,
+            "live: {} client(s), {} messages sent, {} samples read",
+            l.clients, l.messages, l.samples
+        );
     }
     for f in &r.faults {
         let _ = writeln!(s, "{}", f.line());
