@@ -553,10 +553,10 @@ fn edges(process: &str, seq: impl Iterator<Item = (u64, u32)>, out: &mut Vec<(u6
 fn timing_msg<M>(k: u64, r: &CycleRecord<M>, header: &Header) -> TimingMsg {
     TimingMsg {
         tick: k,
-        present: r.present,
-        published: r.published,
+        present: r.is_present(),
+        published: r.is_published(),
         flags: r.flags,
-        overrun: r.overrun,
+        overrun: r.is_overrun(),
         deadline_ns: r.deadline_ns,
         wake_ns: r.wake_ns,
         end_ns: r.end_ns,
@@ -996,9 +996,9 @@ fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg
                 .map(|(k, (present, f))| (k as u64, if present { f } else { flags::MISSED }))
                 .collect()
         };
-        let pf = own(p.plant.iter().map(|r| (r.present, r.flags)).collect());
-        let cf = own(p.ctrl.iter().map(|r| (r.present, r.flags)).collect());
-        let mf = own(p.mixer.iter().map(|r| (r.present, r.flags)).collect());
+        let pf = own(p.plant.iter().map(|r| (r.is_present(), r.flags)).collect());
+        let cf = own(p.ctrl.iter().map(|r| (r.is_present(), r.flags)).collect());
+        let mf = own(p.mixer.iter().map(|r| (r.is_present(), r.flags)).collect());
         edges("plant", pf.into_iter(), &mut events);
         edges("ctrl", cf.into_iter(), &mut events);
         edges("mixer", mf.into_iter(), &mut events);

@@ -211,9 +211,9 @@ fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::Telemetr
     };
     let mut flagged = 0;
     for (k, row) in rows.iter().enumerate() {
-        let expect = own(plant[k].present, plant[k].flags)
-            | own(ctrl[k].present, ctrl[k].flags)
-            | own(mixer[k].present, mixer[k].flags);
+        let expect = own(plant[k].is_present(), plant[k].flags)
+            | own(ctrl[k].is_present(), ctrl[k].flags)
+            | own(mixer[k].is_present(), mixer[k].flags);
         // A held message may carry its own older flags, so a flagged row may show more.
         if expect == 0 {
             assert_eq!(
@@ -233,7 +233,7 @@ fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::Telemetr
     // A process counts as missed every cycle it ran late and every slot it skipped.
     fn misses<M>(log: &[quadrig_runtime::log::CycleRecord<M>]) -> u64 {
         log.iter()
-            .filter(|c| !c.present || c.flags & flags::MISSED != 0)
+            .filter(|c| !c.is_present() || c.flags & flags::MISSED != 0)
             .count() as u64
     }
     for (role, n) in [
@@ -333,12 +333,12 @@ fn samples_match_sender<S: quadrig_runtime::wire::Wire, R: quadrig_runtime::wire
     let got = read::<R>(&dir.join(format!("{receiver}.csv"))).expect("receiver log");
     let by_seq: std::collections::HashMap<u64, u64> = sent
         .iter()
-        .filter(|c| c.present && c.published)
+        .filter(|c| c.is_present() && c.is_published())
         .map(|c| (c.msg.header().seq, fnv(&c.msg)))
         .collect();
     let mut compared = 0;
     for (k, c) in got.iter().enumerate() {
-        if !c.present || c.input_fnv == 0 {
+        if !c.is_present() || c.input_fnv == 0 {
             continue;
         }
         let want = by_seq.get(&c.input.seq).unwrap_or_else(|| {

@@ -20,7 +20,7 @@ pub struct Merged {
 
 fn in_effect<M: Copy + Default>(log: &[CycleRecord<M>], k: usize, last: &mut M) -> (M, u32) {
     match log.get(k) {
-        Some(r) if r.present => {
+        Some(r) if r.is_present() => {
             *last = r.msg;
             (r.msg, r.flags)
         }
@@ -44,7 +44,7 @@ pub fn merge(
     let mut last_m = MotorCmd::default();
     let mut final_state = None;
     for k in 0..n {
-        let Some(p) = plant.get(k).filter(|r| r.present) else {
+        let Some(p) = plant.get(k).filter(|r| r.is_present()) else {
             break;
         };
         if divergence(&p.msg).is_some() {
@@ -57,17 +57,21 @@ pub fn merge(
         row.flags |= p.flags | cf | mf;
         rows.push(row);
         if let Some(mr) = mixer.get(k) {
-            if mr.present && mr.published && mr.msg.header.tick == k as u64 && p.published {
+            if mr.is_present()
+                && mr.is_published()
+                && mr.msg.header.tick == k as u64
+                && p.is_published()
+            {
                 s2a.record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
             }
         }
     }
     let final_state = final_state.unwrap_or_else(|| match plant.get(n) {
-        Some(r) if r.present && rows.len() == n => r.msg,
+        Some(r) if r.is_present() && rows.len() == n => r.msg,
         _ => plant
             .iter()
             .rev()
-            .find(|r| r.present)
+            .find(|r| r.is_present())
             .map_or_else(PlantState::default, |r| r.msg),
     });
     Ok(Merged {
@@ -83,7 +87,7 @@ pub const CYCLE_TIMING_HEADER: &str =
 
 fn wake_exec<M>(log: &[CycleRecord<M>], k: usize) -> (String, String) {
     match log.get(k) {
-        Some(r) if r.present => (
+        Some(r) if r.is_present() => (
             (r.wake_ns as i64 - r.deadline_ns as i64).to_string(),
             r.end_ns.saturating_sub(r.wake_ns).to_string(),
         ),

@@ -8,7 +8,9 @@
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
 //! - [`wire`]: topic bytes (digests) and their exact text form;
-//! - [`log`]: the per-process cycle log;
+//! - [`log`]: the per-process cycle log (its record, and its CSV form);
+//! - [`cycle_file`]: the cycle log in a memory-mapped file that survives a kill, and its
+//!   reader (recovery);
 //! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
 //! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
 //!   slots, loss counts, the lockstep wait decision;
@@ -18,6 +20,7 @@
 pub mod bridge;
 pub mod clock;
 pub mod cycle;
+pub mod cycle_file;
 pub mod handshake;
 pub mod ipc;
 pub mod log;

@@ -1,23 +1,22 @@
-//! The per-process cycle log: one preallocated record per cycle, written as CSV at exit.
-//! It is the authoritative record of a process; the launcher merges the three by cycle.
+//! The per-process cycle log: one record per cycle. During the flight it lives in the
+//! process's memory-mapped cycle file ([`crate::cycle_file`]), which survives a kill; after
+//! the loop the process also writes it as CSV. It is the authoritative record of a
+//! process; the launcher merges the three by cycle.
 
 use super::wire::Wire;
-use quadrig::msg::Header;
+use quadrig::msg::{ControlCmd, Header, MotorCmd, PlantState};
 use std::fmt::Write as _;
 use std::io::{BufRead, Write as _};
 use std::path::Path;
 
 /// What one process did in one cycle (slot `k` of the schedule).
+///
+/// `#[repr(C)]` and [`bytemuck::Pod`] (integers, byte flags and the message; no padding,
+/// checked at compile time per topic type), so a record is written to its cycle file by
+/// copying its bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[repr(C)]
 pub struct CycleRecord<M> {
-    /// The process ran this cycle (false: skipped after an overrun, or never reached).
-    pub present: bool,
-    /// It published a new message this cycle (false: the input was stale; `msg` is held).
-    pub published: bool,
-    /// Shell flags of the cycle ([`quadrig::msg::flags`]: STALE, LOST, MISSED).
-    pub flags: u32,
-    /// The work ended after the next period's start.
-    pub overrun: bool,
     /// When the cycle should have started, CLOCK_MONOTONIC ns (in lockstep and for
     /// event-woken stages: the upstream publish stamp).
     pub deadline_ns: u64,
@@ -30,13 +29,88 @@ pub struct CycleRecord<M> {
     /// The input's [`crate::wire::fnv`] hash, to compare with the sender's message of the
     /// same sequence number (0 if none).
     pub input_fnv: u64,
+    /// Shell flags of the cycle ([`quadrig::msg::flags`]: STALE, LOST, MISSED).
+    pub flags: u32,
     /// iceoryx2 publish cost (loan, write, send), ns.
     pub publish_ns: u32,
     /// iceoryx2 receive cost (draining the subscriber), ns.
     pub receive_ns: u32,
+    /// Input samples lost this cycle (gaps and superseded samples; not in the CSV).
+    pub lost: u32,
+    /// 1: the process ran this cycle (0: skipped after an overrun, or never reached).
+    pub present: u8,
+    /// 1: it published a new message this cycle (0: the input was stale; `msg` is held).
+    pub published: u8,
+    /// 1: the work ended after the next period's start.
+    pub overrun: u8,
+    /// Padding, always zero.
+    pub _pad: [u8; 5],
     /// The message in effect: the one published, or the held one.
     pub msg: M,
 }
+
+/// Bytes of a [`CycleRecord`] before its message.
+pub const RECORD_FIXED_BYTES: usize = 80;
+
+impl<M> CycleRecord<M> {
+    /// The process ran this cycle.
+    #[inline]
+    pub fn is_present(&self) -> bool {
+        self.present != 0
+    }
+
+    /// It published a new message this cycle.
+    #[inline]
+    pub fn is_published(&self) -> bool {
+        self.published != 0
+    }
+
+    /// The work overran the period.
+    #[inline]
+    pub fn is_overrun(&self) -> bool {
+        self.overrun != 0
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+/// A topic type a cycle log holds: its [`CycleRecord`] has no padding, checked at compile
+/// time for each implementation. Sealed: implemented for the three topic types only.
+pub trait Logged: bytemuck::Pod + sealed::Sealed {
+    /// The type name in a cycle file's header (the iceoryx2 type name, with its version).
+    const TYPE_NAME: &'static str;
+}
+
+macro_rules! logged {
+    ($($t:ty => $name:literal),* $(,)?) => {$(
+        impl sealed::Sealed for $t {}
+        impl Logged for $t {
+            const TYPE_NAME: &'static str = $name;
+        }
+        // No padding: the record is exactly its fields (the message is 8-aligned and a
+        // multiple of 8 bytes, after 80 bytes of integers).
+        const _: () = assert!(
+            core::mem::size_of::<CycleRecord<$t>>()
+                == RECORD_FIXED_BYTES + core::mem::size_of::<$t>()
+        );
+        const _: () = assert!(core::mem::align_of::<CycleRecord<$t>>() == 8);
+    )*};
+}
+
+logged!(
+    PlantState => "quadrig::PlantState/v1",
+    ControlCmd => "quadrig::ControlCmd/v1",
+    MotorCmd => "quadrig::MotorCmd/v1",
+);
+
+// SAFETY: `CycleRecord<M>` is `#[repr(C)]` over integers, byte arrays and `M: Pod`, so
+// every bit pattern is valid and all-zero is a valid value; `Logged` is sealed and each of
+// its implementations asserts above that the record has no padding bytes.
+unsafe impl<M: Logged> bytemuck::Zeroable for CycleRecord<M> {}
+// SAFETY: as above; `M: Pod` makes the record `Copy + 'static`.
+unsafe impl<M: Logged> bytemuck::Pod for CycleRecord<M> {}
 
 /// Reading a cycle log failed.
 #[derive(Debug, thiserror::Error)]
@@ -81,10 +155,10 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
         let _ = write!(
             line,
             "{k},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            u8::from(r.present),
-            u8::from(r.published),
+            r.present,
+            r.published,
             r.flags,
-            u8::from(r.overrun),
+            r.overrun,
             r.deadline_ns,
             r.wake_ns,
             r.end_ns,
@@ -159,11 +233,12 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
         };
         let msg = M::from_parts(header, &floats, u(16)? as u32)
             .ok_or_else(|| perr("wrong number of message fields".into()))?;
+        let flag = |i: usize| -> Result<u8, LogReadError> { Ok(u8::from(u(i)? != 0)) };
         out.push(CycleRecord {
-            present: u(1)? != 0,
-            published: u(2)? != 0,
+            present: flag(1)?,
+            published: flag(2)?,
             flags: u(3)? as u32,
-            overrun: u(4)? != 0,
+            overrun: flag(4)?,
             deadline_ns: u(5)?,
             wake_ns: u(6)?,
             end_ns: u(7)?,
@@ -175,6 +250,8 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
             input_fnv: u(17)?,
             publish_ns: u(11)? as u32,
             receive_ns: u(12)? as u32,
+            lost: 0,
+            _pad: [0; 5],
             msg,
         });
     }

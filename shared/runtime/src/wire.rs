@@ -1,14 +1,16 @@
 //! The topic types as bytes and as log columns: digests of what crossed iceoryx2, and the
 //! exact (round-trip) text form used by the per-process logs.
 
+use crate::log::Logged;
 use bytemuck::Pod;
 use iceoryx2::prelude::ZeroCopySend;
 use quadrig::msg::{ControlCmd, Header, MotorCmd, PlantState};
 
 /// A topic type of the rig: `#[repr(C)]`, `Copy` and [`bytemuck::Pod`] (no padding, every
 /// bit pattern valid; checked at compile time by the derive in [`quadrig::msg`]), so its
-/// bytes are well defined and the byte view below is safe.
-pub trait Wire: Pod + Default + core::fmt::Debug + ZeroCopySend + 'static {
+/// bytes are well defined and the byte view below is safe. It is also [`Logged`], so its
+/// cycle record is a plain byte record too.
+pub trait Wire: Pod + Default + core::fmt::Debug + ZeroCopySend + Logged + 'static {
     /// Short topic name (`plant_state`, `control_cmd`, `motor_cmd`).
     const TOPIC: &'static str;
     /// Comma-separated names of [`Wire::floats`].

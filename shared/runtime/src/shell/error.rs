@@ -1,5 +1,6 @@
 //! Why a process shell fails.
 
+use crate::cycle_file::CycleFileError;
 use crate::ipc::IpcSetupError;
 use crate::signals;
 use crate::timing::HistCreateError;
@@ -14,6 +15,9 @@ pub enum ShellError {
     /// iceoryx2 setup failed.
     #[error(transparent)]
     Ipc(#[from] IpcSetupError),
+    /// The cycle file could not be created or reopened.
+    #[error(transparent)]
+    CycleFile(#[from] CycleFileError),
     /// A histogram could not be created.
     #[error(transparent)]
     Hist(#[from] HistCreateError),

@@ -1,16 +1,19 @@
 //! The process shell shared by `plant-proc`, `ctrl-proc` and `mixer-proc`: open the
 //! services, set up scheduling, take part in the [`crate::handshake`], run the cycle loop
 //! of the [`crate::Mode`] the starter chose, call the node's `step`, publish zero-copy,
-//! record timing, and write the process's own log, timing summary and histograms at exit.
+//! record timing (each cycle's record into the process's memory-mapped cycle file,
+//! [`crate::cycle_file`], which survives a kill), and write the process's own log, timing
+//! summary and histograms at exit.
 //!
-//! The hot loop does not allocate, log or lock: the cycle log and the histograms are
-//! allocated before the handshake, the inputs are copied out of shared memory (they are
+//! The hot loop does not allocate, log or lock: the cycle file and the histograms are
+//! made before the handshake, the inputs are copied out of shared memory (they are
 //! `Copy`), and errors are the only path that builds a string.
 //!
 //! The parts: `error` ([`ShellError`]), `report` ([`ProcTiming`], [`DigestReport`]), `ports`
 //! (the data ports and their drain), `handshake` (the process side of the handshake), `run`
 //! (the cycle log, histograms and counters), `plant_loop` and `stage_loop` (the two cycle
-//! loops), `output` (the files written at exit). The per-cycle decisions are
+//! loops), `output` (the files written at exit), `rebuild` (the timing summary rebuilt from
+//! a cycle file, for a process that could not write one). The per-cycle decisions are
 //! [`crate::cycle`]'s.
 
 mod error;
@@ -18,16 +21,19 @@ mod handshake;
 mod output;
 mod plant_loop;
 mod ports;
+mod rebuild;
 mod report;
 mod run;
 mod stage_loop;
 
 pub use error::ShellError;
 pub use ports::PREROLL_NS;
+pub use rebuild::{rebuild_timing, Rebuilt};
 pub use report::{DigestReport, ProcTiming};
 
 use crate::clock::sleep_for;
 use crate::cycle;
+use crate::cycle_file::{self as cf, CycleFile, CycleFileSpec, Opened};
 use crate::ipc as svc;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
@@ -154,6 +160,38 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
     }
 }
 
+/// Opens the role's cycle file `<role>.cycles` in the output directory: the one of this
+/// flight if it is there (a restarted process goes on writing into it), else a new one.
+fn open_log<O: Wire>(
+    opts: &ShellOptions,
+    role: Role,
+    slots: usize,
+) -> Result<CycleFile<O>, ShellError> {
+    let path = opts.out_dir.join(format!("{}.cycles", role.name()));
+    let spec = CycleFileSpec {
+        role,
+        capacity: slots as u64,
+        config_hash: opts.config.hash(),
+        period_ns: (opts.config.sim.period() * 1e9).round() as u64,
+        run_id: cf::run_id(&opts.prefix),
+    };
+    let (log, how) = CycleFile::open_or_create(&path, &spec)?;
+    match how {
+        Opened::Created => {}
+        Opened::Reopened { generation } => eprintln!(
+            "{}-proc: reopened {} as its writer no. {generation}",
+            role.name(),
+            path.display()
+        ),
+        Opened::Replaced { reason } => eprintln!(
+            "{}-proc: warning: replaced {} ({reason})",
+            role.name(),
+            path.display()
+        ),
+    }
+    Ok(log)
+}
+
 /// The life of one process around its cycle loop, shared by the three roles: open the
 /// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
@@ -166,8 +204,9 @@ fn run_role<I: Wire, O: Wire>(
 ) -> Result<Outcome, ShellError> {
     let (node, mut hs) = setup(role, opts)?;
     let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
-    let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
+    let mut run = Run::<O>::new(role, open_log(opts, role, log_cycles)?, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
+    run.log.set_sched(&rep);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
         return finish(
             opts,

@@ -1,10 +1,10 @@
-//! A process's outputs at exit: its cycle log, its timing summary and its histograms; then
-//! the final status to the starter.
+//! A process's outputs at exit: its cycle log as CSV (read back from its cycle file), its
+//! timing summary and its histograms; then the final status to the starter.
 
 use super::error::ShellError;
 use super::handshake::Handshake;
 use super::report::{DigestReport, ProcTiming};
-use super::run::Run;
+use super::run::{missing, Run};
 use super::{Outcome, ShellOptions};
 use crate::handshake::state;
 use crate::log as cyclelog;
@@ -35,17 +35,17 @@ pub(super) fn finish<O: Wire>(
     let name = run.role().name();
     let dir = &opts.out_dir;
     let log_path = dir.join(format!("{name}.csv"));
-    cyclelog::write(&log_path, &run.log).map_err(|source| ShellError::Write {
+    let log = run.records();
+    cyclelog::write(&log_path, &log).map_err(|source| ShellError::Write {
         path: log_path.display().to_string(),
         source,
     })?;
     let h = &run.hists;
-    let first_wake = run.log.iter().find(|r| r.present).map_or(0, |r| r.wake_ns);
-    let last_end = run
-        .log
+    let first_wake = log.iter().find(|r| r.is_present()).map_or(0, |r| r.wake_ns);
+    let last_end = log
         .iter()
         .rev()
-        .find(|r| r.present)
+        .find(|r| r.is_present())
         .map_or(0, |r| r.end_ns);
     let in_topic = match run.role() {
         Role::Plant => MotorCmd::TOPIC,
@@ -62,8 +62,8 @@ pub(super) fn finish<O: Wire>(
         t0_ns: run.sched.t0,
         period_ns: run.sched.period,
         cycles: run.tally.cycles,
-        cycles_planned: run.log.len() as u64,
-        missing_cycles: run.missing(),
+        cycles_planned: log.len() as u64,
+        missing_cycles: missing(&log),
         deadline_misses: run.tally.misses,
         overruns: run.tally.overruns,
         stale_inputs: run.tally.stale,

@@ -101,7 +101,7 @@ pub(super) fn plant_loop(
         if k < n {
             inject(opts, k);
             rec.publish_ns = ns_as_u32(io.publish(&mut x)?);
-            rec.published = true;
+            rec.published = 1;
             if mode != Mode::Realtime {
                 let c = io.notify()?;
                 run.hists.notify.record(c);

@@ -1,8 +1,9 @@
-//! The per-process record of a run: the preallocated cycle log, the histograms and the
-//! [`Tally`], filled once per cycle without allocating. The decisions (flags, lateness,
+//! The per-process record of a run: the cycle log (in its memory-mapped cycle file), the
+//! histograms and the [`Tally`], filled once per cycle without allocating or a system call. The decisions (flags, lateness,
 //! counts) are [`crate::cycle`]'s.
 
 use crate::cycle::{self, Schedule, Tally};
+use crate::cycle_file::CycleFile;
 use crate::handshake::Command;
 use crate::log::CycleRecord;
 use crate::timing::{Hist, HistCreateError};
@@ -39,15 +40,15 @@ impl Hists {
 pub(super) struct Run<O: Wire> {
     /// The role's cycle grid (set from START by [`Run::arm`]).
     pub(super) sched: Schedule,
-    pub(super) log: Vec<CycleRecord<O>>,
+    pub(super) log: CycleFile<O>,
     pub(super) hists: Hists,
     pub(super) tally: Tally,
+    /// `tally.lost` at the last record (each record holds its own cycle's losses).
+    lost_logged: u64,
 }
 
 impl<O: Wire> Run<O> {
-    pub(super) fn new(role: Role, slots: usize, hists: Hists) -> Self {
-        let mut log = Vec::with_capacity(slots);
-        log.resize(slots, CycleRecord::default());
+    pub(super) fn new(role: Role, log: CycleFile<O>, hists: Hists) -> Self {
         Run {
             sched: Schedule {
                 mode: Mode::Realtime,
@@ -60,6 +61,7 @@ impl<O: Wire> Run<O> {
             log,
             hists,
             tally: Tally::default(),
+            lost_logged: 0,
         }
     }
 
@@ -71,6 +73,7 @@ impl<O: Wire> Run<O> {
         s.period = period;
         s.phase_c = c.phase_c_ns;
         s.phase_m = c.phase_m_ns;
+        self.log.arm(s.t0, s.mode);
     }
 
     /// The role.
@@ -91,7 +94,7 @@ impl<O: Wire> Run<O> {
         let end = rec.end_ns;
         let late = self.sched.lateness(k as u64, end);
         rec.flags = self.tally.cycle(rec.flags, late);
-        rec.overrun = late.overrun;
+        rec.overrun = u8::from(late.overrun);
         let h = &mut self.hists;
         h.wake.record(rec.wake_ns.saturating_sub(rec.deadline_ns));
         h.exec.record(end.saturating_sub(rec.wake_ns));
@@ -99,21 +102,27 @@ impl<O: Wire> Run<O> {
             h.age.record(rec.wake_ns.saturating_sub(rec.input.t_ns));
         }
         h.receive.record(u64::from(rec.receive_ns));
-        if rec.published {
+        if rec.is_published() {
             h.publish.record(u64::from(rec.publish_ns));
         }
         h.ipc
             .record(u64::from(rec.receive_ns) + u64::from(rec.publish_ns));
-        rec.present = true;
-        if let Some(slot) = self.log.get_mut(k) {
-            *slot = rec;
-        }
+        rec.lost =
+            u32::try_from(self.tally.lost.saturating_sub(self.lost_logged)).unwrap_or(u32::MAX);
+        self.lost_logged = self.tally.lost;
+        rec.present = 1;
+        self.log.write(k, &rec);
     }
 
-    /// The cycle ranges not run.
-    pub(super) fn missing(&self) -> Vec<[u64; 2]> {
-        cycle::missing_ranges(self.log.iter().map(|r| r.present))
+    /// The cycle log as written so far (read back from the cycle file; allocates).
+    pub(super) fn records(&self) -> Vec<CycleRecord<O>> {
+        self.log.records().records
     }
+}
+
+/// The cycle ranges of `log` not run.
+pub(super) fn missing<O>(log: &[CycleRecord<O>]) -> Vec<[u64; 2]> {
+    cycle::missing_ranges(log.iter().map(CycleRecord::is_present))
 }
 
 /// A duration in ns as a log field (saturating at `u32::MAX`).

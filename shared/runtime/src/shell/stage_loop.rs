@@ -104,7 +104,7 @@ pub(super) fn stage_loop<S: Stage>(
             *out.flags_mut() |= (input.flags() | rec.flags) & cycle::FORWARDED;
             inject(opts, k);
             rec.publish_ns = ns_as_u32(io.publish(&mut out)?);
-            rec.published = true;
+            rec.published = 1;
             if mode != Mode::Realtime {
                 let c = io.notify()?;
                 run.hists.notify.record(c);

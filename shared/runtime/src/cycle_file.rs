@@ -1,0 +1,754 @@
+//! The crash-safe cycle log: a process's [`CycleRecord`]s in a memory-mapped file of the
+//! run directory (`<role>.cycles`), written in place once per cycle with no system call,
+//! so a process killed mid-flight (`kill -9`) loses no cycle it completed: the pages of a
+//! shared file mapping belong to the kernel's page cache, which writes them back whatever
+//! becomes of the process.
+//!
+//! Layout (docs/design.md, "The cycle file"): a [`HEADER_BYTES`] header, then `capacity`
+//! slots of [`CycleFile::SLOT_BYTES`], slot `k` at [`CycleFile::slot_offset`]`(k)`: the
+//! record's bytes followed by an 8-byte completion marker, written last with a release
+//! store. The marker of a complete record of cycle `k` is `generation << 40 | (k + 1)`
+//! (`generation`: 1 for the process that created the file, one more for each process
+//! that reopened it), so a zero marker, or one of another slot, means "not complete".
+//! Integers are in native byte order (little-endian on every target the rig builds for).
+//!
+//! One writer per file: the process of its role. A restarted process of the same role
+//! reopens the file of its flight ([`CycleFile::open_or_create`]: same role, type, record
+//! size, capacity, configuration hash, period and run id) without truncating it and writes
+//! its cycles into their slots; any reader can [`CycleFile::recover`] a file at any time,
+//! also while it is being written.
+
+use crate::log::{CycleRecord, Logged};
+use crate::sched::SchedReport;
+use crate::wire::Wire;
+use crate::{Mode, Role};
+use bytemuck::{Pod, Zeroable};
+use memmap2::{Mmap, MmapMut};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::fs::{File, OpenOptions};
+use std::marker::PhantomData;
+use std::mem::size_of;
+use std::path::Path;
+use std::ptr;
+use std::sync::atomic::{fence, AtomicU64, Ordering};
+
+/// The first 8 bytes of a cycle file.
+pub const MAGIC: [u8; 8] = *b"QRIGCYC\0";
+/// The format version this build writes and reads.
+pub const VERSION: u32 = 1;
+/// Size of the header; slot 0 starts here.
+pub const HEADER_BYTES: usize = 256;
+/// Size of a slot's completion marker.
+pub const MARKER_BYTES: usize = 8;
+/// The most slots a cycle file has (the marker keeps `k + 1` in its low 40 bits).
+pub const MAX_CAPACITY: u64 = 1 << 39;
+/// The most writers (the creator, then each reopening process) a file counts.
+pub const MAX_GENERATION: u32 = (1 << 24) - 1;
+const CYCLE_BITS: u32 = 40;
+/// `mode` in the header before START.
+const NOT_ARMED: u32 = u32::MAX;
+/// Prefault stride: every page is touched at least once (pages are 4 KiB or larger).
+const TOUCH_STRIDE: usize = 4096;
+
+/// The header as stored (256 bytes, no padding).
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+#[repr(C)]
+struct RawHeader {
+    magic: [u8; 8],
+    version: u32,
+    header_bytes: u32,
+    role: u32,
+    record_bytes: u32,
+    slot_bytes: u32,
+    generation: u32,
+    capacity: u64,
+    config_hash: u64,
+    period_ns: u64,
+    run_id: u64,
+    t0_ns: u64,
+    mode: u32,
+    pid: u32,
+    sched_priority: i32,
+    sched_cpu: i32,
+    sched_mlocked: u32,
+    _pad0: u32,
+    sched_timer_slack_ns: u64,
+    sched_policy: [u8; 16],
+    type_name: [u8; 64],
+    _reserved: [u64; 9],
+}
+
+const _: () = assert!(size_of::<RawHeader>() == HEADER_BYTES);
+
+/// What a writer asks of its cycle file: the header fields that must match to reopen it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleFileSpec {
+    /// The process writing it.
+    pub role: Role,
+    /// Slots: the cycles planned (the plant's include x_N).
+    pub capacity: u64,
+    /// Hash of the configuration flown.
+    pub config_hash: u64,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// The flight's id ([`run_id`] of its service prefix).
+    pub run_id: u64,
+}
+
+/// The flight's id in a cycle file header: FNV-1a 64 of the run's service prefix (unique
+/// per `rig run` unless `--prefix` is given).
+pub fn run_id(prefix: &str) -> u64 {
+    prefix.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// A cycle file's header, as read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CycleFileInfo {
+    /// The process that writes it.
+    pub role: Role,
+    /// The message type name ([`Logged::TYPE_NAME`]).
+    pub type_name: String,
+    /// Slots.
+    pub capacity: u64,
+    /// Hash of the configuration flown.
+    pub config_hash: u64,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// The flight's id ([`run_id`]).
+    pub run_id: u64,
+    /// Start epoch from START, CLOCK_MONOTONIC ns (0 before START).
+    pub t0_ns: u64,
+    /// The mode from START (None before START).
+    pub mode: Option<Mode>,
+    /// Pid of the last process that opened it for writing.
+    pub pid: u32,
+    /// Writers so far: 1 for the creator, one more per reopening process.
+    pub generation: u32,
+    /// The scheduling the last writer obtained (None if it never reported it).
+    pub sched: Option<SchedReport>,
+}
+
+/// Where a recovered log ends (`logs` in `rig run`'s report).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogEnd {
+    /// Slots in the file: the cycles planned.
+    pub capacity: u64,
+    /// Complete records (marker valid).
+    pub completed: u64,
+    /// The last cycle with a complete record (None: none).
+    pub last_cycle: Option<u64>,
+    /// Slots with bytes written but no valid marker: torn by a kill mid-write (or being
+    /// written while read).
+    pub torn: u64,
+    /// The first torn cycles (at most 16).
+    pub torn_cycles: Vec<u64>,
+    /// Slots never written (all zero).
+    pub unwritten: u64,
+    /// Of those, the ones before `last_cycle` (cycles skipped, or not run by this process).
+    pub unwritten_before_end: u64,
+    /// Writers of the file: 1, plus one per restart of the process.
+    pub generations: u32,
+}
+
+impl LogEnd {
+    /// One line for the report: `4321 of 6000 cycles complete, last cycle 4320, ...`.
+    pub fn line(&self) -> String {
+        let mut s = format!("{} of {} cycles complete", self.completed, self.capacity);
+        match self.last_cycle {
+            Some(k) => {
+                let _ = write!(s, ", last cycle {k}");
+            }
+            None => s.push_str(", none"),
+        }
+        let _ = write!(
+            s,
+            ", {} torn, {} unwritten ({} before the last)",
+            self.torn, self.unwritten, self.unwritten_before_end
+        );
+        if !self.torn_cycles.is_empty() {
+            let _ = write!(s, ", torn at {:?}", self.torn_cycles);
+        }
+        if self.generations > 1 {
+            let _ = write!(s, ", {} writers", self.generations);
+        }
+        s
+    }
+
+    /// Whether every slot holds a complete record.
+    pub fn is_full(&self) -> bool {
+        self.completed == self.capacity
+    }
+}
+
+/// A cycle file read back: its header, one record per slot (a slot without a complete
+/// record reads as the default record, `present == 0`) and where the log ends.
+#[derive(Debug, Clone)]
+pub struct Recovered<M> {
+    /// The header.
+    pub info: CycleFileInfo,
+    /// One record per slot.
+    pub records: Vec<CycleRecord<M>>,
+    /// Where the log ends.
+    pub end: LogEnd,
+}
+
+/// How [`CycleFile::open_or_create`] found the file.
+#[derive(Debug)]
+pub enum Opened {
+    /// There was none: created.
+    Created,
+    /// The file of this flight and role was there: reopened as writer `generation`.
+    Reopened {
+        /// This writer's generation (2 for the first restart).
+        generation: u32,
+    },
+    /// A file of another flight (or no cycle file) was there: replaced by a new one.
+    Replaced {
+        /// Why the old one was not reopened.
+        reason: CycleFileError,
+    },
+}
+
+/// Opening, creating or reading a cycle file failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CycleFileError {
+    /// The file could not be opened, sized, mapped or renamed.
+    #[error("{op} {path}: {source}")]
+    Io {
+        /// What was done: opening, sizing, mapping, renaming.
+        op: &'static str,
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Not a cycle file: shorter than the header, another magic, or an unknown role.
+    #[error("{path} is not a cycle file ({why})")]
+    NotACycleFile {
+        /// The file.
+        path: String,
+        /// What gave it away.
+        why: &'static str,
+    },
+    /// A cycle file of another format version.
+    #[error("{path}: cycle file version {found}, this build reads version {expected}")]
+    Version {
+        /// The file.
+        path: String,
+        /// Its version.
+        found: u32,
+        /// [`VERSION`].
+        expected: u32,
+    },
+    /// The header is of another log (role, message type, record size, capacity,
+    /// configuration, period or flight): refused.
+    #[error("{path}: header {field} is {found}, expected {expected} (the log of another process or flight)")]
+    Mismatch {
+        /// The file.
+        path: String,
+        /// The header field that differs.
+        field: &'static str,
+        /// Its value in the file.
+        found: String,
+        /// The value wanted.
+        expected: String,
+    },
+    /// The file is shorter than its header says.
+    #[error("{path}: {len} bytes, its header needs {expected}")]
+    Truncated {
+        /// The file.
+        path: String,
+        /// Its length.
+        len: u64,
+        /// Header plus capacity slots.
+        expected: u64,
+    },
+    /// More slots than a cycle file holds ([`MAX_CAPACITY`]) or this machine can map.
+    #[error("a cycle file of {0} slots is larger than a cycle file holds")]
+    TooLarge(u64),
+    /// Reopened [`MAX_GENERATION`] times already.
+    #[error("{path}: opened by {MAX_GENERATION} writers already, the most a cycle file counts")]
+    Generations {
+        /// The file.
+        path: String,
+    },
+}
+
+impl CycleFileError {
+    /// The file does not exist.
+    pub fn is_not_found(&self) -> bool {
+        matches!(self, CycleFileError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound)
+    }
+
+    /// The file is there but is not the log asked for (another flight, role or format).
+    fn is_other_log(&self) -> bool {
+        matches!(
+            self,
+            CycleFileError::NotACycleFile { .. }
+                | CycleFileError::Version { .. }
+                | CycleFileError::Mismatch { .. }
+                | CycleFileError::Truncated { .. }
+        )
+    }
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CycleFileError + 'a {
+    move |source| CycleFileError::Io {
+        op,
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+fn text_field<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let n = s.len().min(N - 1);
+    out[..n].copy_from_slice(&s.as_bytes()[..n]);
+    out
+}
+
+fn field_text(b: &[u8]) -> String {
+    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+/// The writer's end of a cycle file (and, with [`CycleFile::recover`], its reader).
+pub struct CycleFile<M> {
+    map: MmapMut,
+    role: Role,
+    capacity: usize,
+    generation: u64,
+    _msg: PhantomData<M>,
+}
+
+impl<M: Wire> CycleFile<M> {
+    /// Bytes of one record.
+    pub const RECORD_BYTES: usize = size_of::<CycleRecord<M>>();
+    /// Bytes of one slot: the record and its marker.
+    pub const SLOT_BYTES: usize = Self::RECORD_BYTES + MARKER_BYTES;
+
+    /// Byte offset of slot `k` in the file (its marker follows at `+ RECORD_BYTES`).
+    pub fn slot_offset(k: u64) -> u64 {
+        HEADER_BYTES as u64 + k * Self::SLOT_BYTES as u64
+    }
+
+    /// The marker of a complete record of cycle `k` written by writer `generation`.
+    pub fn marker(generation: u32, k: u64) -> u64 {
+        u64::from(generation) << CYCLE_BITS | (k + 1)
+    }
+
+    fn file_len(capacity: u64) -> Result<usize, CycleFileError> {
+        if capacity > MAX_CAPACITY {
+            return Err(CycleFileError::TooLarge(capacity));
+        }
+        usize::try_from(capacity)
+            .ok()
+            .and_then(|c| c.checked_mul(Self::SLOT_BYTES))
+            .and_then(|b| b.checked_add(HEADER_BYTES))
+            .ok_or(CycleFileError::TooLarge(capacity))
+    }
+
+    /// Creates the file afresh (replacing any file at `path`), every slot zero, and maps
+    /// it. It is built beside `path` and renamed into place, so a reader never sees it
+    /// half-made; every page is written once here, so the cycles never fault on a page.
+    pub fn create(path: &Path, spec: &CycleFileSpec) -> Result<Self, CycleFileError> {
+        let len = Self::file_len(spec.capacity)?;
+        let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+        tmp_name.push(".tmp");
+        let tmp = path.with_file_name(tmp_name);
+        let f = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)
+            .map_err(io("creating", &tmp))?;
+        f.set_len(len as u64).map_err(io("sizing", &tmp))?;
+        // SAFETY: a shared mapping of a file we just created and sized. Invariant for the
+        // life of the mapping: the file is not truncated (only `create` truncates, and
+        // only its own new file) and this process is its only writer; other processes
+        // may read it concurrently, which the markers make safe for them.
+        let mut map = unsafe { MmapMut::map_mut(&f) }.map_err(io("mapping", &tmp))?;
+        // Writes every page (the file is zero already): no page fault in the cycles.
+        map.fill(0);
+        let h = RawHeader {
+            magic: MAGIC,
+            version: VERSION,
+            header_bytes: HEADER_BYTES as u32,
+            role: spec.role as u32,
+            record_bytes: Self::RECORD_BYTES as u32,
+            slot_bytes: Self::SLOT_BYTES as u32,
+            generation: 1,
+            capacity: spec.capacity,
+            config_hash: spec.config_hash,
+            period_ns: spec.period_ns,
+            run_id: spec.run_id,
+            t0_ns: 0,
+            mode: NOT_ARMED,
+            pid: std::process::id(),
+            sched_cpu: -1,
+            type_name: text_field(M::TYPE_NAME),
+            ..RawHeader::zeroed()
+        };
+        map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
+        std::fs::rename(&tmp, path).map_err(io("renaming", &tmp))?;
+        Ok(CycleFile {
+            map,
+            role: spec.role,
+            capacity: spec.capacity as usize,
+            generation: 1,
+            _msg: PhantomData,
+        })
+    }
+
+    /// Opens the existing file at `path` for writing, without truncating it, if its
+    /// header is the one `spec` describes; counts this process as its next writer.
+    pub fn open(path: &Path, spec: &CycleFileSpec) -> Result<Self, CycleFileError> {
+        let f = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(io("opening", path))?;
+        let len = f.metadata().map_err(io("reading", path))?.len();
+        if len < HEADER_BYTES as u64 {
+            return Err(CycleFileError::NotACycleFile {
+                path: path.display().to_string(),
+                why: "shorter than the header",
+            });
+        }
+        // SAFETY: as in `create`: a shared mapping whose file nobody truncates while
+        // mapped, this process its only writer (the previous writer of the role is gone).
+        let mut map = unsafe { MmapMut::map_mut(&f) }.map_err(io("mapping", path))?;
+        let mut h = read_header(&map);
+        let info = check_header::<M>(path, &h, len)?;
+        let want = |field: &'static str, found: u64, expected: u64| {
+            if found == expected {
+                Ok(())
+            } else {
+                Err(CycleFileError::Mismatch {
+                    path: path.display().to_string(),
+                    field,
+                    found: found.to_string(),
+                    expected: expected.to_string(),
+                })
+            }
+        };
+        if info.role != spec.role {
+            return Err(CycleFileError::Mismatch {
+                path: path.display().to_string(),
+                field: "role",
+                found: info.role.name().into(),
+                expected: spec.role.name().into(),
+            });
+        }
+        want("capacity", h.capacity, spec.capacity)?;
+        want("config hash", h.config_hash, spec.config_hash)?;
+        want("period", h.period_ns, spec.period_ns)?;
+        want("run id", h.run_id, spec.run_id)?;
+        if h.generation >= MAX_GENERATION {
+            return Err(CycleFileError::Generations {
+                path: path.display().to_string(),
+            });
+        }
+        h.generation += 1;
+        h.pid = std::process::id();
+        map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
+        // Touch every page (rewriting a byte with its own value) so the cycles do not
+        // fault on pages of the file that are not resident.
+        let base = map.as_mut_ptr();
+        for off in (0..map.len()).step_by(TOUCH_STRIDE) {
+            // SAFETY: `off < map.len()`; no other thread of this process uses the mapping
+            // yet, and the byte keeps its value.
+            unsafe { ptr::write_volatile(base.add(off), ptr::read_volatile(base.add(off))) };
+        }
+        Ok(CycleFile {
+            map,
+            role: spec.role,
+            capacity: h.capacity as usize,
+            generation: u64::from(h.generation),
+            _msg: PhantomData,
+        })
+    }
+
+    /// Opens the file of this flight and role if it is there (a restarted process goes on
+    /// writing into it), else creates it; a file of another flight is replaced.
+    pub fn open_or_create(
+        path: &Path,
+        spec: &CycleFileSpec,
+    ) -> Result<(Self, Opened), CycleFileError> {
+        match Self::open(path, spec) {
+            Ok(f) => {
+                let generation = f.generation as u32;
+                Ok((f, Opened::Reopened { generation }))
+            }
+            Err(e) if e.is_not_found() => Ok((Self::create(path, spec)?, Opened::Created)),
+            Err(e) if e.is_other_log() => {
+                Ok((Self::create(path, spec)?, Opened::Replaced { reason: e }))
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Slots.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// This writer's generation (1: it created the file).
+    pub fn generation(&self) -> u32 {
+        self.generation as u32
+    }
+
+    fn update_header(&mut self, f: impl FnOnce(&mut RawHeader)) {
+        let mut h = read_header(&self.map);
+        f(&mut h);
+        self.map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
+    }
+
+    /// Notes the start epoch and mode from START in the header.
+    pub fn arm(&mut self, t0_ns: u64, mode: Mode) {
+        self.update_header(|h| {
+            h.t0_ns = t0_ns;
+            h.mode = mode as u32;
+        });
+    }
+
+    /// Notes the scheduling this process obtained in the header.
+    pub fn set_sched(&mut self, rep: &SchedReport) {
+        self.update_header(|h| {
+            h.sched_policy = text_field(&rep.policy);
+            h.sched_priority = rep.priority;
+            h.sched_cpu = rep.cpu.map_or(-1, |c| c as i32);
+            h.sched_mlocked = u32::from(rep.mlocked);
+            h.sched_timer_slack_ns = rep.timer_slack_ns;
+        });
+    }
+
+    /// Writes cycle `k`'s record into its slot (ignored beyond the capacity): the marker
+    /// is cleared, the bytes copied, then the marker stored with release ordering, so a
+    /// reader (or a kill at any instruction) sees either the complete record or no valid
+    /// marker. No system call, no allocation.
+    #[inline]
+    pub fn write(&mut self, k: usize, rec: &CycleRecord<M>) {
+        if k >= self.capacity {
+            return;
+        }
+        let off = HEADER_BYTES + k * Self::SLOT_BYTES;
+        let marker = self.generation << CYCLE_BITS | (k as u64 + 1);
+        let base = self.map.as_mut_ptr();
+        // SAFETY: `k < capacity` and the mapping is `HEADER_BYTES + capacity *
+        // SLOT_BYTES` long (checked when created or opened), so the record and its marker
+        // lie inside it. The mapping is page-aligned and the header and slots are
+        // multiples of 8 bytes, so the marker is 8-aligned. This process accesses marker
+        // words only atomically (after the one-time fill or touch in create/open), and
+        // the record bytes only through this writer, `&mut self`.
+        unsafe {
+            let m = AtomicU64::from_ptr(base.add(off + Self::RECORD_BYTES).cast::<u64>());
+            m.store(0, Ordering::Relaxed);
+            // The clear is ordered before the record's bytes (a slot rewritten after a
+            // restart never shows the old marker over new bytes).
+            fence(Ordering::Release);
+            ptr::copy_nonoverlapping(
+                bytemuck::bytes_of(rec).as_ptr(),
+                base.add(off),
+                Self::RECORD_BYTES,
+            );
+            m.store(marker, Ordering::Release);
+        }
+    }
+
+    /// This writer's own file read back (as [`CycleFile::recover`] would).
+    pub fn records(&self) -> Recovered<M> {
+        scan(&self.map, info_of(self.role, &read_header(&self.map)))
+    }
+
+    /// Reads the cycle file at `path` (any process, any time, also while it is written):
+    /// every complete record, and where the log ends. The header must be of a log of `M`.
+    pub fn recover(path: &Path) -> Result<Recovered<M>, CycleFileError> {
+        let f = File::open(path).map_err(io("opening", path))?;
+        let len = f.metadata().map_err(io("reading", path))?.len();
+        if len < HEADER_BYTES as u64 {
+            return Err(CycleFileError::NotACycleFile {
+                path: path.display().to_string(),
+                why: "shorter than the header",
+            });
+        }
+        // SAFETY: a read-only shared mapping. Its writer (if alive) changes the bytes
+        // under us: no reference into the slots is formed; records are copied out with
+        // volatile reads and checked against their marker before and after the copy, so
+        // a concurrent write can only tear a copy, which the check rejects. Nobody
+        // truncates a cycle file in place (`create` renames a new file over it), so the
+        // mapping stays backed.
+        let map = unsafe { Mmap::map(&f) }.map_err(io("mapping", path))?;
+        let h = read_header(&map);
+        let info = check_header::<M>(path, &h, len)?;
+        Ok(scan(&map, info))
+    }
+}
+
+impl<M> std::fmt::Debug for CycleFile<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CycleFile")
+            .field("capacity", &self.capacity)
+            .field("generation", &self.generation)
+            .finish()
+    }
+}
+
+/// A copy of the header (the mapping is at least `HEADER_BYTES` long).
+fn read_header(map: &[u8]) -> RawHeader {
+    // The header is written only by the file's writer; a reader copies it whole.
+    bytemuck::pod_read_unaligned(&map[..HEADER_BYTES])
+}
+
+fn info_of(role: Role, h: &RawHeader) -> CycleFileInfo {
+    let policy = field_text(&h.sched_policy);
+    CycleFileInfo {
+        role,
+        type_name: field_text(&h.type_name),
+        capacity: h.capacity,
+        config_hash: h.config_hash,
+        period_ns: h.period_ns,
+        run_id: h.run_id,
+        t0_ns: h.t0_ns,
+        mode: Mode::from_u32(h.mode),
+        pid: h.pid,
+        generation: h.generation,
+        sched: (!policy.is_empty()).then(|| SchedReport {
+            policy,
+            priority: h.sched_priority,
+            cpu: usize::try_from(h.sched_cpu).ok(),
+            mlocked: h.sched_mlocked != 0,
+            timer_slack_ns: h.sched_timer_slack_ns,
+            warnings: Vec::new(),
+        }),
+    }
+}
+
+/// Checks the format fields of a header against a log of `M` and the file length.
+fn check_header<M: Wire>(
+    path: &Path,
+    h: &RawHeader,
+    len: u64,
+) -> Result<CycleFileInfo, CycleFileError> {
+    let p = || path.display().to_string();
+    if h.magic != MAGIC {
+        return Err(CycleFileError::NotACycleFile {
+            path: p(),
+            why: "no cycle file magic",
+        });
+    }
+    if h.version != VERSION {
+        return Err(CycleFileError::Version {
+            path: p(),
+            found: h.version,
+            expected: VERSION,
+        });
+    }
+    let mismatch = |field: &'static str, found: String, expected: String| {
+        Err(CycleFileError::Mismatch {
+            path: p(),
+            field,
+            found,
+            expected,
+        })
+    };
+    if h.header_bytes as usize != HEADER_BYTES {
+        return mismatch(
+            "header size",
+            h.header_bytes.to_string(),
+            HEADER_BYTES.to_string(),
+        );
+    }
+    let name = field_text(&h.type_name);
+    if name != <M as Logged>::TYPE_NAME {
+        return mismatch("message type", name, M::TYPE_NAME.into());
+    }
+    if h.record_bytes as usize != CycleFile::<M>::RECORD_BYTES {
+        return mismatch(
+            "record size",
+            h.record_bytes.to_string(),
+            CycleFile::<M>::RECORD_BYTES.to_string(),
+        );
+    }
+    if h.slot_bytes as usize != CycleFile::<M>::SLOT_BYTES {
+        return mismatch(
+            "slot size",
+            h.slot_bytes.to_string(),
+            CycleFile::<M>::SLOT_BYTES.to_string(),
+        );
+    }
+    let Some(role) = Role::from_u32(h.role) else {
+        return Err(CycleFileError::NotACycleFile {
+            path: p(),
+            why: "unknown role",
+        });
+    };
+    let info = info_of(role, h);
+    let need = CycleFile::<M>::file_len(h.capacity)? as u64;
+    if len < need {
+        return Err(CycleFileError::Truncated {
+            path: p(),
+            len,
+            expected: need,
+        });
+    }
+    Ok(info)
+}
+
+/// Reads every slot of a mapping whose header `info` describes (its length checked).
+fn scan<M: Wire>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
+    let rb = CycleFile::<M>::RECORD_BYTES;
+    let sb = CycleFile::<M>::SLOT_BYTES;
+    // Never past the mapping, whatever the header says (it was checked against the length).
+    let cap = (info.capacity as usize).min((map.len() - HEADER_BYTES) / sb);
+    let base = map.as_ptr();
+    let mut records = Vec::with_capacity(cap);
+    let mut end = LogEnd {
+        capacity: info.capacity,
+        generations: info.generation,
+        ..LogEnd::default()
+    };
+    for k in 0..cap {
+        let off = HEADER_BYTES + k * sb;
+        // SAFETY: `k < cap`, so the slot lies inside the mapping; the record and the
+        // marker are 8-aligned (page-aligned mapping, 8-multiple header and slots) and
+        // every bit pattern is a valid `CycleRecord<M>` (Pod). Volatile copies: the bytes
+        // may change under us while the writer is alive; the marker check below rejects a
+        // copy torn by that.
+        let (m1, rec, m2) = unsafe {
+            let mp = base.add(off + rb).cast::<u64>();
+            let m1 = ptr::read_volatile(mp);
+            fence(Ordering::Acquire);
+            let rec = ptr::read_volatile(base.add(off).cast::<CycleRecord<M>>());
+            fence(Ordering::Acquire);
+            (m1, rec, ptr::read_volatile(mp))
+        };
+        let generation = m1 >> CYCLE_BITS;
+        let valid = m1 == m2
+            && m1 & ((1 << CYCLE_BITS) - 1) == k as u64 + 1
+            && (1..=u64::from(info.generation)).contains(&generation);
+        if valid {
+            records.push(rec);
+            end.completed += 1;
+            end.last_cycle = Some(k as u64);
+            end.unwritten_before_end = end.unwritten;
+        } else {
+            records.push(CycleRecord::default());
+            if m1 == 0 && m2 == 0 && bytemuck::bytes_of(&rec).iter().all(|&b| b == 0) {
+                end.unwritten += 1;
+            } else {
+                end.torn += 1;
+                if end.torn_cycles.len() < 16 {
+                    end.torn_cycles.push(k as u64);
+                }
+            }
+        }
+    }
+    // Slots past the mapping (a header larger than its file) count as unwritten.
+    end.unwritten += info.capacity - cap as u64;
+    Recovered { info, records, end }
+}
