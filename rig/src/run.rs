@@ -6,10 +6,12 @@
 //! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
 
 pub mod host;
+pub mod logs;
 mod machine;
 mod merge;
 
 pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
+pub use logs::LogsReport;
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
@@ -25,7 +27,6 @@ use quadrig::sim::{evaluate, MetricsReport};
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
-use quadrig_runtime::log as cyclelog;
 use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
@@ -229,6 +230,10 @@ pub struct RunReport {
     /// The cycles each process did not run (all of them in `not_run.csv`).
     #[serde(default)]
     pub not_run: NotRunReport,
+    /// Where each process's log ends, read from its cycle file (`<role>.cycles`), and
+    /// whether the launcher recovered it (a process killed before it wrote its log).
+    #[serde(default)]
+    pub logs: LogsReport,
     /// The host probed just before and after the flight, judged against the rig's misses
     /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
     #[serde(default)]
@@ -817,7 +822,11 @@ fn host_probe(cfg: Option<&ProbeConfig>, when: &str) -> Option<ProbeResult> {
 
 fn proc_files(r: Role) -> Vec<String> {
     let n = r.name();
-    let mut v = vec![format!("{n}.csv"), format!("{n}.timing.json")];
+    let mut v = vec![
+        format!("{n}.csv"),
+        format!("{n}.timing.json"),
+        logs::cycle_file_name(r),
+    ];
     for h in ["wake", "exec", "input_age", "ipc"] {
         v.push(format!("{n}.{h}.hgrm"));
     }
@@ -985,34 +994,17 @@ fn gather(
     probes: Option<(ProbeResult, Option<ProbeResult>, ProbeResult)>,
 ) -> anyhow::Result<RunOutcome> {
     let mut missing = Vec::new();
-    let mut read = |r: Role, what: &str, e: Option<String>| {
-        if let Some(e) = e {
-            missing.push(format!("{}: no {what} ({e})", r.binary()));
-        }
+    // Each log from its CSV, or recovered from its cycle file (a killed process).
+    let flight = (cfg.hash(), quadrig_runtime::cycle_file::run_id(prefix));
+    let plant = logs::load::<PlantState>(dir, Role::Plant, flight, &mut missing)?;
+    let ctrl = logs::load::<ControlCmd>(dir, Role::Ctrl, flight, &mut missing)?;
+    let mixer = logs::load::<MotorCmd>(dir, Role::Mixer, flight, &mut missing)?;
+    let logs = LogsReport {
+        plant: plant.log,
+        ctrl: ctrl.log,
+        mixer: mixer.log,
     };
-    let plant = cyclelog::read::<PlantState>(&dir.join("plant.csv"));
-    let ctrl = cyclelog::read::<ControlCmd>(&dir.join("ctrl.csv"));
-    let mixer = cyclelog::read::<MotorCmd>(&dir.join("mixer.csv"));
-    read(
-        Role::Plant,
-        "log",
-        plant.as_ref().err().map(|e| e.to_string()),
-    );
-    read(
-        Role::Ctrl,
-        "log",
-        ctrl.as_ref().err().map(|e| e.to_string()),
-    );
-    read(
-        Role::Mixer,
-        "log",
-        mixer.as_ref().err().map(|e| e.to_string()),
-    );
-    let (plant, ctrl, mixer) = (
-        plant.unwrap_or_default(),
-        ctrl.unwrap_or_default(),
-        mixer.unwrap_or_default(),
-    );
+    let (plant, ctrl, mixer) = (plant.records, ctrl.records, mixer.records);
     let timing = TimingReport {
         plant: read_timing(dir, Role::Plant),
         ctrl: read_timing(dir, Role::Ctrl),
@@ -1074,6 +1066,7 @@ fn gather(
         failure,
         missing,
         not_run,
+        logs,
         host,
         timing,
         pids: Pids {
@@ -1221,6 +1214,19 @@ pub fn render(r: &RunReport) -> String {
         "pids: plant {}, ctrl {}, mixer {}",
         r.pids.plant, r.pids.ctrl, r.pids.mixer
     );
+    for (name, l) in r.logs.each() {
+        if let Some(l) = l.as_ref().filter(|l| l.notable()) {
+            let _ = write!(s, "{name} log ends: {}", l.end.line());
+            if l.recovered {
+                let _ = write!(
+                    s,
+                    "; rebuilt by the launcher from {} (the process wrote no log of its own)",
+                    l.file
+                );
+            }
+            s.push('\n');
+        }
+    }
     for (name, n) in [
         ("plant-proc", &r.not_run.plant),
         ("ctrl-proc", &r.not_run.ctrl),

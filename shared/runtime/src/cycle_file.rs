@@ -154,7 +154,8 @@ pub struct LogEnd {
 }
 
 impl LogEnd {
-    /// One line for the report: `4321 of 6000 cycles complete, last cycle 4320, ...`.
+    /// One line for the report: `4321 of 6000 cycles complete, last cycle 4320, 0 torn,
+    /// 1679 unwritten`.
     pub fn line(&self) -> String {
         let mut s = format!("{} of {} cycles complete", self.completed, self.capacity);
         match self.last_cycle {
@@ -163,11 +164,14 @@ impl LogEnd {
             }
             None => s.push_str(", none"),
         }
-        let _ = write!(
-            s,
-            ", {} torn, {} unwritten ({} before the last)",
-            self.torn, self.unwritten, self.unwritten_before_end
-        );
+        let _ = write!(s, ", {} torn, {} unwritten", self.torn, self.unwritten);
+        if self.unwritten_before_end > 0 {
+            let _ = write!(
+                s,
+                " ({} of them before the last)",
+                self.unwritten_before_end
+            );
+        }
         if !self.torn_cycles.is_empty() {
             let _ = write!(s, ", torn at {:?}", self.torn_cycles);
         }
