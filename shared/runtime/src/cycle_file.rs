@@ -271,7 +271,7 @@ pub enum CycleFileError {
         expected: u64,
     },
     /// More slots than a cycle file holds ([`MAX_CAPACITY`]) or this machine can map.
-    #[error("a cycle file of {0} slots is larger than a cycle file holds")]
+    #[error("{0} slots: more than a cycle file holds ({MAX_CAPACITY}) or this machine can map")]
     TooLarge(u64),
     /// Reopened [`MAX_GENERATION`] times already.
     #[error("{path}: opened by {MAX_GENERATION} writers already, the most a cycle file counts")]
