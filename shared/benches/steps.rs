@@ -93,7 +93,7 @@ fn closed_loop_fobsmc_oustaloup(bencher: Bencher) {
         .bench_local(move || {
             let s = plant.step(last.as_ref());
             let c = ctrl.step(&s);
-            let m = mixer.step(&c);
+            let m = mixer.step(s.header.tick, Some(&c), Some(&s));
             last = Some(m);
             black_box(m)
         });

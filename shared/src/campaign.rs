@@ -109,7 +109,7 @@ pub fn fly(cfg: &RunConfig, cost: &Cost) -> Outcome {
             break;
         }
         let c = ctrl.step(&s);
-        let m = mixer.step(&c);
+        let m = mixer.step(s.header.tick, Some(&c), Some(&s));
         let row = TelemetryRow::from_msgs(&s, &c, &m, h);
         crashed |= row.flags & flags::CRASHED != 0;
         let a = acc.get_or_insert_with(|| {

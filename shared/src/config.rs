@@ -6,6 +6,7 @@
 
 use crate::control::{ControllerConfig, ControllerKind, FoConfig, GainOverrides, Tuning};
 use crate::disturbance::DisturbanceConfig;
+use crate::failsafe::FailsafeConfig;
 use crate::fractional::FoMethod;
 use crate::mixer::SaturationPriority;
 use crate::model::Airframe;
@@ -64,6 +65,10 @@ pub struct RunConfig {
     /// Disturbances (all off by default).
     #[serde(default)]
     pub disturbance: DisturbanceConfig,
+    /// The mixer's failsafe on stale or invalid commands (`[failsafe]`; defaults when
+    /// absent).
+    #[serde(default)]
+    pub failsafe: FailsafeConfig,
 }
 
 /// Why a configuration was refused.
@@ -165,6 +170,7 @@ impl RunConfig {
             },
             mixer: MixerConfig::default(),
             disturbance: DisturbanceConfig::default(),
+            failsafe: FailsafeConfig::default(),
         }
     }
 
@@ -558,7 +564,41 @@ impl RunConfig {
                 Hi::Finite,
             )?;
         }
-        Ok(())
+        self.validate_failsafe()
+    }
+
+    fn validate_failsafe(&self) -> Result<(), ConfigError> {
+        let f = &self.failsafe;
+        range(
+            "failsafe.stale_periods",
+            f64::from(f.stale_periods),
+            Lo::Closed(1.0),
+            Hi::Closed(10_000.0),
+        )?;
+        range(
+            "failsafe.recover_periods",
+            f64::from(f.recover_periods),
+            Lo::Closed(1.0),
+            Hi::Closed(100_000.0),
+        )?;
+        if let Some(v) = f.max_thrust_n {
+            range("failsafe.max_thrust_n", v, Lo::Open(0.0), Hi::Finite)?;
+        }
+        if let Some(v) = f.max_torque_nm {
+            range("failsafe.max_torque_nm", v, Lo::Open(0.0), Hi::Finite)?;
+        }
+        range(
+            "failsafe.land_speed_mps",
+            f.land_speed_mps,
+            Lo::Open(0.0),
+            Hi::Closed(2.0),
+        )?;
+        range(
+            "failsafe.ease_s",
+            f.ease_s,
+            Lo::Closed(0.0),
+            Hi::Closed(60.0),
+        )
     }
 
     fn validate_scenario(&self) -> Result<(), ConfigError> {

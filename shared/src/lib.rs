@@ -5,6 +5,7 @@
 //!
 //! - [`model`]: airframes, eq. 1 and rigid-body dynamics, RK4 (section 2);
 //! - [`mixer`]: eq. 2, its inverse, limits and saturation priority;
+//! - [`failsafe`]: the mixer's safety layer (hold, land, cut on stale or invalid commands);
 //! - [`fractional`]: Grunwald-Letnikov and Oustaloup operators (section 3);
 //! - [`control`]: channel laws, attitude solving, command filter, PID (section 4);
 //! - [`scenario`], [`metrics`]: references and IAE / ISE / settling time (section 5);
@@ -21,6 +22,7 @@ pub mod campaign;
 pub mod config;
 pub mod control;
 pub mod disturbance;
+pub mod failsafe;
 pub mod fractional;
 pub mod metrics;
 pub mod mixer;

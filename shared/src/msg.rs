@@ -86,7 +86,8 @@ pub struct ControlCmd {
 )]
 #[repr(C)]
 pub struct MotorCmd {
-    /// Header; `tick` is the tick of the command this answers.
+    /// Header; `tick` is the cycle the mixer ran (the tick of the command it answers when
+    /// one came in time).
     pub header: Header,
     /// Commanded motor speeds, rad/s (signed where the actuator allows).
     pub omega: [f64; 4],
@@ -94,9 +95,9 @@ pub struct MotorCmd {
     pub wrench_applied: [f64; 4],
     /// Largest clamp this cycle, as a fraction of the motor's w^2 range (0 when unclamped).
     pub clamp_depth: f64,
-    /// Flags ([`flags`]): SATURATED when any motor was clamped, REJECTED when the command
-    /// was not finite and the last valid one was held; the shell ORs in STALE,
-    /// LOST and MISSED of the cycle.
+    /// Flags ([`flags`]): SATURATED when any motor was clamped, STALE when no new command
+    /// came this period, REJECTED when it was invalid, FAILSAFE (and FAILSAFE_STALE) while
+    /// the failsafe flies; the shell ORs in STALE, LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
@@ -116,9 +117,15 @@ pub mod flags {
     pub const MISSED: u32 = 1 << 4;
     /// Mixer: at least one motor was clamped.
     pub const SATURATED: u32 = 1 << 5;
-    /// Mixer: the command held a non-finite value; the last valid motor command (idle if
-    /// none yet) went out instead.
+    /// Mixer: this period's command was invalid (not finite, outside the failsafe's
+    /// envelope, or mixing to non-finite speeds) and was not used; it engages the failsafe.
     pub const REJECTED: u32 = 1 << 6;
+    /// Mixer: the failsafe is engaged and this motor command is its output
+    /// ([`crate::failsafe`]).
+    pub const FAILSAFE: u32 = 1 << 7;
+    /// Mixer, with FAILSAFE: it engaged because the commands went stale (without this bit:
+    /// because a command was invalid).
+    pub const FAILSAFE_STALE: u32 = 1 << 8;
 }
 
 const _: () = assert!(core::mem::size_of::<Header>() == 24);

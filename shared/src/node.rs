@@ -6,6 +6,7 @@
 use crate::config::RunConfig;
 use crate::control::{ControlModel, Controller, ControllerKind, Measured};
 use crate::disturbance::{Gaussian, SignalGen, WindGen};
+use crate::failsafe::SafetyLayer;
 use crate::mixer::Mixer;
 use crate::model::{idx, signed_sq, ExternalWrench, Plant, StateVec};
 use crate::msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
@@ -213,14 +214,16 @@ impl CtrlNode {
     }
 }
 
-/// The mixer/limiter node. A command with a non-finite value, or one whose mix is not
-/// finite, never reaches the motors: the last valid mix is held instead (motors at their lower limit if there is none yet), and
-/// the output is flagged REJECTED. The configurable failsafe (hold, land, cut) on stale or
-/// invalid commands is not built yet.
+/// The mixer/limiter node with its safety layer ([`crate::failsafe`]). It runs once every
+/// period, whether or not a command came. No non-finite or out-of-limits value ever
+/// reaches a motor: an invalid command (not finite, outside the envelope, or mixing to
+/// non-finite speeds) is refused, flagged REJECTED, and engages the failsafe; so do
+/// `stale_periods` periods without a new command. While engaged every output is flagged
+/// FAILSAFE.
 pub struct MixerNode {
     mixer: Mixer,
+    safety: SafetyLayer,
     seq: u64,
-    last_valid: Option<crate::mixer::Mix>,
 }
 
 impl MixerNode {
@@ -228,39 +231,26 @@ impl MixerNode {
     pub fn new(cfg: &RunConfig) -> Self {
         MixerNode {
             mixer: Mixer::new(&cfg.airframe, cfg.mixer.priority),
+            safety: SafetyLayer::new(&cfg.failsafe, &cfg.airframe, cfg.sim.period()),
             seq: 0,
-            last_valid: None,
         }
     }
 
-    /// `m_k = mixer(u_k)`.
-    pub fn step(&mut self, c: &ControlCmd) -> MotorCmd {
-        // A command is valid when it is finite and mixes to finite speeds (a finite but
-        // absurd wrench can overflow the allocation to inf and the priority scaling to NaN).
-        let fresh = c
-            .wrench
-            .iter()
-            .all(|v| v.is_finite())
-            .then(|| self.mixer.mix(&c.wrench))
-            .filter(|m| {
-                m.clamp_depth.is_finite() && m.omega.iter().chain(&m.wrench).all(|v| v.is_finite())
-            });
-        let valid = fresh.is_some();
-        let mix = match fresh {
-            Some(m) => {
-                self.last_valid = Some(m);
-                m
-            }
-            None => self.last_valid.unwrap_or_else(|| self.mixer.idle()),
-        };
-        let mut f = if mix.saturated { flags::SATURATED } else { 0 };
-        if !valid {
-            f |= flags::REJECTED;
-        }
+    /// `m_k = mixer(u_k)`, once every period `tick`: `cmd` is `Some` only when a command
+    /// with a new sequence number arrived this period; `state` is the newest plant state
+    /// (what the failsafe's level-attitude law flies on). With a fresh valid command every
+    /// period the output is the plain mix of its wrench. `header.tick` is `tick`.
+    pub fn step(
+        &mut self,
+        tick: u64,
+        cmd: Option<&ControlCmd>,
+        state: Option<&PlantState>,
+    ) -> MotorCmd {
+        let (mix, f) = self.safety.step(&self.mixer, tick, cmd, state);
         let msg = MotorCmd {
             header: Header {
                 seq: self.seq,
-                tick: c.header.tick,
+                tick,
                 t_ns: 0,
             },
             omega: mix.omega,
@@ -271,5 +261,10 @@ impl MixerNode {
         };
         self.seq += 1;
         msg
+    }
+
+    /// The safety layer (its state and counters).
+    pub fn safety(&self) -> &SafetyLayer {
+        &self.safety
     }
 }

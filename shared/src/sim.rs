@@ -98,7 +98,8 @@ pub fn simulate_blocks(
             };
         }
         let c = ctrl.step(&s);
-        let m = mixer.step(&c);
+        // As the mixer process: once per period, with this period's command and state.
+        let m = mixer.step(s.header.tick, Some(&c), Some(&s));
         rows.push(TelemetryRow::from_msgs(&s, &c, &m, h));
         if rows.len().is_multiple_of(block) {
             sink(&rows[rows.len() - block..]);

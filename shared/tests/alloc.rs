@@ -127,7 +127,7 @@ fn node_steps_do_not_allocate() {
                         for _ in 0..steps {
                             let s = plant.step(last.as_ref());
                             let c = ctrl.step(&s);
-                            let m = mixer.step(&c);
+                            let m = mixer.step(s.header.tick, Some(&c), Some(&s));
                             last = Some(m);
                         }
                     });

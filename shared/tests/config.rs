@@ -162,3 +162,81 @@ fn resolved_config_round_trips_and_validates() {
         Ok(_) => panic!("accepted alpha = 1.5"),
     }
 }
+
+#[test]
+fn failsafe_section_has_defaults_and_every_field_is_checked() {
+    use quadrig::failsafe::Action;
+    // Absent: the defaults; partial: the rest defaulted.
+    let cfg = from_toml("[sim]\nduration_s = 2.0\n").expect("no [failsafe]");
+    assert_eq!(cfg.failsafe, Default::default());
+    assert_eq!(cfg.failsafe.action, Action::Land);
+    assert_eq!(
+        (cfg.failsafe.stale_periods, cfg.failsafe.recover_periods),
+        (3, 10)
+    );
+    let cfg = from_toml("[failsafe]\naction = \"hold\"\nmax_thrust_n = 40.0\n").expect("partial");
+    assert_eq!(cfg.failsafe.action, Action::Hold);
+    assert_eq!(cfg.failsafe.max_thrust_n, Some(40.0));
+    assert_eq!(cfg.failsafe.land_speed_mps, 0.5);
+    // The resolved form round-trips (an unset bound stays unset).
+    let back = RunConfig::from_toml("resolved", &cfg.to_toml()).expect("round trip");
+    assert_eq!(back, cfg);
+    assert_err(
+        from_toml("[failsafe]\naction = \"panic\"\n"),
+        &["action", "hold", "land", "cut"],
+    );
+    assert_err(
+        from_toml("[failsafe]\nstale = 3\n"),
+        &["stale", "stale_periods"],
+    );
+    for (text, field, allowed) in [
+        ("stale_periods = 0", "failsafe.stale_periods", "[1, 10000]"),
+        (
+            "stale_periods = 10001",
+            "failsafe.stale_periods",
+            "[1, 10000]",
+        ),
+        (
+            "recover_periods = 0",
+            "failsafe.recover_periods",
+            "[1, 100000]",
+        ),
+        (
+            "recover_periods = 100001",
+            "failsafe.recover_periods",
+            "[1, 100000]",
+        ),
+        ("max_thrust_n = 0.0", "failsafe.max_thrust_n", "(0, inf)"),
+        ("max_thrust_n = -1.0", "failsafe.max_thrust_n", "(0, inf)"),
+        ("max_thrust_n = inf", "failsafe.max_thrust_n", "(0, inf)"),
+        ("max_torque_nm = nan", "failsafe.max_torque_nm", "(0, inf)"),
+        ("land_speed_mps = 0.0", "failsafe.land_speed_mps", "(0, 2]"),
+        ("land_speed_mps = 2.5", "failsafe.land_speed_mps", "(0, 2]"),
+        ("ease_s = -0.1", "failsafe.ease_s", "[0, 60]"),
+        ("ease_s = 61.0", "failsafe.ease_s", "[0, 60]"),
+    ] {
+        assert_err(
+            from_toml(&format!("[failsafe]\n{text}\n")),
+            &[field, allowed],
+        );
+    }
+}
+
+#[test]
+fn failsafe_envelope_defaults_follow_the_airframe() {
+    use quadrig::model::Airframe;
+    let f = quadrig::failsafe::FailsafeConfig::default();
+    let h = Airframe::hummingbird();
+    let e = f.envelope(&h);
+    let max_total = 4.0 * h.b * h.motor.w_max * h.motor.w_max;
+    assert_eq!(e.max_thrust, 2.0 * max_total);
+    assert_eq!(e.max_torque, 1.0e4 * 0.012);
+    let p = Airframe::paper();
+    let e = f.envelope(&p);
+    assert_eq!(
+        e.max_thrust,
+        100.0 * p.mass * p.g,
+        "ideal actuator: 100 m g"
+    );
+    assert_eq!(e.max_torque, 1.0e4 * 2.2);
+}

@@ -229,7 +229,7 @@ impl Stage for MixerNode {
     type In = ControlCmd;
     type Out = MotorCmd;
     fn step(&mut self, input: &ControlCmd) -> MotorCmd {
-        MixerNode::step(self, input)
+        MixerNode::step(self, input.header.tick, Some(input), None)
     }
 }
 
