@@ -11,8 +11,10 @@
 //!   superseded samples ([`Arrivals`]);
 //! - per cycle: the input flags STALE and LOST ([`check_input`]), MISSED and overrun
 //!   ([`Schedule::lateness`]), the slots a late realtime stage skips
-//!   ([`Schedule::catch_up`]), the cycle an event-woken stage runs ([`woken_cycle`]), and
-//!   whether a lockstep/event wait proceeds, keeps waiting or gives up ([`wait_step`]);
+//!   ([`Schedule::catch_up`]), the cycle an event-woken stage runs ([`woken_cycle`]),
+//!   whether a lockstep/event wait proceeds, keeps waiting or gives up ([`wait_step`]), and
+//!   when a stage that runs every period (the mixer) stops waiting for its input and runs
+//!   the cycle without it ([`stand_in_grace_ns`], [`stand_in_due`], [`stage_wait`]);
 //! - per run: the counters of the timing summary ([`Tally`]) and the cycle ranges that were
 //!   not run ([`missing_ranges`]).
 //!
@@ -164,6 +166,8 @@ pub enum WaitStep {
     Terminate,
     /// Nothing for longer than the input timeout: fail.
     TimedOut,
+    /// No input, but the cycle is due without it ([`stage_wait`] only): run it with none.
+    RunWithout,
 }
 
 /// Decides a wait step from a drain (`fresh`), the termination flag and `waited_ns`, the
@@ -180,6 +184,62 @@ pub fn wait_step(fresh: bool, terminate: bool, waited_ns: u64, timeout_ns: u64) 
         WaitStep::TimedOut
     } else {
         WaitStep::Idle
+    }
+}
+
+/// A lockstep or event stage that runs every period (the mixer): how long after the
+/// plant state of a cycle it waits for that cycle's input before it runs the cycle
+/// without it. Event mode: 2 periods. Lockstep: 100 ms or the input timeout, whichever is
+/// shorter. Realtime: `None` (the stage runs on its slot anyway).
+#[inline]
+pub fn stand_in_grace_ns(mode: Mode, period_ns: u64, input_timeout_ns: u64) -> Option<u64> {
+    match mode {
+        Mode::Realtime => None,
+        Mode::Event => Some(period_ns.saturating_mul(2)),
+        Mode::Lockstep => Some(LOCKSTEP_GRACE_NS.min(input_timeout_ns)),
+    }
+}
+
+/// The lockstep bound of [`stand_in_grace_ns`], ns.
+pub const LOCKSTEP_GRACE_NS: u64 = 100_000_000;
+
+/// When cycle `k` of such a stage falls due without its input: `aux` is the tick and
+/// publish stamp of the newest plant state held. The state of tick `k` arrived (the newest
+/// has tick `k` or later; a newer one stands `tick - k` periods after it) and `grace_ns`
+/// has passed since its stamp. `None` while no state of tick `k` or later is held.
+#[inline]
+pub fn stand_in_at(aux: Option<(u64, u64)>, k: u64, grace_ns: u64, period_ns: u64) -> Option<u64> {
+    let (tick, t_ns) = aux.filter(|a| a.0 >= k)?;
+    let back = (tick - k).saturating_mul(period_ns);
+    Some(t_ns.saturating_sub(back).saturating_add(grace_ns))
+}
+
+/// Whether cycle `k` is due without its input at `now_ns` ([`stand_in_at`]).
+#[inline]
+pub fn stand_in_due(
+    aux: Option<(u64, u64)>,
+    k: u64,
+    now_ns: u64,
+    grace_ns: u64,
+    period_ns: u64,
+) -> bool {
+    stand_in_at(aux, k, grace_ns, period_ns).is_some_and(|due| now_ns >= due)
+}
+
+/// [`wait_step`] for a stage that may run a cycle without its input: as there, except that
+/// with no fresh input and no termination, a cycle that is `due` ([`stand_in_due`]) runs
+/// ([`WaitStep::RunWithout`]) before the timeout is looked at.
+#[inline]
+pub fn stage_wait(
+    fresh: bool,
+    terminate: bool,
+    waited_ns: u64,
+    timeout_ns: u64,
+    due: bool,
+) -> WaitStep {
+    match wait_step(fresh, terminate, waited_ns, timeout_ns) {
+        WaitStep::Idle | WaitStep::TimedOut if due => WaitStep::RunWithout,
+        w => w,
     }
 }
 

@@ -12,7 +12,8 @@ use std::path::Path;
 pub struct CycleRecord<M> {
     /// The process ran this cycle (false: skipped after an overrun, or never reached).
     pub present: bool,
-    /// It published a new message this cycle (false: the input was stale; `msg` is held).
+    /// It published a message this cycle (false: a controller with no new input; `msg` is
+    /// the held one). The mixer publishes every cycle it runs.
     pub published: bool,
     /// Shell flags of the cycle ([`quadrig::msg::flags`]: STALE, LOST, MISSED).
     pub flags: u32,

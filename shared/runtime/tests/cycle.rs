@@ -3,8 +3,9 @@
 
 use quadrig::msg::flags::{LOST, MISSED, STALE};
 use quadrig_runtime::cycle::{
-    check_input, missing_ranges, seq_gap, timer_driven, wait_step, waits_for_upstream, woken_cycle,
-    Arrivals, Expect, InputCheck, Lateness, Schedule, SeqTracker, Tally, WaitStep,
+    check_input, missing_ranges, seq_gap, stage_wait, stand_in_at, stand_in_due, stand_in_grace_ns,
+    timer_driven, wait_step, waits_for_upstream, woken_cycle, Arrivals, Expect, InputCheck,
+    Lateness, Schedule, SeqTracker, Tally, WaitStep, LOCKSTEP_GRACE_NS,
 };
 use quadrig_runtime::{Mode, Role};
 
@@ -184,6 +185,72 @@ fn wait_step_table() {
     }
     assert_eq!(wait_step(false, false, 1, 0), WaitStep::TimedOut);
     assert_eq!(wait_step(false, false, 0, 0), WaitStep::Idle);
+}
+
+#[test]
+fn stand_in_grace_per_mode() {
+    let ms = 1_000_000;
+    assert_eq!(stand_in_grace_ns(Mode::Realtime, ms, 5_000 * ms), None);
+    assert_eq!(stand_in_grace_ns(Mode::Event, ms, 5_000 * ms), Some(2 * ms));
+    assert_eq!(
+        stand_in_grace_ns(Mode::Lockstep, ms, 5_000 * ms),
+        Some(LOCKSTEP_GRACE_NS)
+    );
+    assert_eq!(LOCKSTEP_GRACE_NS, 100 * ms);
+    assert_eq!(
+        stand_in_grace_ns(Mode::Lockstep, ms, 30 * ms),
+        Some(30 * ms)
+    );
+}
+
+#[test]
+fn stand_in_due_table() {
+    let (t, g) = (1_000, 2_000); // period, grace
+                                 // (newest plant state (tick, stamp), cycle k, now, due at)
+    let cases = [
+        (None, 0, MAX, None),                         // no state yet: never
+        (Some((4, 10_000)), 5, MAX, None),            // only an older state: never
+        (Some((5, 10_000)), 5, 11_999, Some(12_000)), // the state of k: stamp + grace
+        (Some((5, 10_000)), 5, 12_000, Some(12_000)), // exactly then: due
+        (Some((7, 10_000)), 5, 10_000, Some(10_000)), // a newer one, 2 periods on
+        (Some((9, 1_000)), 0, 2_000, Some(2_000)),    // the stamp saturates at 0
+    ];
+    for (aux, k, now, at) in cases {
+        assert_eq!(stand_in_at(aux, k, g, t), at, "{aux:?} k {k}");
+        assert_eq!(
+            stand_in_due(aux, k, now, g, t),
+            at.is_some_and(|a| now >= a),
+            "{aux:?} k {k} now {now}"
+        );
+    }
+}
+
+#[test]
+fn stage_wait_table() {
+    let t = 5_000_000_000;
+    // (fresh, termination, waited, due, decision)
+    let cases = [
+        (true, false, 0, true, WaitStep::Proceed), // a fresh input beats the stand-in
+        (false, true, 0, true, WaitStep::Terminate),
+        (false, false, 0, true, WaitStep::RunWithout),
+        (false, false, t + 1, true, WaitStep::RunWithout), // runs rather than failing
+        (false, false, t + 1, false, WaitStep::TimedOut),
+        (false, false, 0, false, WaitStep::Idle),
+    ];
+    for (fresh, term, waited, due, want) in cases {
+        assert_eq!(
+            stage_wait(fresh, term, waited, t, due),
+            want,
+            "fresh {fresh} term {term} waited {waited} due {due}"
+        );
+    }
+    // Not due, it is wait_step.
+    for (fresh, term, waited) in [(true, false, 0), (false, false, t + 1), (false, true, 0)] {
+        assert_eq!(
+            stage_wait(fresh, term, waited, t, false),
+            wait_step(fresh, term, waited, t)
+        );
+    }
 }
 
 #[test]

@@ -158,14 +158,15 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
 /// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
 /// (`fly`); drop back to SCHED_OTHER; write the outputs.
-fn run_role<I: Wire, O: Wire>(
+fn run_role<I: Wire, O: Wire, A: Wire>(
     opts: &ShellOptions,
     role: Role,
     log_cycles: usize,
-    fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
+    aux: bool,
+    fly: impl FnOnce(&Handshake, &mut Io<I, O, A>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
     let (node, mut hs) = setup(role, opts)?;
-    let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
+    let mut io = Io::<I, O, A>::open(&node, &opts.prefix, aux)?;
     let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
@@ -195,10 +196,11 @@ pub fn run_plant(
     backend: &mut dyn PlantBackend,
 ) -> Result<Outcome, ShellError> {
     // The plant logs x_0 .. x_N: one row more than the cycles.
-    run_role::<MotorCmd, PlantState>(
+    run_role::<MotorCmd, PlantState, MotorCmd>(
         opts,
         Role::Plant,
         opts.config.sim.cycles() + 1,
+        false,
         |hs, io, run| plant_loop(opts, hs, io, run, backend),
     )
 }
@@ -211,16 +213,44 @@ pub trait Stage {
     type In: Wire;
     /// Output topic.
     type Out: Wire;
-    /// The pure step.
-    fn step(&mut self, input: &Self::In) -> Self::Out;
+    /// A second input, read without waiting for it; the stage sees its newest sample
+    /// (the mixer: the plant state).
+    type Aux: Wire;
+    /// Whether the stage reads [`Stage::Aux`] at all (opens its subscriber).
+    const READS_AUX: bool;
+    /// Whether the stage steps every period, with or without a fresh input (the mixer).
+    /// In realtime every stage wakes on every slot; such a stage also publishes on every
+    /// slot. In lockstep and event mode it is still woken by its input, but once the
+    /// plant state of cycle `k` has waited [`crate::cycle::stand_in_grace_ns`] for the
+    /// input of cycle `k`, it runs cycle `k` without it (and drops an input that arrives
+    /// for a cycle it already ran).
+    const EVERY_PERIOD: bool;
+    /// The pure step of cycle `tick`: `input` is `Some` only when a new input arrived
+    /// (this cycle's, or in realtime whatever came since the last slot), `aux` the newest
+    /// second input. `None`: nothing to publish this cycle.
+    fn step(
+        &mut self,
+        tick: u64,
+        input: Option<&Self::In>,
+        aux: Option<&Self::Aux>,
+    ) -> Option<Self::Out>;
 }
 
 impl Stage for CtrlNode {
     const ROLE: Role = Role::Ctrl;
     type In = PlantState;
     type Out = ControlCmd;
-    fn step(&mut self, input: &PlantState) -> ControlCmd {
-        CtrlNode::step(self, input)
+    /// Never read (`READS_AUX` is false).
+    type Aux = PlantState;
+    const READS_AUX: bool = false;
+    const EVERY_PERIOD: bool = false;
+    fn step(
+        &mut self,
+        _tick: u64,
+        input: Option<&PlantState>,
+        _aux: Option<&PlantState>,
+    ) -> Option<ControlCmd> {
+        input.map(|s| CtrlNode::step(self, s))
     }
 }
 
@@ -228,14 +258,26 @@ impl Stage for MixerNode {
     const ROLE: Role = Role::Mixer;
     type In = ControlCmd;
     type Out = MotorCmd;
-    fn step(&mut self, input: &ControlCmd) -> MotorCmd {
-        MixerNode::step(self, input.header.tick, Some(input), None)
+    type Aux = PlantState;
+    const READS_AUX: bool = true;
+    const EVERY_PERIOD: bool = true;
+    fn step(
+        &mut self,
+        tick: u64,
+        input: Option<&ControlCmd>,
+        aux: Option<&PlantState>,
+    ) -> Option<MotorCmd> {
+        Some(MixerNode::step(self, tick, input, aux))
     }
 }
 
 /// Runs the controller or the mixer process.
 pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome, ShellError> {
-    run_role::<S::In, S::Out>(opts, S::ROLE, opts.config.sim.cycles(), |hs, io, run| {
-        stage_loop(opts, hs, io, run, stage)
-    })
+    run_role::<S::In, S::Out, S::Aux>(
+        opts,
+        S::ROLE,
+        opts.config.sim.cycles(),
+        S::READS_AUX,
+        |hs, io, run| stage_loop(opts, hs, io, run, stage),
+    )
 }

@@ -50,7 +50,8 @@ pub(super) fn plant_loop(
                     input_timeout,
                 ) {
                     WaitStep::Proceed => break dr,
-                    WaitStep::Idle => io.wait(Duration::from_millis(50))?,
+                    // The plant has no stand-in: wait_step never runs without input.
+                    WaitStep::Idle | WaitStep::RunWithout => io.wait(Duration::from_millis(50))?,
                     WaitStep::Terminate => {
                         outcome = Outcome::Terminated;
                         break 'cycles;

@@ -1,6 +1,7 @@
 //! One role's data ports: the input subscriber and its event listener, the output publisher
 //! and its notifier, the digests of both, and the sequence bookkeeping of the input
-//! ([`crate::cycle::SeqTracker`]).
+//! ([`crate::cycle::SeqTracker`]); for the mixer also a second, read-only subscriber (the
+//! plant state), of which it keeps the newest sample.
 
 use super::error::{io_err, ShellError};
 use crate::clock::{now_ns, sleep_until, Wake};
@@ -20,9 +21,14 @@ use std::time::Duration;
 /// (without work), ns; see `Io::warm_up`.
 pub const PREROLL_NS: u64 = 20_000_000;
 
-/// Everything one role needs: its input and output ports and their bookkeeping.
-pub(super) struct Io<I: Wire, O: Wire> {
+/// Everything one role needs: its input and output ports and their bookkeeping, and the
+/// optional second input `A` (no digest, no sequence check, no event: only its newest
+/// sample counts).
+pub(super) struct Io<I: Wire, O: Wire, A: Wire = I> {
     sub: Subscriber<ipc::Service, I, ()>,
+    aux: Option<Subscriber<ipc::Service, A, ()>>,
+    /// The newest sample of the second input, if any.
+    pub(super) aux_newest: Option<A>,
     publ: Publisher<ipc::Service, O, ()>,
     listener: Listener<ipc::Service>,
     notifier: Notifier<ipc::Service>,
@@ -43,10 +49,22 @@ pub(super) struct Drained {
     pub(super) cost_ns: u64,
 }
 
-impl<I: Wire, O: Wire> Io<I, O> {
-    pub(super) fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<Self, ShellError> {
+impl<I: Wire, O: Wire, A: Wire> Io<I, O, A> {
+    /// Opens the ports; the subscriber of the second input only if `aux`.
+    pub(super) fn open(
+        node: &Node<ipc::Service>,
+        prefix: &str,
+        aux: bool,
+    ) -> Result<Self, ShellError> {
+        let aux = if aux {
+            Some(svc::subscriber::<A>(node, prefix, A::TOPIC, Qos::Data)?)
+        } else {
+            None
+        };
         Ok(Io {
             sub: svc::subscriber::<I>(node, prefix, I::TOPIC, Qos::Data)?,
+            aux,
+            aux_newest: None,
             publ: svc::publisher::<O>(node, prefix, O::TOPIC, Qos::Data)?,
             listener: svc::listener(node, prefix, I::TOPIC)?,
             notifier: svc::notifier(node, prefix, O::TOPIC)?,
@@ -89,6 +107,31 @@ impl<I: Wire, O: Wire> Io<I, O> {
         Ok(Drained { arrivals, cost_ns })
     }
 
+    /// Receives everything queued on the second input and keeps the newest; returns the
+    /// iceoryx2 cost, ns (0 without a second input).
+    #[inline]
+    pub(super) fn drain_aux(&mut self) -> Result<u64, ShellError> {
+        let Some(sub) = &self.aux else {
+            return Ok(0);
+        };
+        let t = now_ns();
+        loop {
+            let got = sub
+                .receive()
+                .map_err(|e| io_err("receive", A::TOPIC, e))?
+                .map(|s| *s.payload());
+            let Some(m) = got else { break };
+            self.aux_newest = Some(m);
+        }
+        Ok(now_ns() - t)
+    }
+
+    /// The tick and publish stamp of the newest sample of the second input.
+    #[inline]
+    pub(super) fn aux_stamp(&self) -> Option<(u64, u64)> {
+        self.aux_newest.map(|m| (m.header().tick, m.header().t_ns))
+    }
+
     /// Stamps and publishes `msg` zero-copy; returns the publish cost (loan, write, send;
     /// the digest is left out).
     #[inline]
@@ -118,6 +161,10 @@ impl<I: Wire, O: Wire> Io<I, O> {
         self.publ
             .update_connections()
             .map_err(|e| io_err("connect", O::TOPIC, e))?;
+        if let Some(aux) = &self.aux {
+            aux.update_connections()
+                .map_err(|e| io_err("connect", A::TOPIC, e))?;
+        }
         let Some((first, period)) = first_slot else {
             return Ok(());
         };
