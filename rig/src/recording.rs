@@ -213,13 +213,14 @@ pub struct TimingMsg {
 pub struct EventMsg {
     /// Cycle index k.
     pub tick: u64,
-    /// stale, lost, missed, saturated, on_ground, crashed, not_run, host_verdict.
+    /// stale, lost, missed, saturated, rejected, on_ground, crashed, not_run, failsafe,
+    /// host_verdict.
     pub kind: String,
     /// plant, ctrl, mixer, or rig (the merged telemetry).
     pub process: String,
     /// Entering (true) or leaving (false) the condition.
     pub active: bool,
-    /// Free text (the host verdict).
+    /// Free text (the host verdict; for failsafe: `<action>, <reason>`).
     pub detail: String,
 }
 
@@ -515,15 +516,31 @@ pub struct ProcLogs<'a> {
     pub verdict: Option<String>,
 }
 
+/// The failsafe's entries and exits in the mixer's own log (the cycles it ran).
+pub fn failsafe_events(
+    cfg: &RunConfig,
+    mixer: &[CycleRecord<quadrig::msg::MotorCmd>],
+) -> Vec<quadrig::failsafe::FailsafeEvent> {
+    quadrig::failsafe::events(
+        (0u64..)
+            .zip(mixer)
+            .filter(|(_, r)| r.present)
+            .map(|(k, r)| (k, r.msg.flags)),
+        cfg.failsafe.action,
+        cfg.sim.period(),
+    )
+}
+
 fn period_ns(cfg: &RunConfig) -> u64 {
     (1e9 / cfg.sim.rate_hz).round() as u64
 }
 
-const FLAG_NAMES: [(u32, &str); 6] = [
+const FLAG_NAMES: [(u32, &str); 7] = [
     (flags::STALE, "stale"),
     (flags::LOST, "lost"),
     (flags::MISSED, "missed"),
     (flags::SATURATED, "saturated"),
+    (flags::REJECTED, "rejected"),
     (flags::ON_GROUND, "on_ground"),
     (flags::CRASHED, "crashed"),
 ];
@@ -982,11 +999,36 @@ fn path_scene(rows: &[TelemetryRow], t0: u64) -> serde_json::Value {
     })
 }
 
-/// Events, by tick: edges of the merged flags, and of each process's own; the host
+/// Events, by tick: edges of the merged flags, and of each process's own; the failsafe's
+/// entries and exits (from the mixer's own log in a rig run, else from the rows); the host
 /// verdict last.
-fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg)> {
+fn events(
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    procs: Option<&ProcLogs>,
+) -> Vec<(u64, EventMsg)> {
     let mut events = Vec::new();
     edges("rig", rows.iter().map(|r| (r.tick, r.flags)), &mut events);
+    let failsafe = match procs {
+        Some(p) => failsafe_events(cfg, p.mixer),
+        None => quadrig::failsafe::events(
+            rows.iter().map(|r| (r.tick, r.flags)),
+            cfg.failsafe.action,
+            cfg.sim.period(),
+        ),
+    };
+    for e in failsafe {
+        events.push((
+            e.tick,
+            EventMsg {
+                tick: e.tick,
+                kind: "failsafe".into(),
+                process: "mixer".into(),
+                active: e.kind == "enter",
+                detail: format!("{}, {}", e.action, e.reason),
+            },
+        ));
+    }
     if let Some(p) = procs {
         let n = rows.len();
         let own = |log: Vec<(bool, u32)>| -> Vec<(u64, u32)> {
@@ -1149,6 +1191,7 @@ fn row_chunk(
 /// row at or after its tick), and the last row's pose if its tick was not due. Its time
 /// range overlaps the row chunks', which MCAP allows.
 fn final_chunk(
+    cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
     pn: u64,
@@ -1156,7 +1199,7 @@ fn final_chunk(
     let mut b = ChunkBuf::new(Vec::with_capacity(64 << 10));
     let t0 = rows.first().map_or(0, |r| r.tick) * pn;
     b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
-    let events = events(rows, procs);
+    let events = events(cfg, rows, procs);
     let n = rows.len();
     let mut last_pose = rows.last().filter(|r| !pose_due(r)).map(|r| {
         let log = r.tick * pn;
@@ -1519,7 +1562,7 @@ pub fn write_with(
                 })
                 .collect::<anyhow::Result<Vec<BuiltChunk>>>()
         },
-        || final_chunk(rows, procs, pn),
+        || final_chunk(cfg, rows, procs, pn),
     );
     let mut file = match streamed {
         Some(s) => s.join()?.0,

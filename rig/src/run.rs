@@ -229,6 +229,10 @@ pub struct RunReport {
     /// The cycles each process did not run (all of them in `not_run.csv`).
     #[serde(default)]
     pub not_run: NotRunReport,
+    /// The failsafe's entries and exits, from the mixer's own log (tick, time, action,
+    /// reason).
+    #[serde(default)]
+    pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
     /// The host probed just before and after the flight, judged against the rig's misses
     /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
     #[serde(default)]
@@ -1074,6 +1078,7 @@ fn gather(
         failure,
         missing,
         not_run,
+        failsafe: crate::recording::failsafe_events(cfg, &mixer),
         host,
         timing,
         pids: Pids {
@@ -1252,6 +1257,13 @@ pub fn render(r: &RunReport) -> String {
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);
+    }
+    for e in &r.failsafe {
+        let _ = writeln!(
+            s,
+            "failsafe: {} at tick {} ({:.3} s): {}, {}",
+            e.kind, e.tick, e.t_s, e.action, e.reason
+        );
     }
     for miss in &r.missing {
         let _ = writeln!(s, "missing: {miss}");

@@ -57,7 +57,10 @@ pub fn merge(
         row.flags |= p.flags | cf | mf;
         rows.push(row);
         if let Some(mr) = mixer.get(k) {
-            if mr.present && mr.published && mr.msg.header.tick == k as u64 && p.published {
+            // Only a motor command mixed from cycle k's own command: the mixer publishes
+            // every cycle, with a held or failsafe command when none came.
+            let own = mr.input.tick == k as u64 && mr.flags & flags::STALE == 0;
+            if mr.present && mr.published && own && mr.msg.header.tick == k as u64 && p.published {
                 s2a.record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
             }
         }
