@@ -434,17 +434,31 @@ fn plant_keeps_cadence_while_ctrl_is_stopped() {
         (0..20_000_000 + host_max).contains(&lag),
         "plant lag at the end {lag} ns (host probe max {host_max} ns)"
     );
-    let stale = u(&p["stale_inputs"]);
-    assert!(stale >= 35, "plant stale inputs {stale}");
+    // The mixer runs every period: while the controller is stopped it sends the
+    // failsafe's commands, so the stall shows as the mixer's stale inputs (the plant's
+    // motor commands keep coming).
+    let stale = u(&own_timing(&r, "mixer")["stale_inputs"]);
+    assert!(stale >= 35, "mixer stale inputs {stale}");
     let rows = telemetry_of(&r);
     let flagged = rows.iter().filter(|r| r.flags & flags::STALE != 0).count() as u64;
     assert!(
         flagged >= stale,
         "stale rows {flagged} < stale inputs {stale}"
     );
+    // The failsafe engaged for staleness and let go again before the end.
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    let enters = fs.iter().filter(|e| e["kind"] == "enter").count();
+    assert!(enters >= 1, "{r}");
+    assert!(fs.iter().any(|e| e["reason"] == "stale"), "{r}");
+    assert_eq!(
+        fs.iter().filter(|e| e["kind"] == "leave").count(),
+        enters,
+        "{r}"
+    );
     let c = own_timing(&r, "ctrl");
     eprintln!(
-        "sigstop: plant stale {stale}, rows flagged stale {flagged}, ctrl missing {}",
+        "sigstop: plant stale {}, mixer stale {stale}, rows flagged stale {flagged}, failsafe {fs:?}, ctrl missing {}",
+        p["stale_inputs"],
         c["missing_cycles"]
     );
     let gaps = c["missing_cycles"].as_array().expect("array");
