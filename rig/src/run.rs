@@ -12,8 +12,8 @@ mod merge;
 pub mod supervise;
 
 pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
-pub use supervise::{Fault, Restart};
 pub use logs::LogsReport;
+pub use supervise::{Fault, Restart};
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
@@ -270,6 +270,10 @@ pub struct RunReport {
     /// whether the launcher recovered it (a process killed before it wrote its log).
     #[serde(default)]
     pub logs: LogsReport,
+    /// The failsafe's entries and exits, from the mixer's own log (tick, time, action,
+    /// reason).
+    #[serde(default)]
+    pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
     /// The host probed just before and after the flight, judged against the rig's misses
     /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
     #[serde(default)]
@@ -1153,6 +1157,7 @@ fn gather(
         faults,
         not_run,
         logs,
+        failsafe: crate::recording::failsafe_events(cfg, &mixer),
         host,
         timing,
         pids: Pids {
@@ -1344,6 +1349,13 @@ pub fn render(r: &RunReport) -> String {
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);
+    }
+    for e in &r.failsafe {
+        let _ = writeln!(
+            s,
+            "failsafe: {} at tick {} ({:.3} s): {}, {}",
+            e.kind, e.tick, e.t_s, e.action, e.reason
+        );
     }
     if let Some(l) = &r.live {
         let _ = writeln!(

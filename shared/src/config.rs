@@ -6,6 +6,7 @@
 
 use crate::control::{ControllerConfig, ControllerKind, FoConfig, GainOverrides, Tuning};
 use crate::disturbance::DisturbanceConfig;
+use crate::failsafe::FailsafeConfig;
 use crate::fractional::FoMethod;
 use crate::mixer::SaturationPriority;
 use crate::model::Airframe;
@@ -47,23 +48,6 @@ pub struct MixerConfig {
     pub priority: SaturationPriority,
 }
 
-/// Failsafe settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FailsafeConfig {
-    /// Plant: the command age limit K, periods without a fresh motor command before the
-    /// plant applies its safe output (1..=100000, default 10).
-    pub plant_age_periods: u64,
-}
-
-impl Default for FailsafeConfig {
-    fn default() -> Self {
-        FailsafeConfig {
-            plant_age_periods: 10,
-        }
-    }
-}
-
 /// A fully resolved run configuration: everything the three nodes need.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -81,7 +65,8 @@ pub struct RunConfig {
     /// Disturbances (all off by default).
     #[serde(default)]
     pub disturbance: DisturbanceConfig,
-    /// Failsafe timeouts and actions.
+    /// The mixer's failsafe on stale or invalid commands and the plant's command age limit
+    /// (`[failsafe]`; defaults when absent).
     #[serde(default)]
     pub failsafe: FailsafeConfig,
 }
@@ -184,8 +169,8 @@ impl RunConfig {
                 substeps: 1,
             },
             mixer: MixerConfig::default(),
-            failsafe: FailsafeConfig::default(),
             disturbance: DisturbanceConfig::default(),
+            failsafe: FailsafeConfig::default(),
         }
     }
 
@@ -585,7 +570,41 @@ impl RunConfig {
                 Hi::Finite,
             )?;
         }
-        Ok(())
+        self.validate_failsafe()
+    }
+
+    fn validate_failsafe(&self) -> Result<(), ConfigError> {
+        let f = &self.failsafe;
+        range(
+            "failsafe.stale_periods",
+            f64::from(f.stale_periods),
+            Lo::Closed(1.0),
+            Hi::Closed(10_000.0),
+        )?;
+        range(
+            "failsafe.recover_periods",
+            f64::from(f.recover_periods),
+            Lo::Closed(1.0),
+            Hi::Closed(100_000.0),
+        )?;
+        if let Some(v) = f.max_thrust_n {
+            range("failsafe.max_thrust_n", v, Lo::Open(0.0), Hi::Finite)?;
+        }
+        if let Some(v) = f.max_torque_nm {
+            range("failsafe.max_torque_nm", v, Lo::Open(0.0), Hi::Finite)?;
+        }
+        range(
+            "failsafe.land_speed_mps",
+            f.land_speed_mps,
+            Lo::Open(0.0),
+            Hi::Closed(2.0),
+        )?;
+        range(
+            "failsafe.ease_s",
+            f.ease_s,
+            Lo::Closed(0.0),
+            Hi::Closed(60.0),
+        )
     }
 
     fn validate_scenario(&self) -> Result<(), ConfigError> {

@@ -153,7 +153,7 @@ fn kill9_of_the_mixer_engages_the_plants_age_limit_after_exactly_k_periods() {
     assert_eq!(first as u64, last_fresh + k_limit + 1);
     assert!(log[first..]
         .iter()
-        .filter(|c| c.present)
+        .filter(|c| c.is_present())
         .all(|c| c.flags & flags::CMD_EXPIRED != 0 && c.msg.flags & flags::CMD_EXPIRED != 0));
     let _ = std::fs::remove_dir_all(&dir);
 }

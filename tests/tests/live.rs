@@ -198,17 +198,17 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
         }
     };
     for c in cyclelog::read::<PlantState>(&run.join("plant.csv")).expect("plant log") {
-        if c.present {
+        if c.is_present() {
             add(c.wake_ns, c.deadline_ns)
         }
     }
     for c in cyclelog::read::<ControlCmd>(&run.join("ctrl.csv")).expect("ctrl log") {
-        if c.present {
+        if c.is_present() {
             add(c.wake_ns, c.deadline_ns)
         }
     }
     for c in cyclelog::read::<MotorCmd>(&run.join("mixer.csv")).expect("mixer log") {
-        if c.present {
+        if c.is_present() {
             add(c.wake_ns, c.deadline_ns)
         }
     }

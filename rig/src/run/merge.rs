@@ -57,8 +57,12 @@ pub fn merge(
         row.flags |= p.flags | cf | mf;
         rows.push(row);
         if let Some(mr) = mixer.get(k) {
+            // Only a motor command mixed from cycle k's own command: the mixer publishes
+            // every cycle, with a held or failsafe command when none came.
+            let own = mr.input.tick == k as u64 && mr.flags & flags::STALE == 0;
             if mr.is_present()
                 && mr.is_published()
+                && own
                 && mr.msg.header.tick == k as u64
                 && p.is_published()
             {

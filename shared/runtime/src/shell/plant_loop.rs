@@ -54,7 +54,8 @@ pub(super) fn plant_loop(
                     input_timeout,
                 ) {
                     WaitStep::Proceed => break dr,
-                    WaitStep::Idle => {
+                    // The plant has no stand-in: wait_step never runs without input.
+                    WaitStep::Idle | WaitStep::RunWithout => {
                         hs.heartbeat(now_ns(), run.tally.cycles);
                         io.wait(WAIT_SLICE)?
                     }
