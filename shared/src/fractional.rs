@@ -124,6 +124,27 @@ impl GrunwaldLetnikov {
         self.hist[self.pos] = x;
         self.hist[self.pos + m] = x;
     }
+
+    /// Zero-order hold over `n` missing samples: the newest committed sample is pushed
+    /// again `n` times (0 before any commit, the zero pre-history). Capped at `L - 1`
+    /// pushes, after which the window holds nothing else (docs/equations.md, time-true
+    /// memory).
+    fn hold(&mut self, n: u64) {
+        let m = self.weights.len();
+        if m == 0 {
+            return;
+        }
+        let last = self.hist[self.pos];
+        for _ in 0..n.min(m as u64) {
+            self.push(last);
+        }
+    }
+
+    /// Back to the freshly built state: an empty (all-zero) history.
+    fn reset(&mut self) {
+        self.hist.fill(0.0);
+        self.pos = 0;
+    }
 }
 
 /// Oustaloup's approximation of `s^r` on `[wb, wh]` with `2N+1` sections, each
@@ -206,6 +227,34 @@ impl Oustaloup {
         u
     }
 
+    /// Zero-order hold over `n` missing samples: the cascade runs `n` more steps on the
+    /// newest committed input. Section 0's stored `x_{n-1}` is that input times the gain,
+    /// exactly as [`Oustaloup::advance`] fed it, so this equals `n` commits of that sample
+    /// bit for bit.
+    fn hold(&mut self, n: u64) {
+        let Some(first) = self.state.first() else {
+            return;
+        };
+        let u0 = first[0];
+        for _ in 0..n {
+            let mut u = u0;
+            let mut e = 0.0;
+            for (&[b0, b1, a1], st) in self.coef.iter().zip(self.state.iter_mut()) {
+                let y = b0 * u + b1 * st[0] - a1 * st[1];
+                *st = [u, y];
+                e = b0 * e + b1 * u - a1 * y;
+                u = y;
+            }
+            self.next.e = e;
+        }
+    }
+
+    /// Back to the freshly built state: every section at rest.
+    fn reset(&mut self) {
+        self.state.fill([0.0; 2]);
+        self.next.e = 0.0;
+    }
+
     /// The frequency response of the discrete filter at `w` rad/s for step `h`.
     pub fn response(&self, w: f64, h: f64) -> (f64, f64) {
         // z^-1 = e^{-j w h}; each section (b0 + b1 z^-1) / (1 + a1 z^-1).
@@ -270,6 +319,29 @@ impl FractionalOperator {
             FractionalOperator::Oustaloup(o) => {
                 o.advance(x);
             }
+        }
+    }
+
+    /// Advances the operator over `n` missing samples with its input held (zero-order
+    /// hold: the newest committed sample repeated, docs/equations.md, time-true memory),
+    /// so that the next commit lands `n + 1` periods after the previous one. `hold(0)`
+    /// does nothing.
+    #[inline]
+    pub fn hold(&mut self, n: u64) {
+        if n == 0 {
+            return;
+        }
+        match self {
+            FractionalOperator::Gl(g) => g.hold(n),
+            FractionalOperator::Oustaloup(o) => o.hold(n),
+        }
+    }
+
+    /// Forgets the whole history: the operator is as freshly built (no allocation).
+    pub fn reset(&mut self) {
+        match self {
+            FractionalOperator::Gl(g) => g.reset(),
+            FractionalOperator::Oustaloup(o) => o.reset(),
         }
     }
 

@@ -91,6 +91,23 @@ impl ChannelLaw {
         &self.g
     }
 
+    /// Advances the law's memory over `n` missing periods with each operator's input
+    /// held (FOBSMC: `e2` into `D^-alpha`, `v` into `D^alpha`; docs/equations.md,
+    /// time-true memory). The integer-order laws have no memory.
+    #[inline]
+    pub fn hold(&mut self, n: u64) {
+        for op in self.integral.iter_mut().chain(self.derivative.iter_mut()) {
+            op.hold(n);
+        }
+    }
+
+    /// Forgets the operators' histories: the law is as freshly built.
+    pub fn reset(&mut self) {
+        for op in self.integral.iter_mut().chain(self.derivative.iter_mut()) {
+            op.reset();
+        }
+    }
+
     /// Commanded second derivative of the coordinate.
     #[inline]
     pub fn step(&mut self, e1: f64, e1d: f64, qdd_d: f64) -> f64 {
