@@ -36,9 +36,13 @@ pub struct Pid {
 }
 
 impl Pid {
-    /// `kp e + ki int(e) + kd de/dt`, with `de/dt` given (`Some`) or differenced.
+    /// `kp e + ki int(e) + kd de/dt`, with `de/dt` given (`Some`) or differenced, `dt`
+    /// seconds after the previous step: the integrator adds `e dt` (the rectangle over the
+    /// whole interval, so a gap of `g` periods adds `e g h`; docs/equations.md, time-true
+    /// memory) and the difference is taken over `dt`.
     #[inline]
-    pub fn step(&mut self, g: &PidGains, e: f64, e_rate: Option<f64>, h: f64) -> f64 {
+    pub fn step(&mut self, g: &PidGains, e: f64, e_rate: Option<f64>, dt: f64) -> f64 {
+        let h = dt;
         self.integral += e * h;
         if g.ki > 0.0 {
             // Anti-windup by clamping the integrator state (PX4's integrator limit).
