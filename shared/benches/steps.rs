@@ -58,7 +58,7 @@ fn bench_controller(bencher: Bencher, cfg: RunConfig) {
             body_rates: [0.01, -0.01 * s, 0.02],
             motor_speeds: [1.0, 1.01, 0.99, 1.0],
         };
-        ctrl.step(black_box(&m), black_box(&r))
+        ctrl.step(black_box(&m), black_box(&r), 1)
     });
 }
 

@@ -71,7 +71,9 @@ pub struct ControlCmd {
     pub euler_ref: [f64; 3],
     /// Position reference r(kT), m.
     pub pos_ref: [f64; 3],
-    /// Flags ([`flags`]): the shell ORs in STALE, LOST and MISSED of the cycle.
+    /// Flags ([`flags`]): REJECTED when the state was not finite or the computed wrench
+    /// was not, and the last valid command went out instead; RESET when the controller
+    /// re-initialised; the shell ORs in STALE, LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
@@ -117,8 +119,15 @@ pub mod flags {
     /// Mixer: at least one motor was clamped.
     pub const SATURATED: u32 = 1 << 5;
     /// Mixer: the command held a non-finite value; the last valid motor command (idle if
-    /// none yet) went out instead.
+    /// none yet) went out instead. Controller: the state held a non-finite value, or the
+    /// wrench computed from it was not finite; the last valid command (hover if none yet)
+    /// went out instead.
     pub const REJECTED: u32 = 1 << 6;
+    /// Controller: it re-initialised its memories this cycle (fresh laws, filters at the
+    /// measured attitude): the plant's time went backwards or its sequence restarted (a
+    /// plant restart), a gap was longer than `control::MAX_GAP_S`, or its output was not
+    /// finite (then with REJECTED).
+    pub const RESET: u32 = 1 << 9;
 }
 
 const _: () = assert!(core::mem::size_of::<Header>() == 24);

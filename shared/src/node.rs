@@ -4,7 +4,7 @@
 //! trajectories bit-identical.
 
 use crate::config::RunConfig;
-use crate::control::{ControlModel, Controller, ControllerKind, Measured};
+use crate::control::{ControlModel, Controller, ControllerKind, Measured, Reference};
 use crate::disturbance::{Gaussian, SignalGen, WindGen};
 use crate::mixer::Mixer;
 use crate::model::{idx, signed_sq, ExternalWrench, Plant, StateVec};
@@ -134,7 +134,29 @@ impl PlantBackend for PlantNode {
     }
 }
 
+/// What the controller node has seen of the plant's clock (see [`CtrlNode::step`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CtrlStats {
+    /// States refused for a non-finite value (memories untouched).
+    pub rejected_states: u64,
+    /// Steps whose computed wrench was not finite (controller reset, last valid command).
+    pub rejected_outputs: u64,
+    /// Sequence numbers skipped between two accepted states.
+    pub lost_samples: u64,
+    /// Accepted states more than one tick after the previous one.
+    pub tick_gaps: u64,
+    /// States of the same tick as the previous one (command repeated).
+    pub repeated_ticks: u64,
+    /// Re-initialisations: time backwards, sequence restart, or a gap over the bound.
+    pub resets: u64,
+}
+
 /// The controller node: reference, sensor model, controller.
+///
+/// Time-true: the plant's header is its clock. `tick` is the cycle (time `tick * T`),
+/// `seq` its sequence number; the node hands the controller the ticks elapsed since the
+/// last accepted state, so a skipped, stale or lost cycle advances every memory by the
+/// time that really passed (docs/equations.md, time-true memory).
 pub struct CtrlNode {
     ctrl: Controller,
     scenario: Scenario,
@@ -142,6 +164,25 @@ pub struct CtrlNode {
     seq: u64,
     noise: crate::disturbance::SensorNoise,
     rng: Gaussian,
+    /// `(tick, seq)` of the last accepted state.
+    last_in: Option<(u64, u64)>,
+    /// The last valid command: wrench and filtered attitude reference.
+    last_valid: Option<([f64; 4], [f64; 3])>,
+    /// Hover thrust `m g`, zero torques: the fallback before any valid command.
+    hover: [f64; 4],
+    stats: CtrlStats,
+}
+
+/// Whether every measured value of a state is finite.
+fn state_is_finite(s: &PlantState) -> bool {
+    s.pos
+        .iter()
+        .chain(&s.vel)
+        .chain(&s.euler)
+        .chain(&s.euler_rates)
+        .chain(&s.body_rates)
+        .chain(&s.motor_speeds)
+        .all(|v| v.is_finite())
 }
 
 impl CtrlNode {
@@ -170,12 +211,67 @@ impl CtrlNode {
             seq: 0,
             noise: cfg.disturbance.noise,
             rng: Gaussian::new(cfg.disturbance.noise.seed),
+            last_in: None,
+            last_valid: None,
+            hover: [model.mass * model.g, 0.0, 0.0, 0.0],
+            stats: CtrlStats::default(),
         }
     }
 
-    /// `u_k = ctrl(x_k, r(k T))`.
+    /// What the node has counted so far.
+    pub fn stats(&self) -> CtrlStats {
+        self.stats
+    }
+
+    /// `u_k = ctrl(x_k, r(k T))`, with `k` the state's tick. Against the previous accepted
+    /// state `(tick', seq')`:
+    /// - a state with a non-finite value is rejected: no memory changes (controller,
+    ///   clock, noise generator), the last valid command goes out flagged REJECTED;
+    /// - the first state (also one at `tick >> 0`, a controller joining a running flight):
+    ///   fresh memories, reference at `tick * T`;
+    /// - `tick < tick'` (time backwards) or `seq < seq'` (a plant restart): the controller
+    ///   re-initialises and steps as new, flagged RESET;
+    /// - `tick = tick'`: the same instant again; the memories stay where they are and the
+    ///   previous command is repeated (`steps = 0`);
+    /// - `tick = tick' + g`: the memories advance `g` periods ([`Controller::step`]); beyond
+    ///   [`Controller::max_gap`] the controller resets instead, flagged RESET. A sequence
+    ///   gap is counted ([`CtrlStats::lost_samples`]); the time is taken from the tick.
+    ///
+    /// The output is never non-finite: a wrench that is not finite resets the controller
+    /// and the last valid command (hover thrust `m g`, zero torques, if none) goes out
+    /// flagged REJECTED and RESET.
     pub fn step(&mut self, s: &PlantState) -> ControlCmd {
-        let r = self.scenario.reference(s.header.tick as f64 * self.h);
+        let tick = s.header.tick;
+        let r = self.scenario.reference(tick as f64 * self.h);
+        if !state_is_finite(s) {
+            self.stats.rejected_states += 1;
+            return self.held(tick, &r, flags::REJECTED);
+        }
+        let mut f = 0;
+        let steps = match self.last_in {
+            None => 1,
+            Some((lt, ls)) if tick < lt || s.header.seq < ls => {
+                self.ctrl.reset();
+                self.stats.resets += 1;
+                f |= flags::RESET;
+                1
+            }
+            Some((lt, ls)) => {
+                self.stats.lost_samples += s.header.seq.saturating_sub(ls).saturating_sub(1);
+                let g = tick - lt;
+                if g == 0 {
+                    self.stats.repeated_ticks += 1;
+                } else if g > 1 {
+                    self.stats.tick_gaps += 1;
+                }
+                if g > self.ctrl.max_gap() && self.ctrl.started() {
+                    self.stats.resets += 1;
+                    f |= flags::RESET;
+                }
+                g
+            }
+        };
+        self.last_in = Some((tick, s.header.seq));
         let mut m = Measured {
             pos: s.pos,
             vel: s.vel,
@@ -185,7 +281,7 @@ impl CtrlNode {
             motor_speeds: s.motor_speeds,
         };
         let n = self.noise;
-        if n.pos > 0.0 || n.vel > 0.0 || n.angle > 0.0 || n.rate > 0.0 {
+        if steps > 0 && (n.pos > 0.0 || n.vel > 0.0 || n.angle > 0.0 || n.rate > 0.0) {
             for i in 0..3 {
                 m.pos[i] += n.pos * self.rng.sample();
                 m.vel[i] += n.vel * self.rng.sample();
@@ -195,17 +291,46 @@ impl CtrlNode {
                 m.body_rates[i] += dr;
             }
         }
-        let out = self.ctrl.step(&m, &r);
+        let out = self.ctrl.step(&m, &r, steps);
+        if !out
+            .wrench
+            .iter()
+            .chain(&out.euler_ref)
+            .all(|v| v.is_finite())
+        {
+            self.ctrl.reset();
+            self.stats.rejected_outputs += 1;
+            self.stats.resets += 1;
+            return self.held(tick, &r, f | flags::REJECTED | flags::RESET);
+        }
+        self.last_valid = Some((out.wrench, out.euler_ref));
+        self.msg(tick, out.wrench, out.euler_ref, &r, f)
+    }
+
+    /// The last valid command (hover if none) for `tick`, flagged `f`.
+    fn held(&mut self, tick: u64, r: &Reference, f: u32) -> ControlCmd {
+        let (wrench, euler_ref) = self.last_valid.unwrap_or((self.hover, [0.0; 3]));
+        self.msg(tick, wrench, euler_ref, r, f)
+    }
+
+    fn msg(
+        &mut self,
+        tick: u64,
+        wrench: [f64; 4],
+        euler_ref: [f64; 3],
+        r: &Reference,
+        f: u32,
+    ) -> ControlCmd {
         let msg = ControlCmd {
             header: Header {
                 seq: self.seq,
-                tick: s.header.tick,
+                tick,
                 t_ns: 0,
             },
-            wrench: out.wrench,
-            euler_ref: out.euler_ref,
+            wrench,
+            euler_ref,
             pos_ref: r.pos,
-            flags: 0,
+            flags: f,
             _pad: 0,
         };
         self.seq += 1;

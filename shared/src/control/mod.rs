@@ -349,7 +349,16 @@ enum Loops {
     OpenLoop([f64; 4]),
 }
 
+/// The longest gap between two control steps that the memories are advanced over, s;
+/// a longer one re-initialises the controller instead (docs/equations.md, time-true
+/// memory).
+pub const MAX_GAP_S: f64 = 1.0;
+
 /// A complete controller: position loop, attitude solving, command filter, attitude loop.
+///
+/// It is time-true: [`Controller::step`] is told how many periods passed since its
+/// previous step, and every memory (fractional operators, command filters, PID
+/// integrators) advances by that time (docs/equations.md, time-true memory).
 pub struct Controller {
     loops: Loops,
     model: ControlModel,
@@ -357,6 +366,10 @@ pub struct Controller {
     tilt_limit: f64,
     filters: [CommandFilter; 2],
     started: bool,
+    /// Gaps longer than this many periods reset instead ([`MAX_GAP_S`]).
+    max_gap: u64,
+    /// The newest command, repeated for a step of zero periods.
+    last: Command,
 }
 
 /// Wraps an angle error to (-pi, pi].
@@ -421,17 +434,69 @@ impl Controller {
                 CommandFilter::new(wf, h, 0.0),
             ],
             started: false,
+            max_gap: ((MAX_GAP_S / h).round() as u64).max(1),
+            last: Command::default(),
         }
     }
 
-    /// One control step (eqs. 3-4 consistent form, 19, 37, 43, 44).
-    pub fn step(&mut self, m: &Measured, r: &Reference) -> Command {
+    /// The longest gap, in periods, that [`Controller::step`] advances the memories over
+    /// ([`MAX_GAP_S`], at least one period); a longer one resets.
+    pub fn max_gap(&self) -> u64 {
+        self.max_gap
+    }
+
+    /// Whether the controller has stepped since it was built or reset.
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
+    /// Forgets every memory: the controller is then exactly as freshly built (its next
+    /// step is a first step, the command filters restart at the measured attitude). No
+    /// allocation.
+    pub fn reset(&mut self) {
+        match &mut self.loops {
+            Loops::Laws(laws) => laws.iter_mut().for_each(ChannelLaw::reset),
+            Loops::Pid { pos, rate, .. } => {
+                *pos = [Pid::default(); 3];
+                *rate = [Pid::default(); 3];
+            }
+            Loops::OpenLoop(_) => {}
+        }
+        self.started = false;
+        self.last = Command::default();
+    }
+
+    /// One control step (eqs. 3-4 consistent form, 19, 37, 43, 44), `steps` periods after
+    /// the previous one (docs/equations.md, time-true memory):
+    /// - `steps = 1`, the normal case: every memory advances one period;
+    /// - `steps = g > 1`: the `g - 1` missing periods are first bridged with the inputs
+    ///   held (zero-order hold): each fractional operator repeats its newest input, each
+    ///   command filter advances `Phi((g - 1) h)` with its previous raw reference, and the
+    ///   PID integrators add `e g h`;
+    /// - `steps = 0`, the same instant again: the previous command, memories untouched;
+    /// - `steps >` [`Controller::max_gap`]: the controller resets and steps as new.
+    ///
+    /// The first step after construction or [`Controller::reset`] counts as one period
+    /// whatever `steps` says (the memories start at zero).
+    pub fn step(&mut self, m: &Measured, r: &Reference, steps: u64) -> Command {
+        let steps = if !self.started {
+            1
+        } else if steps > self.max_gap {
+            self.reset();
+            1
+        } else {
+            steps
+        };
+        if steps == 0 {
+            return self.last;
+        }
         if !self.started {
             self.filters[0].reset(m.euler[0]);
             self.filters[1].reset(m.euler[1]);
             self.started = true;
         }
-        let h = self.h;
+        let held = steps - 1;
+        let h = steps as f64 * self.h;
         let model = self.model;
         // Position loop: desired accelerations (gravity excluded).
         let mut acc = [0.0; 3];
@@ -444,6 +509,7 @@ impl Controller {
             }
             Loops::Laws(laws) => {
                 for i in 0..3 {
+                    laws[i].hold(held);
                     acc[i] = laws[i].step(m.pos[i] - r.pos[i], m.vel[i] - r.vel[i], r.acc[i]);
                 }
             }
@@ -471,8 +537,8 @@ impl Controller {
         if self.tilt_limit.is_finite() {
             u1 = u1.min(uz / (phi_raw.cos() * theta_raw.cos()));
         }
-        let fphi = self.filters[0].step(phi_raw);
-        let fth = self.filters[1].step(theta_raw);
+        let fphi = self.filters[0].step_after(phi_raw, steps);
+        let fth = self.filters[1].step_after(theta_raw, steps);
         let refs = [
             (fphi.x, fphi.xd, fphi.xdd),
             (fth.x, fth.xd, fth.xdd),
@@ -494,6 +560,7 @@ impl Controller {
                 for i in 0..3 {
                     let (q_d, qd_d, qdd_d) = refs[i];
                     let e1 = wrap_angle(m.euler[i] - q_d);
+                    laws[3 + i].hold(held);
                     alpha[i] = laws[3 + i].step(e1, m.euler_rates[i] - qd_d, qdd_d);
                 }
             }
@@ -515,9 +582,10 @@ impl Controller {
             ],
             _ => [ix * alpha[0], iy * alpha[1], iz * alpha[2]],
         };
-        Command {
+        self.last = Command {
             wrench: [u1, torque[0], torque[1], torque[2]],
             euler_ref: [fphi.x, fth.x, r.psi],
-        }
+        };
+        self.last
     }
 }
