@@ -25,9 +25,10 @@ struct Args {
     /// `plant-udp-sim`; see `quadrig_runtime::bridge`).
     #[arg(long, value_name = "BACKEND", default_value = "sim")]
     backend: String,
-    /// With `--backend udp:..`: how long one step may wait for the reply, in microseconds.
-    /// A timeout ends the run with an error.
-    #[arg(long, value_name = "US", default_value_t = 100_000)]
+    /// With `--backend udp:..`: how long one step may wait for the reply, in microseconds,
+    /// 1..=60000000 (one minute). A timeout ends the run with an error.
+    #[arg(long, value_name = "US", default_value_t = 100_000,
+          value_parser = clap::value_parser!(u64).range(1..=60_000_000))]
     backend_timeout_us: u64,
 }
 

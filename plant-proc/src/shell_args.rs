@@ -46,8 +46,10 @@ pub struct ShellArgs {
     /// Seconds to wait for STOP after the flight.
     #[arg(long, value_name = "SEC", default_value_t = 10.0)]
     pub linger_timeout: f64,
-    /// Diagnostic: sleep N us inside the work of every K-th cycle (see --inject-every).
-    #[arg(long, value_name = "N", default_value_t = 0, hide = true)]
+    /// Diagnostic: sleep N us (at most 1 s) inside the work of every K-th cycle (see
+    /// --inject-every).
+    #[arg(long, value_name = "N", default_value_t = 0, hide = true,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_INJECT_DELAY_US))]
     pub inject_delay_us: u64,
     /// Diagnostic: period K of --inject-delay-us, in cycles.
     #[arg(long, value_name = "K", default_value_t = 0, hide = true)]
@@ -64,18 +66,27 @@ fn parse_policy(s: &str) -> Result<Policy, String> {
 /// The longest timeout any process accepts, s (one day).
 const MAX_TIMEOUT_S: f64 = 86_400.0;
 
+/// The longest diagnostic delay, us (one second).
+const MAX_INJECT_DELAY_US: u64 = 1_000_000;
+
 /// A timeout flag in seconds, refused outside (0, [`MAX_TIMEOUT_S`]] (it would otherwise
 /// overflow `Duration`).
 fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
-    if !(v > 0.0 && v <= MAX_TIMEOUT_S) {
-        anyhow::bail!("--{name} {v} is outside (0, {MAX_TIMEOUT_S}] seconds");
-    }
-    Ok(Duration::from_secs_f64(v))
+    Ok(quadrig::config::seconds_in(
+        &format!("--{name}"),
+        v,
+        0.0,
+        MAX_TIMEOUT_S,
+    )?)
 }
 
 impl ShellArgs {
     /// Loads the configuration and builds the shell options.
     pub fn options(&self) -> anyhow::Result<ShellOptions> {
+        // Every flag is checked before anything is read or created.
+        let start_timeout = secs("start-timeout", self.start_timeout)?;
+        let input_timeout = secs("input-timeout", self.input_timeout)?;
+        let linger_timeout = secs("linger-timeout", self.linger_timeout)?;
         let text = std::fs::read_to_string(&self.config)
             .with_context(|| format!("reading config {}", self.config.display()))?;
         let cfg = RunConfig::from_toml(&self.config.display().to_string(), &text)?;
@@ -88,9 +99,9 @@ impl ShellArgs {
             lock_memory: !self.no_mlock,
         };
         let mut o = ShellOptions::new(self.prefix.clone(), cfg, self.out_dir.clone(), sched);
-        o.start_timeout = secs("start-timeout", self.start_timeout)?;
-        o.input_timeout = secs("input-timeout", self.input_timeout)?;
-        o.linger_timeout = secs("linger-timeout", self.linger_timeout)?;
+        o.start_timeout = start_timeout;
+        o.input_timeout = input_timeout;
+        o.linger_timeout = linger_timeout;
         o.inject_delay_us = self.inject_delay_us;
         o.inject_every = self.inject_every;
         o.exit_after = self.exit_after;

@@ -94,16 +94,7 @@ fn parse_rate(s: &str) -> Result<f64, String> {
 }
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number (allowed: seconds, 0 < S <= 3600)"))?;
-    if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
-        return Err(format!(
-            "{s} is out of range (allowed: 0 < S <= 3600 seconds)"
-        ));
-    }
-    Ok(v)
+    crate::cli::seconds_arg("--seconds", s, 0.0, 3600.0)
 }
 
 fn parse_sched(s: &str) -> Result<Sched, String> {

@@ -56,8 +56,8 @@ pub struct CampaignOptions {
     /// shards with `rig merge`.
     #[arg(long, value_name = "I/N", value_parser = parse_shard)]
     pub shard: Option<Shard>,
-    /// Worker threads [default: RAYON_NUM_THREADS, else the number of CPUs]. Results do not
-    /// depend on it.
+    /// Worker threads, 1..=1024 [default: RAYON_NUM_THREADS, else the number of CPUs].
+    /// Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
     /// Where and how the result is written.
@@ -68,8 +68,9 @@ pub struct CampaignOptions {
 /// Sets up rayon's global pool once.
 pub fn init_threads(threads: Option<usize>) -> anyhow::Result<()> {
     if let Some(n) = threads {
+        quadrig::config::count_in("--threads", n as u64, 1, 1024)?;
         rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
+            .num_threads(n)
             .build_global()
             .context("setting up the worker threads")?;
     }

@@ -38,6 +38,21 @@ pub struct FlightOptions {
     pub config: Option<PathBuf>,
 }
 
+/// A clap value parser for a flag in seconds, `lo < S <= hi`: the one check
+/// ([`quadrig::config::parse_seconds_in`]) behind every duration flag of `rig`.
+pub fn seconds_arg(flag: &str, s: &str, lo: f64, hi: f64) -> Result<f64, String> {
+    quadrig::config::parse_seconds_in(flag, s, lo, hi).map_err(|e| e.to_string())
+}
+
+/// Refuses a number flag that is not finite or is below `lo`, naming the flag.
+pub fn finite_arg(flag: &str, v: f64, lo: f64) -> anyhow::Result<f64> {
+    if v.is_finite() && v >= lo {
+        Ok(v)
+    } else {
+        bail!("invalid value for `{flag}`: {v} (allowed: [{lo}, inf), finite)")
+    }
+}
+
 /// Parses a controller name.
 pub fn parse_controller(s: &str) -> Result<ControllerKind, String> {
     [

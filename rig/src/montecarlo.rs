@@ -18,6 +18,9 @@ use std::fmt::Write as _;
 /// Shard-file kind.
 pub const KIND: &str = "montecarlo";
 
+/// Most flights per controller `--flights` takes.
+pub const MAX_FLIGHTS: u64 = 1_000_000;
+
 /// `rig montecarlo` options.
 #[derive(clap::Args, Debug, Clone)]
 pub struct MonteCarloArgs {
@@ -27,7 +30,7 @@ pub struct MonteCarloArgs {
     #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
           value_parser = crate::cli::parse_controller)]
     pub controllers: Vec<ControllerKind>,
-    /// Flights per controller.
+    /// Flights per controller, 1..=1000000.
     #[arg(short = 'n', long, default_value_t = 200)]
     pub flights: usize,
     /// Weight lambda of the effort term in the reported cost.
@@ -120,9 +123,8 @@ pub struct MonteCarloResult {
 /// Runs `rig montecarlo`.
 pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     crate::campaign::init_threads(a.campaign.threads)?;
-    if a.flights == 0 {
-        anyhow::bail!("--flights must be at least 1");
-    }
+    quadrig::config::count_in("--flights", a.flights as u64, 1, MAX_FLIGHTS)?;
+    crate::cli::finite_arg("--lambda", a.lambda, 0.0)?;
     if a.controllers.contains(&ControllerKind::OpenLoop) {
         anyhow::bail!("open-loop is not a Monte Carlo controller");
     }

@@ -75,12 +75,7 @@ pub fn parse_rate(s: &str) -> Result<f64, String> {
 
 /// Parses seconds in (0, 3600].
 pub fn parse_seconds(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v > 0.0 && v <= 3600.0 => Ok(v),
-        _ => Err(format!(
-            "`{s}` is not a valid duration (allowed: (0, 3600] seconds)"
-        )),
-    }
+    crate::cli::seconds_arg("--seconds", s, 0.0, 3600.0)
 }
 
 /// Parses a SCHED_FIFO priority in 1..=99.

@@ -116,8 +116,8 @@ pub struct RunArgs {
     /// Print the resolved configuration TOML (what the processes take with --config) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Seconds to wait for the three processes to report ready [default: 20].
-    #[arg(long, value_name = "SEC")]
+    /// Seconds to wait for the three processes to report ready, in (0, 86400] [default: 20].
+    #[arg(long, value_name = "SEC", value_parser = parse_ready_timeout, allow_negative_numbers = true)]
     pub ready_timeout: Option<f64>,
     /// Seconds of the host probe just before and again just after the flight, in 0..=60
     /// (0: off). A plain SCHED_FIFO loop at the run's rate on the plant's CPU, under the same
@@ -134,8 +134,10 @@ pub struct RunArgs {
     /// 0..=1 [default: 0.001].
     #[arg(long, value_name = "F", value_parser = parse_miss_fraction, requires = "strict", allow_negative_numbers = true)]
     pub max_miss_fraction: Option<f64>,
-    /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
-    #[arg(long, value_name = "N", hide = true)]
+    /// Diagnostic: sleep N us (at most 1 s) inside the work of every K-th cycle of
+    /// --inject-into.
+    #[arg(long, value_name = "N", hide = true,
+          value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
     pub inject_delay_us: Option<u64>,
     /// Diagnostic: K for --inject-delay-us.
     #[arg(long, value_name = "K", hide = true)]
@@ -159,6 +161,10 @@ fn parse_probe_seconds(s: &str) -> Result<f64, String> {
             "--probe-seconds {s} is outside 0..=60 (seconds per probe window; 0 turns the probe off)"
         )),
     }
+}
+
+fn parse_ready_timeout(s: &str) -> Result<f64, String> {
+    crate::cli::seconds_arg("--ready-timeout", s, 0.0, 86_400.0)
 }
 
 fn parse_miss_fraction(s: &str) -> Result<f64, String> {

@@ -177,6 +177,13 @@ fn make_spec(
     kinds: &[ControllerKind],
     alphas: &[f64],
 ) -> anyhow::Result<(TuneSpec, Bases)> {
+    use quadrig::config::count_in;
+    count_in("--budget", t.budget as u64, 2, 1_000_000)?;
+    count_in("--population", t.population as u64, 2, 10_000)?;
+    count_in("--train", t.train as u64, 1, 10_000)?;
+    count_in("--holdout", t.holdout as u64, 1, 100_000)?;
+    crate::cli::finite_arg("--sigma", t.sigma, f64::MIN_POSITIVE)?;
+    crate::cli::finite_arg("--lambda", t.lambda, 0.0)?;
     if t.population < 2 || t.budget < t.population || !t.budget.is_multiple_of(t.population) {
         anyhow::bail!(
             "--budget ({}) must be a positive multiple of --population ({}, at least 2)",

@@ -11,9 +11,28 @@ use crate::mixer::SaturationPriority;
 use crate::model::Airframe;
 use crate::scenario::{Scenario, ScenarioKind};
 use serde::{Deserialize, Serialize};
+use std::time::Duration;
 
 /// Current version of the metrics and timing JSON.
 pub const SCHEMA_VERSION: u32 = 1;
+
+/// Highest loop rate, Hz (`sim.rate_hz` in `(0, MAX_RATE_HZ]`).
+pub const MAX_RATE_HZ: f64 = 100_000.0;
+/// Longest flight, s (`sim.duration_s` in `(0, MAX_DURATION_S]`).
+pub const MAX_DURATION_S: f64 = 3600.0;
+/// Default memory budget of a flight's preallocations, MiB (`sim.memory_budget_mb`).
+pub const DEFAULT_MEMORY_BUDGET_MB: u64 = 2048;
+/// Largest memory budget accepted, MiB (1 TiB).
+pub const MAX_MEMORY_BUDGET_MB: u64 = 1 << 20;
+/// Bytes a process's cycle-log record adds to its message (`quadrig_runtime::log::
+/// CycleRecord`: flags, stamps, the input's header and digest; a const assert there keeps
+/// this an upper bound).
+pub const LOG_RECORD_OVERHEAD: usize = 80;
+/// Bytes of one timing histogram (HDR, 1 ns .. 60 s, 3 digits; an upper bound checked by
+/// `quadrig_runtime::timing`'s tests).
+pub const HISTOGRAM_BYTES: usize = 256 * 1024;
+/// Timing histograms each process allocates.
+pub const HISTOGRAMS_PER_PROCESS: usize = 7;
 
 /// Timing of the simulation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -25,6 +44,47 @@ pub struct SimConfig {
     pub duration_s: f64,
     /// RK4 substeps per cycle.
     pub substeps: u32,
+    /// Budget for what a flight preallocates (cycle logs, telemetry, histograms,
+    /// fractional-operator memory), MiB; [`RunConfig::memory`] must fit in it
+    /// (default [`DEFAULT_MEMORY_BUDGET_MB`], left out of the TOML when default).
+    #[serde(
+        default = "default_memory_budget",
+        skip_serializing_if = "is_default_memory_budget"
+    )]
+    pub memory_budget_mb: u64,
+}
+
+fn default_memory_budget() -> u64 {
+    DEFAULT_MEMORY_BUDGET_MB
+}
+
+fn is_default_memory_budget(v: &u64) -> bool {
+    *v == DEFAULT_MEMORY_BUDGET_MB
+}
+
+/// What a flight preallocates, bytes ([`RunConfig::memory`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MemoryEstimate {
+    /// The three processes' cycle logs: `(N + 1) (LOG_RECORD_OVERHEAD + |PlantState|) +
+    /// N (2 LOG_RECORD_OVERHEAD + |ControlCmd| + |MotorCmd|)`.
+    pub cycle_logs: u64,
+    /// The telemetry rows (`rig sim`, and `rig run`'s merge): `N |TelemetryRow|`.
+    pub telemetry: u64,
+    /// The timing histograms of the three processes.
+    pub histograms: u64,
+    /// FOBSMC's twelve Grunwald-Letnikov operators (weights and mirrored history,
+    /// `3 (L - 1)` values each; `L = N + 1` for gl-full); 0 for Oustaloup.
+    pub fo_memory: u64,
+}
+
+impl MemoryEstimate {
+    /// The sum, bytes.
+    pub fn total(&self) -> u64 {
+        self.cycle_logs
+            .saturating_add(self.telemetry)
+            .saturating_add(self.histograms)
+            .saturating_add(self.fo_memory)
+    }
 }
 
 impl SimConfig {
@@ -88,6 +148,21 @@ pub enum ConfigError {
         name: String,
         /// The allowed names.
         allowed: String,
+    },
+    /// The flight's preallocations exceed `sim.memory_budget_mb`.
+    #[error(
+        "the flight needs {needed_mib:.1} MiB preallocated ({detail}), more than the memory \
+         budget of {budget_mib} MiB (`sim.memory_budget_mb`, allowed [1, {max}]); shorten \
+         `sim.duration_s`, lower `sim.rate_hz` or raise the budget",
+        max = MAX_MEMORY_BUDGET_MB
+    )]
+    MemoryBudget {
+        /// What the flight needs, MiB.
+        needed_mib: f64,
+        /// The budget, MiB.
+        budget_mib: u64,
+        /// The parts, in words.
+        detail: String,
     },
     /// The TOML text did not parse or did not match the schema (unknown field, wrong type).
     #[error("{source_name}: {message}")]
@@ -162,6 +237,7 @@ impl RunConfig {
                 rate_hz: 1000.0,
                 duration_s: 10.0,
                 substeps: 1,
+                memory_budget_mb: DEFAULT_MEMORY_BUDGET_MB,
             },
             mixer: MixerConfig::default(),
             disturbance: DisturbanceConfig::default(),
@@ -290,13 +366,19 @@ impl RunConfig {
             "sim.rate_hz",
             s.rate_hz,
             Lo::Open(0.0),
-            Hi::Closed(100_000.0),
+            Hi::Closed(MAX_RATE_HZ),
         )?;
         range(
             "sim.duration_s",
             s.duration_s,
             Lo::Open(0.0),
-            Hi::Closed(3600.0),
+            Hi::Closed(MAX_DURATION_S),
+        )?;
+        range(
+            "sim.memory_budget_mb",
+            s.memory_budget_mb as f64,
+            Lo::Closed(1.0),
+            Hi::Closed(MAX_MEMORY_BUDGET_MB as f64),
         )?;
         range(
             "sim.substeps",
@@ -558,7 +640,69 @@ impl RunConfig {
                 Hi::Finite,
             )?;
         }
-        Ok(())
+        self.check_memory()
+    }
+
+    /// What one flight of this configuration preallocates (docs/design.md, outputs of a
+    /// run): the three processes' cycle logs, the telemetry rows, the processes' timing
+    /// histograms and FOBSMC's Grunwald-Letnikov memory. Counted before anything is
+    /// allocated, so that a flight too large for the machine is refused, not aborted.
+    pub fn memory(&self) -> MemoryEstimate {
+        use crate::msg::{ControlCmd, MotorCmd, PlantState};
+        use core::mem::size_of;
+        let n = self.sim.cycles() as u64;
+        let rec = |msg: usize| (LOG_RECORD_OVERHEAD + msg) as u64;
+        let cycle_logs = (n + 1)
+            .saturating_mul(rec(size_of::<PlantState>()))
+            .saturating_add(
+                n.saturating_mul(rec(size_of::<ControlCmd>()) + rec(size_of::<MotorCmd>())),
+            );
+        let fo = &self.controller.fo;
+        let fo_memory = match (self.controller.kind, fo.method) {
+            (ControllerKind::Fobsmc, FoMethod::Gl | FoMethod::GlFull) => {
+                let window = if fo.method == FoMethod::GlFull {
+                    n + 1
+                } else {
+                    fo.window as u64
+                };
+                12 * 3 * 8 * window.saturating_sub(1)
+            }
+            _ => 0,
+        };
+        MemoryEstimate {
+            cycle_logs,
+            telemetry: n.saturating_mul(size_of::<crate::telemetry::TelemetryRow>() as u64),
+            histograms: (3 * HISTOGRAMS_PER_PROCESS * HISTOGRAM_BYTES) as u64,
+            fo_memory,
+        }
+    }
+
+    /// Refuses a flight whose [`RunConfig::memory`] exceeds `sim.memory_budget_mb`.
+    pub fn check_memory(&self) -> Result<(), ConfigError> {
+        let m = self.memory();
+        let budget = self.sim.memory_budget_mb;
+        if m.total() <= budget.saturating_mul(1 << 20) {
+            return Ok(());
+        }
+        let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+        let s = &self.sim;
+        let mut detail = format!(
+            "{} cycles ({} Hz x {} s): cycle logs {:.1} MiB, telemetry {:.1} MiB, histograms {:.1} MiB",
+            s.cycles(),
+            s.rate_hz,
+            s.duration_s,
+            mib(m.cycle_logs),
+            mib(m.telemetry),
+            mib(m.histograms)
+        );
+        if m.fo_memory > 0 {
+            detail += &format!(", fractional memory {:.1} MiB", mib(m.fo_memory));
+        }
+        Err(ConfigError::MemoryBudget {
+            needed_mib: mib(m.total()),
+            budget_mib: budget,
+            detail,
+        })
     }
 
     fn validate_scenario(&self) -> Result<(), ConfigError> {
@@ -740,4 +884,46 @@ fn range(field: &str, v: f64, lo: Lo, hi: Hi) -> Result<(), ConfigError> {
         Hi::Infinite => "inf]".into(),
     };
     Err(out(field, v, &format!("{l}, {h}")))
+}
+
+/// A duration given in seconds, checked against `lo < v <= hi` (`hi` finite), as a
+/// [`Duration`]. The one check behind every timeout and window flag of the rig: a value
+/// outside (NaN, infinite, negative, or past `hi`) is refused naming `name` and the range,
+/// so that `Duration::from_secs_f64` can never panic.
+pub fn seconds_in(name: &str, v: f64, lo: f64, hi: f64) -> Result<Duration, ConfigError> {
+    let refused = || ConfigError::OutOfRange {
+        field: name.into(),
+        value: v.to_string(),
+        allowed: format!("({lo}, {hi}] seconds"),
+    };
+    if !(v > lo && v <= hi) {
+        return Err(refused());
+    }
+    Duration::try_from_secs_f64(v).map_err(|_| refused())
+}
+
+/// [`seconds_in`] for a command-line text: the number of seconds, checked (so that it
+/// converts to a [`Duration`]); a clap value parser wraps it.
+pub fn parse_seconds_in(name: &str, text: &str, lo: f64, hi: f64) -> Result<f64, ConfigError> {
+    match text.trim().parse::<f64>() {
+        Ok(v) => seconds_in(name, v, lo, hi).map(|_| v),
+        Err(_) => Err(ConfigError::OutOfRange {
+            field: name.into(),
+            value: format!("`{text}`"),
+            allowed: format!("a number of seconds in ({lo}, {hi}]"),
+        }),
+    }
+}
+
+/// A count or size given on the command line, checked against `lo..=hi`.
+pub fn count_in(name: &str, v: u64, lo: u64, hi: u64) -> Result<u64, ConfigError> {
+    if (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(ConfigError::OutOfRange {
+            field: name.into(),
+            value: v.to_string(),
+            allowed: format!("[{lo}, {hi}]"),
+        })
+    }
 }

@@ -4,13 +4,12 @@
 
 use anyhow::Context;
 use clap::Parser;
-use quadrig::config::RunConfig;
+use quadrig::config::{seconds_in, RunConfig};
 use quadrig::node::PlantNode;
 use quadrig_runtime::bridge::serve;
 use quadrig_runtime::signals::install_termination_handlers;
 use std::net::UdpSocket;
 use std::path::PathBuf;
-use std::time::Duration;
 
 /// Serve the quadrig plant simulator over UDP (one request datagram per cycle in, one state
 /// datagram out; an INIT request resets the vehicle). Ends on SIGTERM/SIGINT or when idle.
@@ -30,19 +29,14 @@ struct Args {
 
 fn run(a: &Args) -> anyhow::Result<()> {
     install_termination_handlers()?;
+    // Refused outside (0, one day], as the processes' own timeouts are, before anything
+    // is opened.
+    let idle = seconds_in("--idle-timeout", a.idle_timeout, 0.0, 86_400.0)?;
     let text = std::fs::read_to_string(&a.config)
         .with_context(|| format!("reading config {}", a.config.display()))?;
     let cfg = RunConfig::from_toml(&a.config.display().to_string(), &text)?;
     let sock = UdpSocket::bind(&a.listen).with_context(|| format!("binding {}", a.listen))?;
     println!("listening on {}", sock.local_addr()?);
-    // Refused outside (0, one day], as the processes' own timeouts are.
-    if !(a.idle_timeout > 0.0 && a.idle_timeout <= 86_400.0) {
-        anyhow::bail!(
-            "--idle-timeout {} is outside (0, 86400] seconds",
-            a.idle_timeout
-        );
-    }
-    let idle = Duration::from_secs_f64(a.idle_timeout);
     let n = serve(&sock, || PlantNode::new(&cfg), idle)?;
     eprintln!("plant-udp-sim: served {n} requests");
     Ok(())

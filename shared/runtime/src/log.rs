@@ -38,6 +38,17 @@ pub struct CycleRecord<M> {
     pub msg: M,
 }
 
+// The core's memory budget (`RunConfig::memory`) counts a record as its message plus
+// `LOG_RECORD_OVERHEAD`: keep that an upper bound.
+const _: () = {
+    use core::mem::size_of;
+    use quadrig::config::LOG_RECORD_OVERHEAD;
+    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+    assert!(size_of::<CycleRecord<PlantState>>() <= LOG_RECORD_OVERHEAD + size_of::<PlantState>());
+    assert!(size_of::<CycleRecord<ControlCmd>>() <= LOG_RECORD_OVERHEAD + size_of::<ControlCmd>());
+    assert!(size_of::<CycleRecord<MotorCmd>>() <= LOG_RECORD_OVERHEAD + size_of::<MotorCmd>());
+};
+
 /// Reading a cycle log failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LogReadError {

@@ -134,3 +134,16 @@ pub struct Summary {
     /// Number of values.
     pub count: u64,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Hist;
+
+    /// The core's memory budget counts `HISTOGRAM_BYTES` per histogram: an upper bound.
+    #[test]
+    fn a_histogram_fits_the_budgeted_size() {
+        let h = Hist::new().expect("bounds");
+        let bytes = h.0.distinct_values() * core::mem::size_of::<u64>();
+        assert!(bytes <= quadrig::config::HISTOGRAM_BYTES, "{bytes} bytes");
+    }
+}
