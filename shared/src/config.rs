@@ -293,6 +293,16 @@ impl RunConfig {
                 } else {
                     m.insert("scenario".into(), sc.clone());
                 }
+            } else {
+                // A scenario without a name used to be dropped silently.
+                return Err(ConfigError::Parse {
+                    source_name: file.map_or("config", |f| f.0).into(),
+                    message: format!(
+                        "`scenario` needs `name = \"...\"`: a built-in name ({}) alone, or a \
+                         name with `kind` and its fields",
+                        Scenario::BUILTIN.join(", ")
+                    ),
+                });
             }
         }
         let mut rest = table.clone();
