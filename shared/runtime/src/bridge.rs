@@ -45,19 +45,80 @@ const HDR: usize = core::mem::size_of::<FrameHeader>();
 const REQ: usize = HDR + core::mem::size_of::<MotorCmd>();
 const REP: usize = HDR + core::mem::size_of::<PlantState>();
 
-fn put_header(buf: &mut [u8], h: FrameHeader) {
+/// Bytes of a request datagram.
+pub const REQUEST_LEN: usize = REQ;
+/// Bytes of a reply datagram.
+pub const REPLY_LEN: usize = REP;
+
+fn put_header(buf: &mut [u8; HDR], h: FrameHeader) {
     buf[0..4].copy_from_slice(&h.magic.to_ne_bytes());
     buf[4..8].copy_from_slice(&h.kind.to_ne_bytes());
     buf[8..16].copy_from_slice(&h.tick.to_ne_bytes());
 }
 
-fn get_header(buf: &[u8]) -> Option<FrameHeader> {
+/// The header of a datagram, `None` if it is shorter than a header or its magic is not
+/// [`MAGIC`].
+pub fn decode_header(buf: &[u8]) -> Option<FrameHeader> {
     let h = FrameHeader {
         magic: u32::from_ne_bytes(buf.get(0..4)?.try_into().ok()?),
         kind: u32::from_ne_bytes(buf.get(4..8)?.try_into().ok()?),
         tick: u64::from_ne_bytes(buf.get(8..16)?.try_into().ok()?),
     };
     (h.magic == MAGIC).then_some(h)
+}
+
+/// Writes a request (`kind` [`INIT`] or [`STEP`], for `tick`) into `buf`.
+pub fn encode_request(buf: &mut [u8; REQ], kind: u32, tick: u64, cmd: &MotorCmd) {
+    let (hdr, body) = buf.split_at_mut(HDR);
+    if let Ok(hdr) = <&mut [u8; HDR]>::try_from(hdr) {
+        put_header(
+            hdr,
+            FrameHeader {
+                magic: MAGIC,
+                kind,
+                tick,
+            },
+        );
+    }
+    body.copy_from_slice(cmd.bytes());
+}
+
+/// Decodes a request datagram: exactly [`REQUEST_LEN`] bytes, the magic, kind [`INIT`] or
+/// [`STEP`]; anything else is `None` (the far end drops it).
+pub fn decode_request(buf: &[u8]) -> Option<(FrameHeader, MotorCmd)> {
+    let h = decode_header(buf)?;
+    if buf.len() != REQ || (h.kind != INIT && h.kind != STEP) {
+        return None;
+    }
+    Some((h, MotorCmd::from_bytes(buf.get(HDR..REQ)?)?))
+}
+
+/// Writes a STATE reply for `tick` into `buf`.
+pub fn encode_reply(buf: &mut [u8; REP], tick: u64, state: &PlantState) {
+    let (hdr, body) = buf.split_at_mut(HDR);
+    if let Ok(hdr) = <&mut [u8; HDR]>::try_from(hdr) {
+        put_header(
+            hdr,
+            FrameHeader {
+                magic: MAGIC,
+                kind: STATE,
+                tick,
+            },
+        );
+    }
+    body.copy_from_slice(state.bytes());
+}
+
+/// Decodes a reply datagram: exactly [`REPLY_LEN`] bytes, the magic, kind [`STATE`] and
+/// the awaited `tick`; anything else (a late reply to an earlier request, a stray
+/// datagram) is `None`. The state's values are not judged here: the controller rejects a
+/// non-finite one.
+pub fn decode_reply(buf: &[u8], want: u64) -> Option<PlantState> {
+    let h = decode_header(buf)?;
+    if h.kind != STATE || h.tick != want || buf.len() != REP {
+        return None;
+    }
+    PlantState::from_bytes(buf.get(HDR..REP)?)
 }
 
 /// Setting up the bridge failed.
@@ -121,20 +182,18 @@ impl PlantBackend for UdpBridge {
         if cmd.is_none() {
             self.tick = 0;
         }
-        let want = if cmd.is_some() { self.tick + 1 } else { 0 };
-        put_header(
-            &mut self.req,
-            FrameHeader {
-                magic: MAGIC,
-                kind,
-                tick: want,
-            },
-        );
+        let want = if cmd.is_some() {
+            self.tick.wrapping_add(1)
+        } else {
+            0
+        };
         let zero = MotorCmd::default();
-        self.req[HDR..].copy_from_slice(cmd.unwrap_or(&zero).bytes());
+        encode_request(&mut self.req, kind, want, cmd.unwrap_or(&zero));
         let link = |e: std::io::Error| BackendError::Link(e.to_string());
         self.sock.send(&self.req).map_err(link)?;
-        let end = Instant::now() + self.timeout;
+        let end = Instant::now()
+            .checked_add(self.timeout)
+            .ok_or_else(|| BackendError::Link(format!("timeout {:?} too long", self.timeout)))?;
         loop {
             let left = end.saturating_duration_since(Instant::now());
             if left.is_zero() || termination_requested() {
@@ -155,13 +214,7 @@ impl PlantBackend for UdpBridge {
                 Err(e) => return Err(link(e)),
             };
             // A late reply to an earlier request is dropped.
-            let Some(h) = get_header(&self.rep[..n]) else {
-                continue;
-            };
-            if h.kind != STATE || h.tick != want || n != REP {
-                continue;
-            }
-            let Some(s) = PlantState::from_bytes(&self.rep[HDR..REP]) else {
+            let Some(s) = decode_reply(&self.rep[..n.min(self.rep.len())], want) else {
                 continue;
             };
             self.tick = want;
@@ -200,13 +253,7 @@ pub fn serve<B: PlantBackend>(
             Err(e) => return Err(e),
         };
         last = Instant::now();
-        let Some(h) = get_header(&req[..n]) else {
-            continue;
-        };
-        if n != REQ || (h.kind != INIT && h.kind != STEP) {
-            continue;
-        }
-        let Some(cmd) = MotorCmd::from_bytes(&req[HDR..REQ]) else {
+        let Some((h, cmd)) = decode_request(&req[..n.min(req.len())]) else {
             continue;
         };
         if h.kind == INIT {
@@ -219,15 +266,7 @@ pub fn serve<B: PlantBackend>(
             Ok(s) => s,
             Err(_) => continue,
         };
-        put_header(
-            &mut rep,
-            FrameHeader {
-                magic: MAGIC,
-                kind: STATE,
-                tick: h.tick,
-            },
-        );
-        rep[HDR..].copy_from_slice(state.bytes());
+        encode_reply(&mut rep, h.tick, &state);
         sock.send_to(&rep, from)?;
         served += 1;
     }

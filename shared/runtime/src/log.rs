@@ -124,14 +124,24 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
 /// Reads a log written by [`write`].
 pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
     let p = path.display().to_string();
+    let f = std::fs::File::open(path).map_err(|source| LogReadError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    parse(&p, std::io::BufReader::new(f))
+}
+
+/// Parses the text of a log written by [`write`] (named `p` in errors). Any text gives a
+/// log or an error, never a panic.
+pub fn parse<M: Wire>(p: &str, text: impl BufRead) -> Result<Vec<CycleRecord<M>>, LogReadError> {
+    let p = p.to_string();
     let io = |source| LogReadError::Io {
         path: p.clone(),
         source,
     };
-    let f = std::fs::File::open(path).map_err(io)?;
     let want = header::<M>();
     let mut out = Vec::new();
-    for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+    for (n, line) in text.lines().enumerate() {
         let line = line.map_err(io)?;
         let perr = |what: String| LogReadError::Parse {
             path: p.clone(),
