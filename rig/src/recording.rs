@@ -1580,8 +1580,12 @@ impl Reader {
                 let raw: Cow<[u8]> = match header.compression.as_str() {
                     "" => data,
                     "lz4" => {
-                        let mut out = Vec::with_capacity(header.uncompressed_size as usize);
+                        // The header's size comes from the file: it bounds what is read
+                        // (one byte more shows a lie) but is never trusted to allocate.
+                        let want = header.uncompressed_size;
+                        let mut out = Vec::with_capacity(want.min(MAX_CHUNK_PREALLOC) as usize);
                         lz4_flex::frame::FrameDecoder::new(&data[..])
+                            .take(want.saturating_add(1))
                             .read_to_end(&mut out)
                             .context("decompressing an lz4 chunk")?;
                         Cow::Owned(out)
@@ -1645,10 +1649,20 @@ impl Reader {
     }
 }
 
+/// The most a chunk's decompression preallocates, bytes (a chunk of 4096 rows is far
+/// smaller; the buffer grows if a chunk really is larger).
+const MAX_CHUNK_PREALLOC: u64 = 64 << 20;
+
 /// Reads the telemetry rows back from `dir/flight.mcap` (bit-exact).
 pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     let path = dir.join(FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    rows_from_bytes(&bytes, &path)
+}
+
+/// [`read_rows`] on the bytes of a recording (`path` names it in errors). Any bytes give
+/// rows or an error, never a panic.
+fn rows_from_bytes(bytes: &[u8], path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     ensure!(
         bytes.len() >= 16 && bytes.starts_with(MAGIC),
         "{}: not an MCAP file",
@@ -1848,6 +1862,83 @@ mod tests {
             let back = read_rows(&a).unwrap();
             assert_eq!(format!("{back:?}"), format!("{:?}", flight.rows));
             std::fs::remove_dir_all(&base).unwrap();
+        }
+    }
+
+    /// A small recording's bytes, written once.
+    fn small_recording() -> &'static [u8] {
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        BYTES.get_or_init(|| {
+            let ov = quadrig::config::Overrides {
+                duration_s: Some(0.5),
+                ..Default::default()
+            };
+            let cfg = RunConfig::resolve(None, &ov).unwrap();
+            let dir = std::env::temp_dir().join(format!("quadrig-rec-prop-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let flight = quadrig::sim::simulate(&cfg);
+            write(&dir, &cfg, &flight.rows, None).unwrap();
+            let b = std::fs::read(dir.join(FILE)).unwrap();
+            std::fs::remove_dir_all(&dir).unwrap();
+            assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
+            b
+        })
+    }
+
+    /// Found by the property test below: a chunk header claiming a huge uncompressed size
+    /// made the reader preallocate it (capacity overflow).
+    #[test]
+    fn a_chunk_header_lying_about_its_size_is_an_error_not_an_abort() {
+        let mut chunk = Vec::new();
+        for v in [0u64, u64::MAX / 2, u64::MAX, 1 << 40] {
+            chunk.clear();
+            chunk.extend(0u64.to_le_bytes()); // message_start_time
+            chunk.extend(0u64.to_le_bytes()); // message_end_time
+            chunk.extend(v.to_le_bytes()); // uncompressed_size
+            chunk.extend(0u32.to_le_bytes()); // uncompressed_crc
+            chunk.extend(3u32.to_le_bytes());
+            chunk.extend(b"lz4");
+            chunk.extend(4u64.to_le_bytes());
+            chunk.extend(lz4_header());
+            let mut file = MAGIC.to_vec();
+            file.push(op::CHUNK);
+            file.extend((chunk.len() as u64).to_le_bytes());
+            file.extend(&chunk);
+            file.extend([0u8; 16]);
+            assert!(rows_from_bytes(&file, Path::new("lie")).is_err(), "{v}");
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// Any bytes after the magic, and any damage to a real recording, give rows or an
+        /// error, never a panic.
+        #[test]
+        fn recordings_from_any_bytes_never_panic(
+            tail in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..600),
+            at in proptest::prelude::any::<usize>(),
+            byte in proptest::prelude::any::<u8>(),
+            cut in proptest::prelude::any::<usize>(),
+        ) {
+            let mut junk = MAGIC.to_vec();
+            junk.extend(&tail);
+            let _ = rows_from_bytes(&junk, Path::new("junk"));
+            let good = small_recording();
+            let mut bad = good.to_vec();
+            let i = at % bad.len();
+            bad[i] ^= byte | 1;
+            let _ = rows_from_bytes(&bad, Path::new("flipped"));
+            let _ = rows_from_bytes(&good[..cut % good.len()], Path::new("cut"));
+            for decode in [
+                |d: &[u8]| StateMsg::decode(d).is_ok(),
+                |d: &[u8]| ControlMsg::decode(d).is_ok(),
+                |d: &[u8]| MotorMsg::decode(d).is_ok(),
+                |d: &[u8]| ReferenceMsg::decode(d).is_ok(),
+                |d: &[u8]| TimingMsg::decode(d).is_ok(),
+            ] {
+                let _ = decode(&tail);
+            }
         }
     }
 }
