@@ -571,3 +571,172 @@ fn process_timeouts_out_of_range_are_refused_not_a_panic() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A flight whose preallocations (cycle logs, telemetry, histograms) exceed the memory
+/// budget is refused before anything is allocated or written, giving the needed and the
+/// allowed size; an out-of-range budget is refused naming the field and its range.
+#[test]
+fn memory_budget_refuses_a_flight_too_large_before_allocating() {
+    refused(
+        &["--rate", "100000", "--duration", "3600"],
+        None,
+        &["needs", "MiB", "2048 MiB", "sim.memory_budget_mb"],
+    );
+    refused(
+        &["--duration", "3600"],
+        Some("[sim]\nmemory_budget_mb = 64\n"),
+        &["needs", "64 MiB", "sim.memory_budget_mb"],
+    );
+    refused(
+        &[],
+        Some("[sim]\nmemory_budget_mb = 0\n"),
+        &["sim.memory_budget_mb", "[1, 1048576]"],
+    );
+    // rig run refuses it too, before it starts a process or makes its run directory.
+    let out = tmp("run-budget");
+    let out_s = out.display().to_string();
+    let o = rig(&[
+        "run",
+        "--no-plots",
+        "--out",
+        &out_s,
+        "--rate",
+        "100000",
+        "--duration",
+        "3600",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "accepted");
+    assert!(
+        err.contains("sim.memory_budget_mb") && err.contains("MiB"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!out.exists(), "{} was written", out.display());
+}
+
+/// Duration and size flags out of range are refused naming the flag and its range: exit
+/// non-zero, no panic, nothing written.
+#[test]
+fn duration_and_size_flags_out_of_range_are_refused() {
+    for (args, must_say) in [
+        (
+            &["--ready-timeout", "inf"][..],
+            &["--ready-timeout", "(0, 86400]"][..],
+        ),
+        (
+            &["--ready-timeout", "1e30"],
+            &["--ready-timeout", "(0, 86400]"],
+        ),
+        (&["--ready-timeout=-1"], &["--ready-timeout", "(0, 86400]"]),
+        (
+            &["--inject-delay-us", "5000000"],
+            &["--inject-delay-us", "0..=1000000"],
+        ),
+    ] {
+        let out = tmp("run-flags");
+        let out_s = out.display().to_string();
+        let mut argv = vec!["run", "--no-plots", "--out", &out_s];
+        argv.extend_from_slice(args);
+        let o = rig(&argv);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+        assert!(!out.exists(), "{args:?}: {} was written", out.display());
+    }
+    for (args, must_say) in [
+        (
+            &["montecarlo", "--threads", "0", "-n", "1"][..],
+            &["--threads", "[1, 1024]"][..],
+        ),
+        (&["montecarlo", "-n", "0"], &["--flights", "[1, 1000000]"]),
+        (&["tune", "--train", "100000"], &["--train", "[1, 10000]"]),
+        (&["probe", "--seconds", "inf"], &["--seconds", "(0, 3600]"]),
+    ] {
+        let out = tmp("campaign-flags");
+        let out_s = out.display().to_string();
+        let mut argv = args.to_vec();
+        argv.extend(["--out", &out_s]);
+        if args[0] == "probe" {
+            argv.truncate(args.len());
+        }
+        let o = rig(&argv);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+        assert!(!out.exists(), "{args:?}: {} was written", out.display());
+    }
+    // The process binaries: their own flags, checked before anything is opened or created.
+    let d = tmp("proc-flags");
+    std::fs::create_dir_all(&d).expect("tmp");
+    let cfg = d.join("c.toml");
+    let printed = rig(&["run", "--print-config"]);
+    assert!(printed.status.success());
+    std::fs::write(&cfg, &printed.stdout).expect("config");
+    let cfg = cfg.display().to_string();
+    let out = d.join("out");
+    let out_s = out.display().to_string();
+    for (bin, args, must_say) in [
+        (
+            "plant-proc",
+            &["--backend-timeout-us", "0"][..],
+            &["--backend-timeout-us", "1..=60000000"][..],
+        ),
+        (
+            "ctrl-proc",
+            &["--inject-delay-us", "18446744073709551615"],
+            &["--inject-delay-us", "0..=1000000"],
+        ),
+        (
+            "mixer-proc",
+            &["--start-timeout", "nan"],
+            &["--start-timeout", "(0, 86400]"],
+        ),
+        (
+            "plant-proc",
+            &["--linger-timeout=-5"],
+            &["--linger-timeout", "(0, 86400]"],
+        ),
+    ] {
+        let mut all: Vec<&str> = vec![
+            "--config",
+            &cfg,
+            "--prefix",
+            "quadrig-flag-test",
+            "--out-dir",
+            &out_s,
+        ];
+        all.extend_from_slice(args);
+        let o = Command::new(bin_dir().join(bin))
+            .args(&all)
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{bin} {args:?} was accepted");
+        assert!(!err.contains("panicked"), "{bin} {args:?} panicked:\n{err}");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{bin} {args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+        assert!(
+            !out.exists(),
+            "{bin} {args:?}: {} was created",
+            out.display()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
