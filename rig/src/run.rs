@@ -125,8 +125,8 @@ pub struct RunArgs {
     /// Print the resolved configuration TOML (what the processes take with --config) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Seconds to wait for the three processes to report ready [default: 20].
-    #[arg(long, value_name = "SEC")]
+    /// Seconds to wait for the three processes to report ready, in (0, 86400] [default: 20].
+    #[arg(long, value_name = "SEC", value_parser = parse_ready_timeout, allow_negative_numbers = true)]
     pub ready_timeout: Option<f64>,
     /// Seconds of the host probe just before and again just after the flight, in 0..=60
     /// (0: off). A plain SCHED_FIFO loop at the run's rate on the plant's CPU, under the same
@@ -157,8 +157,10 @@ pub struct RunArgs {
     /// With --restart on-failure: restarts allowed per process, in 0..=1000 [default: 3].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=1000))]
     pub max_restarts: Option<u32>,
-    /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
-    #[arg(long, value_name = "N", hide = true)]
+    /// Diagnostic: sleep N us (at most 1 s) inside the work of every K-th cycle of
+    /// --inject-into.
+    #[arg(long, value_name = "N", hide = true,
+          value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
     pub inject_delay_us: Option<u64>,
     /// Diagnostic: K for --inject-delay-us.
     #[arg(long, value_name = "K", hide = true)]
@@ -190,6 +192,10 @@ fn parse_hang_timeout(s: &str) -> Result<f64, String> {
         return Err(format!("{v} is outside 10..=60000 ms"));
     }
     Ok(v)
+}
+
+fn parse_ready_timeout(s: &str) -> Result<f64, String> {
+    crate::cli::seconds_arg("--ready-timeout", s, 0.0, 86_400.0)
 }
 
 fn parse_miss_fraction(s: &str) -> Result<f64, String> {

@@ -71,7 +71,9 @@ pub struct ControlCmd {
     pub euler_ref: [f64; 3],
     /// Position reference r(kT), m.
     pub pos_ref: [f64; 3],
-    /// Flags ([`flags`]): the shell ORs in STALE, LOST and MISSED of the cycle.
+    /// Flags ([`flags`]): REJECTED when the state was not finite or the computed wrench
+    /// was not, and the last valid command went out instead; RESET when the controller
+    /// re-initialised; the shell ORs in STALE, LOST and MISSED of the cycle.
     pub flags: u32,
     /// Padding, always zero.
     pub _pad: u32,
@@ -119,6 +121,8 @@ pub mod flags {
     pub const SATURATED: u32 = 1 << 5;
     /// Mixer: this period's command was invalid (not finite, outside the failsafe's
     /// envelope, or mixing to non-finite speeds) and was not used; it engages the failsafe.
+    /// Controller: the state held a non-finite value, or the wrench computed from it was
+    /// not finite; the last valid command (hover if none yet) went out instead.
     pub const REJECTED: u32 = 1 << 6;
     /// Mixer: the failsafe is engaged and this motor command is its output
     /// ([`crate::failsafe`]).
@@ -126,6 +130,11 @@ pub mod flags {
     /// Mixer, with FAILSAFE: it engaged because the commands went stale (without this bit:
     /// because a command was invalid).
     pub const FAILSAFE_STALE: u32 = 1 << 8;
+    /// Controller: it re-initialised its memories this cycle (fresh laws, filters at the
+    /// measured attitude): the plant's time went backwards or its sequence restarted (a
+    /// plant restart), a gap was longer than `control::MAX_GAP_S`, or its output was not
+    /// finite (then with REJECTED).
+    pub const RESET: u32 = 1 << 9;
     /// Plant: no fresh motor command for the command age limit's periods; the safe output
     /// (every motor at its lower limit) was applied instead.
     pub const CMD_EXPIRED: u32 = 1 << 10;

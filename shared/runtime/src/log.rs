@@ -112,6 +112,23 @@ unsafe impl<M: Logged> bytemuck::Zeroable for CycleRecord<M> {}
 // SAFETY: as above; `M: Pod` makes the record `Copy + 'static`.
 unsafe impl<M: Logged> bytemuck::Pod for CycleRecord<M> {}
 
+// The core's memory budget (`RunConfig::memory`) counts a record as its message plus
+// `LOG_RECORD_OVERHEAD`: keep that an upper bound.
+const _: () = {
+    use core::mem::size_of;
+    use quadrig::config::LOG_RECORD_OVERHEAD;
+    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+    // A slot of the cycle file is the record and its 8-byte completion marker.
+    const M: usize = crate::cycle_file::MARKER_BYTES;
+    assert!(
+        size_of::<CycleRecord<PlantState>>() + M <= LOG_RECORD_OVERHEAD + size_of::<PlantState>()
+    );
+    assert!(
+        size_of::<CycleRecord<ControlCmd>>() + M <= LOG_RECORD_OVERHEAD + size_of::<ControlCmd>()
+    );
+    assert!(size_of::<CycleRecord<MotorCmd>>() + M <= LOG_RECORD_OVERHEAD + size_of::<MotorCmd>());
+};
+
 /// Reading a cycle log failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LogReadError {
@@ -187,14 +204,24 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
 /// Reads a log written by [`write`].
 pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
     let p = path.display().to_string();
+    let f = std::fs::File::open(path).map_err(|source| LogReadError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    parse(&p, std::io::BufReader::new(f))
+}
+
+/// Parses the text of a log written by [`write`] (named `p` in errors). Any text gives a
+/// log or an error, never a panic.
+pub fn parse<M: Wire>(p: &str, text: impl BufRead) -> Result<Vec<CycleRecord<M>>, LogReadError> {
+    let p = p.to_string();
     let io = |source| LogReadError::Io {
         path: p.clone(),
         source,
     };
-    let f = std::fs::File::open(path).map_err(io)?;
     let want = header::<M>();
     let mut out = Vec::new();
-    for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+    for (n, line) in text.lines().enumerate() {
         let line = line.map_err(io)?;
         let perr = |what: String| LogReadError::Parse {
             path: p.clone(),
