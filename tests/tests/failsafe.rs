@@ -263,3 +263,81 @@ fn lockstep_flies_through_a_sleeping_controller_on_the_failsafe_and_recovers() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The controller killed with SIGKILL mid-flight in realtime: the mixer engages `land` in
+/// the 3rd period without a command, every motor command stays finite and within limits,
+/// and the vehicle, flown on by the mixer's levelling law alone, reaches the ground slower
+/// than 1 m/s without crashing. The launcher names the killed process and fails the run.
+#[test]
+fn kill9_of_ctrl_in_realtime_lands_under_the_failsafe_below_1_mps() {
+    let _g = serial();
+    let dir = scratch("failsafe-kill9-land");
+    let d = dir.display().to_string();
+    let child = spawn_rig(&[
+        "run",
+        "--airframe",
+        "hummingbird",
+        "--duration",
+        "14",
+        "--probe-seconds",
+        "0",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+    ]);
+    let kids = wait_children(
+        child.id(),
+        &["plant-proc", "ctrl-proc", "mixer-proc"],
+        Duration::from_secs(20),
+    );
+    std::thread::sleep(Duration::from_millis(4000));
+    // SAFETY: kill(2) on a process of this test's rig.
+    assert_eq!(unsafe { libc::kill(kids[1] as i32, libc::SIGKILL) }, 0);
+    let o = wait_output(child, T);
+    assert_ne!(o.code, Some(0), "{}", o.stdout);
+    assert!(
+        o.stderr.contains("ctrl-proc") && o.stderr.contains("signal 9"),
+        "stderr: {}",
+        o.stderr
+    );
+    let r = o.json();
+    assert_gone(&kids, Duration::from_secs(2));
+    let l = logs(&r);
+    every_command_is_sane(&l.mixer);
+    let fresh = last_fresh(&l.mixer, l.mixer.len());
+    let f = engages_in_the_third_period(&l.mixer, fresh, "kill -9");
+    reported(&r, f);
+    // The plant applied only those commands (or its own idle): nothing else reached it.
+    for (k, p) in l
+        .plant
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, p)| p.is_present())
+    {
+        assert!(
+            p.msg.pos.iter().chain(&p.msg.vel).all(|v| v.is_finite()),
+            "cycle {k}"
+        );
+        assert_eq!(p.msg.flags & flags::CRASHED, 0, "cycle {k}: crashed");
+    }
+    let ground = (f..l.plant.len())
+        .find(|&k| l.plant[k].is_present() && l.plant[k].msg.flags & flags::ON_GROUND != 0)
+        .unwrap_or_else(|| panic!("never landed after the failsafe engaged at {f}"));
+    // Touchdown speed: the descent rate just before the contact.
+    let vz = l.plant[ground - 1].msg.vel[2];
+    let z0 = l.plant[f].msg.pos[2];
+    eprintln!(
+        "kill -9: failsafe at cycle {f} (z {z0:.3} m), on the ground at cycle {ground}, touchdown vz {vz:.3} m/s"
+    );
+    assert!(
+        z0 > 0.5,
+        "the vehicle was flying when the controller died: z {z0}"
+    );
+    assert!(
+        vz.abs() < 1.0,
+        "touchdown at {vz} m/s (land_speed_mps 0.5, bound 1 m/s)"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -218,11 +218,23 @@ fn watch(
         }
         if procs.iter().all(|p| p.lost || p.state == state::DONE) {
             return match procs.iter().find(|p| p.lost) {
-                Some(p) => bail!(
-                    "{} was lost during the flight and not brought back; the flight went on under its failsafe ({} fault(s) in all)",
-                    p.role.binary(),
-                    faults.len()
-                ),
+                Some(p) => {
+                    let what = faults
+                        .iter()
+                        .rev()
+                        .find(|f| f.process == p.role.binary())
+                        .map_or_else(String::new, |f| {
+                            format!(
+                                ": {} ({}) at t = {:.3} s after {} cycles",
+                                f.kind, f.detail, f.at_s, f.cycles
+                            )
+                        });
+                    bail!(
+                        "{} (pid {}) was lost during the flight and not brought back{what}; the flight went on under its failsafe",
+                        p.role.binary(),
+                        p.pid
+                    )
+                }
                 None => Ok(()),
             };
         }
