@@ -2,22 +2,28 @@
 //!
 //! A run with prefix `P` uses, all under `quadrig/P/`:
 //!
-//! | service                     | pattern   | writer   | readers  |
-//! |-----------------------------|-----------|----------|----------|
-//! | `plant_state`               | pub-sub + event | plant | ctrl |
-//! | `control_cmd`               | pub-sub + event | ctrl  | mixer |
-//! | `motor_cmd`                 | pub-sub + event | mixer | plant |
-//! | `status`                    | pub-sub   | the three processes | the starter |
-//! | `command`                   | pub-sub (history 1) | the starter | the three processes |
+//! | service       | pattern             | writers (at most)       | readers (at most) |
+//! |---------------|---------------------|-------------------------|-------------------|
+//! | `plant_state` | pub-sub + event     | plant (1)               | ctrl (4)          |
+//! | `control_cmd` | pub-sub + event     | ctrl (1)                | mixer (4)         |
+//! | `motor_cmd`   | pub-sub + event     | mixer (1)               | plant (4)         |
+//! | `status`      | pub-sub             | the three processes (3) | the starter (4)   |
+//! | `command`     | pub-sub (history 1) | the starter (1)         | the three processes (8) |
 //!
 //! The event services carry the same names as their pub-sub partners (iceoryx2 keeps them
-//! apart by messaging pattern). Every process builds every service through the functions
-//! below, so the QoS always agrees.
+//! apart by messaging pattern); each has one notifier, the topic's writer. Every process
+//! builds every service through the functions below ([`Qos`]), so the settings agree. A
+//! publisher beyond the limit fails with [`IpcSetupError::Taken`]: a second run on the same
+//! prefix cannot write into the first. The spare readers are for a second reader of a topic
+//! and a live view. A process killed with `kill -9` leaves its ports registered until its
+//! dead node is cleaned ([`cleanup_dead_nodes`]); the shells and the launcher clean before
+//! they open any port, so a restarted process gets its role's publisher back.
 
+use iceoryx2::node::{NodeCleanupFailure, NodeView};
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 
 /// Subscriber queue depth of the data topics.
@@ -50,6 +56,17 @@ pub enum IpcSetupError {
         /// Why.
         reason: String,
     },
+    /// The service already has every port of this kind its QoS allows: another process,
+    /// most likely of another run on the same prefix, holds it.
+    #[error("{}", taken(service, kind, *max))]
+    Taken {
+        /// Service name.
+        service: String,
+        /// `publisher`, `subscriber` or `notifier`.
+        kind: &'static str,
+        /// The limit.
+        max: usize,
+    },
     /// Creating a port failed.
     #[error("creating a port on `{service}`: {reason}")]
     Port {
@@ -58,6 +75,19 @@ pub enum IpcSetupError {
         /// Why.
         reason: String,
     },
+}
+
+fn taken(service: &str, kind: &str, max: usize) -> String {
+    let what = match kind {
+        "publisher" => "publishes",
+        "notifier" => "notifies",
+        _ => "reads",
+    };
+    if max == 1 {
+        format!("another process already {what} `{service}` (one {kind} allowed; is another run using this prefix?)")
+    } else {
+        format!("`{service}` already has its {max} {kind}s (is another run using this prefix?)")
+    }
 }
 
 /// The full service name of `leaf` in run `prefix`.
@@ -91,13 +121,49 @@ fn sname(full: &str) -> Result<ServiceName, IpcSetupError> {
 /// QoS class of a pub-sub service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Qos {
-    /// Data topics: one writer, a few readers, a queue of [`DATA_BUFFER`], no history.
+    /// Data topics: one writer, up to 4 readers, a queue of [`DATA_BUFFER`], no history.
     Data,
-    /// Status: many writers (the three processes), a deep queue.
+    /// Status: three writers (one per process), up to 4 readers, a deep queue.
     Status,
-    /// Commands: one writer, history 1 so a late reader gets the newest command.
+    /// Commands: one writer (the starter), history 1 so a late reader gets the newest
+    /// command.
     Command,
 }
+
+/// Limits and queues of one [`Qos`] class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QosLimits {
+    /// Most publishers at once.
+    pub max_publishers: usize,
+    /// Most subscribers at once.
+    pub max_subscribers: usize,
+    /// Subscriber queue depth.
+    pub buffer: usize,
+    /// Samples a late subscriber still gets.
+    pub history: usize,
+}
+
+impl Qos {
+    /// The limits of this class.
+    pub const fn limits(self) -> QosLimits {
+        let (max_publishers, max_subscribers, buffer, history) = match self {
+            Qos::Data => (1, 4, DATA_BUFFER, 0),
+            Qos::Status => (3, 4, 256, 0),
+            Qos::Command => (1, 8, 4, 1),
+        };
+        QosLimits {
+            max_publishers,
+            max_subscribers,
+            buffer,
+            history,
+        }
+    }
+}
+
+/// Notifiers per event service: one, the topic's writer.
+pub const MAX_NOTIFIERS: usize = 1;
+/// Listeners per event service.
+pub const MAX_LISTENERS: usize = 4;
 
 type PubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
@@ -110,17 +176,13 @@ pub fn pubsub<T: core::fmt::Debug + ZeroCopySend + 'static>(
     qos: Qos,
 ) -> Result<PubSub<T>, IpcSetupError> {
     let full = service_name(prefix, leaf);
-    let (pubs, subs, buf, hist) = match qos {
-        Qos::Data => (2, 4, DATA_BUFFER, 0),
-        Qos::Status => (8, 4, 256, 0),
-        Qos::Command => (2, 8, 4, 1),
-    };
+    let l = qos.limits();
     node.service_builder(&sname(&full)?)
         .publish_subscribe::<T>()
-        .max_publishers(pubs)
-        .max_subscribers(subs)
-        .subscriber_max_buffer_size(buf)
-        .history_size(hist)
+        .max_publishers(l.max_publishers)
+        .max_subscribers(l.max_subscribers)
+        .subscriber_max_buffer_size(l.buffer)
+        .history_size(l.history)
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
         .open_or_create()
@@ -139,8 +201,8 @@ pub fn event(
     let full = service_name(prefix, leaf);
     node.service_builder(&sname(&full)?)
         .event()
-        .max_notifiers(4)
-        .max_listeners(4)
+        .max_notifiers(MAX_NOTIFIERS)
+        .max_listeners(MAX_LISTENERS)
         .open_or_create()
         .map_err(|e| IpcSetupError::Service {
             service: full,
@@ -155,7 +217,16 @@ fn port_err(prefix: &str, leaf: &str, e: impl core::fmt::Debug) -> IpcSetupError
     }
 }
 
-/// A publisher on `leaf`.
+fn taken_err(prefix: &str, leaf: &str, kind: &'static str, max: usize) -> IpcSetupError {
+    IpcSetupError::Taken {
+        service: service_name(prefix, leaf),
+        kind,
+        max,
+    }
+}
+
+/// A publisher on `leaf`; [`IpcSetupError::Taken`] when the service has all the publishers
+/// its QoS allows.
 pub fn publisher<T: core::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     prefix: &str,
@@ -165,10 +236,16 @@ pub fn publisher<T: core::fmt::Debug + ZeroCopySend + 'static>(
     pubsub::<T>(node, prefix, leaf, qos)?
         .publisher_builder()
         .create()
-        .map_err(|e| port_err(prefix, leaf, e))
+        .map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                taken_err(prefix, leaf, "publisher", qos.limits().max_publishers)
+            }
+            e => port_err(prefix, leaf, e),
+        })
 }
 
-/// A subscriber on `leaf`.
+/// A subscriber on `leaf`; [`IpcSetupError::Taken`] when the service has all the
+/// subscribers its QoS allows.
 pub fn subscriber<T: core::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     prefix: &str,
@@ -178,7 +255,12 @@ pub fn subscriber<T: core::fmt::Debug + ZeroCopySend + 'static>(
     pubsub::<T>(node, prefix, leaf, qos)?
         .subscriber_builder()
         .create()
-        .map_err(|e| port_err(prefix, leaf, e))
+        .map_err(|e| match e {
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                taken_err(prefix, leaf, "subscriber", qos.limits().max_subscribers)
+            }
+            e => port_err(prefix, leaf, e),
+        })
 }
 
 /// A notifier on the event service `leaf`.
@@ -190,7 +272,12 @@ pub fn notifier(
     event(node, prefix, leaf)?
         .notifier_builder()
         .create()
-        .map_err(|e| port_err(prefix, leaf, e))
+        .map_err(|e| match e {
+            NotifierCreateError::ExceedsMaxSupportedNotifiers => {
+                taken_err(prefix, leaf, "notifier", MAX_NOTIFIERS)
+            }
+            e => port_err(prefix, leaf, e),
+        })
 }
 
 /// A listener on the event service `leaf`.
@@ -205,21 +292,94 @@ pub fn listener(
         .map_err(|e| port_err(prefix, leaf, e))
 }
 
-/// Removes the stale resources of every dead iceoryx2 node on this machine (nodes whose
-/// process died without cleaning up, e.g. after `kill -9`). Returns (removed, failed).
-pub fn cleanup_dead_nodes() -> (usize, usize) {
-    let mut removed = 0;
-    let mut failed = 0;
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
-        if let NodeState::Dead(view) = state {
-            match view.try_remove_stale_resources() {
-                Ok(_) => removed += 1,
-                Err(_) => failed += 1,
+/// An iceoryx2 node as [`cleanup`] found it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct NodeInfo {
+    /// The node's name (`quadrig-<role>-<pid>`, `quadrig-rig-<pid>`; empty if unnamed or
+    /// unreadable).
+    pub name: String,
+    /// The process that created it (0 if unknown).
+    pub pid: i64,
+    /// That process's executable (empty if unknown).
+    pub executable: String,
+    /// Why its resources could not be removed (dead nodes only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// What [`cleanup`] found and did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CleanupReport {
+    /// Dead nodes whose stale resources this call removed.
+    pub removed: Vec<NodeInfo>,
+    /// Dead nodes whose resources could not be removed (each with its error).
+    pub failed: Vec<NodeInfo>,
+    /// Dead nodes that another process cleaned meanwhile (or is cleaning).
+    pub cleaned_elsewhere: usize,
+    /// Live nodes, left alone.
+    pub alive: Vec<NodeInfo>,
+    /// Nodes this user may not inspect (another user's), left alone.
+    pub inaccessible: usize,
+    /// Nodes in an undefined state (half created or removed), left alone.
+    pub undefined: usize,
+}
+
+fn node_info<V: NodeView>(view: &V) -> NodeInfo {
+    match view.details() {
+        Some(d) => NodeInfo {
+            name: d.name().as_str().to_string(),
+            pid: i64::from(d.process_id().value()),
+            executable: d.executable().to_string(),
+            error: None,
+        },
+        None => NodeInfo {
+            name: String::new(),
+            pid: 0,
+            executable: String::new(),
+            error: None,
+        },
+    }
+}
+
+/// Removes the stale resources of every dead iceoryx2 node of this machine's iceoryx2 domain
+/// (nodes whose process died without cleaning up, e.g. after `kill -9`) and reports what it
+/// found. Live nodes are only listed. Creates no node of its own (iceoryx2 cleans dead nodes
+/// whenever a node is created, which would hide what this call removed).
+pub fn cleanup() -> Result<CleanupReport, IpcSetupError> {
+    let mut rep = CleanupReport::default();
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(view) => rep.alive.push(node_info(&view)),
+            NodeState::Dead(view) => {
+                let mut info = node_info(&view);
+                match view.try_remove_stale_resources() {
+                    Ok(()) => rep.removed.push(info),
+                    Err(
+                        NodeCleanupFailure::ResourcesAlreadyCleanedUp
+                        | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode,
+                    ) => rep.cleaned_elsewhere += 1,
+                    Err(e) => {
+                        info.error = Some(format!("{e:?}"));
+                        rep.failed.push(info);
+                    }
+                }
             }
+            NodeState::Inaccessible(_) => rep.inaccessible += 1,
+            NodeState::Undefined(_) => rep.undefined += 1,
         }
         CallbackProgression::Continue
-    });
-    (removed, failed)
+    })
+    .map_err(|e| IpcSetupError::Node {
+        name: "(listing all nodes)".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(rep)
+}
+
+/// Removes the stale resources of every dead iceoryx2 node (see [`cleanup`]). Returns
+/// (removed, failed); a failure to list counts as nothing removed.
+pub fn cleanup_dead_nodes() -> (usize, usize) {
+    cleanup().map_or((0, 0), |r| (r.removed.len(), r.failed.len()))
 }
 
 /// Sets iceoryx2's console log level from `IOX2_LOG_LEVEL`, default `Error` (quiet).

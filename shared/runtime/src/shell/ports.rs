@@ -44,12 +44,16 @@ pub(super) struct Drained {
 }
 
 impl<I: Wire, O: Wire> Io<I, O> {
+    /// Opens the ports, the output publisher first (one per topic: if it is taken, nothing
+    /// else of this process has joined the run).
     pub(super) fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<Self, ShellError> {
+        let publ = svc::publisher::<O>(node, prefix, O::TOPIC, Qos::Data)?;
+        let notifier = svc::notifier(node, prefix, O::TOPIC)?;
         Ok(Io {
             sub: svc::subscriber::<I>(node, prefix, I::TOPIC, Qos::Data)?,
-            publ: svc::publisher::<O>(node, prefix, O::TOPIC, Qos::Data)?,
+            publ,
             listener: svc::listener(node, prefix, I::TOPIC)?,
-            notifier: svc::notifier(node, prefix, O::TOPIC)?,
+            notifier,
             received: Digest::default(),
             sent: Digest::default(),
             seq: SeqTracker::default(),
