@@ -13,7 +13,11 @@ use std::time::Duration;
 pub struct ShellArgs {
     /// Service-name prefix of the run: the process talks on `quadrig/<PREFIX>/...`. All
     /// three processes and the starter (`rig run`, or `rig run --external --prefix
-    /// PREFIX` for hand-started processes) must use the same one.
+    /// PREFIX` for hand-started processes) must use the same one. The run's nonce comes
+    /// from the environment, never from a flag: QUADRIG_RUN_NONCE (hex) or
+    /// QUADRIG_RUN_NONCE_FILE (a file of mode 0600 holding it); commands that carry another
+    /// nonce are ignored. Neither set: no nonce (trusts every same-user process on the
+    /// prefix).
     #[arg(long, value_name = "PREFIX")]
     pub prefix: String,
     /// The resolved run configuration (TOML as written by `rig run --print-config` or found
@@ -94,6 +98,7 @@ impl ShellArgs {
         o.inject_delay_us = self.inject_delay_us;
         o.inject_every = self.inject_every;
         o.exit_after = self.exit_after;
+        o.nonce = quadrig_runtime::nonce::RunNonce::from_env()?;
         Ok(o)
     }
 }

@@ -26,6 +26,7 @@ use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::log as cyclelog;
+use quadrig_runtime::nonce::{self, RunNonce};
 use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
@@ -103,7 +104,11 @@ pub struct RunArgs {
     /// Start no processes: wait for three hand-started ones on --prefix (each started with
     /// `--prefix PREFIX --config FILE --out-dir DIR`, FILE from `rig run --print-config`),
     /// check their configuration hashes, send the start epoch, and collect their outputs
-    /// from --external-dir.
+    /// from --external-dir. The run's nonce is QUADRIG_RUN_NONCE (hex) or the file named by
+    /// QUADRIG_RUN_NONCE_FILE (mode 0600), exported the same in each process's shell and in
+    /// this one; with neither set on any side there is no nonce (every same-user process on
+    /// the prefix is trusted). Without --external the launcher makes a fresh nonce per run
+    /// and hands it to its children in their environment.
     #[arg(long, requires = "prefix")]
     pub external: bool,
     /// With --external: the --out-dir the hand-started processes write to [default: .].
@@ -355,13 +360,31 @@ struct Starter {
     status: Subscriber<ipc::Service, Status, ()>,
     commands: Publisher<ipc::Service, Command, ()>,
     seq: u64,
+    /// The run's nonce, put into every command.
+    nonce: RunNonce,
+    /// Statuses ignored for carrying another run's tag.
+    foreign: u64,
 }
 
 impl Starter {
     fn send(&mut self, mut c: Command) {
         self.seq += 1;
         c.seq = self.seq;
+        c.nonce = self.nonce.wire();
         let _ = self.commands.send_copy(c);
+    }
+
+    /// What a timeout says about statuses of other runs that were ignored.
+    fn foreign_note(&self) -> String {
+        if self.foreign == 0 {
+            return String::new();
+        }
+        format!(
+            "; ignored {} status message(s) from processes of another run on this prefix (another nonce: export the same {} or {} for the processes and for `rig run --external`, or none on every side)",
+            self.foreign,
+            nonce::ENV,
+            nonce::ENV_FILE
+        )
     }
 }
 
@@ -412,9 +435,13 @@ fn describe_exit(st: &std::process::ExitStatus) -> String {
     }
 }
 
-fn spawn(bin: &Path, args: &[String], pgid: i32) -> anyhow::Result<Child> {
+fn spawn(bin: &Path, args: &[String], pgid: i32, run_nonce: RunNonce) -> anyhow::Result<Child> {
     let mut cmd = std::process::Command::new(bin);
+    // The nonce goes in the environment (readable by the same user and root only), never
+    // on the command line (readable by every local user).
     cmd.args(args)
+        .env(nonce::ENV, run_nonce.to_hex())
+        .env_remove(nonce::ENV_FILE)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .process_group(pgid);
@@ -547,6 +574,13 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         Some(find_binaries(a)?)
     };
 
+    // Our own children get a fresh nonce; hand-started ones share the user's.
+    let run_nonce = if a.external {
+        RunNonce::from_env()?
+    } else {
+        RunNonce::generate()?
+    };
+
     install_termination_handlers()?;
     svc::quiet_logs();
     svc::cleanup_dead_nodes();
@@ -554,6 +588,18 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("r{}-{:x}", std::process::id(), now_ns()));
+    // Claim the prefix before anything else runs: the command service takes one publisher,
+    // so a second launcher on a prefix in use stops here, before its probe or processes.
+    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
+    let commands = svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)
+        .with_context(|| format!("refusing to start on prefix `{prefix}`"))?;
+    let mut st = Starter {
+        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
+        commands,
+        seq: 0,
+        nonce: run_nonce,
+        foreign: 0,
+    };
     let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
     pinned.sort_unstable();
     pinned.dedup();
@@ -619,13 +665,6 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     // the rig runs beside it and no process waits for START meanwhile).
     let before = host_probe(probe_cfg.as_ref(), "before");
 
-    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
-    let mut st = Starter {
-        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
-        commands: svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)?,
-        seq: 0,
-    };
-
     let mut procs: Vec<Proc> = Role::ALL
         .iter()
         .map(|r| Proc {
@@ -678,7 +717,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                     args.extend(["--exit-after".into(), n.to_string()]);
                 }
             }
-            match spawn(&bins[i], &args, pgid) {
+            match spawn(&bins[i], &args, pgid, run_nonce) {
                 Ok(c) => {
                     p.pid = c.id();
                     if pgid == 0 {
@@ -712,6 +751,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             phase_c_ns: phase_c,
             phase_m_ns: phase_m,
             seq: 0,
+            nonce: 0,
         };
         failure = arm(&mut st, &mut procs, start, t0)
             .err()
@@ -825,8 +865,13 @@ fn proc_files(r: Role) -> Vec<String> {
 }
 
 fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
+    let tag = st.nonce.status_tag();
     while let Ok(Some(s)) = st.status.receive() {
         let s = *s.payload();
+        if s.run_tag != tag {
+            st.foreign += 1; // a process of another run (another nonce)
+            continue;
+        }
         if let Some(p) = Role::from_u32(s.role).and_then(|r| procs.iter_mut().find(|p| p.role == r))
         {
             if p.child.is_some() && s.pid != p.pid {
@@ -890,7 +935,11 @@ fn handshake(
                 .filter(|p| p.state < state::READY)
                 .map(Proc::label)
                 .collect();
-            bail!("no READY within {timeout_s} s from {}", waiting.join(", "));
+            bail!(
+                "no READY within {timeout_s} s from {}{}",
+                waiting.join(", "),
+                st.foreign_note()
+            );
         }
         sleep_for(5_000_000);
     }
@@ -911,7 +960,11 @@ fn arm(st: &mut Starter, procs: &mut [Proc], start: Command, t0: u64) -> anyhow:
                 .filter(|p| p.state < state::ARMED)
                 .map(Proc::label)
                 .collect();
-            bail!("{} did not accept START", waiting.join(", "));
+            bail!(
+                "{} did not accept START{}",
+                waiting.join(", "),
+                st.foreign_note()
+            );
         }
     }
 }

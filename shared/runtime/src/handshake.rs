@@ -12,12 +12,15 @@
 //!    whose hash is not its own.
 //! 4. Each process flies, then publishes `DONE` (or `FAILED`) and waits for `STOP`
 //!    (bounded by a linger timeout), so that no sample still in flight loses its reader.
+//!
+//! Every command carries the run's nonce ([`crate::nonce`]) and every status its tag; each
+//! side ignores (and counts) what carries another run's.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// A process's status on the `status` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Status/v1")]
+#[type_name("quadrig::Status/v2")]
 #[repr(C)]
 pub struct Status {
     /// [`super::Role`] as u32.
@@ -38,11 +41,13 @@ pub struct Status {
     pub cycles: u64,
     /// Sequence number of this status message.
     pub seq: u64,
+    /// [`crate::nonce::RunNonce::status_tag`] of the process's nonce (0: none).
+    pub run_tag: u64,
 }
 
 /// A command of the starter on the `command` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Command/v1")]
+#[type_name("quadrig::Command/v2")]
 #[repr(C)]
 pub struct Command {
     /// One of the `command` constants.
@@ -59,6 +64,9 @@ pub struct Command {
     pub phase_m_ns: u64,
     /// Sequence number of this command.
     pub seq: u64,
+    /// The run's nonce ([`crate::nonce::RunNonce::wire`], 0: none); a process ignores a
+    /// command whose nonce is not its own.
+    pub nonce: u64,
 }
 
 /// [`Status::state`] values.
@@ -83,5 +91,5 @@ pub mod command {
     pub const ABORT: u32 = 3;
 }
 
-const _: () = assert!(core::mem::size_of::<Status>() == 48);
-const _: () = assert!(core::mem::size_of::<Command>() == 48);
+const _: () = assert!(core::mem::size_of::<Status>() == 56);
+const _: () = assert!(core::mem::size_of::<Command>() == 56);

@@ -7,6 +7,7 @@
 //! - [`timing`]: HDR histograms that never allocate while recording, `.hgrm` text;
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
+//! - [`nonce`]: the per-run nonce those commands carry, and the tag statuses echo;
 //! - [`wire`]: topic bytes (digests) and their exact text form;
 //! - [`log`]: the per-process cycle log;
 //! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
@@ -21,6 +22,7 @@ pub mod cycle;
 pub mod handshake;
 pub mod ipc;
 pub mod log;
+pub mod nonce;
 pub mod probe;
 pub mod sched;
 pub mod shell;

@@ -18,8 +18,13 @@ pub enum ShellError {
     #[error(transparent)]
     Hist(#[from] HistCreateError),
     /// No START arrived in time.
-    #[error("no START from the starter within {0} s (is `rig run` running with this --prefix?)")]
-    StartTimeout(u64),
+    #[error("no START from the starter within {secs} s (is `rig run` running with this --prefix?{})", foreign_note(*foreign))]
+    StartTimeout {
+        /// Seconds waited.
+        secs: u64,
+        /// Commands ignored meanwhile for carrying another run's nonce.
+        foreign: u64,
+    },
     /// The starter sent ABORT before the start.
     #[error("the starter aborted the run before the start")]
     Aborted,
@@ -64,6 +69,17 @@ pub enum ShellError {
         /// OS error.
         source: std::io::Error,
     },
+}
+
+fn foreign_note(foreign: u64) -> String {
+    if foreign == 0 {
+        return String::new();
+    }
+    format!(
+        " {foreign} command(s) with another run's nonce were ignored: give this process the starter's {} or {}",
+        crate::nonce::ENV,
+        crate::nonce::ENV_FILE
+    )
 }
 
 pub(super) fn io_err(

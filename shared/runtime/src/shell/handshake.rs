@@ -1,16 +1,19 @@
 //! The process side of the [`crate::handshake`]: announce READY, take START (checking the
 //! configuration hash), watch for STOP/ABORT during the flight, report DONE/FAILED and
-//! linger until STOP.
+//! linger until STOP. Commands that carry another run's nonce are ignored and counted
+//! (reported once on stderr, and in the timing summary).
 
 use super::error::ShellError;
 use crate::clock::{now_ns, sleep_for};
 use crate::handshake::{command, state, Command, Status};
 use crate::ipc::{self as svc, Qos};
+use crate::nonce::RunNonce;
 use crate::signals::termination_requested;
 use crate::Role;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use std::cell::Cell;
 use std::time::Duration;
 
 /// The handshake side of a process.
@@ -18,6 +21,12 @@ pub(super) struct Handshake {
     status: Publisher<ipc::Service, Status, ()>,
     commands: Subscriber<ipc::Service, Command, ()>,
     pub(super) me: Status,
+    nonce: RunNonce,
+    role: Role,
+    command_service: String,
+    /// Commands ignored for carrying another run's nonce.
+    foreign: Cell<u64>,
+    warned: Cell<bool>,
 }
 
 impl Handshake {
@@ -26,6 +35,7 @@ impl Handshake {
         prefix: &str,
         role: Role,
         cfg_hash: u64,
+        nonce: RunNonce,
     ) -> Result<Self, ShellError> {
         Ok(Handshake {
             status: svc::publisher::<Status>(node, prefix, "status", Qos::Status)?,
@@ -35,9 +45,34 @@ impl Handshake {
                 pid: std::process::id(),
                 cpu: -1,
                 config_hash: cfg_hash,
+                run_tag: nonce.status_tag(),
                 ..Status::default()
             },
+            nonce,
+            role,
+            command_service: svc::service_name(prefix, "command"),
+            foreign: Cell::new(0),
+            warned: Cell::new(false),
         })
+    }
+
+    /// Commands ignored so far for carrying another run's nonce.
+    pub(super) fn foreign_commands(&self) -> u64 {
+        self.foreign.get()
+    }
+
+    /// Says once on stderr that commands of another run were ignored (never in the loop:
+    /// the flight only counts them).
+    pub(super) fn warn_foreign(&self) {
+        let n = self.foreign.get();
+        if n > 0 && !self.warned.replace(true) {
+            eprintln!(
+                "{}-proc: warning: ignored {n} command(s) on `{}` that carry another run's nonce (is {} the same for this process and its starter?); they are counted (foreign_commands in the timing summary)",
+                self.role.name(),
+                self.command_service,
+                crate::nonce::ENV
+            );
+        }
     }
 
     /// Publishes our status with state `st` and `cycles` done.
@@ -48,11 +83,17 @@ impl Handshake {
         let _ = self.status.send_copy(self.me);
     }
 
-    /// The newest command, if any arrived.
+    /// The newest command of our run, if any arrived; commands with another nonce are
+    /// counted and dropped.
     pub(super) fn poll(&self) -> Option<Command> {
         let mut last = None;
         while let Ok(Some(c)) = self.commands.receive() {
-            last = Some(*c.payload());
+            let c = *c.payload();
+            if c.nonce == self.nonce.wire() {
+                last = Some(c);
+            } else {
+                self.foreign.set(self.foreign.get() + 1);
+            }
         }
         last
     }
@@ -65,7 +106,9 @@ impl Handshake {
             if termination_requested() {
                 return Ok(None);
             }
-            if let Some(c) = self.poll() {
+            let got = self.poll();
+            self.warn_foreign();
+            if let Some(c) = got {
                 match c.kind {
                     command::START => {
                         if c.config_hash != self.me.config_hash {
@@ -83,7 +126,10 @@ impl Handshake {
             }
             let now = now_ns();
             if now > end {
-                return Err(ShellError::StartTimeout(timeout.as_secs()));
+                return Err(ShellError::StartTimeout {
+                    secs: timeout.as_secs(),
+                    foreign: self.foreign.get(),
+                });
             }
             if now >= next {
                 self.send(state::READY, 0);
@@ -98,7 +144,9 @@ impl Handshake {
         let end = now_ns() + timeout.as_nanos() as u64;
         let mut next = 0;
         while !termination_requested() && now_ns() < end {
-            if let Some(c) = self.poll() {
+            let got = self.poll();
+            self.warn_foreign();
+            if let Some(c) = got {
                 if c.kind == command::STOP || c.kind == command::ABORT {
                     return;
                 }

@@ -29,6 +29,7 @@ pub use report::{DigestReport, ProcTiming};
 use crate::clock::sleep_for;
 use crate::cycle;
 use crate::ipc as svc;
+use crate::nonce::RunNonce;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
 use crate::wire::Wire;
@@ -70,10 +71,14 @@ pub struct ShellOptions {
     pub inject_every: u64,
     /// Diagnostic: write the logs and exit with status 3 after this many cycles.
     pub exit_after: Option<u64>,
+    /// The run's nonce ([`crate::nonce`]; none by default): commands carrying another are
+    /// ignored.
+    pub nonce: RunNonce,
 }
 
 impl ShellOptions {
-    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics.
+    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics,
+    /// no nonce.
     pub fn new(prefix: String, config: RunConfig, out_dir: PathBuf, sched: SchedRequest) -> Self {
         ShellOptions {
             prefix,
@@ -86,6 +91,7 @@ impl ShellOptions {
             inject_delay_us: 0,
             inject_every: 0,
             exit_after: None,
+            nonce: RunNonce::NONE,
         }
     }
 }
@@ -115,13 +121,18 @@ impl Outcome {
     }
 }
 
-/// Shared setup of every role: signals, node, handshake ports.
-fn setup(role: Role, opts: &ShellOptions) -> Result<(Node<ipc::Service>, Handshake), ShellError> {
+/// Shared setup of every role: signals and the node. Dead nodes are cleaned first, so the
+/// ports of a killed process of this role (its publisher above all, one per topic) are
+/// free again before this one opens its own.
+fn setup(role: Role) -> Result<Node<ipc::Service>, ShellError> {
     signals::install_termination_handlers()?;
     svc::quiet_logs();
-    let node = svc::node(&format!("quadrig-{}-{}", role.name(), std::process::id()))?;
-    let hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash())?;
-    Ok((node, hs))
+    svc::cleanup_dead_nodes();
+    Ok(svc::node(&format!(
+        "quadrig-{}-{}",
+        role.name(),
+        std::process::id()
+    ))?)
 }
 
 fn apply_sched(opts: &ShellOptions, hs: &mut Handshake, role: Role) -> SchedReport {
@@ -155,7 +166,7 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
 }
 
 /// The life of one process around its cycle loop, shared by the three roles: open the
-/// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
+/// node, the ports and the handshake; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
 /// (`fly`); drop back to SCHED_OTHER; write the outputs.
 fn run_role<I: Wire, O: Wire>(
@@ -164,8 +175,11 @@ fn run_role<I: Wire, O: Wire>(
     log_cycles: usize,
     fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
-    let (node, mut hs) = setup(role, opts)?;
+    let node = setup(role)?;
+    // The data ports first: a process of another run on this prefix fails here, naming
+    // the topic whose publisher is taken, before it joins the handshake.
     let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
+    let mut hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash(), opts.nonce)?;
     let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {

@@ -76,6 +76,7 @@ pub(super) fn finish<O: Wire>(
         ipc_receive_ns: h.receive.summary(),
         notify_ns: h.notify.summary(),
         scheduler,
+        foreign_commands: hs.foreign_commands(),
         sent: DigestReport::new(O::TOPIC, sent),
         received: DigestReport::new(in_topic, received),
         first_wake_ns: first_wake,
@@ -92,6 +93,7 @@ pub(super) fn finish<O: Wire>(
         let text = hist.hgrm(&format!("{name} {what} latency"));
         write_file(&dir.join(format!("{name}.{what}.hgrm")), text.as_bytes())?;
     }
+    hs.warn_foreign();
     let st = if outcome == Outcome::Done {
         state::DONE
     } else {

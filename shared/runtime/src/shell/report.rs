@@ -78,6 +78,10 @@ pub struct ProcTiming {
     pub notify_ns: Summary,
     /// Scheduling obtained.
     pub scheduler: SchedReport,
+    /// Commands ignored because they carried another run's nonce (see
+    /// [`crate::nonce`]).
+    #[serde(default)]
+    pub foreign_commands: u64,
     /// What this process sent.
     pub sent: DigestReport,
     /// What this process received.
