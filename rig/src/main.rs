@@ -6,6 +6,7 @@
 mod bench;
 mod campaign;
 mod campaign_plot;
+mod clean;
 mod cli;
 mod doctor;
 mod montecarlo;
@@ -62,6 +63,8 @@ enum Cmd {
     Montecarlo(montecarlo::MonteCarloArgs),
     /// Combine the shard files of a tune, montecarlo or sweep-alpha --tuned campaign.
     Merge(campaign::MergeArgs),
+    // Help from its argument struct, like `doctor` and `probe`.
+    Clean(clean::CleanArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -185,6 +188,7 @@ fn main() {
         Some(Cmd::Tune(a)) => tune::main(a),
         Some(Cmd::Montecarlo(a)) => montecarlo::main(a),
         Some(Cmd::Merge(a)) => campaign::merge_main(a),
+        Some(Cmd::Clean(a)) => clean::main(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
