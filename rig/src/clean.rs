@@ -14,7 +14,10 @@ use std::fmt::Write as _;
 /// until it is cleaned). iceoryx2 tells a dead node from a live one by the lock its process
 /// held, which the kernel releases when the process ends. `rig clean` lists every node of
 /// this machine's iceoryx2 domain, removes the resources of the dead ones and never
-/// touches a live node (a flight in progress keeps flying) or another user's.
+/// touches a live node (a flight in progress keeps flying) or another user's. A node is
+/// cleaned only when iceoryx2 calls it dead and its process is gone too. A process killed
+/// while it was still opening its ports can leave a half-made port that iceoryx2 0.10
+/// cannot remove: that node is reported as not cleaned, with iceoryx2's error.
 ///
 /// `rig run` and each rig process do the same cleaning on their own before they open any
 /// port; `rig clean` is for looking, or for cleaning up after a crash without starting a
@@ -24,7 +27,7 @@ use std::fmt::Write as _;
 pub struct CleanArgs {
     /// Print only JSON: {"dead_nodes_removed": N, "removed": [{"name", "pid",
     /// "executable"}], "failed": [... with "error"], "cleaned_elsewhere": N, "alive":
-    /// [...], "inaccessible": N, "undefined": N}.
+    /// [...], "running": [...], "inaccessible": N, "undefined": N}.
     #[arg(long)]
     pub json: bool,
 }
@@ -62,6 +65,16 @@ fn render(r: &CleanupReport) -> String {
     if !r.failed.is_empty() {
         let _ = writeln!(s, "could not clean {} dead node(s):", r.failed.len());
         for d in &r.failed {
+            let _ = writeln!(s, "  {}", node_line(d));
+        }
+    }
+    if !r.running.is_empty() {
+        let _ = writeln!(
+            s,
+            "left alone: {} node(s) iceoryx2 called dead whose process is still running (or whose pid was reused):",
+            r.running.len()
+        );
+        for d in &r.running {
             let _ = writeln!(s, "  {}", node_line(d));
         }
     }

@@ -318,6 +318,9 @@ pub struct CleanupReport {
     pub cleaned_elsewhere: usize,
     /// Live nodes, left alone.
     pub alive: Vec<NodeInfo>,
+    /// Nodes iceoryx2 called dead whose process is still running (or whose pid was reused),
+    /// left alone.
+    pub running: Vec<NodeInfo>,
     /// Nodes this user may not inspect (another user's), left alone.
     pub inaccessible: usize,
     /// Nodes in an undefined state (half created or removed), left alone.
@@ -325,6 +328,11 @@ pub struct CleanupReport {
 }
 
 fn node_info<V: NodeView>(view: &V) -> NodeInfo {
+    // The pid is part of the node id, so it is known even when the details are not.
+    let id_pid = view
+        .id()
+        .pid::<ipc::Service>()
+        .map_or(0, |p| i64::from(p.value()));
     match view.details() {
         Some(d) => NodeInfo {
             name: d.name().as_str().to_string(),
@@ -334,24 +342,56 @@ fn node_info<V: NodeView>(view: &V) -> NodeInfo {
         },
         None => NodeInfo {
             name: String::new(),
-            pid: 0,
+            pid: id_pid,
             executable: String::new(),
             error: None,
         },
     }
 }
 
+/// Whether process `pid` exists and is not a zombie.
+fn running(pid: i64) -> bool {
+    let Ok(pid) = i32::try_from(pid) else {
+        return false;
+    };
+    if pid <= 0 {
+        return false;
+    }
+    if let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        return stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !matches!(rest.trim_start().chars().next(), Some('Z' | 'X')));
+    }
+    // SAFETY: kill with signal 0 only checks that the pid exists.
+    unsafe { libc::kill(pid, 0) == 0 || *libc::__errno_location() == libc::EPERM }
+}
+
 /// Removes the stale resources of every dead iceoryx2 node of this machine's iceoryx2 domain
 /// (nodes whose process died without cleaning up, e.g. after `kill -9`) and reports what it
-/// found. Live nodes are only listed. Creates no node of its own (iceoryx2 cleans dead nodes
-/// whenever a node is created, which would hide what this call removed).
+/// found. Live nodes are only listed. Creates no node of its own (iceoryx2 cleans dead
+/// nodes whenever a node is created, which would hide what this call removed).
+///
+/// As a second check, a node is cleaned only when iceoryx2 calls it dead *and* the process
+/// that created it (its pid is in the node id) is gone or a zombie; otherwise it is listed
+/// in [`CleanupReport::running`] and left alone (a reused pid keeps a dead node until that
+/// process ends).
+///
+/// iceoryx2 0.10 cannot always clean a node whose process was killed while it was still
+/// setting up its ports (a port tag without its port is left behind): such a node stays in
+/// [`CleanupReport::failed`] with iceoryx2's error.
 pub fn cleanup() -> Result<CleanupReport, IpcSetupError> {
     let mut rep = CleanupReport::default();
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         match state {
             NodeState::Alive(view) => rep.alive.push(node_info(&view)),
+            NodeState::Inaccessible(_) => rep.inaccessible += 1,
+            NodeState::Undefined(_) => rep.undefined += 1,
             NodeState::Dead(view) => {
                 let mut info = node_info(&view);
+                if running(info.pid) {
+                    rep.running.push(info);
+                    return CallbackProgression::Continue;
+                }
                 match view.try_remove_stale_resources() {
                     Ok(()) => rep.removed.push(info),
                     Err(
@@ -364,8 +404,6 @@ pub fn cleanup() -> Result<CleanupReport, IpcSetupError> {
                     }
                 }
             }
-            NodeState::Inaccessible(_) => rep.inaccessible += 1,
-            NodeState::Undefined(_) => rep.undefined += 1,
         }
         CallbackProgression::Continue
     })
