@@ -7,6 +7,7 @@
 //! - [`timing`]: HDR histograms that never allocate while recording, `.hgrm` text;
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
+//! - [`nonce`]: the per-run nonce those commands carry, and the tag statuses echo;
 //! - [`wire`]: topic bytes (digests) and their exact text form;
 //! - [`log`]: the per-process cycle log (its record, and its CSV form);
 //! - [`cycle_file`]: the cycle log in a memory-mapped file that survives a kill, and its
@@ -24,6 +25,7 @@ pub mod cycle_file;
 pub mod handshake;
 pub mod ipc;
 pub mod log;
+pub mod nonce;
 pub mod probe;
 pub mod sched;
 pub mod shell;

@@ -35,6 +35,7 @@ use crate::clock::sleep_for;
 use crate::cycle;
 use crate::cycle_file::{self as cf, CycleFile, CycleFileSpec, Opened};
 use crate::ipc as svc;
+use crate::nonce::RunNonce;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
 use crate::wire::Wire;
@@ -76,10 +77,14 @@ pub struct ShellOptions {
     pub inject_every: u64,
     /// Diagnostic: write the logs and exit with status 3 after this many cycles.
     pub exit_after: Option<u64>,
+    /// The run's nonce ([`crate::nonce`]; none by default): commands carrying another are
+    /// ignored.
+    pub nonce: RunNonce,
 }
 
 impl ShellOptions {
-    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics.
+    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics,
+    /// no nonce.
     pub fn new(prefix: String, config: RunConfig, out_dir: PathBuf, sched: SchedRequest) -> Self {
         ShellOptions {
             prefix,
@@ -92,6 +97,7 @@ impl ShellOptions {
             inject_delay_us: 0,
             inject_every: 0,
             exit_after: None,
+            nonce: RunNonce::NONE,
         }
     }
 }
@@ -121,13 +127,18 @@ impl Outcome {
     }
 }
 
-/// Shared setup of every role: signals, node, handshake ports.
-fn setup(role: Role, opts: &ShellOptions) -> Result<(Node<ipc::Service>, Handshake), ShellError> {
+/// Shared setup of every role: signals and the node. Dead nodes are cleaned first, so the
+/// ports of a killed process of this role (its publisher above all, one per topic) are
+/// free again before this one opens its own.
+fn setup(role: Role) -> Result<Node<ipc::Service>, ShellError> {
     signals::install_termination_handlers()?;
     svc::quiet_logs();
-    let node = svc::node(&format!("quadrig-{}-{}", role.name(), std::process::id()))?;
-    let hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash())?;
-    Ok((node, hs))
+    svc::cleanup_dead_nodes();
+    Ok(svc::node(&format!(
+        "quadrig-{}-{}",
+        role.name(),
+        std::process::id()
+    ))?)
 }
 
 fn apply_sched(opts: &ShellOptions, hs: &mut Handshake, role: Role) -> SchedReport {
@@ -197,7 +208,7 @@ fn open_log<O: Wire>(
 }
 
 /// The life of one process around its cycle loop, shared by the three roles: open the
-/// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
+/// node, the ports and the handshake; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
 /// (`fly`); drop back to SCHED_OTHER; write the outputs.
 fn run_role<I: Wire, O: Wire, A: Wire>(
@@ -207,8 +218,11 @@ fn run_role<I: Wire, O: Wire, A: Wire>(
     aux: bool,
     fly: impl FnOnce(&mut Handshake, &mut Io<I, O, A>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
-    let (node, mut hs) = setup(role, opts)?;
+    let node = setup(role)?;
+    // The data ports first: a process of another run on this prefix fails here, naming
+    // the topic whose publisher is taken, before it joins the handshake.
     let mut io = Io::<I, O, A>::open(&node, &opts.prefix, aux)?;
+    let mut hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash(), opts.nonce)?;
     let mut run = Run::<O>::new(role, open_log(opts, role, log_cycles)?, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
     run.log.set_sched(&rep);

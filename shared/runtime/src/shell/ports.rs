@@ -50,12 +50,16 @@ pub(super) struct Drained {
 }
 
 impl<I: Wire, O: Wire, A: Wire> Io<I, O, A> {
-    /// Opens the ports; the subscriber of the second input only if `aux`.
+    /// Opens the ports, the output publisher first (one per topic: if it is taken, nothing
+    /// else of this process has joined the run); the subscriber of the second input only
+    /// if `aux`.
     pub(super) fn open(
         node: &Node<ipc::Service>,
         prefix: &str,
         aux: bool,
     ) -> Result<Self, ShellError> {
+        let publ = svc::publisher::<O>(node, prefix, O::TOPIC, Qos::Data)?;
+        let notifier = svc::notifier(node, prefix, O::TOPIC)?;
         let aux = if aux {
             Some(svc::subscriber::<A>(node, prefix, A::TOPIC, Qos::Data)?)
         } else {
@@ -65,9 +69,9 @@ impl<I: Wire, O: Wire, A: Wire> Io<I, O, A> {
             sub: svc::subscriber::<I>(node, prefix, I::TOPIC, Qos::Data)?,
             aux,
             aux_newest: None,
-            publ: svc::publisher::<O>(node, prefix, O::TOPIC, Qos::Data)?,
+            publ,
             listener: svc::listener(node, prefix, I::TOPIC)?,
-            notifier: svc::notifier(node, prefix, O::TOPIC)?,
+            notifier,
             received: Digest::default(),
             sent: Digest::default(),
             seq: SeqTracker::default(),
