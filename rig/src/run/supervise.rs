@@ -68,9 +68,14 @@ pub struct Fault {
 impl Fault {
     /// One line for the text report.
     pub fn line(&self) -> String {
+        let what = if self.kind == "exited" {
+            format!("exited early with {}", self.detail)
+        } else {
+            format!("{} ({})", self.kind, self.detail)
+        };
         let mut s = format!(
-            "fault: {} (pid {}) {} ({}) at t = {:.3} s after {} cycles",
-            self.process, self.pid, self.kind, self.detail, self.at_s, self.cycles
+            "fault: {} (pid {}) {what} at t = {:.3} s after {} cycles",
+            self.process, self.pid, self.at_s, self.cycles
         );
         match (self.restarted_pid, self.rejoined_at_s) {
             (Some(p), Some(t)) => s += &format!("; restarted as pid {p}, rejoined at t = {t:.3} s"),
@@ -224,10 +229,12 @@ fn watch(
                         .rev()
                         .find(|f| f.process == p.role.binary())
                         .map_or_else(String::new, |f| {
-                            format!(
-                                ": {} ({}) at t = {:.3} s after {} cycles",
-                                f.kind, f.detail, f.at_s, f.cycles
-                            )
+                            let line = f.line();
+                            let what = line
+                                .split(&format!("(pid {}) ", f.pid))
+                                .nth(1)
+                                .unwrap_or("");
+                            format!(": {}", what.split("; ").next().unwrap_or(what))
                         });
                     bail!(
                         "{} (pid {}) was lost during the flight and not brought back{what}; the flight went on under its failsafe",
