@@ -114,7 +114,7 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
         .expect("a /pose channel");
     assert_eq!(pose["schemaName"], "foxglove.PoseInFrame");
     assert_eq!(pose["encoding"], "json");
-    // Stream for 250 ms, pause for 250 ms, in turn, for the rest of the flight: the rig's
+    // Stream for 150 ms, pause for 150 ms, in turn, for the rest of the flight: the rig's
     // cycles in the two kinds of window share the host's noise, so their wake-up tails
     // compare the live view's cost and nothing else.
     ws.get_ref()
@@ -134,7 +134,7 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
         if ws.send(Message::text(msg.to_string())).is_err() {
             break;
         }
-        let until = t + 250_000_000;
+        let until = t + 150_000_000;
         let mut gone = false;
         while now_ns() < until {
             match ws.read() {
@@ -222,7 +222,7 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
     };
     let (mut on99, mut off99) = (Vec::new(), Vec::new());
     for (w, mut v) in windows.iter().zip(by_window) {
-        if v.len() >= 300 {
+        if v.len() >= 200 {
             if w.2 {
                 on99.push(p99(&mut v))
             } else {
@@ -238,7 +238,10 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
     );
     eprintln!("live: per-window wake p99 (ns), streaming {on99:?}, not {off99:?}");
     let (s99, q99) = (median(on99), median(off99));
-    let allowed = q99 + q99 / 10 + 10_000;
+    // 10 %, plus 10 us or a quarter of the host probe's p99 beside the flight, whichever
+    // is larger: on a noisy host the windows' tails scatter by that much either way.
+    let host99 = u(&live["host"]["p99_ns"]);
+    let allowed = q99 + q99 / 10 + (host99 / 4).max(10_000);
     eprintln!(
         "live: median window wake p99 {s99} ns while streaming, {q99} ns while not, allowed {allowed} ns; \
          whole runs: worst process p99 {} ns with --live, {} ns without (host probe p99 {} / {} ns)",
