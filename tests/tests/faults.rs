@@ -72,7 +72,8 @@ fn sigstop_of_ctrl_is_named_hung_within_its_bound_and_a_restart_recovers() {
     assert_eq!(f[0]["process"], "ctrl-proc");
     assert_eq!(f[0]["kind"], "hung");
     assert_eq!(f[0]["pid"].as_u64(), Some(kids[1] as u64));
-    // Named within the bound (100 ms), plus the launcher's own 10 ms poll and a generous
+    // Named within the bound (100 ms of silence; the last heartbeat may be up to 10 ms
+    // older than the SIGSTOP), plus the launcher's own 10 ms poll and a generous
     // allowance for a noisy host.
     let noticed = u(&r["t0_ns"]) + (f[0]["at_s"].as_f64().unwrap() * 1e9) as u64;
     let delay_ms = noticed.saturating_sub(stopped_at) as f64 * 1e-6;
@@ -80,7 +81,7 @@ fn sigstop_of_ctrl_is_named_hung_within_its_bound_and_a_restart_recovers() {
         "sigstop: hung named {delay_ms:.1} ms after SIGSTOP; {}",
         f[0]["detail"]
     );
-    assert!((100.0..=100.0 + 400.0).contains(&delay_ms), "{delay_ms} ms");
+    assert!((90.0..=100.0 + 400.0).contains(&delay_ms), "{delay_ms} ms");
     assert!(f[0]["restarted_pid"].as_u64().is_some(), "{f:?}");
     assert!(f[0]["rejoined_at_s"].as_f64().is_some(), "{f:?}");
     // Tracking resumes: over the last second the position error is small again.
