@@ -9,9 +9,11 @@
 //! Foxglove channels and the events are JSON with JSON Schema. Chunks are LZ4 frames
 //! (`lz4_flex`, pure Rust), compressed in parallel with rayon; the records are written
 //! here, since the `mcap` crate's writer takes no compressor other than its C-backed zstd
-//! and lz4 (its record parser reads the file back). The writer reads no clock and the
-//! chunks are cut at fixed cycle counts, so two identical flights give byte-identical
-//! files whatever the number of threads.
+//! and lz4 (its record parser reads the file back). The summary has schemas, channels,
+//! statistics and the metadata index, but no chunk or message indexes (optional in MCAP;
+//! see [`FileWriter::finish`]). The writer reads no clock and the chunks are cut at fixed
+//! cycle counts, so two identical flights give byte-identical files whatever the number
+//! of threads.
 //!
 //! Log time of every message is the rig's clock: tick x period, in ns. Publish time is the
 //! same in the simulator; in `rig run` it is the sending process's own CLOCK_MONOTONIC
@@ -54,12 +56,19 @@ pub mod topic {
     pub const TIMING: [&str; 3] = ["/timing/plant", "/timing/ctrl", "/timing/mixer"];
 }
 
-/// Every `POSE_EVERY`-th cycle carries a `/tf` and a `/pose` message (the 3D view needs no
-/// more; the full-rate state is on `/plant/state`).
-pub const POSE_EVERY: u64 = 10;
+/// The `/tf` and `/pose` messages come every `POSE_PERIOD_NS` of sim time (50 Hz; every
+/// cycle below 50 Hz): the 3D view needs no more, and the full-rate state is on
+/// `/plant/state`.
+pub const POSE_PERIOD_NS: u64 = 20_000_000;
+
+/// The cycles between two poses at a period of `pn` ns: 20 at 1 kHz.
+pub fn pose_every(pn: u64) -> u64 {
+    (POSE_PERIOD_NS / pn.max(1)).max(1)
+}
 
 /// Cycles per chunk: about 1.9 MB of messages in `rig sim`, 3.3 MB in `rig run`, before
-/// compression. Fixed, so the file does not depend on the number of threads.
+/// compression. Fixed, so the file does not depend on the number of threads. Larger
+/// chunks would compress no better: LZ4 looks back 64 KiB at most.
 pub const CYCLES_PER_CHUNK: usize = 4096;
 
 /// The CDR encapsulation header: plain CDR, little endian.
@@ -633,8 +642,6 @@ mod op {
     pub const CHANNEL: u8 = 0x04;
     pub const MESSAGE: u8 = 0x05;
     pub const CHUNK: u8 = 0x06;
-    pub const MESSAGE_INDEX: u8 = 0x07;
-    pub const CHUNK_INDEX: u8 = 0x08;
     pub const STATISTICS: u8 = 0x0B;
     pub const METADATA: u8 = 0x0C;
     pub const METADATA_INDEX: u8 = 0x0D;
@@ -727,11 +734,11 @@ fn channel_record(b: &mut Vec<u8>, c: &ChannelRec) {
     b.close(at);
 }
 
-/// The messages of one chunk being built, with their index.
+/// The messages of one chunk being built.
 struct ChunkBuf {
     raw: Vec<u8>,
-    /// Per channel id: (log time, offset of the message record in `raw`).
-    index: Vec<Vec<(u64, u64)>>,
+    /// Messages per channel id.
+    counts: [u64; id::COUNT + 1],
     start: u64,
     end: u64,
 }
@@ -742,7 +749,7 @@ impl ChunkBuf {
         raw.clear();
         Self {
             raw,
-            index: vec![Vec::new(); id::COUNT + 1],
+            counts: [0; id::COUNT + 1],
             start: u64::MAX,
             end: 0,
         }
@@ -757,7 +764,7 @@ impl ChunkBuf {
         self.raw.u64(publ);
         data(&mut self.raw);
         self.raw.close(at);
-        self.index[ch as usize].push((log, at as u64));
+        self.counts[ch as usize] += 1;
         self.start = self.start.min(log);
         self.end = self.end.max(log);
     }
@@ -769,17 +776,15 @@ impl ChunkBuf {
     }
 }
 
-/// A compressed chunk and its message indexes, ready to be written.
+/// A compressed chunk, ready to be written.
 struct BuiltChunk {
     start: u64,
     end: u64,
     uncompressed_size: u64,
     uncompressed_crc: u32,
     compressed: Vec<u8>,
-    /// Message index records (channel id, record bytes), by channel id.
-    indexes: Vec<(u16, Vec<u8>)>,
     /// Messages per channel id.
-    counts: Vec<(u16, u64)>,
+    counts: [u64; id::COUNT + 1],
 }
 
 /// The largest LZ4 block of the frames written (the frame header's block maximum).
@@ -836,27 +841,9 @@ fn lz4(raw: &[u8]) -> anyhow::Result<Vec<u8>> {
 }
 
 impl ChunkBuf {
-    /// Compresses the chunk and makes its message indexes; gives back the raw buffer.
+    /// Compresses the chunk; gives back the raw buffer.
     fn finish(self) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
         let compressed = lz4(&self.raw)?;
-        let mut indexes = Vec::new();
-        let mut counts = Vec::new();
-        for (ch, entries) in self.index.iter().enumerate() {
-            if entries.is_empty() {
-                continue;
-            }
-            let mut b = Vec::with_capacity(entries.len() * 16 + 32);
-            let at = b.open(op::MESSAGE_INDEX);
-            b.u16(ch as u16);
-            b.u32((entries.len() * 16) as u32);
-            for &(t, off) in entries {
-                b.u64(t);
-                b.u64(off);
-            }
-            b.close(at);
-            indexes.push((ch as u16, b));
-            counts.push((ch as u16, entries.len() as u64));
-        }
         let built = BuiltChunk {
             start: if self.start == u64::MAX {
                 0
@@ -867,8 +854,7 @@ impl ChunkBuf {
             uncompressed_size: self.raw.len() as u64,
             uncompressed_crc: crc32fast::hash(&self.raw),
             compressed,
-            indexes,
-            counts,
+            counts: self.counts,
         };
         Ok((built, self.raw))
     }
@@ -1054,9 +1040,9 @@ fn put_pose(b: &mut ChunkBuf, r: &TelemetryRow, seq: u32, log: u64, publ: u64) {
 }
 
 /// A row carries a `/tf` and `/pose` message in its row chunk when its tick is a multiple
-/// of [`POSE_EVERY`] (the last row also gets one, in the last chunk, if it is not).
-fn pose_due(r: &TelemetryRow) -> bool {
-    r.tick.is_multiple_of(POSE_EVERY)
+/// of [`pose_every`] (the last row also gets one, in the last chunk, if it is not).
+fn pose_due(r: &TelemetryRow, pn: u64) -> bool {
+    r.tick.is_multiple_of(pose_every(pn))
 }
 
 /// The publish stamps of row `i`: plant, ctrl, mixer (the log time in the simulator).
@@ -1137,7 +1123,7 @@ fn row_chunk(
                 b.put(id::TIMING[2], seq, log, mp, |w| m.encode(w));
             }
         }
-        if pose_due(r) {
+        if pose_due(r, pn) {
             put_pose(&mut b, r, pose_seq, log, pp);
             pose_seq += 1;
         }
@@ -1158,11 +1144,11 @@ fn final_chunk(
     b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
     let events = events(rows, procs);
     let n = rows.len();
-    let mut last_pose = rows.last().filter(|r| !pose_due(r)).map(|r| {
+    let mut last_pose = rows.last().filter(|r| !pose_due(r, pn)).map(|r| {
         let log = r.tick * pn;
         (r, log, publish_times(procs, n - 1, log).0)
     });
-    let poses = rows.iter().filter(|r| pose_due(r)).count() as u32;
+    let poses = rows.iter().filter(|r| pose_due(r, pn)).count() as u32;
     for (seq, (tick, e)) in events.iter().enumerate() {
         let i = rows.partition_point(|r| r.tick < *tick);
         let log = rows.get(i).map_or(tick * pn, |r| r.tick * pn);
@@ -1178,18 +1164,6 @@ fn final_chunk(
     Ok(b.finish()?.0)
 }
 
-/// Where a written chunk is, for its chunk index.
-struct Index {
-    start: u64,
-    end: u64,
-    offset: u64,
-    length: u64,
-    mi: Vec<(u16, u64)>,
-    mi_length: u64,
-    compressed: u64,
-    uncompressed: u64,
-}
-
 /// `flight.mcap.tmp` being written: the data section as chunks come, then the summary.
 struct FileWriter {
     tmp: std::path::PathBuf,
@@ -1199,8 +1173,11 @@ struct FileWriter {
     channels: Vec<ChannelRec>,
     meta_offset: u64,
     meta_len: u64,
-    index: Vec<Index>,
-    counts: BTreeMap<u16, u64>,
+    chunks: u32,
+    /// Earliest and latest log time of the messages written.
+    times: Option<(u64, u64)>,
+    /// Messages per channel id.
+    counts: [u64; id::COUNT + 1],
 }
 
 impl FileWriter {
@@ -1255,15 +1232,15 @@ impl FileWriter {
             channels,
             meta_offset,
             meta_len,
-            index: Vec::new(),
-            counts: BTreeMap::new(),
+            chunks: 0,
+            times: None,
+            counts: [0; id::COUNT + 1],
         })
     }
 
-    /// Writes one chunk record and its message indexes.
+    /// Writes one chunk record (no message indexes: see [`FileWriter::finish`]).
     fn chunk(&mut self, c: &BuiltChunk) -> anyhow::Result<()> {
         let s = &mut self.s;
-        let offset = s.pos;
         let mut h = Vec::with_capacity(64);
         let at = h.open(op::CHUNK);
         h.u64(c.start);
@@ -1276,32 +1253,26 @@ impl FileWriter {
         h[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
         s.put(&h)?;
         s.put(&c.compressed)?;
-        let length = s.pos - offset;
-        let mi_start = s.pos;
-        let mut mi = Vec::with_capacity(c.indexes.len());
-        for (ch, rec) in &c.indexes {
-            mi.push((*ch, s.pos));
-            s.put(rec)?;
+        for (n, k) in self.counts.iter_mut().zip(&c.counts) {
+            *n += k;
         }
-        for &(ch, k) in &c.counts {
-            *self.counts.entry(ch).or_insert(0) += k;
+        if c.counts.iter().any(|&k| k > 0) {
+            let (a, b) = self.times.unwrap_or((c.start, c.end));
+            self.times = Some((a.min(c.start), b.max(c.end)));
         }
-        self.index.push(Index {
-            start: c.start,
-            end: c.end,
-            offset,
-            length,
-            mi,
-            mi_length: s.pos - mi_start,
-            compressed: c.compressed.len() as u64,
-            uncompressed: c.uncompressed_size,
-        });
+        self.chunks += 1;
         Ok(())
     }
 
     /// Ends the data section, writes the summary (schemas, channels, statistics, metadata
-    /// index, chunk indexes), the summary offsets and the footer, and renames the file
-    /// into place.
+    /// index), the summary offsets and the footer, and renames the file into place.
+    ///
+    /// There are no message indexes and no chunk indexes (both optional in MCAP): they
+    /// would be 16 uncompressed bytes per message, a fifth of the file. Readers then read
+    /// the chunks in order: PyPI `mcap`'s seeking reader falls back to its stream reader
+    /// when the summary has no chunk index, Foxglove to its unindexed loader. (Chunk
+    /// indexes without message indexes would not do: Foxglove's indexed reader refuses
+    /// them, and PyPI `mcap` before 1.4 yields no message from them.)
     fn finish(mut self) -> anyhow::Result<()> {
         let mut b = Vec::new();
         let at = b.open(op::DATA_END);
@@ -1329,18 +1300,19 @@ impl FileWriter {
         }
         group(&sm, op::CHANNEL, from);
         let from = sm.len();
-        let with_messages = || self.index.iter().filter(|c| c.uncompressed > 0);
         let at = sm.open(op::STATISTICS);
-        sm.u64(self.counts.values().sum());
+        sm.u64(self.counts.iter().sum());
         sm.u16(self.schemas.len() as u16);
         sm.u32(self.channels.len() as u32);
         sm.u32(0); // attachments
         sm.u32(1); // metadata
-        sm.u32(self.index.len() as u32);
-        sm.u64(with_messages().map(|c| c.start).min().unwrap_or(0));
-        sm.u64(with_messages().map(|c| c.end).max().unwrap_or(0));
-        sm.u32((self.counts.len() * 10) as u32);
-        for (&ch, &k) in &self.counts {
+        sm.u32(self.chunks);
+        let (t0, t1) = self.times.unwrap_or((0, 0));
+        sm.u64(t0);
+        sm.u64(t1);
+        let used = || (0u16..).zip(self.counts).filter(|&(_, k)| k > 0);
+        sm.u32((used().count() * 10) as u32);
+        for (ch, k) in used() {
             sm.u16(ch);
             sm.u64(k);
         }
@@ -1353,25 +1325,6 @@ impl FileWriter {
         sm.string("quadrig");
         sm.close(at);
         group(&sm, op::METADATA_INDEX, from);
-        let from = sm.len();
-        for c in &self.index {
-            let at = sm.open(op::CHUNK_INDEX);
-            sm.u64(c.start);
-            sm.u64(c.end);
-            sm.u64(c.offset);
-            sm.u64(c.length);
-            sm.u32((c.mi.len() * 10) as u32);
-            for &(ch, off) in &c.mi {
-                sm.u16(ch);
-                sm.u64(off);
-            }
-            sm.u64(c.mi_length);
-            sm.string("lz4");
-            sm.u64(c.compressed);
-            sm.u64(c.uncompressed);
-            sm.close(at);
-        }
-        group(&sm, op::CHUNK_INDEX, from);
         let summary_offset_start = summary_start + sm.len() as u64;
         for (opcode, start, length) in groups {
             let at = sm.open(op::SUMMARY_OFFSET);
@@ -1426,7 +1379,7 @@ impl Streamer {
                     raw = r;
                     file.chunk(&c)?;
                     r0 += block.len();
-                    pose_seq += block.iter().filter(|r| pose_due(r)).count() as u32;
+                    pose_seq += block.iter().filter(|r| pose_due(r, pn)).count() as u32;
                     let _ = back_tx.send(block);
                 }
                 Ok(file)
@@ -1504,7 +1457,7 @@ pub fn write_with(
         if i >= done && (i - done).is_multiple_of(CYCLES_PER_CHUNK) {
             starts.push((i, seen));
         }
-        seen += pose_due(r) as u32;
+        seen += pose_due(r, pn) as u32;
     }
     let (tail, last) = rayon::join(
         || {
@@ -1847,7 +1800,58 @@ mod tests {
             assert!(fa == std::fs::read(b.join(FILE)).unwrap(), "{duration} s");
             let back = read_rows(&a).unwrap();
             assert_eq!(format!("{back:?}"), format!("{:?}", flight.rows));
+            check_layout(&fa, flight.rows.len());
             std::fs::remove_dir_all(&base).unwrap();
         }
+    }
+
+    /// The top-level records: no message or chunk index; the statistics count the messages
+    /// in the chunks (four per cycle, a pose pair every 20 cycles and the last, the path).
+    fn check_layout(file: &[u8], cycles: usize) {
+        use mcap::records::Record;
+        let mut ops = Vec::new();
+        let (mut in_chunks, mut chunks, mut stats) = (0u64, 0u32, None);
+        for r in records(&file[8..file.len() - 8]) {
+            let (o, body) = r.unwrap();
+            ops.push(o);
+            match mcap::parse_record(o, body).unwrap() {
+                Record::Chunk { data, .. } => {
+                    chunks += 1;
+                    for m in records(&unlz4(&data)) {
+                        assert_eq!(m.unwrap().0, op::MESSAGE);
+                        in_chunks += 1;
+                    }
+                }
+                Record::Statistics(s) => stats = Some(s),
+                _ => {}
+            }
+        }
+        assert!(!ops.contains(&0x07) && !ops.contains(&0x08), "{ops:?}");
+        let s = stats.expect("statistics");
+        let poses = cycles.div_ceil(20) + usize::from(!(cycles - 1).is_multiple_of(20));
+        assert_eq!(in_chunks, (4 * cycles + 2 * poses + 1) as u64);
+        assert_eq!(s.message_count, in_chunks);
+        assert_eq!(s.chunk_count, chunks);
+        assert_eq!(s.message_end_time, (cycles as u64 - 1) * 1_000_000);
+        let summary: Vec<u8> = ops
+            .iter()
+            .copied()
+            .skip_while(|&o| o != op::DATA_END)
+            .collect();
+        let mut want = vec![op::DATA_END];
+        want.extend([op::SCHEMA; 9]);
+        want.extend([op::CHANNEL; 8]);
+        want.extend([op::STATISTICS, op::METADATA_INDEX]);
+        want.extend([op::SUMMARY_OFFSET; 4]);
+        want.push(op::FOOTER);
+        assert_eq!(summary, want);
+    }
+
+    #[test]
+    fn poses_come_at_50_hz() {
+        assert_eq!(pose_every(1_000_000), 20);
+        assert_eq!(pose_every(250_000), 80);
+        assert_eq!(pose_every(4_000_000), 5);
+        assert_eq!(pose_every(100_000_000), 1);
     }
 }
