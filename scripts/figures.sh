@@ -4,8 +4,8 @@
 #
 #   scripts/figures.sh [OUT] [SECTION...]
 #
-# Sections: results, sweep, robustness, core, bench, bench60, scale, verdict, lockstep,
-# probe, doctor, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
+# Sections: results, sweep, robustness, core, recording, bench, bench60, scale, verdict,
+# lockstep, probe, doctor, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
 # VM; `bench60`, `verdict` and `suite` are the long ones). The tracking results are deterministic: any machine
 # prints the same digits. The timing figures are this machine's and vary run to run;
 # the README names the machine they were measured on.
@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 out=${1:-figures}
 shift || true
 sections=("$@")
-[ ${#sections[@]} -gt 0 ] || sections=(results sweep robustness core bench bench60 scale verdict lockstep probe doctor suite)
+[ ${#sections[@]} -gt 0 ] || sections=(results sweep robustness core recording bench bench60 scale verdict lockstep probe doctor suite)
 mkdir -p "$out"
 rig=./target/release/rig
 cargo build --release --workspace --bins >/dev/null
@@ -49,6 +49,33 @@ for sec in "${sections[@]}"; do
       ;;
     core) # "Speed: the pure core"
       run "$sec" cargo bench -p quadrig --bench steps
+      ;;
+    recording) # "Recordings": size against the CSV, and times, 100 s at 1 kHz
+      for sc in spiral fixed-point; do
+        rec="$tmp/rec-$sc"
+        run "$sec" $rig sim --scenario "$sc" --duration 100 --no-plots --csv --out "$rec"
+        d=$(ls -d "$rec"/*/)
+        mcap=$(stat -c %s "$d/flight.mcap")
+        csv=$(stat -c %s "$d/telemetry.csv")
+        awk -v s="$sc" -v a="$mcap" -v b="$csv" 'BEGIN { printf "%s: flight.mcap %d bytes, \
+telemetry.csv %d bytes: %.4f of the CSV (goal <= 1/3), %.1f bytes per cycle\n\n", s, a, b,
+          a / b, a / 100000 }' | tee -a "$out/$sec.txt"
+        mv "$d/telemetry.csv" "$tmp/sim.csv"
+        run "$sec" /usr/bin/time -f "%e s wall" $rig export "$d" --csv
+        cmp "$tmp/sim.csv" "$d/telemetry.csv" &&
+          printf 'rig export --csv: byte-identical to --csv\n\n' | tee -a "$out/$sec.txt"
+        run "$sec" /usr/bin/time -f "%e s wall" $rig report "$d" --no-plots
+        if [ -x .venv-ci/bin/python ]; then
+          run "$sec" /usr/bin/time -f "%e s wall" .venv-ci/bin/python tests/python/check_flight.py "$d"
+        fi
+      done
+      # The wall time of the default recording (no plots, no CSV), five times.
+      cmd=($rig sim --scenario spiral --duration 100 --no-plots --json --out "$tmp/rec-time")
+      echo "\$ 5 x /usr/bin/time -f '%e s wall, %U s user' ${cmd[*]} >/dev/null" | tee -a "$out/$sec.txt"
+      for i in 1 2 3 4 5; do
+        { /usr/bin/time -f "%e s wall, %U s user" "${cmd[@]}" >/dev/null; } 2>&1 | tee -a "$out/$sec.txt"
+      done
+      echo | tee -a "$out/$sec.txt"
       ;;
     bench) # "Speed: the three-process rig", 5 s per point
       run "$sec" $rig bench --rates 250,500,1000,2000,4000 --seconds 5 --no-plots --out "$tmp"
