@@ -13,6 +13,7 @@ mod output;
 mod paper;
 mod plot;
 mod probe_cmd;
+mod progress;
 mod recording;
 mod run;
 mod tune;
@@ -279,13 +280,16 @@ fn batch(
     let first = &cfgs.first().context("nothing to fly")?.1;
     let dir = output::fresh_run_dir(out, &format!("{}-{stem}", first.scenario.name))?;
     let mut flown: Vec<Flown> = Vec::new();
+    let progress = progress::Progress::new(cfgs.len() as u64, json);
     for (label, cfg) in cfgs {
+        progress.step(label.replacen('-', " ", 1));
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
         let (flight, rec) = fly_recorded(&sub, cfg)?;
         let m = evaluate(cfg, &flight.rows, &flight.final_state);
         output::write_flight(&sub, cfg, &flight.rows, &m, csv, Some(rec))?;
         flown.push((label.clone(), flight.rows, m));
+        progress.inc(1);
     }
     let text = table(&flown);
     let metrics: Vec<serde_json::Value> = flown
@@ -296,6 +300,7 @@ fn batch(
     output::write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
     output::write_atomic(&dir.join(format!("{stem}.json")), json_text.as_bytes())?;
     if let Some(kind) = plots {
+        progress.set_message("plots");
         let series: Vec<plot::Series> = flown
             .iter()
             .map(|f| plot::Series {
@@ -311,6 +316,7 @@ fn batch(
             }
         };
     }
+    progress.finish();
     if json {
         println!("{json_text}");
     } else {
