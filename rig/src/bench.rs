@@ -26,6 +26,7 @@ mod cyclictest;
 mod stress;
 
 use crate::cli::FlightOptions;
+use crate::progress::Progress;
 use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
@@ -844,6 +845,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     let mut machine = serde_json::Value::Null;
     let total = loads.len() * plan.schedulers.len() * plan.rates.len();
     let mut done = 0;
+    let progress = Progress::new(total as u64, a.json);
     'points: for &load in &loads {
         for &sched in &plan.schedulers {
             for &rate in &plan.rates {
@@ -852,11 +854,18 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     break 'points;
                 }
                 done += 1;
-                eprintln!(
+                progress.println(format!(
                     "rig bench [{done}/{total}]: {rate} Hz, {}, {} ...",
                     sched.name(),
                     load.name()
+                ));
+                let point = format!(
+                    "{rate} Hz, {}, {} ({done}/{total})",
+                    sched.name(),
+                    load.name()
                 );
+                let phase = |what: &str| progress.set_message(format!("{point} · {what}"));
+                phase("rig");
                 let cycles = (rate * plan.seconds).round() as u64;
                 // Where `rig run` pins its processes by default (realtime mode).
                 let rig_cpu = quadrig_runtime::sched::last_allowed_cpu();
@@ -884,6 +893,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                             Err(e) => {
                                 row.rig_error = Some(format!("stress-ng did not start: {e:#}"));
                                 rows.push(row);
+                                progress.inc(1);
                                 continue;
                             }
                         }
@@ -926,6 +936,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                         };
                         row.ct_command = Some(ct.command_line());
                         row.ct_interval_us = Some(interval_us);
+                        phase("cyclictest");
                         let timeout = Duration::from_secs_f64(2.0 * plan.seconds + 30.0);
                         match cyclictest::run(&ct, timeout, termination_requested) {
                             Ok(r) => {
@@ -950,6 +961,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     if sched == Sched::Other {
                         cfg.sched.policy = Policy::Other;
                     }
+                    phase("host probe");
                     match probe::run(&cfg) {
                         Ok(p) => {
                             fill_probe(&mut row, &p, worst.as_ref());
@@ -974,8 +986,12 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     });
                 }
                 rows.push(row);
+                progress.inc(1);
             }
         }
+    }
+    if !a.no_plots {
+        progress.set_message("plots");
     }
 
     if !a.no_plots {
@@ -1006,6 +1022,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         &dir.join("bench.json"),
         serde_json::to_string_pretty(&rep)?.as_bytes(),
     )?;
+    progress.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {

@@ -5,6 +5,7 @@
 
 use crate::campaign::{f4, write_shard, CampaignOptions, Finish};
 use crate::cli::FlightOptions;
+use crate::progress::Progress;
 use anyhow::Context;
 use quadrig::campaign::{
     derive_seed, fly, stream, summarize, Cost, Distributions, Outcome, Summary,
@@ -159,15 +160,26 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     };
     let total = spec.controllers.len() * spec.flights;
     let range = a.campaign.shard.map_or(0..total, |s| s.range(total));
+    let n = range.len();
+    let progress = Progress::new(n as u64, a.campaign.output.json);
     let units: Vec<(usize, Outcome)> = range
         .into_par_iter()
         .map(|u| {
             let (c, i) = (u / spec.flights, u % spec.flights);
             let seed = derive_seed(spec.seed, stream::MONTECARLO, i as u64);
             let cfg = spec.distributions.sample(&bases[c], seed);
-            (u, fly(&cfg, &spec.cost))
+            let out = fly(&cfg, &spec.cost);
+            progress.inc(1);
+            progress.set_message(format!(
+                "{} flight {} · {}/{n} done",
+                spec.controllers[c].as_str(),
+                i + 1,
+                progress.position()
+            ));
+            (u, out)
         })
         .collect();
+    progress.finish();
     if let Some(s) = a.campaign.shard {
         let p = write_shard(&a.campaign.output.out, KIND, &spec, s, total, units)?;
         println!("{}", p.display());

@@ -9,6 +9,7 @@
 
 use crate::campaign::{f4, write_shard, CampaignOptions, Finish};
 use crate::cli::FlightOptions;
+use crate::progress::Progress;
 use anyhow::Context;
 use quadrig::campaign::{
     derive_seed, fly, from_params, param_names, stream, summarize, to_params, with_tuned, Cost,
@@ -253,12 +254,14 @@ fn cost_on(set: &[RunConfig], tuned: Option<&TunedGains>, cost: &Cost) -> Vec<f6
         .collect()
 }
 
-/// Tunes one controller (unit of either campaign).
+/// Tunes one controller (unit of either campaign); `progress` advances by one per
+/// evaluation.
 fn tune_unit(
     spec: &TuneSpec,
     b: &Bases,
     kind: ControllerKind,
     alpha_fixed: Option<f64>,
+    progress: &Progress,
 ) -> anyhow::Result<TuneUnit> {
     let fix = |mut c: RunConfig| {
         if let Some(a) = alpha_fixed {
@@ -281,6 +284,7 @@ fn tune_unit(
     let objective = |x: &cmaes::DVector<f64>| -> f64 {
         let t = from_params(&base_ctrl, x.as_slice(), free_alpha);
         let v = cost_on(&train, Some(&t), &cost);
+        progress.inc(1);
         v.iter().sum::<f64>() / v.len() as f64
     };
     let train_rule = {
@@ -350,10 +354,19 @@ pub fn main(a: TuneArgs) -> anyhow::Result<()> {
         .shard
         .map_or(0..kinds.len(), |s| s.range(kinds.len()));
     let mut units = Vec::new();
-    for i in range {
-        eprintln!("tuning {} ({} evaluations)", kinds[i].as_str(), spec.budget);
-        units.push((i, tune_unit(&spec, &b, kinds[i], None)?));
+    let n = range.len();
+    let progress = Progress::new((n * spec.budget) as u64, a.campaign.output.json);
+    for (j, i) in range.enumerate() {
+        progress.println(format!(
+            "tuning {} ({} evaluations)",
+            kinds[i].as_str(),
+            spec.budget
+        ));
+        progress.set_message(format!("tuning {} ({}/{n})", kinds[i].as_str(), j + 1));
+        units.push((i, tune_unit(&spec, &b, kinds[i], None, &progress)?));
+        progress.set_position(((j + 1) * spec.budget) as u64);
     }
+    progress.finish();
     if let Some(s) = a.campaign.shard {
         let p = write_shard(&a.campaign.output.out, KIND, &spec, s, kinds.len(), units)?;
         println!("{}", p.display());
@@ -489,13 +502,19 @@ pub fn sweep_main(
     let (spec, b) = make_spec(flight, t, c.seed, &kinds, alphas)?;
     let range = c.shard.map_or(0..alphas.len(), |s| s.range(alphas.len()));
     let mut units = Vec::new();
-    for i in range {
-        eprintln!("tuning fobsmc at alpha = {}", alphas[i]);
+    let n = range.len();
+    let progress = Progress::new((n * spec.budget) as u64, c.output.json);
+    for (j, i) in range.enumerate() {
+        progress.println(format!("tuning fobsmc at alpha = {}", alphas[i]));
+        progress.set_message(format!("alpha {} ({}/{n})", alphas[i], j + 1));
+        let fixed = Some(alphas[i]);
         units.push((
             i,
-            tune_unit(&spec, &b, ControllerKind::Fobsmc, Some(alphas[i]))?,
+            tune_unit(&spec, &b, ControllerKind::Fobsmc, fixed, &progress)?,
         ));
+        progress.set_position(((j + 1) * spec.budget) as u64);
     }
+    progress.finish();
     if let Some(s) = c.shard {
         let p = write_shard(&c.output.out, SWEEP_KIND, &spec, s, alphas.len(), units)?;
         println!("{}", p.display());
