@@ -222,13 +222,14 @@ pub struct TimingMsg {
 pub struct EventMsg {
     /// Cycle index k.
     pub tick: u64,
-    /// stale, lost, missed, saturated, on_ground, crashed, not_run, host_verdict.
+    /// stale, lost, missed, saturated, rejected, on_ground, crashed, not_run, failsafe,
+    /// host_verdict.
     pub kind: String,
     /// plant, ctrl, mixer, or rig (the merged telemetry).
     pub process: String,
     /// Entering (true) or leaving (false) the condition.
     pub active: bool,
-    /// Free text (the host verdict).
+    /// Free text (the host verdict; for failsafe: `<action>, <reason>`).
     pub detail: String,
 }
 
@@ -459,7 +460,7 @@ fn event_schema() -> String {
 }
 
 /// The JSON Schema forms of the Foxglove schemas used here (their field names and types).
-fn foxglove_schemas() -> [(&'static str, String); 3] {
+pub(crate) fn foxglove_schemas() -> [(&'static str, String); 3] {
     const DEF: &str = r#""$schema":"https://json-schema.org/draft/2020-12/schema""#;
     let time = r#"{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"required":["sec","nsec"]}"#;
     let vec3 = r#"{"type":"object","title":"foxglove.Vector3","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}},"required":["x","y","z"]}"#;
@@ -524,15 +525,31 @@ pub struct ProcLogs<'a> {
     pub verdict: Option<String>,
 }
 
+/// The failsafe's entries and exits in the mixer's own log (the cycles it ran).
+pub fn failsafe_events(
+    cfg: &RunConfig,
+    mixer: &[CycleRecord<quadrig::msg::MotorCmd>],
+) -> Vec<quadrig::failsafe::FailsafeEvent> {
+    quadrig::failsafe::events(
+        (0u64..)
+            .zip(mixer)
+            .filter(|(_, r)| r.is_present())
+            .map(|(k, r)| (k, r.msg.flags)),
+        cfg.failsafe.action,
+        cfg.sim.period(),
+    )
+}
+
 fn period_ns(cfg: &RunConfig) -> u64 {
     (1e9 / cfg.sim.rate_hz).round() as u64
 }
 
-const FLAG_NAMES: [(u32, &str); 6] = [
+const FLAG_NAMES: [(u32, &str); 7] = [
     (flags::STALE, "stale"),
     (flags::LOST, "lost"),
     (flags::MISSED, "missed"),
     (flags::SATURATED, "saturated"),
+    (flags::REJECTED, "rejected"),
     (flags::ON_GROUND, "on_ground"),
     (flags::CRASHED, "crashed"),
 ];
@@ -562,10 +579,10 @@ fn edges(process: &str, seq: impl Iterator<Item = (u64, u32)>, out: &mut Vec<(u6
 fn timing_msg<M>(k: u64, r: &CycleRecord<M>, header: &Header) -> TimingMsg {
     TimingMsg {
         tick: k,
-        present: r.present,
-        published: r.published,
+        present: r.is_present(),
+        published: r.is_published(),
         flags: r.flags,
-        overrun: r.overrun,
+        overrun: r.is_overrun(),
         deadline_ns: r.deadline_ns,
         wake_ns: r.wake_ns,
         end_ns: r.end_ns,
@@ -968,11 +985,36 @@ fn path_scene(rows: &[TelemetryRow], t0: u64) -> serde_json::Value {
     })
 }
 
-/// Events, by tick: edges of the merged flags, and of each process's own; the host
+/// Events, by tick: edges of the merged flags, and of each process's own; the failsafe's
+/// entries and exits (from the mixer's own log in a rig run, else from the rows); the host
 /// verdict last.
-fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg)> {
+fn events(
+    cfg: &RunConfig,
+    rows: &[TelemetryRow],
+    procs: Option<&ProcLogs>,
+) -> Vec<(u64, EventMsg)> {
     let mut events = Vec::new();
     edges("rig", rows.iter().map(|r| (r.tick, r.flags)), &mut events);
+    let failsafe = match procs {
+        Some(p) => failsafe_events(cfg, p.mixer),
+        None => quadrig::failsafe::events(
+            rows.iter().map(|r| (r.tick, r.flags)),
+            cfg.failsafe.action,
+            cfg.sim.period(),
+        ),
+    };
+    for e in failsafe {
+        events.push((
+            e.tick,
+            EventMsg {
+                tick: e.tick,
+                kind: "failsafe".into(),
+                process: "mixer".into(),
+                active: e.kind == "enter",
+                detail: format!("{}, {}", e.action, e.reason),
+            },
+        ));
+    }
     if let Some(p) = procs {
         let n = rows.len();
         let own = |log: Vec<(bool, u32)>| -> Vec<(u64, u32)> {
@@ -982,9 +1024,9 @@ fn events(rows: &[TelemetryRow], procs: Option<&ProcLogs>) -> Vec<(u64, EventMsg
                 .map(|(k, (present, f))| (k as u64, if present { f } else { flags::MISSED }))
                 .collect()
         };
-        let pf = own(p.plant.iter().map(|r| (r.present, r.flags)).collect());
-        let cf = own(p.ctrl.iter().map(|r| (r.present, r.flags)).collect());
-        let mf = own(p.mixer.iter().map(|r| (r.present, r.flags)).collect());
+        let pf = own(p.plant.iter().map(|r| (r.is_present(), r.flags)).collect());
+        let cf = own(p.ctrl.iter().map(|r| (r.is_present(), r.flags)).collect());
+        let mf = own(p.mixer.iter().map(|r| (r.is_present(), r.flags)).collect());
         edges("plant", pf.into_iter(), &mut events);
         edges("ctrl", cf.into_iter(), &mut events);
         edges("mixer", mf.into_iter(), &mut events);
@@ -1135,6 +1177,7 @@ fn row_chunk(
 /// row at or after its tick), and the last row's pose if its tick was not due. Its time
 /// range overlaps the row chunks', which MCAP allows.
 fn final_chunk(
+    cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
     pn: u64,
@@ -1142,7 +1185,7 @@ fn final_chunk(
     let mut b = ChunkBuf::new(Vec::with_capacity(64 << 10));
     let t0 = rows.first().map_or(0, |r| r.tick) * pn;
     b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
-    let events = events(rows, procs);
+    let events = events(cfg, rows, procs);
     let n = rows.len();
     let mut last_pose = rows.last().filter(|r| !pose_due(r, pn)).map(|r| {
         let log = r.tick * pn;
@@ -1472,7 +1515,7 @@ pub fn write_with(
                 })
                 .collect::<anyhow::Result<Vec<BuiltChunk>>>()
         },
-        || final_chunk(rows, procs, pn),
+        || final_chunk(cfg, rows, procs, pn),
     );
     let mut file = match streamed {
         Some(s) => s.join()?.0,
@@ -1533,8 +1576,12 @@ impl Reader {
                 let raw: Cow<[u8]> = match header.compression.as_str() {
                     "" => data,
                     "lz4" => {
-                        let mut out = Vec::with_capacity(header.uncompressed_size as usize);
+                        // The header's size comes from the file: it bounds what is read
+                        // (one byte more shows a lie) but is never trusted to allocate.
+                        let want = header.uncompressed_size;
+                        let mut out = Vec::with_capacity(want.min(MAX_CHUNK_PREALLOC) as usize);
                         lz4_flex::frame::FrameDecoder::new(&data[..])
+                            .take(want.saturating_add(1))
                             .read_to_end(&mut out)
                             .context("decompressing an lz4 chunk")?;
                         Cow::Owned(out)
@@ -1598,10 +1645,20 @@ impl Reader {
     }
 }
 
+/// The most a chunk's decompression preallocates, bytes (a chunk of 4096 rows is far
+/// smaller; the buffer grows if a chunk really is larger).
+const MAX_CHUNK_PREALLOC: u64 = 64 << 20;
+
 /// Reads the telemetry rows back from `dir/flight.mcap` (bit-exact).
 pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     let path = dir.join(FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    rows_from_bytes(&bytes, &path)
+}
+
+/// [`read_rows`] on the bytes of a recording (`path` names it in errors). Any bytes give
+/// rows or an error, never a panic.
+fn rows_from_bytes(bytes: &[u8], path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
     ensure!(
         bytes.len() >= 16 && bytes.starts_with(MAGIC),
         "{}: not an MCAP file",
@@ -1853,5 +1910,82 @@ mod tests {
         assert_eq!(pose_every(250_000), 80);
         assert_eq!(pose_every(4_000_000), 5);
         assert_eq!(pose_every(100_000_000), 1);
+    }
+
+    /// A small recording's bytes, written once.
+    fn small_recording() -> &'static [u8] {
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        BYTES.get_or_init(|| {
+            let ov = quadrig::config::Overrides {
+                duration_s: Some(0.5),
+                ..Default::default()
+            };
+            let cfg = RunConfig::resolve(None, &ov).unwrap();
+            let dir = std::env::temp_dir().join(format!("quadrig-rec-prop-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let flight = quadrig::sim::simulate(&cfg);
+            write(&dir, &cfg, &flight.rows, None).unwrap();
+            let b = std::fs::read(dir.join(FILE)).unwrap();
+            std::fs::remove_dir_all(&dir).unwrap();
+            assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
+            b
+        })
+    }
+
+    /// Found by the property test below: a chunk header claiming a huge uncompressed size
+    /// made the reader preallocate it (capacity overflow).
+    #[test]
+    fn a_chunk_header_lying_about_its_size_is_an_error_not_an_abort() {
+        let mut chunk = Vec::new();
+        for v in [0u64, u64::MAX / 2, u64::MAX, 1 << 40] {
+            chunk.clear();
+            chunk.extend(0u64.to_le_bytes()); // message_start_time
+            chunk.extend(0u64.to_le_bytes()); // message_end_time
+            chunk.extend(v.to_le_bytes()); // uncompressed_size
+            chunk.extend(0u32.to_le_bytes()); // uncompressed_crc
+            chunk.extend(3u32.to_le_bytes());
+            chunk.extend(b"lz4");
+            chunk.extend(4u64.to_le_bytes());
+            chunk.extend(lz4_header());
+            let mut file = MAGIC.to_vec();
+            file.push(op::CHUNK);
+            file.extend((chunk.len() as u64).to_le_bytes());
+            file.extend(&chunk);
+            file.extend([0u8; 16]);
+            assert!(rows_from_bytes(&file, Path::new("lie")).is_err(), "{v}");
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// Any bytes after the magic, and any damage to a real recording, give rows or an
+        /// error, never a panic.
+        #[test]
+        fn recordings_from_any_bytes_never_panic(
+            tail in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..600),
+            at in proptest::prelude::any::<usize>(),
+            byte in proptest::prelude::any::<u8>(),
+            cut in proptest::prelude::any::<usize>(),
+        ) {
+            let mut junk = MAGIC.to_vec();
+            junk.extend(&tail);
+            let _ = rows_from_bytes(&junk, Path::new("junk"));
+            let good = small_recording();
+            let mut bad = good.to_vec();
+            let i = at % bad.len();
+            bad[i] ^= byte | 1;
+            let _ = rows_from_bytes(&bad, Path::new("flipped"));
+            let _ = rows_from_bytes(&good[..cut % good.len()], Path::new("cut"));
+            for decode in [
+                |d: &[u8]| StateMsg::decode(d).is_ok(),
+                |d: &[u8]| ControlMsg::decode(d).is_ok(),
+                |d: &[u8]| MotorMsg::decode(d).is_ok(),
+                |d: &[u8]| ReferenceMsg::decode(d).is_ok(),
+                |d: &[u8]| TimingMsg::decode(d).is_ok(),
+            ] {
+                let _ = decode(&tail);
+            }
+        }
     }
 }

@@ -6,10 +6,14 @@
 //! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
 
 pub mod host;
+pub mod logs;
 mod machine;
 mod merge;
+pub mod supervise;
 
 pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
+pub use logs::LogsReport;
+pub use supervise::{Fault, Restart};
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
@@ -25,7 +29,7 @@ use quadrig::sim::{evaluate, MetricsReport};
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
-use quadrig_runtime::log as cyclelog;
+use quadrig_runtime::nonce::{self, RunNonce};
 use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
@@ -103,7 +107,11 @@ pub struct RunArgs {
     /// Start no processes: wait for three hand-started ones on --prefix (each started with
     /// `--prefix PREFIX --config FILE --out-dir DIR`, FILE from `rig run --print-config`),
     /// check their configuration hashes, send the start epoch, and collect their outputs
-    /// from --external-dir.
+    /// from --external-dir. The run's nonce is QUADRIG_RUN_NONCE (hex) or the file named by
+    /// QUADRIG_RUN_NONCE_FILE (mode 0600), exported the same in each process's shell and in
+    /// this one; with neither set on any side there is no nonce (every same-user process on
+    /// the prefix is trusted). Without --external the launcher makes a fresh nonce per run
+    /// and hands it to its children in their environment.
     #[arg(long, requires = "prefix")]
     pub external: bool,
     /// With --external: the --out-dir the hand-started processes write to [default: .].
@@ -113,11 +121,17 @@ pub struct RunArgs {
     /// hardware or an external simulator such as `plant-udp-sim`) [default: sim].
     #[arg(long, value_name = "BACKEND")]
     pub plant_backend: Option<String>,
+    /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
+    /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
+    /// 50 messages per second per channel, read through extra subscribers from a thread
+    /// kept off the rig's CPUs [default ADDR: 127.0.0.1:8765].
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
     /// Print the resolved configuration TOML (what the processes take with --config) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Seconds to wait for the three processes to report ready [default: 20].
-    #[arg(long, value_name = "SEC")]
+    /// Seconds to wait for the three processes to report ready, in (0, 86400] [default: 20].
+    #[arg(long, value_name = "SEC", value_parser = parse_ready_timeout, allow_negative_numbers = true)]
     pub ready_timeout: Option<f64>,
     /// Seconds of the host probe just before and again just after the flight, in 0..=60
     /// (0: off). A plain SCHED_FIFO loop at the run's rate on the plant's CPU, under the same
@@ -134,8 +148,24 @@ pub struct RunArgs {
     /// 0..=1 [default: 0.001].
     #[arg(long, value_name = "F", value_parser = parse_miss_fraction, requires = "strict", allow_negative_numbers = true)]
     pub max_miss_fraction: Option<f64>,
-    /// Diagnostic: sleep N us inside the work of every K-th cycle of --inject-into.
-    #[arg(long, value_name = "N", hide = true)]
+    /// A process armed for the flight that sends no heartbeat (each sends one at least
+    /// every 10 ms) for this long is declared hung, named and killed; its role's failsafe
+    /// holds [default: 100 in realtime and event mode, 1000 in lockstep].
+    #[arg(long, value_name = "MS", value_parser = parse_hang_timeout)]
+    pub hang_timeout_ms: Option<f64>,
+    /// What to do with a controller or mixer that died or hung: `never` start it again
+    /// (the failsafe holds to the end of the flight, and the run fails), or restart it
+    /// `on-failure`, up to --max-restarts times; it rejoins the running flight. A lost
+    /// plant always ends the run [default: never].
+    #[arg(long, value_name = "POLICY", value_enum)]
+    pub restart: Option<Restart>,
+    /// With --restart on-failure: restarts allowed per process, in 0..=1000 [default: 3].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=1000))]
+    pub max_restarts: Option<u32>,
+    /// Diagnostic: sleep N us (at most 1 s) inside the work of every K-th cycle of
+    /// --inject-into.
+    #[arg(long, value_name = "N", hide = true,
+          value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
     pub inject_delay_us: Option<u64>,
     /// Diagnostic: K for --inject-delay-us.
     #[arg(long, value_name = "K", hide = true)]
@@ -159,6 +189,18 @@ fn parse_probe_seconds(s: &str) -> Result<f64, String> {
             "--probe-seconds {s} is outside 0..=60 (seconds per probe window; 0 turns the probe off)"
         )),
     }
+}
+
+fn parse_hang_timeout(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(10.0..=60_000.0).contains(&v) {
+        return Err(format!("{v} is outside 10..=60000 ms"));
+    }
+    Ok(v)
+}
+
+fn parse_ready_timeout(s: &str) -> Result<f64, String> {
+    crate::cli::seconds_arg("--ready-timeout", s, 0.0, 86_400.0)
 }
 
 fn parse_miss_fraction(s: &str) -> Result<f64, String> {
@@ -226,9 +268,23 @@ pub struct RunReport {
     pub failure: Option<String>,
     /// Outputs that are missing (a process wrote no log or no timing summary).
     pub missing: Vec<String>,
+    /// What the live view did (`--live`), if it ran.
+    #[serde(default)]
+    pub live: Option<crate::live::LiveStats>,
+    /// Processes that died or hung during the flight, and what became of them.
+    #[serde(default)]
+    pub faults: Vec<Fault>,
     /// The cycles each process did not run (all of them in `not_run.csv`).
     #[serde(default)]
     pub not_run: NotRunReport,
+    /// Where each process's log ends, read from its cycle file (`<role>.cycles`), and
+    /// whether the launcher recovered it (a process killed before it wrote its log).
+    #[serde(default)]
+    pub logs: LogsReport,
+    /// The failsafe's entries and exits, from the mixer's own log (tick, time, action,
+    /// reason).
+    #[serde(default)]
+    pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
     /// The host probed just before and after the flight, judged against the rig's misses
     /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
     #[serde(default)]
@@ -355,13 +411,31 @@ struct Starter {
     status: Subscriber<ipc::Service, Status, ()>,
     commands: Publisher<ipc::Service, Command, ()>,
     seq: u64,
+    /// The run's nonce, put into every command.
+    nonce: RunNonce,
+    /// Statuses ignored for carrying another run's tag.
+    foreign: u64,
 }
 
 impl Starter {
     fn send(&mut self, mut c: Command) {
         self.seq += 1;
         c.seq = self.seq;
+        c.nonce = self.nonce.wire();
         let _ = self.commands.send_copy(c);
+    }
+
+    /// What a timeout says about statuses of other runs that were ignored.
+    fn foreign_note(&self) -> String {
+        if self.foreign == 0 {
+            return String::new();
+        }
+        format!(
+            "; ignored {} status message(s) from processes of another run on this prefix (another nonce: export the same {} or {} for the processes and for `rig run --external`, or none on every side)",
+            self.foreign,
+            nonce::ENV,
+            nonce::ENV_FILE
+        )
     }
 }
 
@@ -373,6 +447,18 @@ struct Proc {
     state: u32,
     status: Option<Status>,
     exit: Option<std::process::ExitStatus>,
+    /// When the launcher last received a status from it, CLOCK_MONOTONIC ns.
+    last_heard: u64,
+    /// The binary and arguments it was started with (for a restart).
+    cmdline: Option<(PathBuf, Vec<String>)>,
+    /// Restarts so far.
+    restarts: u32,
+    /// Lost for good (died or hung, not restarted): its failsafe holds.
+    lost: bool,
+    /// Restarted and not armed yet: since when, ns.
+    rejoining: Option<u64>,
+    /// Its cycle loop is over and it is writing its outputs (not judged for hangs).
+    writing: bool,
 }
 
 impl Proc {
@@ -381,6 +467,36 @@ impl Proc {
             format!("{} (pid {})", self.role.binary(), self.pid)
         } else {
             self.role.binary().to_string()
+        }
+    }
+
+    fn new(role: Role) -> Self {
+        Proc {
+            role,
+            child: None,
+            pid: 0,
+            state: 0,
+            status: None,
+            exit: None,
+            last_heard: 0,
+            cmdline: None,
+            restarts: 0,
+            lost: false,
+            rejoining: None,
+            writing: false,
+        }
+    }
+
+    /// Kills a hung process (`SIGKILL`, which a stopped process cannot ignore either) and
+    /// reaps it within a second.
+    fn kill_hung(&mut self) {
+        if self.pid != 0 && self.exit.is_none() {
+            // SAFETY: plain kill(2) on a process of this run.
+            unsafe { libc::kill(self.pid as i32, libc::SIGKILL) };
+        }
+        let until = now_ns() + 1_000_000_000;
+        while !self.gone() && now_ns() < until {
+            sleep_for(2_000_000);
         }
     }
 
@@ -412,9 +528,13 @@ fn describe_exit(st: &std::process::ExitStatus) -> String {
     }
 }
 
-fn spawn(bin: &Path, args: &[String], pgid: i32) -> anyhow::Result<Child> {
+fn spawn(bin: &Path, args: &[String], pgid: i32, run_nonce: RunNonce) -> anyhow::Result<Child> {
     let mut cmd = std::process::Command::new(bin);
+    // The nonce goes in the environment (readable by the same user and root only), never
+    // on the command line (readable by every local user).
     cmd.args(args)
+        .env(nonce::ENV, run_nonce.to_hex())
+        .env_remove(nonce::ENV_FILE)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .process_group(pgid);
@@ -547,6 +667,13 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         Some(find_binaries(a)?)
     };
 
+    // Our own children get a fresh nonce; hand-started ones share the user's.
+    let run_nonce = if a.external {
+        RunNonce::from_env()?
+    } else {
+        RunNonce::generate()?
+    };
+
     install_termination_handlers()?;
     svc::quiet_logs();
     svc::cleanup_dead_nodes();
@@ -554,6 +681,18 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("r{}-{:x}", std::process::id(), now_ns()));
+    // Claim the prefix before anything else runs: the command service takes one publisher,
+    // so a second launcher on a prefix in use stops here, before its probe or processes.
+    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
+    let commands = svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)
+        .with_context(|| format!("refusing to start on prefix `{prefix}`"))?;
+    let mut st = Starter {
+        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
+        commands,
+        seq: 0,
+        nonce: run_nonce,
+        foreign: 0,
+    };
     let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
     pinned.sort_unstable();
     pinned.dedup();
@@ -619,27 +758,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     // the rig runs beside it and no process waits for START meanwhile).
     let before = host_probe(probe_cfg.as_ref(), "before");
 
-    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
-    let mut st = Starter {
-        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
-        commands: svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)?,
-        seq: 0,
-    };
-
-    let mut procs: Vec<Proc> = Role::ALL
-        .iter()
-        .map(|r| Proc {
-            role: *r,
-            child: None,
-            pid: 0,
-            state: 0,
-            status: None,
-            exit: None,
-        })
-        .collect();
+    let mut procs: Vec<Proc> = Role::ALL.iter().map(|r| Proc::new(*r)).collect();
     let mut failure: Option<String> = None;
+    let mut pgid = 0;
     if let Some(bins) = &bins {
-        let mut pgid = 0;
         for (i, p) in procs.iter_mut().enumerate() {
             let role = p.role;
             let mut args: Vec<String> = vec![
@@ -678,13 +800,14 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                     args.extend(["--exit-after".into(), n.to_string()]);
                 }
             }
-            match spawn(&bins[i], &args, pgid) {
+            match spawn(&bins[i], &args, pgid, run_nonce) {
                 Ok(c) => {
                     p.pid = c.id();
                     if pgid == 0 {
                         pgid = c.id() as i32;
                     }
                     p.child = Some(c);
+                    p.cmdline = Some((bins[i].clone(), args));
                 }
                 Err(e) => {
                     failure = Some(format!("{e:#}"));
@@ -695,24 +818,47 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     }
 
     // Handshake: READY from all three with matching hashes.
-    let mut t0 = 0;
     if failure.is_none() {
         failure = handshake(&mut st, &mut procs, hash, ready_timeout)
             .err()
             .map(|e| format!("{e:#}"));
     }
+    // The live view reads the topics the processes have opened by now.
+    let live = match (&a.live, &failure) {
+        (Some(addr), None) => match crate::live::Live::start(addr, &prefix, period_ns, &pinned) {
+            Ok(l) => {
+                if !a.json {
+                    eprintln!(
+                        "rig run: live on ws://{} (Foxglove: Open connection)",
+                        l.addr()
+                    );
+                }
+                Some(l)
+            }
+            Err(e) => {
+                failure = Some(format!("{e:#}"));
+                None
+            }
+        },
+        _ => None,
+    };
+    let lead = (200_000_000u64).max(20 * period_ns);
+    let t0 = if failure.is_none() {
+        now_ns() + lead
+    } else {
+        0
+    };
+    let start = Command {
+        kind: command::START,
+        mode: mode as u32,
+        t0_ns: t0,
+        config_hash: hash,
+        phase_c_ns: phase_c,
+        phase_m_ns: phase_m,
+        seq: 0,
+        nonce: 0,
+    };
     if failure.is_none() {
-        let lead = (200_000_000u64).max(20 * period_ns);
-        t0 = now_ns() + lead;
-        let start = Command {
-            kind: command::START,
-            mode: mode as u32,
-            t0_ns: t0,
-            config_hash: hash,
-            phase_c_ns: phase_c,
-            phase_m_ns: phase_m,
-            seq: 0,
-        };
         failure = arm(&mut st, &mut procs, start, t0)
             .err()
             .map(|e| format!("{e:#}"));
@@ -741,11 +887,42 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         }
         _ => None,
     };
+    let mut faults = Vec::new();
     if failure.is_none() {
-        failure = supervise(&mut st, &mut procs, &cfg, mode)
-            .err()
-            .map(|e| format!("{e:#}"));
+        let policy = supervise::Policy {
+            hang_ns: (a.hang_timeout_ms.unwrap_or(if mode == Mode::Lockstep {
+                1000.0
+            } else {
+                100.0
+            }) * 1e6) as u64,
+            restart: a.restart.unwrap_or_default(),
+            max_restarts: a.max_restarts.unwrap_or(3),
+            rejoin_ns: (ready_timeout * 1e9) as u64,
+        };
+        let (f, res) = supervise::supervise(
+            &mut st,
+            &mut procs,
+            &cfg,
+            mode,
+            start,
+            policy,
+            |p: &mut Proc| {
+                let (bin, args) = p.cmdline.clone().context("no command line to restart")?;
+                let c = spawn(&bin, &args, pgid, run_nonce)?;
+                p.pid = c.id();
+                p.child = Some(c);
+                p.state = 0;
+                p.writing = false;
+                p.status = None;
+                p.exit = None;
+                p.last_heard = now_ns();
+                Ok(())
+            },
+        );
+        faults = f;
+        failure = res.err().map(|e| format!("{e:#}"));
     }
+    let live = live.map(crate::live::Live::stop);
     let during = during.and_then(|d| {
         d.finish()
             .map_err(|e| {
@@ -795,6 +972,8 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         &dir,
         &procs,
         failure,
+        faults,
+        live,
         &prefix,
         [period_ns, phase_c, phase_m],
         t0,
@@ -817,7 +996,11 @@ fn host_probe(cfg: Option<&ProbeConfig>, when: &str) -> Option<ProbeResult> {
 
 fn proc_files(r: Role) -> Vec<String> {
     let n = r.name();
-    let mut v = vec![format!("{n}.csv"), format!("{n}.timing.json")];
+    let mut v = vec![
+        format!("{n}.csv"),
+        format!("{n}.timing.json"),
+        logs::cycle_file_name(r),
+    ];
     for h in ["wake", "exec", "input_age", "ipc"] {
         v.push(format!("{n}.{h}.hgrm"));
     }
@@ -825,15 +1008,27 @@ fn proc_files(r: Role) -> Vec<String> {
 }
 
 fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
+    let tag = st.nonce.status_tag();
     while let Ok(Some(s)) = st.status.receive() {
         let s = *s.payload();
+        if s.run_tag != tag {
+            st.foreign += 1; // a process of another run (another nonce)
+            continue;
+        }
         if let Some(p) = Role::from_u32(s.role).and_then(|r| procs.iter_mut().find(|p| p.role == r))
         {
             if p.child.is_some() && s.pid != p.pid {
                 continue; // a stranger on our prefix
             }
             p.pid = s.pid;
-            p.state = p.state.max(s.state);
+            p.last_heard = now_ns();
+            // The heartbeat (FLYING) says the process is alive, not where it is in the
+            // handshake; WRITING that its loop is over (no more heartbeats).
+            match s.state {
+                state::FLYING => {}
+                state::WRITING => p.writing = true,
+                st => p.state = p.state.max(st),
+            }
             p.status = Some(s);
         }
     }
@@ -890,7 +1085,11 @@ fn handshake(
                 .filter(|p| p.state < state::READY)
                 .map(Proc::label)
                 .collect();
-            bail!("no READY within {timeout_s} s from {}", waiting.join(", "));
+            bail!(
+                "no READY within {timeout_s} s from {}{}",
+                waiting.join(", "),
+                st.foreign_note()
+            );
         }
         sleep_for(5_000_000);
     }
@@ -911,57 +1110,12 @@ fn arm(st: &mut Starter, procs: &mut [Proc], start: Command, t0: u64) -> anyhow:
                 .filter(|p| p.state < state::ARMED)
                 .map(Proc::label)
                 .collect();
-            bail!("{} did not accept START", waiting.join(", "));
-        }
-    }
-}
-
-fn supervise(
-    st: &mut Starter,
-    procs: &mut [Proc],
-    cfg: &RunConfig,
-    mode: Mode,
-) -> anyhow::Result<()> {
-    let dur = cfg.sim.duration_s;
-    let budget = if mode == Mode::Lockstep {
-        30.0 + dur * 2.0
-    } else {
-        30.0 + dur * 1.5
-    };
-    let end = now_ns() + (budget * 1e9) as u64;
-    loop {
-        drain_status(st, procs);
-        if procs.iter().all(|p| p.state == state::DONE) {
-            return Ok(());
-        }
-        if let Some(p) = procs.iter_mut().find(|p| p.state == state::FAILED) {
-            let cycles = p.status.map_or(0, |s| s.cycles);
-            let until = now_ns() + 1_000_000_000;
-            while !p.gone() && now_ns() < until {
-                sleep_for(5_000_000);
-            }
-            let how = p.exit.as_ref().map_or_else(
-                || "stopped".to_string(),
-                |s| format!("exited early with {}", describe_exit(s)),
+            bail!(
+                "{} did not accept START{}",
+                waiting.join(", "),
+                st.foreign_note()
             );
-            bail!("{} {how} after {cycles} cycles", p.label());
         }
-        for p in procs.iter_mut() {
-            if p.state != state::DONE && p.gone() {
-                let how = p.exit.as_ref().map_or_else(
-                    || "is gone".to_string(),
-                    |s| format!("exited early with {}", describe_exit(s)),
-                );
-                bail!("{} {how} during the run", p.label());
-            }
-        }
-        if termination_requested() {
-            bail!("interrupted by a signal during the run");
-        }
-        if now_ns() > end {
-            bail!("the run did not finish within {budget:.0} s");
-        }
-        sleep_for(10_000_000);
     }
 }
 
@@ -978,6 +1132,8 @@ fn gather(
     dir: &Path,
     procs: &[Proc],
     mut failure: Option<String>,
+    faults: Vec<Fault>,
+    live: Option<crate::live::LiveStats>,
     prefix: &str,
     schedule_ns: [u64; 3],
     t0: u64,
@@ -985,34 +1141,17 @@ fn gather(
     probes: Option<(ProbeResult, Option<ProbeResult>, ProbeResult)>,
 ) -> anyhow::Result<RunOutcome> {
     let mut missing = Vec::new();
-    let mut read = |r: Role, what: &str, e: Option<String>| {
-        if let Some(e) = e {
-            missing.push(format!("{}: no {what} ({e})", r.binary()));
-        }
+    // Each log from its CSV, or recovered from its cycle file (a killed process).
+    let flight = (cfg.hash(), quadrig_runtime::cycle_file::run_id(prefix));
+    let plant = logs::load::<PlantState>(dir, Role::Plant, flight, &mut missing)?;
+    let ctrl = logs::load::<ControlCmd>(dir, Role::Ctrl, flight, &mut missing)?;
+    let mixer = logs::load::<MotorCmd>(dir, Role::Mixer, flight, &mut missing)?;
+    let logs = LogsReport {
+        plant: plant.log,
+        ctrl: ctrl.log,
+        mixer: mixer.log,
     };
-    let plant = cyclelog::read::<PlantState>(&dir.join("plant.csv"));
-    let ctrl = cyclelog::read::<ControlCmd>(&dir.join("ctrl.csv"));
-    let mixer = cyclelog::read::<MotorCmd>(&dir.join("mixer.csv"));
-    read(
-        Role::Plant,
-        "log",
-        plant.as_ref().err().map(|e| e.to_string()),
-    );
-    read(
-        Role::Ctrl,
-        "log",
-        ctrl.as_ref().err().map(|e| e.to_string()),
-    );
-    read(
-        Role::Mixer,
-        "log",
-        mixer.as_ref().err().map(|e| e.to_string()),
-    );
-    let (plant, ctrl, mixer) = (
-        plant.unwrap_or_default(),
-        ctrl.unwrap_or_default(),
-        mixer.unwrap_or_default(),
-    );
+    let (plant, ctrl, mixer) = (plant.records, ctrl.records, mixer.records);
     let timing = TimingReport {
         plant: read_timing(dir, Role::Plant),
         ctrl: read_timing(dir, Role::Ctrl),
@@ -1073,7 +1212,11 @@ fn gather(
         complete,
         failure,
         missing,
+        live,
+        faults,
         not_run,
+        logs,
+        failsafe: crate::recording::failsafe_events(cfg, &mixer),
         host,
         timing,
         pids: Pids {
@@ -1221,6 +1364,19 @@ pub fn render(r: &RunReport) -> String {
         "pids: plant {}, ctrl {}, mixer {}",
         r.pids.plant, r.pids.ctrl, r.pids.mixer
     );
+    for (name, l) in r.logs.each() {
+        if let Some(l) = l.as_ref().filter(|l| l.notable()) {
+            let _ = write!(s, "{name} log ends: {}", l.end.line());
+            if l.recovered {
+                let _ = write!(
+                    s,
+                    "; rebuilt by the launcher from {} (the process wrote no log of its own)",
+                    l.file
+                );
+            }
+            s.push('\n');
+        }
+    }
     for (name, n) in [
         ("plant-proc", &r.not_run.plant),
         ("ctrl-proc", &r.not_run.ctrl),
@@ -1252,6 +1408,23 @@ pub fn render(r: &RunReport) -> String {
             w(&h.after)
         );
         let _ = writeln!(s, "host: {}", h.verdict);
+    }
+    for e in &r.failsafe {
+        let _ = writeln!(
+            s,
+            "failsafe: {} at tick {} ({:.3} s): {}, {}",
+            e.kind, e.tick, e.t_s, e.action, e.reason
+        );
+    }
+    if let Some(l) = &r.live {
+        let _ = writeln!(
+            s,
+            "live: {} client(s), {} messages sent, {} samples read",
+            l.clients, l.messages, l.samples
+        );
+    }
+    for f in &r.faults {
+        let _ = writeln!(s, "{}", f.line());
     }
     for miss in &r.missing {
         let _ = writeln!(s, "missing: {miss}");

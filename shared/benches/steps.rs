@@ -58,7 +58,7 @@ fn bench_controller(bencher: Bencher, cfg: RunConfig) {
             body_rates: [0.01, -0.01 * s, 0.02],
             motor_speeds: [1.0, 1.01, 0.99, 1.0],
         };
-        ctrl.step(black_box(&m), black_box(&r))
+        ctrl.step(black_box(&m), black_box(&r), 1)
     });
 }
 
@@ -93,7 +93,7 @@ fn closed_loop_fobsmc_oustaloup(bencher: Bencher) {
         .bench_local(move || {
             let s = plant.step(last.as_ref());
             let c = ctrl.step(&s);
-            let m = mixer.step(&c);
+            let m = mixer.step(s.header.tick, Some(&c), Some(&s));
             last = Some(m);
             black_box(m)
         });

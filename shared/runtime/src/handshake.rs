@@ -10,14 +10,19 @@
 //!    publishes [`Command`] `START {mode, t0, hash, phases}` on `command` (history 1), again
 //!    every 5 ms until each process has answered `ARMED`. A process refuses a `START`
 //!    whose hash is not its own.
-//! 4. Each process flies, then publishes `DONE` (or `FAILED`) and waits for `STOP`
+//! 4. In flight, each process publishes `FLYING` with its cycle counter, at most every
+//!    [`HEARTBEAT_NS`] (the heartbeat the starter's hang detection watches).
+//! 5. Each process flies, then publishes `DONE` (or `FAILED`) and waits for `STOP`
 //!    (bounded by a linger timeout), so that no sample still in flight loses its reader.
+//!
+//! Every command carries the run's nonce ([`crate::nonce`]) and every status its tag; each
+//! side ignores (and counts) what carries another run's.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// A process's status on the `status` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Status/v1")]
+#[type_name("quadrig::Status/v2")]
 #[repr(C)]
 pub struct Status {
     /// [`super::Role`] as u32.
@@ -38,11 +43,13 @@ pub struct Status {
     pub cycles: u64,
     /// Sequence number of this status message.
     pub seq: u64,
+    /// [`crate::nonce::RunNonce::status_tag`] of the process's nonce (0: none).
+    pub run_tag: u64,
 }
 
 /// A command of the starter on the `command` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Command/v1")]
+#[type_name("quadrig::Command/v2")]
 #[repr(C)]
 pub struct Command {
     /// One of the `command` constants.
@@ -59,6 +66,9 @@ pub struct Command {
     pub phase_m_ns: u64,
     /// Sequence number of this command.
     pub seq: u64,
+    /// The run's nonce ([`crate::nonce::RunNonce::wire`], 0: none); a process ignores a
+    /// command whose nonce is not its own.
+    pub nonce: u64,
 }
 
 /// [`Status::state`] values.
@@ -71,7 +81,16 @@ pub mod state {
     pub const DONE: u32 = 3;
     /// The process stopped on an error or a termination request (logs written).
     pub const FAILED: u32 = 4;
+    /// In flight: the heartbeat, with [`super::Status::cycles`] the cycle counter. Sent at
+    /// most every [`super::HEARTBEAT_NS`], from the cycle loop and from its waits.
+    pub const FLYING: u32 = 5;
+    /// The cycle loop is over; the process is writing its outputs (no more heartbeats;
+    /// `DONE` or `FAILED` follows).
+    pub const WRITING: u32 = 6;
 }
+
+/// The shortest interval between two heartbeats of a process, ns (10 ms).
+pub const HEARTBEAT_NS: u64 = 10_000_000;
 
 /// [`Command::kind`] values.
 pub mod command {
@@ -83,5 +102,5 @@ pub mod command {
     pub const ABORT: u32 = 3;
 }
 
-const _: () = assert!(core::mem::size_of::<Status>() == 48);
-const _: () = assert!(core::mem::size_of::<Command>() == 48);
+const _: () = assert!(core::mem::size_of::<Status>() == 56);
+const _: () = assert!(core::mem::size_of::<Command>() == 56);

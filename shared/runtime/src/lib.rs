@@ -7,8 +7,11 @@
 //! - [`timing`]: HDR histograms that never allocate while recording, `.hgrm` text;
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
+//! - [`nonce`]: the per-run nonce those commands carry, and the tag statuses echo;
 //! - [`wire`]: topic bytes (digests) and their exact text form;
-//! - [`log`]: the per-process cycle log;
+//! - [`log`]: the per-process cycle log (its record, and its CSV form);
+//! - [`cycle_file`]: the cycle log in a memory-mapped file that survives a kill, and its
+//!   reader (recovery);
 //! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
 //! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
 //!   slots, loss counts, the lockstep wait decision;
@@ -18,9 +21,11 @@
 pub mod bridge;
 pub mod clock;
 pub mod cycle;
+pub mod cycle_file;
 pub mod handshake;
 pub mod ipc;
 pub mod log;
+pub mod nonce;
 pub mod probe;
 pub mod sched;
 pub mod shell;

@@ -1,16 +1,19 @@
 //! The process shell shared by `plant-proc`, `ctrl-proc` and `mixer-proc`: open the
 //! services, set up scheduling, take part in the [`crate::handshake`], run the cycle loop
 //! of the [`crate::Mode`] the starter chose, call the node's `step`, publish zero-copy,
-//! record timing, and write the process's own log, timing summary and histograms at exit.
+//! record timing (each cycle's record into the process's memory-mapped cycle file,
+//! [`crate::cycle_file`], which survives a kill), and write the process's own log, timing
+//! summary and histograms at exit.
 //!
-//! The hot loop does not allocate, log or lock: the cycle log and the histograms are
-//! allocated before the handshake, the inputs are copied out of shared memory (they are
+//! The hot loop does not allocate, log or lock: the cycle file and the histograms are
+//! made before the handshake, the inputs are copied out of shared memory (they are
 //! `Copy`), and errors are the only path that builds a string.
 //!
 //! The parts: `error` ([`ShellError`]), `report` ([`ProcTiming`], [`DigestReport`]), `ports`
 //! (the data ports and their drain), `handshake` (the process side of the handshake), `run`
 //! (the cycle log, histograms and counters), `plant_loop` and `stage_loop` (the two cycle
-//! loops), `output` (the files written at exit). The per-cycle decisions are
+//! loops), `output` (the files written at exit), `rebuild` (the timing summary rebuilt from
+//! a cycle file, for a process that could not write one). The per-cycle decisions are
 //! [`crate::cycle`]'s.
 
 mod error;
@@ -18,17 +21,21 @@ mod handshake;
 mod output;
 mod plant_loop;
 mod ports;
+mod rebuild;
 mod report;
 mod run;
 mod stage_loop;
 
 pub use error::ShellError;
 pub use ports::PREROLL_NS;
+pub use rebuild::{rebuild_timing, Rebuilt};
 pub use report::{DigestReport, ProcTiming};
 
 use crate::clock::sleep_for;
 use crate::cycle;
+use crate::cycle_file::{self as cf, CycleFile, CycleFileSpec, Opened};
 use crate::ipc as svc;
+use crate::nonce::RunNonce;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
 use crate::wire::Wire;
@@ -70,10 +77,14 @@ pub struct ShellOptions {
     pub inject_every: u64,
     /// Diagnostic: write the logs and exit with status 3 after this many cycles.
     pub exit_after: Option<u64>,
+    /// The run's nonce ([`crate::nonce`]; none by default): commands carrying another are
+    /// ignored.
+    pub nonce: RunNonce,
 }
 
 impl ShellOptions {
-    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics.
+    /// Defaults for a run: 30 s to START, 5 s input timeout, 10 s linger, no diagnostics,
+    /// no nonce.
     pub fn new(prefix: String, config: RunConfig, out_dir: PathBuf, sched: SchedRequest) -> Self {
         ShellOptions {
             prefix,
@@ -86,6 +97,7 @@ impl ShellOptions {
             inject_delay_us: 0,
             inject_every: 0,
             exit_after: None,
+            nonce: RunNonce::NONE,
         }
     }
 }
@@ -115,13 +127,18 @@ impl Outcome {
     }
 }
 
-/// Shared setup of every role: signals, node, handshake ports.
-fn setup(role: Role, opts: &ShellOptions) -> Result<(Node<ipc::Service>, Handshake), ShellError> {
+/// Shared setup of every role: signals and the node. Dead nodes are cleaned first, so the
+/// ports of a killed process of this role (its publisher above all, one per topic) are
+/// free again before this one opens its own.
+fn setup(role: Role) -> Result<Node<ipc::Service>, ShellError> {
     signals::install_termination_handlers()?;
     svc::quiet_logs();
-    let node = svc::node(&format!("quadrig-{}-{}", role.name(), std::process::id()))?;
-    let hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash())?;
-    Ok((node, hs))
+    svc::cleanup_dead_nodes();
+    Ok(svc::node(&format!(
+        "quadrig-{}-{}",
+        role.name(),
+        std::process::id()
+    ))?)
 }
 
 fn apply_sched(opts: &ShellOptions, hs: &mut Handshake, role: Role) -> SchedReport {
@@ -143,6 +160,10 @@ fn back_to_other(role: Role) {
     }
 }
 
+/// How long a lockstep or event wait blocks at a time before it checks for STOP and sends
+/// its heartbeat: the heartbeat interval, so that a waiting process never looks hung.
+pub(super) const WAIT_SLICE: Duration = Duration::from_nanos(crate::handshake::HEARTBEAT_NS);
+
 /// Diagnostic: sleeps `inject_delay_us` inside the work of every `inject_every`-th cycle.
 #[inline]
 pub(super) fn inject(opts: &ShellOptions, k: u64) {
@@ -154,20 +175,57 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
     }
 }
 
+/// Opens the role's cycle file `<role>.cycles` in the output directory: the one of this
+/// flight if it is there (a restarted process goes on writing into it), else a new one.
+fn open_log<O: Wire>(
+    opts: &ShellOptions,
+    role: Role,
+    slots: usize,
+) -> Result<CycleFile<O>, ShellError> {
+    let path = opts.out_dir.join(format!("{}.cycles", role.name()));
+    let spec = CycleFileSpec {
+        role,
+        capacity: slots as u64,
+        config_hash: opts.config.hash(),
+        period_ns: (opts.config.sim.period() * 1e9).round() as u64,
+        run_id: cf::run_id(&opts.prefix),
+    };
+    let (log, how) = CycleFile::open_or_create(&path, &spec)?;
+    match how {
+        Opened::Created => {}
+        Opened::Reopened { generation } => eprintln!(
+            "{}-proc: reopened {} as its writer no. {generation}",
+            role.name(),
+            path.display()
+        ),
+        Opened::Replaced { reason } => eprintln!(
+            "{}-proc: warning: replaced {} ({reason})",
+            role.name(),
+            path.display()
+        ),
+    }
+    Ok(log)
+}
+
 /// The life of one process around its cycle loop, shared by the three roles: open the
-/// node, the handshake and the ports; apply the scheduling; wait for START; warm up on the
+/// node, the ports and the handshake; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
 /// (`fly`); drop back to SCHED_OTHER; write the outputs.
-fn run_role<I: Wire, O: Wire>(
+fn run_role<I: Wire, O: Wire, A: Wire>(
     opts: &ShellOptions,
     role: Role,
     log_cycles: usize,
-    fly: impl FnOnce(&Handshake, &mut Io<I, O>, &mut Run<O>) -> Result<Outcome, ShellError>,
+    aux: bool,
+    fly: impl FnOnce(&mut Handshake, &mut Io<I, O, A>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
-    let (node, mut hs) = setup(role, opts)?;
-    let mut io = Io::<I, O>::open(&node, &opts.prefix)?;
-    let mut run = Run::<O>::new(role, log_cycles, Hists::new()?);
+    let node = setup(role)?;
+    // The data ports first: a process of another run on this prefix fails here, naming
+    // the topic whose publisher is taken, before it joins the handshake.
+    let mut io = Io::<I, O, A>::open(&node, &opts.prefix, aux)?;
+    let mut hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash(), opts.nonce)?;
+    let mut run = Run::<O>::new(role, open_log(opts, role, log_cycles)?, Hists::new()?);
     let rep = apply_sched(opts, &mut hs, role);
+    run.log.set_sched(&rep);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {
         return finish(
             opts,
@@ -182,7 +240,8 @@ fn run_role<I: Wire, O: Wire>(
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
     let timed = cycle::timer_driven(run.mode(), role);
     io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period)))?;
-    let res = fly(&hs, &mut io, &mut run);
+    let res = fly(&mut hs, &mut io, &mut run);
+    hs.send(crate::handshake::state::WRITING, run.tally.cycles);
     back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
     finish(opts, &mut hs, &run, rep, &io.sent, &io.received, outcome)?;
@@ -195,10 +254,11 @@ pub fn run_plant(
     backend: &mut dyn PlantBackend,
 ) -> Result<Outcome, ShellError> {
     // The plant logs x_0 .. x_N: one row more than the cycles.
-    run_role::<MotorCmd, PlantState>(
+    run_role::<MotorCmd, PlantState, MotorCmd>(
         opts,
         Role::Plant,
         opts.config.sim.cycles() + 1,
+        false,
         |hs, io, run| plant_loop(opts, hs, io, run, backend),
     )
 }
@@ -211,16 +271,44 @@ pub trait Stage {
     type In: Wire;
     /// Output topic.
     type Out: Wire;
-    /// The pure step.
-    fn step(&mut self, input: &Self::In) -> Self::Out;
+    /// A second input, read without waiting for it; the stage sees its newest sample
+    /// (the mixer: the plant state).
+    type Aux: Wire;
+    /// Whether the stage reads [`Stage::Aux`] at all (opens its subscriber).
+    const READS_AUX: bool;
+    /// Whether the stage steps every period, with or without a fresh input (the mixer).
+    /// In realtime every stage wakes on every slot; such a stage also publishes on every
+    /// slot. In lockstep and event mode it is still woken by its input, but once the
+    /// plant state of cycle `k` has waited [`crate::cycle::stand_in_grace_ns`] for the
+    /// input of cycle `k`, it runs cycle `k` without it (and drops an input that arrives
+    /// for a cycle it already ran).
+    const EVERY_PERIOD: bool;
+    /// The pure step of cycle `tick`: `input` is `Some` only when a new input arrived
+    /// (this cycle's, or in realtime whatever came since the last slot), `aux` the newest
+    /// second input. `None`: nothing to publish this cycle.
+    fn step(
+        &mut self,
+        tick: u64,
+        input: Option<&Self::In>,
+        aux: Option<&Self::Aux>,
+    ) -> Option<Self::Out>;
 }
 
 impl Stage for CtrlNode {
     const ROLE: Role = Role::Ctrl;
     type In = PlantState;
     type Out = ControlCmd;
-    fn step(&mut self, input: &PlantState) -> ControlCmd {
-        CtrlNode::step(self, input)
+    /// Never read (`READS_AUX` is false).
+    type Aux = PlantState;
+    const READS_AUX: bool = false;
+    const EVERY_PERIOD: bool = false;
+    fn step(
+        &mut self,
+        _tick: u64,
+        input: Option<&PlantState>,
+        _aux: Option<&PlantState>,
+    ) -> Option<ControlCmd> {
+        input.map(|s| CtrlNode::step(self, s))
     }
 }
 
@@ -228,14 +316,26 @@ impl Stage for MixerNode {
     const ROLE: Role = Role::Mixer;
     type In = ControlCmd;
     type Out = MotorCmd;
-    fn step(&mut self, input: &ControlCmd) -> MotorCmd {
-        MixerNode::step(self, input)
+    type Aux = PlantState;
+    const READS_AUX: bool = true;
+    const EVERY_PERIOD: bool = true;
+    fn step(
+        &mut self,
+        tick: u64,
+        input: Option<&ControlCmd>,
+        aux: Option<&PlantState>,
+    ) -> Option<MotorCmd> {
+        Some(MixerNode::step(self, tick, input, aux))
     }
 }
 
 /// Runs the controller or the mixer process.
 pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome, ShellError> {
-    run_role::<S::In, S::Out>(opts, S::ROLE, opts.config.sim.cycles(), |hs, io, run| {
-        stage_loop(opts, hs, io, run, stage)
-    })
+    run_role::<S::In, S::Out, S::Aux>(
+        opts,
+        S::ROLE,
+        opts.config.sim.cycles(),
+        S::READS_AUX,
+        |hs, io, run| stage_loop(opts, hs, io, run, stage),
+    )
 }
