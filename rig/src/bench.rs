@@ -26,6 +26,7 @@ mod cyclictest;
 mod stress;
 
 use crate::cli::FlightOptions;
+use crate::progress::Progress;
 use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
@@ -835,6 +836,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     let mut machine = serde_json::Value::Null;
     let total = loads.len() * plan.schedulers.len() * plan.rates.len();
     let mut done = 0;
+    let progress = Progress::new(total as u64, a.json);
     'points: for &load in &loads {
         for &sched in &plan.schedulers {
             for &rate in &plan.rates {
@@ -843,11 +845,18 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     break 'points;
                 }
                 done += 1;
-                eprintln!(
+                progress.println(format!(
                     "rig bench [{done}/{total}]: {rate} Hz, {}, {} ...",
                     sched.name(),
                     load.name()
+                ));
+                let point = format!(
+                    "{rate} Hz, {}, {} ({done}/{total})",
+                    sched.name(),
+                    load.name()
                 );
+                let phase = |what: &str| progress.set_message(format!("{point} · {what}"));
+                phase("rig");
                 let cycles = (rate * plan.seconds).round() as u64;
                 // Where `rig run` pins its processes by default (realtime mode).
                 let rig_cpu = quadrig_runtime::sched::last_allowed_cpu();
@@ -875,6 +884,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                             Err(e) => {
                                 row.rig_error = Some(format!("stress-ng did not start: {e:#}"));
                                 rows.push(row);
+                                progress.inc(1);
                                 continue;
                             }
                         }
@@ -917,6 +927,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                         };
                         row.ct_command = Some(ct.command_line());
                         row.ct_interval_us = Some(interval_us);
+                        phase("cyclictest");
                         let timeout = Duration::from_secs_f64(2.0 * plan.seconds + 30.0);
                         match cyclictest::run(&ct, timeout, termination_requested) {
                             Ok(r) => {
@@ -941,6 +952,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     if sched == Sched::Other {
                         cfg.sched.policy = Policy::Other;
                     }
+                    phase("host probe");
                     match probe::run(&cfg) {
                         Ok(p) => {
                             fill_probe(&mut row, &p, worst.as_ref());
@@ -965,8 +977,12 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
                     });
                 }
                 rows.push(row);
+                progress.inc(1);
             }
         }
+    }
+    if !a.no_plots {
+        progress.set_message("plots");
     }
 
     if !a.no_plots {
@@ -997,6 +1013,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         &dir.join("bench.json"),
         serde_json::to_string_pretty(&rep)?.as_bytes(),
     )?;
+    progress.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
