@@ -408,6 +408,8 @@ fn rig_args(a: &BenchArgs, plan: &Plan, dir: &Path, rate: f64, sched: Sched) -> 
         no_keep_awake: a.no_keep_awake,
         // The bench probes the host itself, beside cyclictest, for as long as the rig flew.
         probe_seconds: Some(0.0),
+        // The bench draws its own progress; the runs it makes stay quiet.
+        json: true,
         ..RunArgs::default()
     }
 }

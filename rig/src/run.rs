@@ -899,6 +899,8 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             max_restarts: a.max_restarts.unwrap_or(3),
             rejoin_ns: (ready_timeout * 1e9) as u64,
         };
+        // Progress on a terminal (nothing with --json or off a terminal).
+        let progress = crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.json);
         let (f, res) = supervise::supervise(
             &mut st,
             &mut procs,
@@ -906,6 +908,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             mode,
             start,
             policy,
+            &progress,
             |p: &mut Proc| {
                 let (bin, args) = p.cmdline.clone().context("no command line to restart")?;
                 let c = spawn(&bin, &args, pgid, run_nonce)?;
@@ -919,6 +922,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                 Ok(())
             },
         );
+        progress.finish();
         faults = f;
         failure = res.err().map(|e| format!("{e:#}"));
     }

@@ -11,6 +11,7 @@
 //! `--max-restarts` times per role) and rejoins the running flight at the current slot.
 
 use super::{describe_exit, Proc, Starter};
+use crate::progress::Progress;
 use anyhow::bail;
 use quadrig::config::RunConfig;
 use quadrig_runtime::clock::{now_ns, sleep_for};
@@ -90,6 +91,7 @@ impl Fault {
 /// an error when the run must be reported as failed: a process lost and not brought back,
 /// a lost plant, a lost process in lockstep, a signal, or the time budget exceeded.
 /// `respawn` starts a lost process's binary again with its arguments.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn supervise(
     st: &mut Starter,
     procs: &mut [Proc],
@@ -97,6 +99,7 @@ pub(super) fn supervise(
     mode: Mode,
     start: Command,
     policy: Policy,
+    progress: &Progress,
     mut respawn: impl FnMut(&mut Proc) -> anyhow::Result<()>,
 ) -> (Vec<Fault>, anyhow::Result<()>) {
     let mut faults: Vec<Fault> = Vec::new();
@@ -107,6 +110,7 @@ pub(super) fn supervise(
         mode,
         start,
         policy,
+        progress,
         &mut respawn,
         &mut faults,
     );
@@ -121,6 +125,7 @@ fn watch(
     mode: Mode,
     start: Command,
     policy: Policy,
+    progress: &Progress,
     respawn: &mut impl FnMut(&mut Proc) -> anyhow::Result<()>,
     faults: &mut Vec<Fault>,
 ) -> anyhow::Result<()> {
@@ -244,6 +249,20 @@ fn watch(
                 }
                 None => Ok(()),
             };
+        }
+        // On a terminal: the plant's cycle count from its heartbeat, the faults so far.
+        if let Some(s) = procs
+            .iter()
+            .find(|p| p.role == Role::Plant)
+            .and_then(|p| p.status)
+        {
+            progress.set_position(s.cycles);
+            progress.set_message(format!(
+                "t {:.1}/{dur:.1} s · plant cycles {} · faults {}",
+                s.cycles as f64 * cfg.sim.period(),
+                s.cycles,
+                faults.len()
+            ));
         }
         if termination_requested() {
             bail!("interrupted by a signal during the run");
