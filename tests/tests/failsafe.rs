@@ -107,9 +107,14 @@ fn engages_in_the_third_period(mixer: &[CycleRecord<MotorCmd>], l: usize, what: 
     f
 }
 
-/// The report names the entry: tick, time, action and reason.
+/// The report names the entry at tick `f`: time, action and reason. (A host stall of a few
+/// periods before it may have engaged and released the failsafe already: that is an
+/// earlier entry.)
 fn reported(r: &serde_json::Value, f: usize) {
-    let e = &r["failsafe"][0];
+    let e = r["failsafe"]
+        .as_array()
+        .and_then(|v| v.iter().find(|e| u(&e["tick"]) == f as u64))
+        .unwrap_or_else(|| panic!("no failsafe event at tick {f}: {}", r["failsafe"]));
     assert_eq!(e["kind"], "enter", "{}", r["failsafe"]);
     assert_eq!(u(&e["tick"]), f as u64);
     assert_eq!(e["action"], "land");
