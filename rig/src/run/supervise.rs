@@ -67,17 +67,23 @@ pub struct Fault {
 }
 
 impl Fault {
-    /// One line for the text report.
-    pub fn line(&self) -> String {
-        let what = if self.kind == "exited" {
+    /// What was seen, and when: `exited early with signal 9 at t = 2.200 s after 2200
+    /// cycles`.
+    pub fn what(&self) -> String {
+        let seen = if self.kind == "exited" {
             format!("exited early with {}", self.detail)
         } else {
             format!("{} ({})", self.kind, self.detail)
         };
-        let mut s = format!(
-            "fault: {} (pid {}) {what} at t = {:.3} s after {} cycles",
-            self.process, self.pid, self.at_s, self.cycles
-        );
+        format!(
+            "{seen} at t = {:.3} s after {} cycles",
+            self.at_s, self.cycles
+        )
+    }
+
+    /// One line for the text report.
+    pub fn line(&self) -> String {
+        let mut s = format!("fault: {} (pid {}) {}", self.process, self.pid, self.what());
         match (self.restarted_pid, self.rejoined_at_s) {
             (Some(p), Some(t)) => s += &format!("; restarted as pid {p}, rejoined at t = {t:.3} s"),
             (Some(p), None) => s += &format!("; restarted as pid {p}, never rejoined"),
@@ -233,14 +239,7 @@ fn watch(
                         .iter()
                         .rev()
                         .find(|f| f.process == p.role.binary())
-                        .map_or_else(String::new, |f| {
-                            let line = f.line();
-                            let what = line
-                                .split(&format!("(pid {}) ", f.pid))
-                                .nth(1)
-                                .unwrap_or("");
-                            format!(": {}", what.split("; ").next().unwrap_or(what))
-                        });
+                        .map_or_else(String::new, |f| format!(": {}", f.what()));
                     bail!(
                         "{} (pid {}) was lost during the flight and not brought back{what}; the flight went on under its failsafe",
                         p.role.binary(),
