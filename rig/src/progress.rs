@@ -35,6 +35,11 @@ impl Progress {
         Self { bar: Some(bar) }
     }
 
+    /// Whether it draws (a terminal, and not --json).
+    pub fn visible(&self) -> bool {
+        self.bar.is_some()
+    }
+
     /// A progress that draws nothing.
     pub fn hidden() -> Self {
         Self { bar: None }

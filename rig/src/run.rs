@@ -900,7 +900,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             rejoin_ns: (ready_timeout * 1e9) as u64,
         };
         // Progress on a terminal (nothing with --json or off a terminal).
-        let progress = crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.json);
+        let mut progress = supervise::FlightProgress::new(
+            crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.json),
+            &prefix,
+        );
         let (f, res) = supervise::supervise(
             &mut st,
             &mut procs,
@@ -908,7 +911,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             mode,
             start,
             policy,
-            &progress,
+            &mut progress,
             |p: &mut Proc| {
                 let (bin, args) = p.cmdline.clone().context("no command line to restart")?;
                 let c = spawn(&bin, &args, pgid, run_nonce)?;
@@ -922,7 +925,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                 Ok(())
             },
         );
-        progress.finish();
+        progress.bar.finish();
         faults = f;
         failure = res.err().map(|e| format!("{e:#}"));
     }

@@ -13,10 +13,15 @@
 use super::{describe_exit, Proc, Starter};
 use crate::progress::Progress;
 use anyhow::bail;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{ipc, Node};
 use quadrig::config::RunConfig;
+use quadrig::msg::{ControlCmd, PlantState};
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{state, Command};
+use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::signals::termination_requested;
+use quadrig_runtime::wire::Wire;
 use quadrig_runtime::{Mode, Role};
 use serde::{Deserialize, Serialize};
 
@@ -105,7 +110,7 @@ pub(super) fn supervise(
     mode: Mode,
     start: Command,
     policy: Policy,
-    progress: &Progress,
+    progress: &mut FlightProgress,
     mut respawn: impl FnMut(&mut Proc) -> anyhow::Result<()>,
 ) -> (Vec<Fault>, anyhow::Result<()>) {
     let mut faults: Vec<Fault> = Vec::new();
@@ -131,7 +136,7 @@ fn watch(
     mode: Mode,
     start: Command,
     policy: Policy,
-    progress: &Progress,
+    progress: &mut FlightProgress,
     respawn: &mut impl FnMut(&mut Proc) -> anyhow::Result<()>,
     faults: &mut Vec<Fault>,
 ) -> anyhow::Result<()> {
@@ -249,15 +254,24 @@ fn watch(
                 None => Ok(()),
             };
         }
-        // On a terminal: the plant's cycle count from its heartbeat, the faults so far.
+        // On a terminal: the plant's cycle count and every process's misses from their
+        // heartbeats, the position error, the faults so far.
         if let Some(s) = procs
             .iter()
             .find(|p| p.role == Role::Plant)
             .and_then(|p| p.status)
         {
-            progress.set_position(s.cycles);
-            progress.set_message(format!(
-                "t {:.1}/{dur:.1} s · plant cycles {} · faults {}",
+            let misses: u64 = procs
+                .iter()
+                .filter_map(|p| p.status)
+                .map(|s| s.misses)
+                .sum();
+            let err = progress
+                .position_error()
+                .map_or_else(|| "-".into(), |e| format!("{e:.3} m"));
+            progress.bar.set_position(s.cycles);
+            progress.bar.set_message(format!(
+                "t {:.1}/{dur:.1} s · cycles {} · misses {misses} · |e| {err} · faults {}",
                 s.cycles as f64 * cfg.sim.period(),
                 s.cycles,
                 faults.len()
@@ -270,5 +284,60 @@ fn watch(
             bail!("the run did not finish within {budget:.0} s");
         }
         sleep_for(10_000_000);
+    }
+}
+
+/// The progress line of a flight: the bar, and the launcher's own read of the newest plant
+/// state and reference (one more subscriber on each topic) for the position error, only
+/// when the bar draws.
+pub(super) struct FlightProgress {
+    /// The bar (silent off a terminal and with --json).
+    pub(super) bar: Progress,
+    view: Option<FlightView>,
+}
+
+struct FlightView {
+    _node: Node<ipc::Service>,
+    state: Subscriber<ipc::Service, PlantState, ()>,
+    cmd: Subscriber<ipc::Service, ControlCmd, ()>,
+    pos: Option<[f64; 3]>,
+    pos_ref: Option<[f64; 3]>,
+}
+
+impl FlightProgress {
+    /// The bar for run `prefix`.
+    pub(super) fn new(bar: Progress, prefix: &str) -> Self {
+        let view = bar.visible().then(|| FlightView::open(prefix)).flatten();
+        FlightProgress { bar, view }
+    }
+
+    /// |position - reference| of the newest samples, m.
+    fn position_error(&mut self) -> Option<f64> {
+        let v = self.view.as_mut()?;
+        while let Ok(Some(s)) = v.state.receive() {
+            v.pos = Some(s.payload().pos);
+        }
+        while let Ok(Some(c)) = v.cmd.receive() {
+            v.pos_ref = Some(c.payload().pos_ref);
+        }
+        let (p, r) = (v.pos?, v.pos_ref?);
+        Some((0..3).map(|i| (p[i] - r[i]).powi(2)).sum::<f64>().sqrt())
+    }
+}
+
+impl FlightView {
+    fn open(prefix: &str) -> Option<Self> {
+        let node = svc::node(&format!("quadrig-progress-{}", std::process::id())).ok()?;
+        let state =
+            svc::subscriber::<PlantState>(&node, prefix, PlantState::TOPIC, Qos::Data).ok()?;
+        let cmd =
+            svc::subscriber::<ControlCmd>(&node, prefix, ControlCmd::TOPIC, Qos::Data).ok()?;
+        Some(FlightView {
+            _node: node,
+            state,
+            cmd,
+            pos: None,
+            pos_ref: None,
+        })
     }
 }

@@ -22,7 +22,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// A process's status on the `status` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Status/v2")]
+#[type_name("quadrig::Status/v3")]
 #[repr(C)]
 pub struct Status {
     /// [`super::Role`] as u32.
@@ -45,6 +45,8 @@ pub struct Status {
     pub seq: u64,
     /// [`crate::nonce::RunNonce::status_tag`] of the process's nonce (0: none).
     pub run_tag: u64,
+    /// Deadline misses so far (its timing summary's count), in the heartbeat.
+    pub misses: u64,
 }
 
 /// A command of the starter on the `command` service.
@@ -102,5 +104,5 @@ pub mod command {
     pub const ABORT: u32 = 3;
 }
 
-const _: () = assert!(core::mem::size_of::<Status>() == 56);
+const _: () = assert!(core::mem::size_of::<Status>() == 64);
 const _: () = assert!(core::mem::size_of::<Command>() == 56);

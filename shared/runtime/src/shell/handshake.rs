@@ -89,8 +89,9 @@ impl Handshake {
     /// The in-flight heartbeat: publishes `FLYING` with `cycles` when the last one is at
     /// least [`HEARTBEAT_NS`] old at `now` (one comparison otherwise; no allocation).
     #[inline]
-    pub(super) fn heartbeat(&mut self, now: u64, cycles: u64) {
+    pub(super) fn heartbeat(&mut self, now: u64, cycles: u64, misses: u64) {
         if now >= self.next_beat {
+            self.me.misses = misses;
             self.send(state::FLYING, cycles);
             self.next_beat = now + HEARTBEAT_NS;
         }

@@ -56,7 +56,7 @@ pub(super) fn plant_loop(
                     WaitStep::Proceed => break dr,
                     // The plant has no stand-in: wait_step never runs without input.
                     WaitStep::Idle | WaitStep::RunWithout => {
-                        hs.heartbeat(now_ns(), run.tally.cycles);
+                        hs.heartbeat(now_ns(), run.tally.cycles, run.tally.misses);
                         io.wait(WAIT_SLICE)?
                     }
                     WaitStep::Terminate => {
@@ -137,7 +137,7 @@ pub(super) fn plant_loop(
         rec.msg = x;
         rec.end_ns = now_ns();
         run.record(k as usize, rec);
-        hs.heartbeat(rec.end_ns, run.tally.cycles);
+        hs.heartbeat(rec.end_ns, run.tally.cycles, run.tally.misses);
         k += 1;
         if opts.exit_after.is_some_and(|e| k >= e) && k <= n {
             outcome = Outcome::ExitedEarly;

@@ -129,7 +129,7 @@ pub(super) fn stage_loop<S: Stage>(
                             outcome = Outcome::Terminated;
                             break 'cycles;
                         }
-                        hs.heartbeat(now, run.tally.cycles);
+                        hs.heartbeat(now, run.tally.cycles, run.tally.misses);
                         match due_at {
                             Some(t) if t.saturating_sub(now) < POLL_BELOW_NS => {
                                 // EINTR is a wake-up: the loop looks at the flag again.
@@ -197,7 +197,7 @@ pub(super) fn stage_loop<S: Stage>(
         rec.msg = held;
         rec.end_ns = now_ns();
         run.record(k as usize, rec);
-        hs.heartbeat(rec.end_ns, run.tally.cycles);
+        hs.heartbeat(rec.end_ns, run.tally.cycles, run.tally.misses);
         k += 1;
         if opts.exit_after.is_some_and(|e| run.tally.cycles >= e) && k < n {
             outcome = Outcome::ExitedEarly;
