@@ -75,6 +75,19 @@ pub struct Output {
 }
 
 impl Output {
+    /// Expects exit status 0 (panics with `what` and both streams otherwise) and returns
+    /// stdout parsed as JSON.
+    pub fn ok_json(&self, what: &str) -> serde_json::Value {
+        assert_eq!(
+            self.code,
+            Some(0),
+            "{what} failed\nstdout:\n{}\nstderr:\n{}",
+            self.stdout,
+            self.stderr
+        );
+        self.json()
+    }
+
     /// Stdout parsed as JSON (panics with both streams on failure).
     pub fn json(&self) -> serde_json::Value {
         serde_json::from_str(&self.stdout).unwrap_or_else(|e| {
@@ -137,15 +150,7 @@ pub fn rig(args: &[&str], timeout: Duration) -> Output {
 
 /// Runs `rig` and expects success and JSON on stdout.
 pub fn rig_json(args: &[&str], timeout: Duration) -> serde_json::Value {
-    let o = rig(args, timeout);
-    assert_eq!(
-        o.code,
-        Some(0),
-        "rig {args:?} failed\nstdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    o.json()
+    rig(args, timeout).ok_json(&format!("rig {args:?}"))
 }
 
 /// Reads a telemetry CSV (`tick`, 36 floats, `flags`).

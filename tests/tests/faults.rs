@@ -58,15 +58,7 @@ fn sigstop_of_ctrl_is_named_hung_within_its_bound_and_a_restart_recovers() {
     // It was killed as hung by now; SIGCONT to a dead pid is refused, which is fine.
     // SAFETY: plain kill(2).
     unsafe { libc::kill(kids[1] as i32, libc::SIGCONT) };
-    let o = wait_output(child, T);
-    assert_eq!(
-        o.code,
-        Some(0),
-        "stdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    let r = o.json();
+    let r = wait_output(child, T).ok_json("the flight");
     let f = faults(&r);
     assert_eq!(f.len(), 1, "{f:?}");
     assert_eq!(f[0]["process"], "ctrl-proc");
@@ -189,15 +181,7 @@ fn twenty_kill9_and_restarts_in_a_row_all_rejoin() {
         };
         std::thread::sleep(Duration::from_millis(500));
     }
-    let o = wait_output(child, T);
-    assert_eq!(
-        o.code,
-        Some(0),
-        "stdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    let r = o.json();
+    let r = wait_output(child, T).ok_json("the flight");
     let f = faults(&r);
     assert_eq!(f.len(), 20, "{f:?}");
     for x in &f {

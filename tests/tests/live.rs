@@ -173,15 +173,7 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
         on = !on;
     }
     drop(ws);
-    let o = wait_output(child, T);
-    assert_eq!(
-        o.code,
-        Some(0),
-        "stdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    let live = o.json();
+    let live = wait_output(child, T).ok_json("the flight with --live");
     eprintln!("live: {poses} poses received, report {}", live["live"]);
     assert!(poses >= 50, "{poses} poses received during the flight");
     assert!(u(&live["live"]["clients"]) >= 1, "{}", live["live"]);
