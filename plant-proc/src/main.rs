@@ -6,8 +6,8 @@
 mod shell_args;
 
 use clap::Parser;
-use quadrig::node::{PlantBackend, PlantNode};
-use quadrig_runtime::bridge::UdpBridge;
+use quadrig::config::seconds_in;
+use quadrig_runtime::bridge::{open, BackendKind, BridgeOptions};
 use quadrig_runtime::shell::{run_plant, Outcome};
 use std::time::Duration;
 
@@ -20,30 +20,58 @@ use std::time::Duration;
 struct Args {
     #[command(flatten)]
     shell: shell_args::ShellArgs,
-    /// Plant backend: `sim` (the built-in simulator) or `udp:HOST:PORT` (a bridge to
-    /// hardware or an external simulator speaking the quadrig UDP frames, e.g.
-    /// `plant-udp-sim`; see `quadrig_runtime::bridge`).
-    #[arg(long, value_name = "BACKEND", default_value = "sim")]
-    backend: String,
-    /// With `--backend udp:..`: how long one step may wait for the reply, in microseconds,
-    /// 1..=60000000 (one minute). A timeout ends the run with an error.
-    #[arg(long, value_name = "US", default_value_t = 100_000,
-          value_parser = clap::value_parser!(u64).range(1..=60_000_000))]
-    backend_timeout_us: u64,
+    /// Plant backend: `sim` (the built-in simulator), `px4-mavlink` (PX4's simulator
+    /// MAVLink interface: the rig connects to a simulator serving it, as PX4 would),
+    /// `ardupilot-json` (ArduPilot's JSON interface: servo packets to the physics backend,
+    /// JSON state back) or `native` (the rig's own protocol, for custom hardware; see
+    /// docs/bridges.md).
+    #[arg(long, value_name = "BACKEND", default_value = "sim", value_parser = parse_backend)]
+    backend: BackendKind,
+    /// The far end's address. px4-mavlink: `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or
+    /// `udp:HOST:PORT`; ardupilot-json: HOST:PORT (default 127.0.0.1:9002); native:
+    /// HOST:PORT (default 127.0.0.1:9100).
+    #[arg(long, value_name = "ADDR")]
+    peer: Option<String>,
+    /// Over a bridge: how long one step waits for a fresh state before it flies on with
+    /// the newest one held, in milliseconds, (0, 60000].
+    #[arg(long, value_name = "MS", default_value_t = 20.0)]
+    step_timeout_ms: f64,
+    /// Over a bridge: silence after which the link is lost, in milliseconds, (0, 60000].
+    /// A lost link flags the state LINK_LOST (the mixer's failsafe engages) and, a few
+    /// periods later, ends the run with an error naming the link.
+    #[arg(long, value_name = "MS", default_value_t = 250.0)]
+    link_timeout_ms: f64,
+    /// Over a bridge: how long to wait for the far end to connect or answer at setup, in
+    /// seconds, (0, 86400].
+    #[arg(long, value_name = "SEC", default_value_t = 30.0)]
+    connect_timeout: f64,
+}
+
+fn parse_backend(s: &str) -> Result<BackendKind, String> {
+    BackendKind::parse(s).ok_or_else(|| {
+        format!(
+            "unknown backend `{s}` (allowed: {})",
+            BackendKind::NAMES.join(", ")
+        )
+    })
+}
+
+/// A millisecond flag, refused outside (0, 60000].
+fn millis(name: &str, v: f64) -> anyhow::Result<Duration> {
+    if !(v > 0.0 && v <= 60_000.0) {
+        anyhow::bail!("{name}: {v} is outside the allowed range (0, 60000] ms");
+    }
+    Ok(Duration::from_secs_f64(v / 1e3))
 }
 
 fn run(args: &Args) -> anyhow::Result<Outcome> {
     let o = args.shell.options()?;
-    let mut backend: Box<dyn PlantBackend> = match args.backend.as_str() {
-        "sim" => Box::new(PlantNode::new(&o.config)),
-        other => match other.strip_prefix("udp:") {
-            Some(addr) => Box::new(UdpBridge::connect(
-                addr,
-                Duration::from_micros(args.backend_timeout_us),
-            )?),
-            None => anyhow::bail!("unknown --backend `{other}` (allowed: sim, udp:HOST:PORT)"),
-        },
+    let bridge = BridgeOptions {
+        step_timeout: millis("--step-timeout-ms", args.step_timeout_ms)?,
+        link_timeout: millis("--link-timeout-ms", args.link_timeout_ms)?,
+        connect_timeout: seconds_in("--connect-timeout", args.connect_timeout, 0.0, 86_400.0)?,
     };
+    let mut backend = open(args.backend, args.peer.as_deref(), &o.config, &bridge)?;
     Ok(run_plant(&o, backend.as_mut())?)
 }
 

@@ -117,10 +117,28 @@ pub struct RunArgs {
     /// With --external: the --out-dir the hand-started processes write to [default: .].
     #[arg(long, value_name = "DIR")]
     pub external_dir: Option<PathBuf>,
-    /// Plant backend passed to plant-proc: `sim` (built-in) or `udp:HOST:PORT` (a bridge to
-    /// hardware or an external simulator such as `plant-udp-sim`) [default: sim].
-    #[arg(long, value_name = "BACKEND")]
-    pub plant_backend: Option<String>,
+    /// What the plant process flies: `sim` (the built-in simulator), or a bridge in its
+    /// place to an external simulator or a vehicle: `px4-mavlink` (PX4's simulator MAVLink
+    /// interface, e.g. jMAVSim, Gazebo Classic, RotorPy), `ardupilot-json` (ArduPilot's
+    /// JSON physics interface) or `native` (the rig's own protocol; docs/bridges.md). The
+    /// controller and the mixer are the same processes whichever it is.
+    #[arg(long, value_name = "PLANT", default_value = "sim",
+          value_parser = clap::builder::PossibleValuesParser::new(quadrig_runtime::bridge::BackendKind::NAMES))]
+    pub plant: String,
+    /// The bridge's far end: px4-mavlink `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or
+    /// `udp:HOST:PORT`; ardupilot-json HOST:PORT (default 127.0.0.1:9002); native
+    /// HOST:PORT (default 127.0.0.1:9100).
+    #[arg(long, value_name = "ADDR")]
+    pub plant_addr: Option<String>,
+    /// Over a bridge: silence from the far end after which the link is lost, in ms, in
+    /// (0, 60000]: the mixer's failsafe engages and the run ends with an error naming the
+    /// link [default: 250].
+    #[arg(long, value_name = "MS")]
+    pub link_timeout_ms: Option<f64>,
+    /// Over a bridge: how long one step waits for a fresh state before the plant flies on
+    /// with the newest one held, in ms, in (0, 60000] [default: 20].
+    #[arg(long, value_name = "MS")]
+    pub step_timeout_ms: Option<f64>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
     /// 50 messages per second per channel, read through extra subscribers from a thread
@@ -779,8 +797,17 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             if let Some(pr) = prio[i] {
                 args.extend(["--prio".into(), pr.to_string()]);
             }
-            if let (Role::Plant, Some(b)) = (role, &a.plant_backend) {
-                args.extend(["--backend".into(), b.clone()]);
+            if role == Role::Plant {
+                args.extend(["--backend".into(), a.plant.clone()]);
+                if let Some(p) = &a.plant_addr {
+                    args.extend(["--peer".into(), p.clone()]);
+                }
+                if let Some(t) = a.link_timeout_ms {
+                    args.extend(["--link-timeout-ms".into(), t.to_string()]);
+                }
+                if let Some(t) = a.step_timeout_ms {
+                    args.extend(["--step-timeout-ms".into(), t.to_string()]);
+                }
             }
             if let Some(c) = cpus[i] {
                 args.extend(["--cpu".into(), c.to_string()]);

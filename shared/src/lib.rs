@@ -6,6 +6,7 @@
 //! - [`model`]: airframes, eq. 1 and rigid-body dynamics, RK4 (section 2);
 //! - [`mixer`]: eq. 2, its inverse, limits and saturation priority;
 //! - [`failsafe`]: the mixer's safety layer (hold, land, cut on stale or invalid commands);
+//! - [`frames`]: ENU/FLU against NED/FRD, quaternions, rates, geodetic (the bridges);
 //! - [`fractional`]: Grunwald-Letnikov and Oustaloup operators (section 3);
 //! - [`control`]: channel laws, attitude solving, command filter, PID (section 4);
 //! - [`scenario`], [`metrics`]: references and IAE / ISE / settling time (section 5);
@@ -24,6 +25,7 @@ pub mod control;
 pub mod disturbance;
 pub mod failsafe;
 pub mod fractional;
+pub mod frames;
 pub mod metrics;
 pub mod mixer;
 pub mod model;

@@ -138,6 +138,10 @@ pub mod flags {
     /// Plant: no fresh motor command for the command age limit's periods; the safe output
     /// (every motor at its lower limit) was applied instead.
     pub const CMD_EXPIRED: u32 = 1 << 10;
+    /// Plant, over a bridge: no fresh state has come from the far end for the bridge's link
+    /// timeout; the state is the newest one held. It engages the mixer's failsafe, and the
+    /// plant process ends the run a few periods later, naming the link.
+    pub const LINK_LOST: u32 = 1 << 11;
 }
 
 const _: () = assert!(core::mem::size_of::<Header>() == 24);

@@ -24,11 +24,58 @@ pub enum BackendError {
 }
 
 /// Whatever produces the plant's state each cycle: the built-in simulator
-/// ([`PlantNode`]) or a bridge to real hardware. The controller and mixer never know which.
+/// ([`PlantNode`]) or a bridge to real hardware or an external simulator. The controller
+/// and mixer never know which.
+///
+/// A bridge never fails a step for silence: with no fresh state it returns the newest one
+/// it holds, flagged STALE, and once the far end has been silent for its link timeout,
+/// flagged LINK_LOST as well (the shell then ends the run). Errors are for a link that
+/// cannot go on at all (a socket error).
 pub trait PlantBackend {
+    /// Called once when the flight starts, before cycle 0: `lockstep` says whether the
+    /// rig's time advances only with the plant's (a bridge tells its far end so).
+    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
+        let _ = lockstep;
+        Ok(())
+    }
     /// Cycle `k`: at `k = 0` (`cmd` is `None`) report the initial state; afterwards apply
     /// the motor command `m_{k-1}` for one period and report `x_k`.
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError>;
+    /// The link's counters; `None` for the built-in simulator.
+    fn link(&self) -> Option<LinkStats> {
+        None
+    }
+    /// What the plant is, for messages: `sim`, or the bridge's protocol and address.
+    fn describe(&self) -> String {
+        "sim".into()
+    }
+}
+
+/// What a bridge's link did over a flight (all counts).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct LinkStats {
+    /// Frames sent to the far end (commands, heartbeats, re-sends).
+    pub sent: u64,
+    /// Frames received and decoded.
+    pub received: u64,
+    /// Steps that got a fresh state from the far end.
+    pub fresh: u64,
+    /// Steps without a fresh state in time (the newest held state was used).
+    pub missing: u64,
+    /// Frames dropped as malformed: truncated, bad magic, version, checksum or fields.
+    pub bad: u64,
+    /// Frames dropped as repeats of one already used.
+    pub duplicate: u64,
+    /// Frames dropped as older than one already used.
+    pub out_of_order: u64,
+    /// Commands sent again after a reply timeout.
+    pub resent: u64,
+    /// Times the far end's time went backwards (a physics reset).
+    pub resets: u64,
+    /// Times the link was declared lost.
+    pub lost: u64,
+    /// Largest gap between fresh states, us.
+    pub max_gap_us: u64,
 }
 
 /// The simulated plant: RK4 over the airframe's dynamics with disturbances.

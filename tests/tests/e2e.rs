@@ -815,7 +815,6 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
         .strip_prefix("listening on ")
         .expect("address line")
         .to_string();
-    let backend = format!("udp:{addr}");
     let run = run_json(
         "run",
         &[
@@ -823,8 +822,10 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
             "lockstep",
             "--duration",
             "2",
-            "--plant-backend",
-            &backend,
+            "--plant",
+            "native",
+            "--plant-addr",
+            &addr,
         ],
         &dir,
     );

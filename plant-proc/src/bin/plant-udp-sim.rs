@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Parser;
 use quadrig::config::{seconds_in, RunConfig};
 use quadrig::node::PlantNode;
-use quadrig_runtime::bridge::serve;
+use quadrig_runtime::bridge::native::serve;
 use quadrig_runtime::signals::install_termination_handlers;
 use std::net::UdpSocket;
 use std::path::PathBuf;

@@ -16,7 +16,8 @@
 //! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
 //!   slots, loss counts, the lockstep wait decision;
 //! - [`shell`]: the cycle loops of the three processes in the three modes;
-//! - [`bridge`]: the plant as a remote over UDP (hardware or external simulator).
+//! - [`bridge`]: plant backends for a far end: PX4 MAVLink, ArduPilot JSON, the native
+//!   protocol (external simulators and real vehicles).
 
 pub mod bridge;
 pub mod clock;

@@ -5,7 +5,7 @@
 
 use proptest::prelude::*;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
-use quadrig_runtime::bridge::{
+use quadrig_runtime::bridge::native::{
     decode_header, decode_reply, decode_request, encode_reply, encode_request, FrameHeader, INIT,
     MAGIC, REPLY_LEN, REQUEST_LEN, STATE, STEP,
 };

@@ -13,8 +13,9 @@
 //! [`serve`] is the other end, running the built-in simulator: `plant-udp-sim` is a thin
 //! shell around it, useful as a stand-in for hardware and in the tests.
 
-use super::signals::termination_requested;
-use super::wire::Wire;
+use super::BridgeSetupError;
+use crate::signals::termination_requested;
+use crate::wire::Wire;
 use quadrig::msg::{MotorCmd, PlantState};
 use quadrig::node::{BackendError, PlantBackend};
 use std::net::{SocketAddr, UdpSocket};
@@ -121,24 +122,8 @@ pub fn decode_reply(buf: &[u8], want: u64) -> Option<PlantState> {
     PlantState::from_bytes(buf.get(HDR..REP)?)
 }
 
-/// Setting up the bridge failed.
-#[derive(Debug, thiserror::Error)]
-pub enum BridgeSetupError {
-    /// The address did not parse or resolve.
-    #[error("bad bridge address `{0}` (expected HOST:PORT)")]
-    Address(String),
-    /// The socket could not be set up.
-    #[error("UDP socket for {addr}: {source}")]
-    Socket {
-        /// The address.
-        addr: String,
-        /// OS error.
-        source: std::io::Error,
-    },
-}
-
 /// The plant as a remote over UDP.
-pub struct UdpBridge {
+pub struct NativeBridge {
     sock: UdpSocket,
     timeout: Duration,
     tick: u64,
@@ -146,9 +131,15 @@ pub struct UdpBridge {
     rep: [u8; REP + 16],
 }
 
-impl UdpBridge {
-    /// Connects to `addr` (`HOST:PORT`); each step waits at most `timeout` for the reply.
-    pub fn connect(addr: &str, timeout: Duration) -> Result<Self, BridgeSetupError> {
+impl NativeBridge {
+    /// Connects to `addr` (`HOST:PORT`); each step waits at most the step timeout for the
+    /// reply.
+    pub fn connect(
+        addr: &str,
+        _cfg: &quadrig::config::RunConfig,
+        opts: &super::BridgeOptions,
+    ) -> Result<Self, BridgeSetupError> {
+        let timeout = opts.step_timeout;
         use std::net::ToSocketAddrs;
         let remote: SocketAddr = addr
             .to_socket_addrs()
@@ -166,7 +157,7 @@ impl UdpBridge {
         };
         let sock = UdpSocket::bind(local).map_err(sock_err)?;
         sock.connect(remote).map_err(sock_err)?;
-        Ok(UdpBridge {
+        Ok(NativeBridge {
             sock,
             timeout,
             tick: 0,
@@ -176,7 +167,7 @@ impl UdpBridge {
     }
 }
 
-impl PlantBackend for UdpBridge {
+impl PlantBackend for NativeBridge {
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
         let kind = if cmd.is_some() { STEP } else { INIT };
         if cmd.is_none() {

@@ -1,0 +1,248 @@
+//! Plant backends that bridge to a far end: an external simulator or a real vehicle
+//! (docs/bridges.md).
+//!
+//! - [`native`]: the rig's own protocol over UDP, for custom hardware;
+//! - [`px4`]: PX4's simulator MAVLink interface, with the rig in PX4's place;
+//! - [`ardupilot`]: ArduPilot's JSON interface, with the rig in ArduPilot's place.
+//!
+//! Each is a [`PlantBackend`]: the plant process steps it exactly as it steps the built-in
+//! simulator, so the controller and the mixer cannot tell which one flies. Silence from
+//! the far end is never an error of a step: [`LinkWatch`] holds the newest state, flags it
+//! STALE, and after the link timeout LINK_LOST.
+
+pub mod ardupilot;
+pub mod native;
+pub mod px4;
+
+use quadrig::config::RunConfig;
+use quadrig::msg::{flags, PlantState};
+use quadrig::node::{LinkStats, PlantBackend, PlantNode};
+use std::time::Duration;
+
+/// Which plant the plant process flies: `--backend`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BackendKind {
+    /// The built-in RK4 simulator.
+    Sim,
+    /// PX4's simulator MAVLink interface (HIL_* messages), TCP client to port 4560.
+    Px4Mavlink,
+    /// ArduPilot's JSON interface: servo packets to UDP 9002, JSON state back.
+    ArdupilotJson,
+    /// The rig's native protocol over UDP.
+    Native,
+}
+
+impl BackendKind {
+    /// Every backend's name, as `--backend` takes it.
+    pub const NAMES: &'static [&'static str] = &["sim", "px4-mavlink", "ardupilot-json", "native"];
+
+    /// The backend called `name`.
+    pub fn parse(name: &str) -> Option<Self> {
+        Some(match name {
+            "sim" => BackendKind::Sim,
+            "px4-mavlink" => BackendKind::Px4Mavlink,
+            "ardupilot-json" => BackendKind::ArdupilotJson,
+            "native" => BackendKind::Native,
+            _ => return None,
+        })
+    }
+
+    /// The name `--backend` takes.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BackendKind::Sim => "sim",
+            BackendKind::Px4Mavlink => "px4-mavlink",
+            BackendKind::ArdupilotJson => "ardupilot-json",
+            BackendKind::Native => "native",
+        }
+    }
+
+    /// The far end's address when none is given (`None` for the simulator).
+    pub fn default_peer(self) -> Option<&'static str> {
+        match self {
+            BackendKind::Sim => None,
+            BackendKind::Px4Mavlink => Some("tcp:127.0.0.1:4560"),
+            BackendKind::ArdupilotJson => Some("127.0.0.1:9002"),
+            BackendKind::Native => Some("127.0.0.1:9100"),
+        }
+    }
+}
+
+/// How a bridge treats its link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BridgeOptions {
+    /// How long one step waits for a fresh state before it uses the newest one held (and,
+    /// in ArduPilot's protocol, re-sends).
+    pub step_timeout: Duration,
+    /// Silence after which the link is lost (LINK_LOST).
+    pub link_timeout: Duration,
+    /// How long setup waits for the far end to connect or answer.
+    pub connect_timeout: Duration,
+}
+
+impl Default for BridgeOptions {
+    fn default() -> Self {
+        BridgeOptions {
+            step_timeout: Duration::from_millis(20),
+            link_timeout: Duration::from_millis(250),
+            connect_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// Setting up a bridge failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeSetupError {
+    /// The address did not parse or resolve.
+    #[error("bad bridge address `{0}` (expected HOST:PORT)")]
+    Address(String),
+    /// The socket could not be set up.
+    #[error("socket for {addr}: {source}")]
+    Socket {
+        /// The address.
+        addr: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// The far end did not connect or answer within the connect timeout.
+    #[error("{backend} at {addr}: no answer within {secs:.1} s")]
+    NoPeer {
+        /// The backend's name.
+        backend: &'static str,
+        /// The address.
+        addr: String,
+        /// The connect timeout, s.
+        secs: f64,
+    },
+    /// The run's configuration does not fit the backend.
+    #[error("{backend}: {what}")]
+    Config {
+        /// The backend's name.
+        backend: &'static str,
+        /// What does not fit (names the field and the allowed values).
+        what: String,
+    },
+}
+
+/// Builds the plant backend `kind` for the run `cfg`; `peer` is the far end's address
+/// (its default when `None`).
+pub fn open(
+    kind: BackendKind,
+    peer: Option<&str>,
+    cfg: &RunConfig,
+    opts: &BridgeOptions,
+) -> Result<Box<dyn PlantBackend>, BridgeSetupError> {
+    let peer = peer.or(kind.default_peer()).unwrap_or_default();
+    Ok(match kind {
+        BackendKind::Sim => Box::new(PlantNode::new(cfg)),
+        BackendKind::Px4Mavlink => Box::new(px4::Px4Bridge::connect(peer, cfg, opts)?),
+        BackendKind::ArdupilotJson => {
+            Box::new(ardupilot::ArdupilotBridge::connect(peer, cfg, opts)?)
+        }
+        BackendKind::Native => Box::new(native::NativeBridge::connect(peer, cfg, opts)?),
+    })
+}
+
+/// The newest state from the far end and the age of the link, in the plant's own time
+/// (nanoseconds passed in; nothing here reads a clock).
+#[derive(Debug, Clone, Default)]
+pub struct LinkWatch {
+    timeout_ns: u64,
+    held: Option<PlantState>,
+    last_fresh_ns: Option<u64>,
+    lost: bool,
+    /// The counters (the bridge adds its own: sent, bad, ...).
+    pub stats: LinkStats,
+}
+
+impl LinkWatch {
+    /// A link that is lost after `timeout` of silence.
+    pub fn new(timeout: Duration) -> Self {
+        LinkWatch {
+            timeout_ns: u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX),
+            ..Default::default()
+        }
+    }
+
+    /// A fresh state arrived at `now_ns`: it is held and returned.
+    pub fn fresh(&mut self, now_ns: u64, s: PlantState) -> PlantState {
+        if let Some(t) = self.last_fresh_ns {
+            let gap_us = now_ns.saturating_sub(t) / 1000;
+            self.stats.max_gap_us = self.stats.max_gap_us.max(gap_us);
+        }
+        self.stats.fresh += 1;
+        self.last_fresh_ns = Some(now_ns);
+        self.lost = false;
+        self.held = Some(s);
+        s
+    }
+
+    /// No fresh state came for this step by `now_ns`: the newest held one (a zero state
+    /// before any), flagged STALE, and LINK_LOST once the link has been silent for the
+    /// timeout (counted once per loss). `since_ns` is when the bridge started waiting for
+    /// its first state.
+    pub fn missing(&mut self, now_ns: u64, since_ns: u64) -> PlantState {
+        self.stats.missing += 1;
+        let mut s = self.held.unwrap_or_default();
+        s.flags |= flags::STALE;
+        let silent = now_ns.saturating_sub(self.last_fresh_ns.unwrap_or(since_ns));
+        if silent >= self.timeout_ns {
+            if !self.lost {
+                self.stats.lost += 1;
+            }
+            self.lost = true;
+            s.flags |= flags::LINK_LOST;
+        }
+        s
+    }
+
+    /// Whether the link is lost now.
+    pub fn is_lost(&self) -> bool {
+        self.lost
+    }
+
+    /// Declares the link lost at once (the far end closed it).
+    pub fn close(&mut self) {
+        if !self.lost {
+            self.stats.lost += 1;
+        }
+        self.lost = true;
+        self.last_fresh_ns = Some(0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for n in BackendKind::NAMES {
+            assert_eq!(BackendKind::parse(n).map(BackendKind::as_str), Some(*n));
+        }
+        assert_eq!(BackendKind::parse("udp"), None);
+    }
+
+    #[test]
+    fn silence_is_stale_then_lost_and_a_fresh_state_recovers() {
+        let mut w = LinkWatch::new(Duration::from_millis(10));
+        let mut s = PlantState::default();
+        s.pos = [1.0, 2.0, 3.0];
+        w.fresh(1_000_000, s);
+        let m = w.missing(5_000_000, 0);
+        assert_eq!(m.pos, [1.0, 2.0, 3.0]);
+        assert_eq!(m.flags & (flags::STALE | flags::LINK_LOST), flags::STALE);
+        let m = w.missing(11_000_000, 0);
+        assert_ne!(m.flags & flags::LINK_LOST, 0);
+        w.missing(12_000_000, 0);
+        assert_eq!(w.stats.lost, 1);
+        assert!(w.is_lost());
+        let f = w.fresh(13_000_000, s);
+        assert_eq!(f.flags, 0);
+        assert!(!w.is_lost());
+        assert_eq!(
+            (w.stats.fresh, w.stats.missing, w.stats.max_gap_us),
+            (2, 3, 12_000)
+        );
+    }
+}
