@@ -130,6 +130,10 @@ pub struct RunConfig {
     /// (`[failsafe]`; defaults when absent).
     #[serde(default)]
     pub failsafe: FailsafeConfig,
+    /// How a bridge maps the motors onto an external plant's channels (`[bridge]`;
+    /// defaults when absent; read only by the plant process over a bridge).
+    #[serde(default)]
+    pub bridge: crate::bridge::BridgeConfig,
 }
 
 /// Why a configuration was refused.
@@ -248,6 +252,7 @@ impl RunConfig {
             mixer: MixerConfig::default(),
             disturbance: DisturbanceConfig::default(),
             failsafe: FailsafeConfig::default(),
+            bridge: Default::default(),
         }
     }
 

@@ -6,6 +6,7 @@
 //! - [`model`]: airframes, eq. 1 and rigid-body dynamics, RK4 (section 2);
 //! - [`mixer`]: eq. 2, its inverse, limits and saturation priority;
 //! - [`failsafe`]: the mixer's safety layer (hold, land, cut on stale or invalid commands);
+//! - [`bridge`]: the `[bridge]` section: motor channels, actuator laws, PWM, home;
 //! - [`frames`]: ENU/FLU against NED/FRD, quaternions, rates, geodetic (the bridges);
 //! - [`fractional`]: Grunwald-Letnikov and Oustaloup operators (section 3);
 //! - [`control`]: channel laws, attitude solving, command filter, PID (section 4);
@@ -19,6 +20,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod bridge;
 pub mod campaign;
 pub mod config;
 pub mod control;
