@@ -302,3 +302,26 @@ pub fn u(v: &serde_json::Value) -> u64 {
     v.as_u64()
         .unwrap_or_else(|| panic!("not an unsigned integer: {v}"))
 }
+
+/// The Python of `.venv-ci` (made by `.ci/run`: the official MCAP reader, RotorPy and
+/// pymavlink, binary wheels only), for tests that fly against or read with tools nobody
+/// here wrote. Absent: the test is skipped with a note naming how to make it, unless
+/// QUADRIG_REQUIRE_PEERS is set (`.ci/run` sets it), when a missing venv fails the test.
+pub fn ci_python(what: &str) -> Option<PathBuf> {
+    let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv-ci/bin/python");
+    if py.exists() {
+        return Some(py);
+    }
+    assert!(
+        std::env::var_os("QUADRIG_REQUIRE_PEERS").is_none(),
+        "{what}: {} is absent but QUADRIG_REQUIRE_PEERS is set",
+        py.display()
+    );
+    eprintln!(
+        "SKIPPED {what}: {} is absent; create it with `python3 -m venv .venv-ci && \
+         .venv-ci/bin/pip install --only-binary=:all: mcap mcap-ros2-support jsonschema \
+         rotorpy pymavlink` (.ci/run does)",
+        py.display()
+    );
+    None
+}

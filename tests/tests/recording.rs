@@ -1,7 +1,7 @@
 //! The flight recording (`flight.mcap`): written by default instead of the CSV, exported
 //! back to the same CSV bytes, deterministic, and read by the official Python reader.
 
-use quadrig_e2e::{rig, rig_json, scratch, serial};
+use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -81,16 +81,10 @@ fn report_rebuilds_from_the_recording_alone() {
 /// its JSON Schema), and recomputes IAE equal to metrics.json.
 #[test]
 fn official_python_reader_reads_sim_and_run_recordings() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let py = root.join(".venv-ci/bin/python");
-    if !py.exists() {
-        eprintln!(
-            "SKIPPED: {} is absent; create it with `python3 -m venv .venv-ci && \
-             .venv-ci/bin/pip install --only-binary=:all: mcap mcap-ros2-support jsonschema` (.ci/run does)",
-            py.display()
-        );
+    let Some(py) = ci_python("official_python_reader") else {
         return;
-    }
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let _g = serial();
     let out = scratch("rec-python");
     let s = sim(&out, &[]);
