@@ -9,8 +9,10 @@
 //! - **Engaged** `{action, since_tick, reason}`: entered when no command with a new
 //!   sequence number arrived for [`FailsafeConfig::stale_periods`] consecutive periods
 //!   ([`Reason::Stale`]), or at once when a command is invalid: not finite, outside the
-//!   [`Envelope`], or mixing to non-finite speeds ([`Reason::Invalid`]). Left only after
-//!   [`FailsafeConfig::recover_periods`] consecutive periods with fresh valid commands.
+//!   [`Envelope`], or mixing to non-finite speeds ([`Reason::Invalid`]), or when the
+//!   newest plant state says the plant's bridge lost its link ([`Reason::Link`]). Left
+//!   only after [`FailsafeConfig::recover_periods`] consecutive periods with fresh valid
+//!   commands and the link up.
 //!
 //! Time is counted in periods (ticks of the rig's clock, `tick x T` for the ease of
 //! `hold`), never read from a clock: the core has none.
@@ -59,6 +61,8 @@ pub enum Reason {
     Stale,
     /// A command was not finite, outside the envelope, or mixed to non-finite speeds.
     Invalid,
+    /// The plant's bridge lost its link: the newest plant state is flagged LINK_LOST.
+    Link,
 }
 
 impl Reason {
@@ -67,6 +71,7 @@ impl Reason {
         match self {
             Reason::Stale => "stale",
             Reason::Invalid => "invalid",
+            Reason::Link => "link",
         }
     }
 }
@@ -388,10 +393,17 @@ impl SafetyLayer {
             Some(t) => tick.saturating_sub(t),
             None => tick.saturating_sub(start).saturating_add(1),
         };
+        let link_lost = state.is_some_and(|s| s.flags & flags::LINK_LOST != 0);
+        if link_lost {
+            // Recovery counts periods with the link up.
+            self.valid_run = 0;
+        }
         match self.state {
             State::Normal => {
                 let reason = if fresh == Some(None) {
                     Some(Reason::Invalid)
+                } else if link_lost {
+                    Some(Reason::Link)
                 } else if stale_for >= u64::from(self.cfg.stale_periods) {
                     Some(Reason::Stale)
                 } else {
@@ -418,9 +430,11 @@ impl SafetyLayer {
                 reason,
             } => {
                 f |= flags::FAILSAFE;
-                if reason == Reason::Stale {
-                    f |= flags::FAILSAFE_STALE;
-                }
+                f |= match reason {
+                    Reason::Stale => flags::FAILSAFE_STALE,
+                    Reason::Link => flags::LINK_LOST,
+                    Reason::Invalid => 0,
+                };
                 self.failsafe_mix(mixer, action, tick.saturating_sub(since_tick), state)
             }
         };
@@ -526,6 +540,8 @@ pub fn events(
             (None, true) => {
                 let why = if f & flags::FAILSAFE_STALE != 0 {
                     Reason::Stale
+                } else if f & flags::LINK_LOST != 0 {
+                    Reason::Link
                 } else {
                     Reason::Invalid
                 };

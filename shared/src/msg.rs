@@ -140,7 +140,8 @@ pub mod flags {
     pub const CMD_EXPIRED: u32 = 1 << 10;
     /// Plant, over a bridge: no fresh state has come from the far end for the bridge's link
     /// timeout; the state is the newest one held. It engages the mixer's failsafe, and the
-    /// plant process ends the run a few periods later, naming the link.
+    /// plant process ends the run a few periods later, naming the link. Mixer, with
+    /// FAILSAFE: it engaged because of that.
     pub const LINK_LOST: u32 = 1 << 11;
 }
 

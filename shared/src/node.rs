@@ -41,6 +41,9 @@ pub trait PlantBackend {
     /// Cycle `k`: at `k = 0` (`cmd` is `None`) report the initial state; afterwards apply
     /// the motor command `m_{k-1}` for one period and report `x_k`.
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError>;
+    /// Called once when the flight is over, however it ended: a bridge sends its far end
+    /// the protocol's disarm (or goodbye) frame.
+    fn end(&mut self) {}
     /// The link's counters; `None` for the built-in simulator.
     fn link(&self) -> Option<LinkStats> {
         None
@@ -76,6 +79,14 @@ pub struct LinkStats {
     pub lost: u64,
     /// Largest gap between fresh states, us.
     pub max_gap_us: u64,
+    /// Round trips timed: a command sent to the state that answers it.
+    pub rtt_count: u64,
+    /// Median round trip, us.
+    pub rtt_p50_us: u64,
+    /// 99th percentile round trip, us.
+    pub rtt_p99_us: u64,
+    /// Longest round trip, us.
+    pub rtt_max_us: u64,
 }
 
 /// The simulated plant: RK4 over the airframe's dynamics with disturbances.

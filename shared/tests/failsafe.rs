@@ -589,3 +589,55 @@ proptest! {
         }
     }
 }
+
+/// A plant state flagged LINK_LOST (the plant's bridge heard nothing for its link
+/// timeout) engages the failsafe at once, though fresh commands keep coming; it is
+/// reported with reason `link` and is not left while the link stays lost.
+#[test]
+fn a_lost_link_engages_at_once_and_holds_until_the_link_is_back() {
+    let cfg = config(Airframe::hummingbird(), Action::Land);
+    let mut m = MixerNode::new(&cfg);
+    let u = hover(&cfg);
+    let mut seq = Vec::new();
+    for k in 0..5 {
+        let out = m.step(k, Some(&cmd(k, u)), Some(&level_state(k)));
+        assert!(!engaged(&out));
+        seq.push((k, out.flags));
+    }
+    let mut lost = level_state(5);
+    lost.flags |= flags::LINK_LOST | flags::STALE;
+    let recover = u64::from(cfg.failsafe.recover_periods);
+    for k in 5..5 + 2 * recover {
+        let out = m.step(k, Some(&cmd(k, u)), Some(&lost));
+        assert!(engaged(&out), "link lost: engaged at {k}");
+        assert_ne!(out.flags & flags::LINK_LOST, 0);
+        assert_eq!(out.flags & flags::FAILSAFE_STALE, 0);
+        seq.push((k, out.flags));
+    }
+    assert!(matches!(
+        m.safety().state(),
+        State::Engaged {
+            reason: Reason::Link,
+            since_tick: 5,
+            ..
+        }
+    ));
+    // The link is back: fresh states and commands for recover_periods release it.
+    let back = 5 + 2 * recover;
+    let mut left = None;
+    for k in back..back + recover + 1 {
+        let out = m.step(k, Some(&cmd(k, u)), Some(&level_state(k)));
+        if !engaged(&out) && left.is_none() {
+            left = Some(k);
+        }
+        seq.push((k, out.flags));
+    }
+    assert_eq!(left, Some(back + recover - 1));
+    let ev = events(seq, cfg.failsafe.action, cfg.sim.period());
+    assert_eq!(ev.len(), 2, "{ev:?}");
+    assert_eq!(
+        (ev[0].kind.as_str(), ev[0].reason.as_str(), ev[0].tick),
+        ("enter", "link", 5)
+    );
+    assert_eq!(ev[1].kind, "leave");
+}

@@ -145,11 +145,14 @@ pub fn open(
 
 /// The newest state from the far end and the age of the link, in the plant's own time
 /// (nanoseconds passed in; nothing here reads a clock).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct LinkWatch {
     timeout_ns: u64,
     held: Option<PlantState>,
     last_fresh_ns: Option<u64>,
+    /// When the command not yet answered by a fresh state went out.
+    pending_ns: Option<u64>,
+    rtt_us: hdrhistogram::Histogram<u64>,
     lost: bool,
     /// The counters (the bridge adds its own: sent, bad, ...).
     pub stats: LinkStats,
@@ -160,8 +163,35 @@ impl LinkWatch {
     pub fn new(timeout: Duration) -> Self {
         LinkWatch {
             timeout_ns: u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX),
-            ..Default::default()
+            held: None,
+            last_fresh_ns: None,
+            pending_ns: None,
+            // 1 us .. 60 s, 3 significant digits: allocated here, never while recording.
+            rtt_us: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3)
+                .expect("static histogram bounds"),
+            lost: false,
+            stats: LinkStats::default(),
         }
+    }
+
+    /// A command (not a re-send) went out at `now_ns`: the next fresh state answers it,
+    /// and the time between is a round trip.
+    pub fn sent(&mut self, now_ns: u64) {
+        self.stats.sent += 1;
+        self.pending_ns = Some(now_ns);
+    }
+
+    /// The counters, with the round-trip percentiles filled in.
+    pub fn report(&self) -> LinkStats {
+        let mut s = self.stats;
+        let h = &self.rtt_us;
+        s.rtt_count = h.len();
+        if !h.is_empty() {
+            s.rtt_p50_us = h.value_at_quantile(0.5);
+            s.rtt_p99_us = h.value_at_quantile(0.99);
+            s.rtt_max_us = h.max();
+        }
+        s
     }
 
     /// A fresh state arrived at `now_ns`: it is held and returned.
@@ -169,6 +199,11 @@ impl LinkWatch {
         if let Some(t) = self.last_fresh_ns {
             let gap_us = now_ns.saturating_sub(t) / 1000;
             self.stats.max_gap_us = self.stats.max_gap_us.max(gap_us);
+        }
+        if let Some(t) = self.pending_ns.take() {
+            let us = (now_ns.saturating_sub(t) / 1000).clamp(1, 60_000_000);
+            // Within the bounds, so recording cannot fail.
+            let _ = self.rtt_us.record(us);
         }
         self.stats.fresh += 1;
         self.last_fresh_ns = Some(now_ns);
@@ -228,7 +263,9 @@ mod tests {
         let mut w = LinkWatch::new(Duration::from_millis(10));
         let mut s = PlantState::default();
         s.pos = [1.0, 2.0, 3.0];
+        w.sent(600_000);
         w.fresh(1_000_000, s);
+        assert_eq!(w.report().rtt_max_us, 400);
         let m = w.missing(5_000_000, 0);
         assert_eq!(m.pos, [1.0, 2.0, 3.0]);
         assert_eq!(m.flags & (flags::STALE | flags::LINK_LOST), flags::STALE);

@@ -65,6 +65,17 @@ pub enum ShellError {
     /// The plant backend failed.
     #[error(transparent)]
     Backend(#[from] BackendError),
+    /// The plant's bridge heard nothing from its far end for the link timeout; the run
+    /// was ended once the mixer's failsafe had flown for a few periods.
+    #[error("link lost: {link} sent no fresh state for the link timeout (from cycle {since}); the mixer's failsafe engaged and the run ended at cycle {cycle}")]
+    LinkLost {
+        /// The bridge (`describe()`): protocol and address.
+        link: String,
+        /// The first cycle flagged LINK_LOST.
+        since: u64,
+        /// The cycle the run ended at.
+        cycle: u64,
+    },
     /// Writing the outputs failed.
     #[error("writing {path}: {source}")]
     Write {

@@ -29,6 +29,7 @@ mod stage_loop;
 pub use error::ShellError;
 pub use ports::PREROLL_NS;
 pub use rebuild::{rebuild_timing, Rebuilt};
+pub use report::LinkReport;
 pub use report::{DigestReport, ProcTiming};
 
 use crate::clock::sleep_for;
@@ -39,7 +40,7 @@ use crate::nonce::RunNonce;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
 use crate::wire::Wire;
-use crate::Role;
+use crate::{Mode, Role};
 use handshake::Handshake;
 use iceoryx2::prelude::*;
 use output::finish;
@@ -259,7 +260,18 @@ pub fn run_plant(
         Role::Plant,
         opts.config.sim.cycles() + 1,
         false,
-        |hs, io, run| plant_loop(opts, hs, io, run, backend),
+        |hs, io, run| {
+            let res = backend
+                .begin(run.mode() == Mode::Lockstep)
+                .map_err(ShellError::from)
+                .and_then(|()| plant_loop(opts, hs, io, run, backend));
+            backend.end();
+            run.link = backend.link().map(|stats| report::LinkReport {
+                backend: backend.describe(),
+                stats,
+            });
+            res
+        },
     )
 }
 

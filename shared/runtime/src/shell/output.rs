@@ -71,6 +71,7 @@ pub(super) fn finish<O: Wire>(
         joined_at_cycle: run.joined_at,
         cmd_expired: run.tally.expired,
         remote_time_backwards: run.tally.remote_time_backwards,
+        link: run.link.clone(),
         wake_ns: h.wake.summary(),
         exec_ns: h.exec.summary(),
         input_age_ns: h.age.summary(),

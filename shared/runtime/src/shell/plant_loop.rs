@@ -32,6 +32,10 @@ pub(super) fn plant_loop(
     let input_timeout = opts.input_timeout.as_nanos() as u64;
     let mode = run.mode();
     let mut outcome = Outcome::Done;
+    // A lost link is flown under the mixer's failsafe for this many periods (it engages
+    // on the first LINK_LOST state it reads), then the run ends naming the link.
+    let linger = u64::from(opts.config.failsafe.stale_periods) + 2;
+    let mut lost_since: Option<u64> = None;
     let mut k: u64 = 0;
     'cycles: while k <= n {
         if hs.stop_requested() {
@@ -124,6 +128,18 @@ pub(super) fn plant_loop(
         }
         x.header.seq = k;
         x.header.tick = k;
+        if x.flags & flags::LINK_LOST == 0 {
+            lost_since = None;
+        } else {
+            let since = *lost_since.get_or_insert(k);
+            if k - since >= linger {
+                return Err(ShellError::LinkLost {
+                    link: backend.describe(),
+                    since,
+                    cycle: k,
+                });
+            }
+        }
         x.flags |= rec.flags & (cycle::FORWARDED | flags::CMD_EXPIRED);
         if k < n {
             inject(opts, k);

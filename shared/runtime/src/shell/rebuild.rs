@@ -101,6 +101,7 @@ pub fn rebuild_timing<M: Wire>(log: &Recovered<M>) -> Result<Rebuilt, HistCreate
         joined_at_cycle: 0,
         cmd_expired: expired,
         remote_time_backwards: 0,
+        link: None,
         foreign_commands: 0,
         wake_ns: wake.summary(),
         exec_ns: exec.summary(),

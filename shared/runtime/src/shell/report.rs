@@ -28,6 +28,16 @@ impl DigestReport {
     }
 }
 
+/// The plant's bridge over a flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinkReport {
+    /// The bridge: protocol and address.
+    pub backend: String,
+    /// Its counters.
+    #[serde(flatten)]
+    pub stats: quadrig::node::LinkStats,
+}
+
 /// A process's own timing summary (`<role>.timing.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProcTiming {
@@ -70,6 +80,9 @@ pub struct ProcTiming {
     /// Plant: states whose far-end clock went backwards.
     #[serde(default)]
     pub remote_time_backwards: u64,
+    /// Plant over a bridge: what its link did (absent for the built-in simulator).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<LinkReport>,
     /// Wake-up latency: actual wake minus deadline (lockstep/event stages: minus the
     /// upstream publish stamp).
     pub wake_ns: Summary,

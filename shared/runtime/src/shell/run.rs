@@ -49,6 +49,8 @@ pub(super) struct Run<O: Wire> {
     /// The first cycle of a rejoining process (the ones before were another process's, or
     /// not run), 0 otherwise.
     pub(super) joined_at: u64,
+    /// The plant's bridge, once the flight is over (None for the simulator and the stages).
+    pub(super) link: Option<super::report::LinkReport>,
     /// `tally.lost` at the last record (each record holds its own cycle's losses).
     lost_logged: u64,
 }
@@ -69,6 +71,7 @@ impl<O: Wire> Run<O> {
             tally: Tally::default(),
             rejoining: false,
             joined_at: 0,
+            link: None,
             lost_logged: 0,
         }
     }
