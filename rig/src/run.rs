@@ -133,11 +133,11 @@ pub struct RunArgs {
     /// Over a bridge: silence from the far end after which the link is lost, in ms, in
     /// (0, 60000]: the mixer's failsafe engages and the run ends with an error naming the
     /// link [default: 250].
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub link_timeout_ms: Option<f64>,
     /// Over a bridge: how long one step waits for a fresh state before the plant flies on
     /// with the newest one held, in ms, in (0, 60000] [default: 20].
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub step_timeout_ms: Option<f64>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
@@ -219,6 +219,14 @@ fn parse_hang_timeout(s: &str) -> Result<f64, String> {
 
 fn parse_ready_timeout(s: &str) -> Result<f64, String> {
     crate::cli::seconds_arg("--ready-timeout", s, 0.0, 86_400.0)
+}
+
+/// A bridge's millisecond flag, in (0, 60000] (plant-proc checks the same range).
+fn parse_bridge_ms(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 60_000.0 => Ok(v),
+        _ => Err(format!("{s} is outside the allowed range (0, 60000] ms")),
+    }
 }
 
 fn parse_miss_fraction(s: &str) -> Result<f64, String> {
