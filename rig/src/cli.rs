@@ -14,7 +14,8 @@ pub struct FlightOptions {
     /// Scenario: fixed-point, spiral, spiral-feasible, or a TOML file (steps or waypoints).
     #[arg(long, value_name = "NAME|FILE.toml")]
     pub scenario: Option<String>,
-    /// Airframe preset: paper (Table 1, ideal actuator) or hummingbird (realistic, limits).
+    /// Airframe preset: paper (Table 1, ideal actuator), hummingbird (realistic, limits),
+    /// rotorpy-hummingbird or rotorpy-crazyflie (RotorPy 3.0's vehicles, its rotor order).
     #[arg(long, value_name = "PRESET")]
     pub airframe: Option<String>,
     /// Loop rate in Hz [default: 1000].

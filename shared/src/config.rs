@@ -9,7 +9,7 @@ use crate::disturbance::DisturbanceConfig;
 use crate::failsafe::FailsafeConfig;
 use crate::fractional::FoMethod;
 use crate::mixer::SaturationPriority;
-use crate::model::Airframe;
+use crate::model::{Airframe, Geometry};
 use crate::scenario::{Scenario, ScenarioKind};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -320,6 +320,19 @@ impl RunConfig {
         let mut rest = table.clone();
         rest.remove("scenario");
         merge(&mut merged, &toml::Value::Table(rest));
+        if let Some(file_af) = table.get("airframe") {
+            // A file that turns a custom preset into `plus` or `x` without rotors of its own
+            // drops the preset's rotors (those two layouts take none).
+            let fixed = file_af
+                .get("geometry")
+                .and_then(|g| g.as_str())
+                .is_some_and(|g| g != "custom");
+            if fixed && file_af.get("rotors").is_none() {
+                if let Some(toml::Value::Table(m)) = merged.get_mut("airframe") {
+                    m.remove("rotors");
+                }
+            }
+        }
         let name = file.map_or("config", |f| f.0);
         let mut cfg: RunConfig = merged
             .try_into()
@@ -456,6 +469,7 @@ impl RunConfig {
                 Hi::Finite,
             )?;
         }
+        validate_rotors(a)?;
         if !a.motor.ideal {
             range(
                 "airframe.motor.w_min",
@@ -826,6 +840,74 @@ impl RunConfig {
             }
         }
     }
+}
+
+/// Checks the rotor layout: `custom` needs exactly four rotors at finite positions whose
+/// allocation matrix has full rank; `plus` and `x` take no `rotors`.
+fn validate_rotors(a: &Airframe) -> Result<(), ConfigError> {
+    let n = a.rotors.len();
+    if a.geometry != Geometry::Custom {
+        if n > 0 {
+            return Err(ConfigError::OutOfRange {
+                field: "airframe.rotors".into(),
+                value: format!("{n} rotors with geometry {:?}", a.geometry).to_lowercase(),
+                allowed: "none: rotors are given only with geometry = \"custom\" (plus and x \
+                          have a fixed layout)"
+                    .into(),
+            });
+        }
+        return Ok(());
+    }
+    if n != 4 {
+        return Err(out(
+            "airframe.rotors",
+            n as f64,
+            "exactly 4 rotors ([[airframe.rotors]] x, y, spin) for geometry = \"custom\"",
+        ));
+    }
+    let mut reach: f64 = 0.0;
+    for (i, r) in a.rotors.iter().enumerate() {
+        range(
+            &format!("airframe.rotors[{i}].x"),
+            r.x,
+            Lo::Finite,
+            Hi::Finite,
+        )?;
+        range(
+            &format!("airframe.rotors[{i}].y"),
+            r.y,
+            Lo::Finite,
+            Hi::Finite,
+        )?;
+        reach = reach.max(r.x.abs()).max(r.y.abs());
+    }
+    // Rank of the allocation with its rows scaled to unit size (b, b reach, b reach, d):
+    // independent of units, so that a tiny vehicle is not refused for its small numbers.
+    let p = a.rotor_positions();
+    let s = a.spins();
+    let scaled = nalgebra::Matrix4::from_fn(|row, i| match row {
+        0 => 1.0,
+        1 if reach > 0.0 => p[i][1] / reach,
+        2 if reach > 0.0 => -p[i][0] / reach,
+        3 => s[i],
+        _ => 0.0,
+    });
+    let sv = scaled.singular_values();
+    let (lo, hi) = (sv.min(), sv.max());
+    if !(hi > 0.0 && lo / hi > 1e-6) {
+        return Err(ConfigError::OutOfRange {
+            field: "airframe.rotors".into(),
+            value: format!(
+                "the layout cannot produce roll, pitch and yaw independently (smallest / \
+                 largest singular value of the normalised allocation {:.1e})",
+                lo / hi
+            ),
+            allowed: "4 rotors whose allocation matrix has full rank, e.g. spins alternating \
+                      around the centre"
+                .into(),
+        });
+    }
+    Ok(())
 }
 
 /// Checks explicit gains under `prefix` (`controller.gains` or `controller.tuned.<kind>`).

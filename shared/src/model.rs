@@ -21,6 +21,51 @@ pub enum Geometry {
     Plus,
     /// Motors at 45 degrees between the body axes.
     X,
+    /// Four rotors placed by [`Airframe::rotors`] (TOML `[[airframe.rotors]]`).
+    Custom,
+}
+
+/// The direction a rotor turns, seen from above (from +z of the body FLU frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Spin {
+    /// Counter-clockwise seen from above: its reaction torque on the body is clockwise (-z).
+    Ccw,
+    /// Clockwise seen from above: its reaction torque on the body is counter-clockwise (+z).
+    Cw,
+}
+
+impl Spin {
+    /// The sign `s` of the rotor's yaw moment `s d w^2` about body +z: +1 for `Cw`, -1 for
+    /// `Ccw`.
+    pub fn sign(self) -> f64 {
+        match self {
+            Spin::Cw => 1.0,
+            Spin::Ccw => -1.0,
+        }
+    }
+
+    /// The spin whose [`Spin::sign`] has the sign of `s` (`Cw` for `s > 0`).
+    pub fn of_sign(s: f64) -> Self {
+        if s > 0.0 {
+            Spin::Cw
+        } else {
+            Spin::Ccw
+        }
+    }
+}
+
+/// One rotor of a [`Geometry::Custom`] airframe: its hub in the body FLU frame (x forward,
+/// y left, metres; thrust along body +z) and the direction it turns.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rotor {
+    /// Forward offset of the hub from the centre of mass, m.
+    pub x: f64,
+    /// Leftward offset of the hub from the centre of mass, m.
+    pub y: f64,
+    /// Direction of rotation seen from above.
+    pub spin: Spin,
 }
 
 /// Which equations of motion the plant integrates.
@@ -71,6 +116,10 @@ pub struct Airframe {
     pub jr: f64,
     /// Rotor arrangement.
     pub geometry: Geometry,
+    /// The four rotors of a [`Geometry::Custom`] airframe, in motor order (empty for `plus`
+    /// and `x`, whose layout is fixed; left out of the TOML when empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rotors: Vec<Rotor>,
     /// Equations of motion.
     pub dynamics: Dynamics,
     /// Motor model.
@@ -99,6 +148,7 @@ impl Airframe {
             g: G_PAPER,
             jr: 0.2,
             geometry: Geometry::Plus,
+            rotors: Vec::new(),
             dynamics: Dynamics::PaperEq1,
             motor: Motor {
                 ideal: true,
@@ -132,6 +182,7 @@ impl Airframe {
             g: 9.81,
             jr: 0.009 * 0.2 * 0.2 / 12.0,
             geometry: Geometry::Plus,
+            rotors: Vec::new(),
             dynamics: Dynamics::RigidBody,
             motor: Motor {
                 ideal: false,
@@ -146,17 +197,151 @@ impl Airframe {
         }
     }
 
+    /// RotorPy 3.0's AscTec Hummingbird (`rotorpy/vehicles/hummingbird_params.py`):
+    /// m = 0.5 kg, I = diag(3.65e-3, 3.68e-3, 7.03e-3) kg m^2, k_eta = 5.57e-6 N s^2 (b),
+    /// k_m = 1.36e-7 N m s^2 (d), 0..1500 rad/s, tau_m = 0.005 s, g = 9.81, rotors in RotorPy's
+    /// order (r1..r4 front-left, front-right, rear-right, rear-left, spins cw, ccw, cw, ccw).
+    pub fn rotorpy_hummingbird() -> Self {
+        Self::rotorpy(
+            "rotorpy-hummingbird",
+            "RotorPy 3.0 hummingbird_params.py (AscTec Hummingbird)",
+            RotorPyParams {
+                mass: 0.5,
+                inertia: [3.65e-3, 3.68e-3, 7.03e-3],
+                arm: 0.17,
+                k_eta: 5.57e-6,
+                k_m: 1.36e-7,
+                w_max: 1500.0,
+                tau_m: 0.005,
+            },
+        )
+    }
+
+    /// RotorPy 3.0's Crazyflie 2.0 (`rotorpy/vehicles/crazyflie_params.py`): m = 0.03 kg,
+    /// I = diag(1.43e-5, 1.43e-5, 2.89e-5) kg m^2, k_eta = 2.3e-8 N s^2 (b), k_m = 7.8e-10
+    /// N m s^2 (d), 0..2500 rad/s, tau_m = 0.072 s, g = 9.81, rotors in RotorPy's order (as
+    /// [`Airframe::rotorpy_hummingbird`]).
+    pub fn rotorpy_crazyflie() -> Self {
+        Self::rotorpy(
+            "rotorpy-crazyflie",
+            "RotorPy 3.0 crazyflie_params.py (Crazyflie 2.0)",
+            RotorPyParams {
+                mass: 0.03,
+                inertia: [1.43e-5, 1.43e-5, 2.89e-5],
+                arm: 0.043,
+                k_eta: 2.3e-8,
+                k_m: 7.8e-10,
+                w_max: 2500.0,
+                tau_m: 0.072,
+            },
+        )
+    }
+
+    /// A RotorPy quadrotor: rigid body, ground on, custom geometry with RotorPy's rotors
+    /// r1..r4 at `arm * (+-0.70710678118, +-0.70710678118)` (front-left, front-right,
+    /// rear-right, rear-left in FLU) and `rotor_directions = [1, -1, 1, -1]`. RotorPy's yaw
+    /// moment of rotor i is `rotor_directions[i] k_m w_i^2` about body +z
+    /// (`Multirotor.compute_body_wrench`), our [`Spin::sign`]: direction +1 is
+    /// [`Spin::Cw`]. So rig motor i is RotorPy's rotor i (identity bridge channels).
+    /// RotorPy's parasitic drag, rotor drag, induced inflow and translational lift are not
+    /// modelled (drag and rotor inertia are zero here).
+    fn rotorpy(preset: &str, source: &str, p: RotorPyParams) -> Self {
+        // RotorPy's own 11-digit constant, kept so that the positions are RotorPy's.
+        #[allow(clippy::approx_constant)]
+        const C: f64 = 0.70710678118;
+        let r = p.arm * C;
+        let rotors = [(r, r, 1.0), (r, -r, -1.0), (-r, -r, 1.0), (-r, r, -1.0)]
+            .map(|(x, y, dir)| Rotor {
+                x,
+                y,
+                spin: Spin::of_sign(dir),
+            })
+            .to_vec();
+        Airframe {
+            preset: preset.into(),
+            source: format!(
+                "{source}; not modelled: parasitic drag, rotor drag, induced inflow, \
+                 translational lift (drag and rotor inertia set to zero)"
+            ),
+            mass: p.mass,
+            arm: p.arm,
+            inertia: p.inertia,
+            b: p.k_eta,
+            d: p.k_m,
+            g: 9.81,
+            jr: 0.0,
+            geometry: Geometry::Custom,
+            rotors,
+            dynamics: Dynamics::RigidBody,
+            motor: Motor {
+                ideal: false,
+                w_min: 0.0,
+                w_max: p.w_max,
+                tau: p.tau_m,
+            },
+            ground: true,
+            crash_speed: 3.0,
+            drag_lin: [0.0; 3],
+            drag_rot: [0.0; 3],
+        }
+    }
+
     /// A preset by name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "hummingbird" => Some(Self::hummingbird()),
+            "rotorpy-hummingbird" => Some(Self::rotorpy_hummingbird()),
+            "rotorpy-crazyflie" => Some(Self::rotorpy_crazyflie()),
             _ => None,
         }
     }
 
     /// Names of all presets.
-    pub const PRESETS: &'static [&'static str] = &["paper", "hummingbird"];
+    pub const PRESETS: &'static [&'static str] = &[
+        "paper",
+        "hummingbird",
+        "rotorpy-hummingbird",
+        "rotorpy-crazyflie",
+    ];
+
+    /// Hub positions `(x, y)` of motors 1..4 in the body FLU frame, m: `plus` has them at
+    /// 180, 270, 0 and 90 degrees (rear, right, front, left) at distance `arm`, `x` at 225,
+    /// 315, 45 and 135 degrees, `custom` takes [`Airframe::rotors`] (missing rotors of an
+    /// invalid layout read as the origin).
+    pub fn rotor_positions(&self) -> [[f64; 2]; 4] {
+        let l = self.arm;
+        match self.geometry {
+            Geometry::Plus => [[-l, 0.0], [0.0, -l], [l, 0.0], [0.0, l]],
+            Geometry::X => {
+                let a = l * std::f64::consts::FRAC_1_SQRT_2;
+                [[-a, -a], [a, -a], [a, a], [-a, a]]
+            }
+            Geometry::Custom => {
+                let mut p = [[0.0; 2]; 4];
+                for (slot, r) in p.iter_mut().zip(&self.rotors) {
+                    *slot = [r.x, r.y];
+                }
+                p
+            }
+        }
+    }
+
+    /// Spin signs `s_i` of motors 1..4 ([`Spin::sign`]: +1 clockwise seen from above, whose
+    /// yaw moment `s_i d w_i^2` is +z): `[-1, 1, -1, 1]` for `plus` and `x` (the yaw row
+    /// `-d, d, -d, d` of their matrices), [`Airframe::rotors`] for `custom`.
+    pub fn spins(&self) -> [f64; 4] {
+        match self.geometry {
+            Geometry::Plus | Geometry::X => [-1.0, 1.0, -1.0, 1.0],
+            Geometry::Custom => {
+                let mut s = [0.0; 4];
+                for (slot, r) in s.iter_mut().zip(&self.rotors) {
+                    *slot = r.spin.sign();
+                }
+                s
+            }
+        }
+    }
 
     /// The allocation matrix `A`: `(U1, U2, U3, U4) = A w^2` (eq. 2 for `Plus`).
     pub fn allocation(&self) -> Matrix4<f64> {
@@ -189,6 +374,16 @@ impl Airframe {
                     a, -a, -a, a, //
                     -d, d, -d, d,
                 )
+            }
+            Geometry::Custom => {
+                // U1 = sum b w^2, U2 = sum b y w^2, U3 = sum -b x w^2, U4 = sum s d w^2.
+                let (p, s) = (self.rotor_positions(), self.spins());
+                Matrix4::from_fn(|row, i| match row {
+                    0 => b,
+                    1 => b * p[i][1],
+                    2 => -b * p[i][0],
+                    _ => s[i] * d,
+                })
             }
         }
     }
@@ -237,18 +432,31 @@ pub fn signed_sqrt(x: f64) -> f64 {
     x.signum() * x.abs().sqrt()
 }
 
+/// Rotor parameters of a RotorPy vehicle file, as [`Airframe::rotorpy`] takes them.
+struct RotorPyParams {
+    mass: f64,
+    inertia: [f64; 3],
+    arm: f64,
+    k_eta: f64,
+    k_m: f64,
+    w_max: f64,
+    tau_m: f64,
+}
+
 /// Plant dynamics for one airframe: the state derivative and the RK4 step.
 #[derive(Debug, Clone)]
 pub struct Plant {
     af: Airframe,
     alloc: Matrix4<f64>,
+    spins: [f64; 4],
 }
 
 impl Plant {
     /// Builds the plant for an airframe.
     pub fn new(af: Airframe) -> Self {
         let alloc = af.allocation();
-        Plant { af, alloc }
+        let spins = af.spins();
+        Plant { af, alloc, spins }
     }
 
     /// The airframe.
@@ -289,7 +497,9 @@ impl Plant {
             x[idx::MOT + 3],
         ];
         let u = self.wrench(&w);
-        let wr = -w[0] + w[1] - w[2] + w[3];
+        // Net rotor speed about -z (sum s_i w_i): minus the rotors' angular momentum / Jr.
+        let s = &self.spins;
+        let wr = s[0] * w[0] + s[1] * w[1] + s[2] * w[2] + s[3] * w[3];
         let (sph, cph) = x[idx::EUL].sin_cos();
         let (sth, cth) = x[idx::EUL + 1].sin_cos();
         let (sps, cps) = x[idx::EUL + 2].sin_cos();
