@@ -358,3 +358,73 @@ fn rk4_is_fourth_order() {
         }
     }
 }
+
+/// The rotor gyroscopic term takes its spin signs from `Airframe::spins`: for "+" and "X"
+/// it is `wr = -w1 + w2 - w3 + w4` as written in eq. 1 (bit for bit), and a custom layout
+/// with the opposite spins flips its sign.
+#[test]
+fn gyroscopic_term_follows_the_spins() {
+    use quadrig::model::{Rotor, Spin};
+    for dynamics in [Dynamics::PaperEq1, Dynamics::RigidBody] {
+        for geom in [Geometry::Plus, Geometry::X] {
+            let mut af = Airframe::hummingbird();
+            af.geometry = geom;
+            af.dynamics = dynamics;
+            af.ground = false;
+            let mut x = [0.0; 16];
+            x[idx::POS + 2] = 5.0;
+            x[idx::EUL] = 0.1;
+            x[idx::EUL + 1] = -0.2;
+            x[idx::RATE] = 0.7;
+            x[idx::RATE + 1] = -1.1;
+            x[idx::RATE + 2] = 0.3;
+            let w = [410.0, 455.5, 398.25, 470.125];
+            x[idx::MOT..idx::MOT + 4].copy_from_slice(&w);
+            let d = Plant::new(af.clone()).derivative(&x, &w, &NONE);
+            let mut no_jr = af.clone();
+            no_jr.jr = 0.0;
+            let d0 = Plant::new(no_jr).derivative(&x, &w, &NONE);
+            let wr = -w[0] + w[1] - w[2] + w[3];
+            let (p, q) = (x[idx::RATE], x[idx::RATE + 1]);
+            let [ix, iy, _] = af.inertia;
+            let gp = d[idx::RATE] - d0[idx::RATE];
+            let gq = d[idx::RATE + 1] - d0[idx::RATE + 1];
+            assert!(
+                (gp - af.jr * q * wr / ix).abs() <= 1e-12 * gp.abs(),
+                "{geom:?}"
+            );
+            assert!(
+                (gq + af.jr * p * wr / iy).abs() <= 1e-12 * gq.abs(),
+                "{geom:?}"
+            );
+            assert_eq!(d[idx::RATE + 2], d0[idx::RATE + 2]);
+            // The same layout written as custom rotors: the same derivative ("+" exactly).
+            let (pos, s) = (af.rotor_positions(), af.spins());
+            let mut c = af.clone();
+            c.geometry = Geometry::Custom;
+            c.rotors = (0..4)
+                .map(|i| Rotor {
+                    x: pos[i][0],
+                    y: pos[i][1],
+                    spin: Spin::of_sign(s[i]),
+                })
+                .collect();
+            let dc = Plant::new(c.clone()).derivative(&x, &w, &NONE);
+            if geom == Geometry::Plus {
+                assert_eq!(dc, d, "{dynamics:?}: custom copy of plus");
+            } else {
+                assert!(max_dev(&dc, &d) <= 1e-12 * (1.0 + max_dev(&d, &[0.0; 16])));
+            }
+            // Opposite spins: the gyroscopic torque changes sign.
+            for r in &mut c.rotors {
+                r.spin = Spin::of_sign(-r.spin.sign());
+            }
+            let mut c0 = c.clone();
+            c0.jr = 0.0;
+            let dc = Plant::new(c).derivative(&x, &w, &NONE);
+            let dc0 = Plant::new(c0).derivative(&x, &w, &NONE);
+            let flipped = dc[idx::RATE] - dc0[idx::RATE];
+            assert!((flipped + gp).abs() <= 1e-9 * gp.abs(), "{flipped} vs {gp}");
+        }
+    }
+}
