@@ -65,12 +65,13 @@ fn millis(name: &str, v: f64) -> anyhow::Result<Duration> {
 }
 
 fn run(args: &Args) -> anyhow::Result<Outcome> {
-    let o = args.shell.options()?;
+    // The bridge's flags are checked before the shell's options create anything.
     let bridge = BridgeOptions {
         step_timeout: millis("--step-timeout-ms", args.step_timeout_ms)?,
         link_timeout: millis("--link-timeout-ms", args.link_timeout_ms)?,
         connect_timeout: seconds_in("--connect-timeout", args.connect_timeout, 0.0, 86_400.0)?,
     };
+    let o = args.shell.options()?;
     let mut backend = open(args.backend, args.peer.as_deref(), &o.config, &bridge)?;
     Ok(run_plant(&o, backend.as_mut())?)
 }

@@ -271,8 +271,10 @@ mod tests {
     #[test]
     fn bad_sections_name_the_field() {
         let af = Airframe::hummingbird();
-        let mut b = BridgeConfig::default();
-        b.channels = [0, 1, 1, 3];
+        let mut b = BridgeConfig {
+            channels: [0, 1, 1, 3],
+            ..Default::default()
+        };
         assert!(b.validate(&af).unwrap_err().contains("bridge.channels[2]"));
         b.channels = [0, 1, 2, 16];
         assert!(b.validate(&af).unwrap_err().contains("0..=15"));

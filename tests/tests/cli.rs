@@ -691,8 +691,8 @@ fn duration_and_size_flags_out_of_range_are_refused() {
     for (bin, args, must_say) in [
         (
             "plant-proc",
-            &["--backend-timeout-us", "0"][..],
-            &["--backend-timeout-us", "1..=60000000"][..],
+            &["--link-timeout-ms", "0"][..],
+            &["--link-timeout-ms", "(0, 60000] ms"][..],
         ),
         (
             "ctrl-proc",

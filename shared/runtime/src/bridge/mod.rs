@@ -261,8 +261,10 @@ mod tests {
     #[test]
     fn silence_is_stale_then_lost_and_a_fresh_state_recovers() {
         let mut w = LinkWatch::new(Duration::from_millis(10));
-        let mut s = PlantState::default();
-        s.pos = [1.0, 2.0, 3.0];
+        let s = PlantState {
+            pos: [1.0, 2.0, 3.0],
+            ..Default::default()
+        };
         w.sent(600_000);
         w.fresh(1_000_000, s);
         assert_eq!(w.report().rtt_max_us, 400);
