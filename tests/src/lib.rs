@@ -35,7 +35,7 @@ pub fn bin_dir() -> PathBuf {
         "plant-proc",
         "ctrl-proc",
         "mixer-proc",
-        "plant-udp-sim",
+        "plant-native-sim",
     ] {
         assert!(
             dir.join(b).is_file(),

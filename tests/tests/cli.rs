@@ -538,7 +538,7 @@ fn process_timeouts_out_of_range_are_refused_not_a_panic() {
         ("ctrl-proc", &["--input-timeout", "inf"], "--input-timeout"),
         ("mixer-proc", &["--linger-timeout", "0"], "--linger-timeout"),
         (
-            "plant-udp-sim",
+            "plant-native-sim",
             &["--idle-timeout", "inf"],
             "--idle-timeout",
         ),
@@ -553,7 +553,7 @@ fn process_timeouts_out_of_range_are_refused_not_a_panic() {
     let out = d.display().to_string();
     for (bin, args, flag) in cases {
         let mut all: Vec<&str> = vec!["--config", &cfg];
-        if bin != "plant-udp-sim" {
+        if bin != "plant-native-sim" {
             all.extend(["--prefix", "quadrig-timeout-test", "--out-dir", &out]);
         }
         all.extend_from_slice(args);

@@ -794,7 +794,7 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
     let cfg = dir.join("cfg.toml");
     let o = rig(&["run", "--duration", "2", "--print-config"], T);
     std::fs::write(&cfg, &o.stdout).expect("write config");
-    let mut server = std::process::Command::new(bin("plant-udp-sim"))
+    let mut server = std::process::Command::new(bin("plant-native-sim"))
         .args([
             "--listen",
             "127.0.0.1:0",
@@ -805,7 +805,7 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
         ])
         .stdout(std::process::Stdio::piped())
         .spawn()
-        .expect("start plant-udp-sim");
+        .expect("start plant-native-sim");
     let mut line = String::new();
     std::io::BufReader::new(server.stdout.take().expect("stdout"))
         .read_line(&mut line)
@@ -839,7 +839,7 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
     while server.try_wait().expect("wait").is_none() {
         assert!(
             start.elapsed() < Duration::from_secs(5),
-            "plant-udp-sim ignored SIGTERM"
+            "plant-native-sim ignored SIGTERM"
         );
         std::thread::sleep(Duration::from_millis(10));
     }

@@ -1,14 +1,16 @@
-//! No bytes from outside make the process side panic: the UDP bridge's frames (arbitrary
-//! datagrams, truncated or padded frames, wrong magic, wrong kind or tick), the topic types
-//! from raw bytes, the per-process cycle logs read back from disk, and the START command's
-//! numbers (epoch, period, phases) in the cycle schedule.
+//! No bytes from outside make the process side panic: the native bridge's frames
+//! (arbitrary datagrams, truncated, padded or bit-flipped frames, wrong magic or version,
+//! other sessions, duplicated and reordered frames, each counted as it should be), the
+//! topic types from raw bytes, the per-process cycle logs read back from disk, and the
+//! START command's numbers (epoch, period, phases) in the cycle schedule.
 
 use proptest::prelude::*;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
-use quadrig_runtime::bridge::native::{
-    decode_header, decode_reply, decode_request, encode_reply, encode_request, FrameHeader, INIT,
-    MAGIC, REPLY_LEN, REQUEST_LEN, STATE, STEP,
+use quadrig_runtime::bridge::native::wire::{
+    decode, encode, frame_len, Command, DecodeError, Frame, Header, Hello, HelloAck, Receiver,
+    State, Verdict, MAGIC, MAX_FRAME, VERSION,
 };
+use quadrig_runtime::bridge::native::{enu_quaternion_to_euler, StateMerge};
 use quadrig_runtime::cycle::Schedule;
 use quadrig_runtime::log::{self, CycleRecord};
 use quadrig_runtime::wire::Wire;
@@ -26,88 +28,200 @@ fn state_from(b: &[u8]) -> PlantState {
     PlantState::from_bytes(&buf).expect("exact length")
 }
 
-fn cmd_from(b: &[u8]) -> MotorCmd {
-    let mut buf = [0u8; core::mem::size_of::<MotorCmd>()];
-    for (d, s) in buf.iter_mut().zip(b.iter().cycle()) {
-        *d = *s;
-    }
-    MotorCmd::from_bytes(&buf).expect("exact length")
+/// f64s from bytes (any bit pattern: NaN, infinities, subnormals).
+fn f64s_from<const N: usize>(b: &[u8], at: usize) -> [f64; N] {
+    std::array::from_fn(|i| {
+        let mut x = [0u8; 8];
+        for (j, d) in x.iter_mut().enumerate() {
+            *d = b[(at + 8 * i + j) % b.len()];
+        }
+        f64::from_le_bytes(x)
+    })
 }
 
-/// A datagram that starts with the magic and a kind, then anything.
+/// Every kind of frame, its fields from `b`.
+fn frame_from(k: usize, b: &[u8]) -> Frame {
+    let u = |i: usize| u64::from_le_bytes(f64s_from::<1>(b, i)[0].to_le_bytes());
+    match k % 5 {
+        0 => Frame::Hello(Hello {
+            period_ns: u(0),
+            motors: u(1) as u16,
+            flags: u(2) as u16,
+            w_min: f64s_from::<1>(b, 3)[0],
+            w_max: f64s_from::<1>(b, 4)[0],
+        }),
+        1 => Frame::HelloAck(HelloAck {
+            motors: u(0) as u16,
+            provides: u(1) as u32,
+        }),
+        2 => Frame::Command(Command {
+            flags: u(0) as u16,
+            period_us: u(1) as u32,
+            omega: f64s_from(b, 2),
+            fractions: std::array::from_fn(|i| f32::from_bits(u(i + 3) as u32)),
+        }),
+        3 => Frame::State(State {
+            ack: u(0),
+            mask: u(1) as u32,
+            flags: u(2) as u32,
+            pos: f64s_from(b, 3),
+            vel: f64s_from(b, 5),
+            quat: f64s_from(b, 7),
+            body_rates: f64s_from(b, 11),
+            accel: f64s_from(b, 13),
+            motors: f64s_from(b, 17),
+            euler: f64s_from(b, 19),
+            euler_rates: f64s_from(b, 23),
+        }),
+        _ => Frame::Bye,
+    }
+}
+
+fn bytes_of(h: &Header, f: &Frame) -> Vec<u8> {
+    let mut buf = [0u8; MAX_FRAME];
+    let n = encode(h, f, &mut buf);
+    buf[..n].to_vec()
+}
+
+/// Bit-exact equality (NaN payloads included).
+fn same(a: &Frame, b: &Frame) -> bool {
+    format!("{a:?}") == format!("{b:?}")
+        && match (a, b) {
+            (Frame::State(x), Frame::State(y)) => {
+                let bits = |s: &State| {
+                    [s.pos, s.vel, s.body_rates, s.accel, s.euler, s.euler_rates]
+                        .concat()
+                        .iter()
+                        .chain(s.quat.iter())
+                        .chain(s.motors.iter())
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                bits(x) == bits(y)
+            }
+            _ => true,
+        }
+}
+
+/// A datagram that starts with the magic, the version and a kind, then anything.
 fn framed() -> impl Strategy<Value = Vec<u8>> {
-    (
-        prop_oneof![Just(INIT), Just(STEP), Just(STATE), any::<u32>()],
-        any::<u64>(),
-        bytes_of_len(0, 300),
-    )
-        .prop_map(|(kind, tick, rest)| {
-            let mut v = MAGIC.to_ne_bytes().to_vec();
-            v.extend(kind.to_ne_bytes());
-            v.extend(tick.to_ne_bytes());
-            v.extend(rest);
-            v
-        })
+    (0u16..8, bytes_of_len(0, 300)).prop_map(|(k, rest)| {
+        let mut v = MAGIC.to_le_bytes().to_vec();
+        v.extend(VERSION.to_le_bytes());
+        v.extend(k.to_le_bytes());
+        v.extend(rest);
+        v
+    })
 }
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(512))]
 
     #[test]
-    fn arbitrary_datagrams_never_panic(d in prop_oneof![bytes_of_len(0, 400), framed()], want in any::<u64>()) {
-        let h = decode_header(&d);
-        if let Some(h) = h {
-            prop_assert_eq!(h.magic, MAGIC);
-        }
-        if let Some((h, _)) = decode_request(&d) {
-            prop_assert_eq!(d.len(), REQUEST_LEN);
-            prop_assert!(h.kind == INIT || h.kind == STEP);
-        }
-        if decode_reply(&d, want).is_some() {
-            prop_assert_eq!(d.len(), REPLY_LEN);
-            prop_assert_eq!(h.map(|h| (h.kind, h.tick)), Some((STATE, want)));
+    fn arbitrary_datagrams_never_panic_and_are_counted_bad(d in prop_oneof![bytes_of_len(0, 400), framed()], session in any::<u32>()) {
+        let mut rx = Receiver::new(session);
+        match rx.offer(&d) {
+            Verdict::Accepted(h, f) => {
+                // Only a frame of the right length with a matching CRC (a 2^-32 accident).
+                prop_assert_eq!(Some(d.len()), frame_len(f.kind()));
+                prop_assert_eq!(h.session, session);
+                prop_assert_eq!(rx.stats.received, 1);
+            }
+            _ => prop_assert_eq!((rx.stats.bad, rx.stats.received), (1, 0)),
         }
     }
 
     #[test]
     fn frames_round_trip_and_any_damage_is_refused(
-        body in bytes_of_len(1, 200),
-        tick in any::<u64>(),
+        k in 0usize..5,
+        body in bytes_of_len(1, 256),
+        session in any::<u32>(),
+        seq in any::<u64>(),
+        ts in any::<u64>(),
         cut in any::<usize>(),
         extra in bytes_of_len(1, 16),
-        flip in 0usize..4,
+        bit in any::<usize>(),
     ) {
-        let state = state_from(&body);
-        let mut rep = [0u8; REPLY_LEN];
-        encode_reply(&mut rep, tick, &state);
-        let got = decode_reply(&rep, tick).expect("a reply decodes");
-        prop_assert_eq!(got.bytes(), state.bytes());
-        prop_assert!(decode_reply(&rep, tick.wrapping_add(1)).is_none(), "another tick");
-        prop_assert!(decode_request(&rep).is_none(), "a reply is not a request");
-        // Truncated, padded, wrong magic.
-        let n = cut % REPLY_LEN;
-        prop_assert!(decode_reply(&rep[..n], tick).is_none());
-        let mut long = rep.to_vec();
+        let f = frame_from(k, &body);
+        let h = Header { session, seq, timestamp_us: ts };
+        let d = bytes_of(&h, &f);
+        prop_assert_eq!(Some(d.len()), frame_len(f.kind()));
+        let (h2, f2) = decode(&d).expect("a frame decodes");
+        prop_assert_eq!(h2, h);
+        prop_assert!(same(&f, &f2), "{:?} != {:?}", f, f2);
+        // Truncated, padded.
+        let n = cut % d.len();
+        prop_assert!(decode(&d[..n]).is_err());
+        let mut long = d.clone();
         long.extend(&extra);
-        prop_assert!(decode_reply(&long, tick).is_none());
-        let mut bad = rep;
-        bad[flip] ^= 0x40;
-        prop_assert!(decode_reply(&bad, tick).is_none());
-
-        let cmd = cmd_from(&body);
-        let mut req = [0u8; REQUEST_LEN];
-        for kind in [INIT, STEP] {
-            encode_request(&mut req, kind, tick, &cmd);
-            let (h, c) = decode_request(&req).expect("a request decodes");
-            prop_assert_eq!(h, FrameHeader { magic: MAGIC, kind, tick });
-            prop_assert_eq!(c.bytes(), cmd.bytes());
-            prop_assert!(decode_request(&req[..cut % REQUEST_LEN]).is_none());
-            prop_assert!(decode_reply(&req, tick).is_none());
-        }
-        encode_request(&mut req, STATE, tick, &cmd);
-        prop_assert!(decode_request(&req).is_none(), "wrong kind");
+        let padded = matches!(decode(&long), Err(DecodeError::Length { .. }));
+        prop_assert!(padded, "a padded frame passed");
+        // Any single bit flipped: the magic, version, kind or length check, or the CRC.
+        let mut bad = d.clone();
+        let b = bit % (8 * d.len());
+        bad[b / 8] ^= 1 << (b % 8);
+        prop_assert!(decode(&bad).is_err(), "bit {} flipped passed", b);
+        let mut rx = Receiver::new(session);
+        prop_assert!(!matches!(rx.offer(&bad), Verdict::Accepted(..)));
+        prop_assert_eq!(rx.stats.bad, 1);
+        // Another session is refused and counted.
+        let other = bytes_of(&Header { session: session ^ 1, ..h }, &f);
+        prop_assert_eq!(rx.offer(&other), Verdict::OtherSession(session ^ 1));
+        prop_assert_eq!(rx.stats.bad, 2);
     }
 
+    #[test]
+    fn duplicated_and_reordered_frames_are_counted_and_only_newer_ones_pass(
+        order in prop::collection::vec(0u64..40, 1..120),
+        session in any::<u32>(),
+    ) {
+        let mut rx = Receiver::new(session);
+        let (mut newest, mut dup, mut ooo, mut fresh) = (None::<u64>, 0, 0, 0);
+        for &s in &order {
+            let d = bytes_of(&Header { session, seq: s, timestamp_us: s }, &Frame::Bye);
+            let v = rx.offer(&d);
+            match newest {
+                Some(n) if s == n => { dup += 1; prop_assert_eq!(v, Verdict::Duplicate); }
+                Some(n) if s < n => { ooo += 1; prop_assert_eq!(v, Verdict::OutOfOrder); }
+                _ => {
+                    fresh += 1;
+                    newest = Some(s);
+                    prop_assert!(matches!(v, Verdict::Accepted(h, Frame::Bye) if h.seq == s));
+                }
+            }
+        }
+        prop_assert_eq!(
+            (rx.stats.received, rx.stats.duplicate, rx.stats.out_of_order, rx.stats.bad),
+            (fresh, dup, ooo, 0)
+        );
+        prop_assert_eq!(rx.last_seq(), newest);
+    }
+
+    #[test]
+    fn states_with_any_mask_and_values_merge_without_panic(
+        frames in prop::collection::vec((any::<u32>(), bytes_of_len(8, 64)), 1..20),
+    ) {
+        let mut m = StateMerge::default();
+        let mut incomplete = 0;
+        for (mask, b) in &frames {
+            let Frame::State(mut s) = frame_from(3, b) else { unreachable!() };
+            s.mask = *mask;
+            let x = m.apply(&s, &[1.0, 2.0, 3.0, 4.0]);
+            use quadrig_runtime::bridge::native::wire::mask as k;
+            let att = mask & k::EULER != 0
+                || (mask & k::QUAT != 0 && enu_quaternion_to_euler(s.quat).is_some());
+            let needed = mask & k::POS != 0 && mask & k::VEL != 0 && att
+                && mask & (k::BODY_RATES | k::EULER_RATES) != 0;
+            incomplete += u64::from(!needed);
+            if mask & k::POS != 0 {
+                prop_assert_eq!(x.pos.map(f64::to_bits), s.pos.map(f64::to_bits));
+            }
+            if mask & k::MOTORS == 0 {
+                prop_assert_eq!(x.motor_speeds, [1.0, 2.0, 3.0, 4.0]);
+            }
+        }
+        prop_assert_eq!(m.incomplete, incomplete);
+    }
     #[test]
     fn topic_types_from_any_bytes(b in bytes_of_len(0, 300)) {
         prop_assert_eq!(PlantState::from_bytes(&b).is_some(), b.len() == core::mem::size_of::<PlantState>());

@@ -1,6 +1,7 @@
-//! plant-udp-sim: the built-in simulator behind a UDP socket, speaking the frames of
-//! `quadrig_runtime::bridge`. A stand-in for hardware: `plant-proc --backend
-//! udp:HOST:PORT` flies against it exactly as against its own simulator.
+//! plant-native-sim: the built-in simulator as a vehicle speaking the rig's native protocol
+//! over UDP (`quadrig_runtime::bridge::native`, docs/bridges.md). A stand-in for hardware:
+//! `plant-proc --backend native --peer HOST:PORT` (or `rig run --plant native
+//! --plant-addr HOST:PORT`) flies against it exactly as against its own simulator.
 
 use anyhow::Context;
 use clap::Parser;
@@ -11,8 +12,9 @@ use quadrig_runtime::signals::install_termination_handlers;
 use std::net::UdpSocket;
 use std::path::PathBuf;
 
-/// Serve the quadrig plant simulator over UDP (one request datagram per cycle in, one state
-/// datagram out; an INIT request resets the vehicle). Ends on SIGTERM/SIGINT or when idle.
+/// Serve the quadrig plant simulator over UDP in the native protocol (HELLO opens a session
+/// and resets the vehicle; each COMMAND steps it one period and is answered with a STATE).
+/// Ends on SIGTERM/SIGINT or when idle.
 #[derive(Parser, Debug)]
 #[command(version, about, long_about = None)]
 struct Args {
@@ -22,7 +24,7 @@ struct Args {
     /// The resolved run configuration (from `rig run --print-config`).
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
-    /// Exit after this many seconds without a request.
+    /// Exit after this many seconds without a frame.
     #[arg(long, value_name = "SEC", default_value_t = 30.0)]
     idle_timeout: f64,
 }
@@ -38,14 +40,14 @@ fn run(a: &Args) -> anyhow::Result<()> {
     let sock = UdpSocket::bind(&a.listen).with_context(|| format!("binding {}", a.listen))?;
     println!("listening on {}", sock.local_addr()?);
     let n = serve(&sock, || PlantNode::new(&cfg), idle)?;
-    eprintln!("plant-udp-sim: served {n} requests");
+    eprintln!("plant-native-sim: applied {n} commands");
     Ok(())
 }
 
 fn main() {
     let a = Args::parse();
     if let Err(e) = run(&a) {
-        eprintln!("plant-udp-sim: error: {e:#}");
+        eprintln!("plant-native-sim: error: {e:#}");
         std::process::exit(2);
     }
 }

@@ -1,0 +1,423 @@
+//! The rig's native protocol over UDP, for custom hardware (docs/bridges.md, "Native
+//! protocol").
+//!
+//! Little-endian frames with a magic, version, session, seq, timestamp and CRC-32
+//! ([`wire`]). [`NativeBridge`] is the rig's end: HELLO until HELLO_ACK at setup, then one
+//! COMMAND per step and the vehicle's STATE back, converted to a [`PlantState`] with
+//! [`quadrig::frames`] ([`StateMerge`]: a field the vehicle did not measure keeps its last
+//! value). Loss is tolerated: silence is counted and held ([`LinkWatch`]), never an
+//! error. [`serve`] is the vehicle's end around the built-in simulator (`plant-native-sim`
+//! is a thin shell around it); `tests/python/native_client.py` is the reference vehicle
+//! in Python.
+
+mod serve;
+pub mod wire;
+
+pub use serve::serve;
+
+use super::{BridgeOptions, BridgeSetupError, LinkWatch};
+use crate::clock::now_ns;
+use crate::signals::termination_requested;
+use quadrig::bridge::BridgeConfig;
+use quadrig::config::RunConfig;
+use quadrig::frames;
+use quadrig::model::Airframe;
+use quadrig::msg::{flags, MotorCmd, PlantState};
+use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::time::Duration;
+use wire::{cmd_flags, mask, Command, Frame, Header, Hello, Receiver, State, Verdict, MAX_FRAME};
+
+/// The fields the controller needs: position, velocity, attitude, rates.
+const NEEDED: [u32; 4] = [
+    mask::POS,
+    mask::VEL,
+    mask::QUAT | mask::EULER,
+    mask::BODY_RATES | mask::EULER_RATES,
+];
+
+/// Builds the rig's [`PlantState`] from the vehicle's STATE frames: each field from the
+/// newest frame that carried it (pure: no socket, no clock).
+#[derive(Debug, Clone, Default)]
+pub struct StateMerge {
+    held: PlantState,
+    /// STATE frames that lacked a field the controller needs (position, velocity,
+    /// attitude or rates); the field was held.
+    pub incomplete: u64,
+}
+
+/// The rig's ZYX Euler angles of a quaternion `(w, x, y, z)` (body FLU -> world ENU), via
+/// the rotation matrix; `None` if it is not finite or has zero norm.
+pub fn enu_quaternion_to_euler(q: [f64; 4]) -> Option<[f64; 3]> {
+    let q = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
+    let n = q.norm();
+    if !n.is_finite() || n < 1e-9 {
+        return None;
+    }
+    let r = nalgebra::UnitQuaternion::from_quaternion(q).to_rotation_matrix();
+    Some(frames::matrix_to_euler(r.matrix()))
+}
+
+/// The quaternion `(w, x, y, z)`, `w >= 0`, of the rig's Euler angles (body FLU -> world
+/// ENU): the inverse of [`enu_quaternion_to_euler`].
+pub fn euler_to_enu_quaternion(e: [f64; 3]) -> [f64; 4] {
+    let r = nalgebra::Rotation3::from_matrix_unchecked(frames::euler_to_matrix(e));
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
+    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+    [s * q.w, s * q.i, s * q.j, s * q.k]
+}
+
+impl StateMerge {
+    /// The state after the frame `s`; `commanded` stands in for motor speeds the vehicle
+    /// did not measure.
+    pub fn apply(&mut self, s: &State, commanded: &[f64; 4]) -> PlantState {
+        let m = s.mask;
+        let mut have = 0;
+        let x = &mut self.held;
+        if m & mask::POS != 0 {
+            x.pos = s.pos;
+            have |= mask::POS;
+        }
+        if m & mask::VEL != 0 {
+            x.vel = s.vel;
+            have |= mask::VEL;
+        }
+        if m & mask::EULER != 0 {
+            x.euler = s.euler;
+            have |= mask::EULER;
+        } else if let Some(e) = (m & mask::QUAT != 0)
+            .then(|| enu_quaternion_to_euler(s.quat))
+            .flatten()
+        {
+            x.euler = e;
+            have |= mask::QUAT;
+        }
+        match (m & mask::BODY_RATES != 0, m & mask::EULER_RATES != 0) {
+            (true, true) => {
+                x.body_rates = s.body_rates;
+                x.euler_rates = s.euler_rates;
+            }
+            (true, false) => {
+                x.body_rates = s.body_rates;
+                x.euler_rates = frames::body_to_euler_rates(x.euler, s.body_rates);
+            }
+            (false, true) => {
+                x.euler_rates = s.euler_rates;
+                x.body_rates = frames::euler_to_body_rates(x.euler, s.euler_rates);
+            }
+            (false, false) => {}
+        }
+        have |= m & (mask::BODY_RATES | mask::EULER_RATES);
+        x.motor_speeds = if m & mask::MOTORS != 0 {
+            s.motors
+        } else {
+            *commanded
+        };
+        x.flags = s.flags & (flags::ON_GROUND | flags::CRASHED);
+        if NEEDED.iter().any(|n| have & n == 0) {
+            self.incomplete += 1;
+        }
+        *x
+    }
+}
+
+/// A session id: not zero, different per process and per start.
+fn new_session() -> u32 {
+    let x = now_ns() ^ (u64::from(std::process::id()) << 32);
+    // SplitMix64's finaliser spreads the bits.
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    ((z ^ (z >> 31)) as u32).max(1)
+}
+
+fn is_silence(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind::*;
+    // ConnectionRefused: an ICMP port-unreachable from a far end not (yet) listening.
+    matches!(
+        e.kind(),
+        WouldBlock | TimedOut | Interrupted | ConnectionRefused
+    )
+}
+
+/// The plant as a vehicle speaking the native protocol over UDP.
+pub struct NativeBridge {
+    sock: UdpSocket,
+    remote: SocketAddr,
+    opts: BridgeOptions,
+    lockstep: bool,
+    session: u32,
+    seq: u64,
+    period_us: u32,
+    bridge: BridgeConfig,
+    airframe: Airframe,
+    fractions: bool,
+    rx: Receiver,
+    watch: LinkWatch,
+    merge: StateMerge,
+    since_ns: Option<u64>,
+    sent: u64,
+    resent: u64,
+    tx: [u8; MAX_FRAME],
+    buf: [u8; MAX_FRAME + 64],
+}
+
+impl NativeBridge {
+    /// Opens a session with the vehicle at `addr` (`HOST:PORT`): HELLO every 100 ms until
+    /// its HELLO_ACK, for at most the connect timeout.
+    pub fn connect(
+        addr: &str,
+        cfg: &RunConfig,
+        opts: &BridgeOptions,
+    ) -> Result<Self, BridgeSetupError> {
+        let bad_cfg = |what: String| BridgeSetupError::Config {
+            backend: "native",
+            what,
+        };
+        // Fractions need a finite motor range (an ideal actuator has none: they go out 0).
+        let fractions = cfg.bridge.validate(&cfg.airframe).is_ok();
+        let remote: SocketAddr = addr
+            .to_socket_addrs()
+            .ok()
+            .and_then(|mut a| a.next())
+            .ok_or_else(|| BridgeSetupError::Address(addr.into()))?;
+        let sock_err = |source| BridgeSetupError::Socket {
+            addr: addr.into(),
+            source,
+        };
+        let local = if remote.is_ipv4() {
+            "0.0.0.0:0"
+        } else {
+            "[::]:0"
+        };
+        let sock = UdpSocket::bind(local).map_err(sock_err)?;
+        sock.connect(remote).map_err(sock_err)?;
+        let period_ns = (1e9 / cfg.sim.rate_hz).round() as u64;
+        let session = new_session();
+        let mut b = NativeBridge {
+            sock,
+            remote,
+            opts: *opts,
+            lockstep: true,
+            session,
+            seq: 0,
+            period_us: u32::try_from(period_ns / 1000).unwrap_or(u32::MAX),
+            bridge: cfg.bridge,
+            airframe: cfg.airframe.clone(),
+            fractions,
+            rx: Receiver::new(session),
+            watch: LinkWatch::new(opts.link_timeout),
+            merge: StateMerge::default(),
+            since_ns: None,
+            sent: 0,
+            resent: 0,
+            tx: [0; MAX_FRAME],
+            buf: [0; MAX_FRAME + 64],
+        };
+        let hello = Frame::Hello(Hello {
+            period_ns,
+            motors: 4,
+            flags: cmd_flags::LOCKSTEP,
+            w_min: cfg.airframe.motor.w_min,
+            w_max: cfg.airframe.motor.w_max,
+        });
+        let end = now_ns().saturating_add(opts.connect_timeout.as_nanos() as u64);
+        let no_peer = || BridgeSetupError::NoPeer {
+            backend: "native",
+            addr: addr.into(),
+            secs: opts.connect_timeout.as_secs_f64(),
+        };
+        b.seq = 1;
+        let mut next_hello = 0;
+        loop {
+            let now = now_ns();
+            if now >= end || termination_requested() {
+                return Err(no_peer());
+            }
+            if now >= next_hello {
+                b.send(&hello);
+                next_hello = now + 100_000_000;
+            }
+            let wait = (next_hello.min(end) - now).max(1_000_000);
+            match b.recv(Duration::from_nanos(wait)) {
+                Some((_, Frame::HelloAck(a))) if a.motors == 4 => return Ok(b),
+                Some((_, Frame::HelloAck(a))) => {
+                    return Err(bad_cfg(format!(
+                        "the vehicle has {} motors; the rig commands 4",
+                        a.motors
+                    )))
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Frames the vehicle sent that lacked a field the controller needs.
+    pub fn incomplete(&self) -> u64 {
+        self.merge.incomplete
+    }
+
+    fn send(&mut self, f: &Frame) {
+        let h = Header {
+            session: self.session,
+            seq: self.seq,
+            timestamp_us: now_ns() / 1000,
+        };
+        let n = wire::encode(&h, f, &mut self.tx);
+        // A failed send is loss like any other: the link watch sees the silence.
+        let _ = self.sock.send(&self.tx[..n]);
+        self.sent += 1;
+    }
+
+    /// The next accepted frame within `wait`, `None` on silence.
+    fn recv(&mut self, wait: Duration) -> Option<(Header, Frame)> {
+        let end = now_ns().saturating_add(wait.as_nanos() as u64);
+        loop {
+            let left = end.saturating_sub(now_ns());
+            if left == 0 || termination_requested() {
+                return None;
+            }
+            let _ = self
+                .sock
+                .set_read_timeout(Some(Duration::from_nanos(left.max(1_000))));
+            match self.sock.recv(&mut self.buf) {
+                Ok(n) => {
+                    if let Verdict::Accepted(h, f) =
+                        self.rx.offer(&self.buf[..n.min(MAX_FRAME + 64)])
+                    {
+                        return Some((h, f));
+                    }
+                }
+                Err(e) if is_silence(&e) => {}
+                Err(_) => return None,
+            }
+        }
+    }
+}
+
+impl PlantBackend for NativeBridge {
+    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
+        self.lockstep = lockstep;
+        Ok(())
+    }
+
+    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
+        let start = now_ns();
+        let since = *self.since_ns.get_or_insert(start);
+        let armed = cmd.is_some_and(|c| c.flags & flags::CMD_EXPIRED == 0);
+        let omega = match cmd {
+            Some(c) if armed => c.omega,
+            _ => [0.0; 4],
+        };
+        let mut f = if armed { cmd_flags::ARMED } else { 0 };
+        if self.lockstep {
+            f |= cmd_flags::LOCKSTEP;
+        }
+        if cmd.is_none() {
+            f |= cmd_flags::INITIAL;
+        }
+        let mut fractions = [0f32; 16];
+        if armed && self.fractions {
+            let out = self.bridge.outputs(&self.airframe, &omega);
+            for (d, s) in fractions.iter_mut().zip(out) {
+                *d = s as f32;
+            }
+        }
+        let frame = Frame::Command(Command {
+            flags: f,
+            period_us: self.period_us,
+            omega,
+            fractions,
+        });
+        self.seq += 1;
+        let want = self.seq;
+        self.send(&frame);
+        let step_ns = self.opts.step_timeout.as_nanos() as u64;
+        let end = start.saturating_add(step_ns);
+        // Lockstep re-sends the command (same seq) four times per step timeout.
+        let resend_every = (step_ns / 4).max(1_000_000);
+        let mut next_resend = start.saturating_add(resend_every);
+        let mut late: Option<(Header, State)> = None;
+        loop {
+            let now = now_ns();
+            if now >= end || termination_requested() {
+                break;
+            }
+            if self.lockstep && now >= next_resend {
+                self.send(&frame);
+                self.resent += 1;
+                next_resend = now.saturating_add(resend_every);
+            }
+            let until = if self.lockstep {
+                end.min(next_resend)
+            } else {
+                end
+            };
+            match self.recv(Duration::from_nanos(until.saturating_sub(now))) {
+                Some((h, Frame::State(s))) if s.ack >= want => {
+                    let mut x = self.merge.apply(&s, &omega);
+                    x.header.tick = h.timestamp_us;
+                    return Ok(self.watch.fresh(now_ns(), x));
+                }
+                Some((h, Frame::State(s))) => late = Some((h, s)),
+                Some((_, Frame::Bye)) => {
+                    self.watch.close();
+                    break;
+                }
+                _ => {}
+            }
+        }
+        match late {
+            // Realtime flies on with the newest state, even one that answers an older
+            // command; lockstep only with the answer to this one.
+            Some((h, s)) if !self.lockstep && !self.watch.is_lost() => {
+                let mut x = self.merge.apply(&s, &omega);
+                x.header.tick = h.timestamp_us;
+                Ok(self.watch.fresh(now_ns(), x))
+            }
+            _ => Ok(self.watch.missing(now_ns(), since)),
+        }
+    }
+
+    fn link(&self) -> Option<LinkStats> {
+        let r = &self.rx.stats;
+        Some(LinkStats {
+            sent: self.sent,
+            received: r.received,
+            bad: r.bad,
+            duplicate: r.duplicate,
+            out_of_order: r.out_of_order,
+            resent: self.resent,
+            ..self.watch.stats
+        })
+    }
+
+    fn describe(&self) -> String {
+        format!("native udp:{}", self.remote)
+    }
+}
+
+impl Drop for NativeBridge {
+    fn drop(&mut self) {
+        self.seq += 1;
+        self.send(&Frame::Bye);
+        if let Some(s) = self.link() {
+            eprintln!(
+                "{}: sent {} (resent {}), received {}, fresh {}, missing {}, bad {}, \
+                 duplicate {}, out of order {}, incomplete {}, lost {}, max gap {} us",
+                self.describe(),
+                s.sent,
+                s.resent,
+                s.received,
+                s.fresh,
+                s.missing,
+                s.bad,
+                s.duplicate,
+                s.out_of_order,
+                self.merge.incomplete,
+                s.lost,
+                s.max_gap_us
+            );
+        }
+    }
+}

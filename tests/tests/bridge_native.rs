@@ -1,0 +1,273 @@
+//! The native protocol end to end: `rig run --plant native` against the Python reference
+//! vehicle (`tests/python/native_client.py`, RotorPy's hummingbird) in lockstep and, with
+//! lost answers, in realtime; and the round trip on loopback against the Rust simulator
+//! server (`bridge::native::serve`), with its bytes per frame. The bit-identical flight
+//! through `plant-native-sim` is in `e2e.rs` (`udp_bridge_backend_flies_bit_identical_to_sim`).
+
+use quadrig::config::RunConfig;
+use quadrig::msg::{flags, MotorCmd};
+use quadrig::node::{PlantBackend, PlantNode};
+use quadrig::telemetry::TelemetryRow;
+use quadrig_e2e::{ci_python, rig_json, scratch, serial, telemetry_of};
+use quadrig_runtime::bridge::native::{serve, wire, NativeBridge};
+use quadrig_runtime::bridge::BridgeOptions;
+use std::io::BufRead;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(120);
+
+/// RotorPy 3.0's hummingbird in the rig's terms (its `quad_params`: mass, inertia, thrust
+/// and yaw coefficients, arm 0.12020815 * sqrt 2, X layout, 0..1500 rad/s, tau_m).
+const ROTORPY_HUMMINGBIRD: &str = r#"
+[airframe]
+mass = 0.5
+arm = 0.17
+inertia = [0.00365, 0.00368, 0.00703]
+b = 5.57e-6
+d = 1.36e-7
+geometry = "x"
+[airframe.motor]
+w_min = 0.0
+w_max = 1500.0
+tau = 0.005
+"#;
+
+/// The Python vehicle, started and its address read (bounded).
+fn start_client(py: &Path, extra: &[&str]) -> (Child, String) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/native_client.py");
+    let mut c = Command::new(py)
+        .arg(script)
+        .args(["--listen", "127.0.0.1:0", "--idle-timeout", "30"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start native_client.py");
+    let out = c.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = std::io::BufReader::new(out).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("native_client.py printed no address in 30 s");
+    let addr = line
+        .trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("address line: {line:?}"))
+        .to_string();
+    (c, addr)
+}
+
+fn stop(mut c: Child) {
+    let _ = c.kill();
+    let start = Instant::now();
+    while c.try_wait().expect("wait").is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "client did not exit"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn flight(dir: &Path, addr: &str, mode: &str, extra: &[&str]) -> serde_json::Value {
+    let cfg = dir.join("rotorpy.toml");
+    std::fs::write(&cfg, ROTORPY_HUMMINGBIRD).expect("config");
+    let (c, o) = (cfg.display().to_string(), dir.display().to_string());
+    let mut args = vec![
+        "run",
+        "--plant",
+        "native",
+        "--plant-addr",
+        addr,
+        "--mode",
+        mode,
+        "--rate",
+        "250",
+        "--duration",
+        "4",
+        "--scenario",
+        "fixed-point",
+        "--airframe",
+        "hummingbird",
+        "--config",
+        &c,
+        "--json",
+        "--out",
+        &o,
+    ];
+    args.extend_from_slice(extra);
+    rig_json(&args, T)
+}
+
+/// The same flight in the rig's own simulator.
+fn sim(dir: &Path) -> Vec<TelemetryRow> {
+    let cfg = dir.join("rotorpy.toml");
+    let (c, o) = (cfg.display().to_string(), dir.display().to_string());
+    let r = rig_json(
+        &[
+            "sim",
+            "--rate",
+            "250",
+            "--duration",
+            "4",
+            "--scenario",
+            "fixed-point",
+            "--airframe",
+            "hummingbird",
+            "--config",
+            &c,
+            "--json",
+            "--out",
+            &o,
+        ],
+        T,
+    );
+    telemetry_of(&r)
+}
+
+/// Largest distance between the two flights' positions, m, and the final distance to the
+/// target of each.
+fn compare(a: &[TelemetryRow], b: &[TelemetryRow]) -> (f64, f64, f64) {
+    let d = |p: [f64; 3], q: [f64; 3]| {
+        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+    };
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| d(x.pos, y.pos))
+        .fold(0.0, f64::max);
+    let (la, lb) = (a.last().expect("rows"), b.last().expect("rows"));
+    (worst, d(la.pos, la.pos_ref), d(lb.pos, lb.pos_ref))
+}
+
+fn stale(rows: &[TelemetryRow]) -> usize {
+    rows.iter().filter(|r| r.flags & flags::STALE != 0).count()
+}
+
+#[test]
+fn rotorpy_vehicle_flies_fixed_point_in_lockstep() {
+    let _g = serial();
+    let Some(py) = ci_python("native bridge against RotorPy") else {
+        return;
+    };
+    let dir = scratch("native-rotorpy-lockstep");
+    let (client, addr) = start_client(&py, &[]);
+    let r = flight(&dir, &addr, "lockstep", &[]);
+    stop(client);
+    assert_eq!(r["complete"], true, "{r}");
+    let rows = telemetry_of(&r);
+    assert_eq!(rows.len(), 1000);
+    assert_eq!(stale(&rows), 0, "lockstep on loopback lost states");
+    let s = sim(&dir);
+    let (worst, end, end_sim) = compare(&rows, &s);
+    let start = {
+        let f = &rows[0];
+        (0..3)
+            .map(|i| (f.pos[i] - f.pos_ref[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    eprintln!(
+        "RotorPy lockstep: max |p - p_sim| {worst:.3} m; distance to target {start:.2} m at \
+         start, {end:.3} m at 4 s (rig sim {end_sim:.3} m)"
+    );
+    assert!(rows.iter().all(|r| r.pos.iter().all(|v| v.is_finite())));
+    assert!(worst < 0.5, "RotorPy and the rig's model part by {worst} m");
+    assert!(
+        end < 0.6 * start,
+        "did not close on the target: {end} of {start} m"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
+    let _g = serial();
+    let Some(py) = ci_python("native bridge against RotorPy, lossy") else {
+        return;
+    };
+    let dir = scratch("native-rotorpy-drop");
+    let (client, addr) = start_client(&py, &["--drop-every", "10"]);
+    let r = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
+    stop(client);
+    assert_eq!(r["complete"], true, "{r}");
+    let rows = telemetry_of(&r);
+    let n = stale(&rows);
+    let s = sim(&dir);
+    let (worst, end, end_sim) = compare(&rows, &s);
+    eprintln!(
+        "RotorPy realtime, every 10th answer lost: {n} of {} states stale; max |p - p_sim| \
+         {worst:.3} m; {end:.3} m from target at 4 s (rig sim {end_sim:.3} m)",
+        rows.len()
+    );
+    // 1 in 10 answers lost: about 100 of 1000 (a busy host adds its own).
+    assert!((80..=400).contains(&n), "{n} stale states");
+    assert!(
+        worst < 0.5,
+        "lossy flight parts from the model by {worst} m"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn loopback_round_trip_against_the_rust_server() {
+    let _g = serial();
+    let cfg = RunConfig::defaults(quadrig::model::Airframe::hummingbird());
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let addr = sock.local_addr().expect("addr").to_string();
+    let c2 = cfg.clone();
+    let server = std::thread::spawn(move || {
+        serve(&sock, || PlantNode::new(&c2), Duration::from_millis(500)).expect("serve")
+    });
+    let opts = BridgeOptions {
+        connect_timeout: Duration::from_secs(5),
+        ..Default::default()
+    };
+    let mut b = NativeBridge::connect(&addr, &cfg, &opts).expect("connect");
+    b.begin(true).expect("begin");
+    let mut sim = PlantNode::new(&cfg);
+    let cmd = MotorCmd {
+        omega: [400.0, 410.0, 420.0, 430.0],
+        ..Default::default()
+    };
+    let mut rtt = Vec::new();
+    for k in 0..2000 {
+        let c = (k > 0).then_some(&cmd);
+        let t = Instant::now();
+        let got = b.step(c).expect("step");
+        rtt.push(t.elapsed().as_secs_f64() * 1e6);
+        let want = sim.step(c);
+        assert_eq!(
+            got.pos.map(f64::to_bits),
+            want.pos.map(f64::to_bits),
+            "cycle {k}"
+        );
+        assert_eq!(got.euler.map(f64::to_bits), want.euler.map(f64::to_bits));
+        assert_eq!(got.flags & flags::STALE, 0);
+    }
+    let link = b.link().expect("link stats");
+    assert_eq!((link.fresh, link.missing, link.bad), (2000, 0, 0));
+    drop(b);
+    let served = server.join().expect("server thread");
+    assert_eq!(served, 2000);
+    rtt.sort_by(f64::total_cmp);
+    let p = |q: f64| rtt[((rtt.len() - 1) as f64 * q) as usize];
+    eprintln!(
+        "loopback round trip (COMMAND {} B out, STATE {} B back): p50 {:.1} us, p99 {:.1} us, \
+         max {:.1} us; HELLO {} B, HELLO_ACK {} B, BYE {} B",
+        wire::COMMAND_LEN,
+        wire::STATE_LEN,
+        p(0.5),
+        p(0.99),
+        p(1.0),
+        wire::HELLO_LEN,
+        wire::HELLO_ACK_LEN,
+        wire::BYE_LEN
+    );
+    assert!(p(0.5) < 5_000.0, "median round trip {} us", p(0.5));
+}
