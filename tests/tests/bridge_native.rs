@@ -8,7 +8,7 @@ use quadrig::config::RunConfig;
 use quadrig::msg::{flags, MotorCmd};
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::telemetry::TelemetryRow;
-use quadrig_e2e::{ci_python, rig_json, scratch, serial, telemetry_of};
+use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial, telemetry_of};
 use quadrig_runtime::bridge::native::{serve, wire, NativeBridge};
 use quadrig_runtime::bridge::BridgeOptions;
 use std::io::BufRead;
@@ -74,7 +74,14 @@ fn stop(mut c: Child) {
     }
 }
 
-fn flight(dir: &Path, addr: &str, mode: &str, extra: &[&str]) -> serde_json::Value {
+/// A flight against the vehicle at `addr`: the report and the bridge's counters from the
+/// line the plant process prints at its end (`name value` pairs).
+fn flight(
+    dir: &Path,
+    addr: &str,
+    mode: &str,
+    extra: &[&str],
+) -> (serde_json::Value, std::collections::HashMap<String, u64>) {
     let cfg = dir.join("rotorpy.toml");
     std::fs::write(&cfg, ROTORPY_HUMMINGBIRD).expect("config");
     let (c, o) = (cfg.display().to_string(), dir.display().to_string());
@@ -101,7 +108,24 @@ fn flight(dir: &Path, addr: &str, mode: &str, extra: &[&str]) -> serde_json::Val
         &o,
     ];
     args.extend_from_slice(extra);
-    rig_json(&args, T)
+    let o = rig(&args, T);
+    let line = o
+        .stderr
+        .lines()
+        .find(|l| l.starts_with("native udp:"))
+        .unwrap_or_else(|| panic!("no link line in:\n{}", o.stderr))
+        .to_string();
+    let mut counts = std::collections::HashMap::new();
+    let words: Vec<&str> = line
+        .split([' ', ',', '(', ')'])
+        .filter(|w| !w.is_empty())
+        .collect();
+    for w in words.windows(2) {
+        if let Ok(v) = w[1].parse::<u64>() {
+            counts.insert(w[0].to_string(), v);
+        }
+    }
+    (o.ok_json("rig run --plant native"), counts)
 }
 
 /// The same flight in the rig's own simulator.
@@ -157,8 +181,10 @@ fn rotorpy_vehicle_flies_fixed_point_in_lockstep() {
     };
     let dir = scratch("native-rotorpy-lockstep");
     let (client, addr) = start_client(&py, &[]);
-    let r = flight(&dir, &addr, "lockstep", &[]);
+    let (r, link) = flight(&dir, &addr, "lockstep", &[]);
     stop(client);
+    eprintln!("link: {link:?}");
+    assert_eq!((link["fresh"], link["missing"], link["bad"]), (1001, 0, 0));
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
     assert_eq!(rows.len(), 1000);
@@ -173,7 +199,7 @@ fn rotorpy_vehicle_flies_fixed_point_in_lockstep() {
             .sqrt()
     };
     eprintln!(
-        "RotorPy lockstep: max |p - p_sim| {worst:.3} m; distance to target {start:.2} m at \
+        "RotorPy lockstep: max |p - p_sim| {worst:.3} m; distance to the reference {start:.2} m at \
          start, {end:.3} m at 4 s (rig sim {end_sim:.3} m)"
     );
     assert!(rows.iter().all(|r| r.pos.iter().all(|v| v.is_finite())));
@@ -193,20 +219,26 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     };
     let dir = scratch("native-rotorpy-drop");
     let (client, addr) = start_client(&py, &["--drop-every", "10"]);
-    let r = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
+    let (r, link) = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
     stop(client);
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
-    let n = stale(&rows);
+    let n = link["missing"];
+    assert_eq!(link["fresh"] + n, 1001, "{link:?}");
+    assert!(
+        stale(&rows) as u64 >= n,
+        "every missing state is flagged STALE"
+    );
     let s = sim(&dir);
     let (worst, end, end_sim) = compare(&rows, &s);
     eprintln!(
-        "RotorPy realtime, every 10th answer lost: {n} of {} states stale; max |p - p_sim| \
-         {worst:.3} m; {end:.3} m from target at 4 s (rig sim {end_sim:.3} m)",
-        rows.len()
+        "RotorPy realtime, every 10th answer lost: {n} of 1001 states missing ({} rows \
+         STALE); max |p - p_sim| {worst:.3} m; {end:.3} m from target at 4 s (rig sim \
+         {end_sim:.3} m); link {link:?}",
+        stale(&rows)
     );
-    // 1 in 10 answers lost: about 100 of 1000 (a busy host adds its own).
-    assert!((80..=400).contains(&n), "{n} stale states");
+    // 1 in 10 answers lost: 100 of 1000 (answers later than 2 ms on a busy host add theirs).
+    assert!((100..=300).contains(&n), "{n} missing states");
     assert!(
         worst < 0.5,
         "lossy flight parts from the model by {worst} m"
