@@ -1,29 +1,932 @@
-//! PX4's simulator MAVLink interface, with the rig in the autopilot's place (not built yet).
+//! PX4's simulator MAVLink interface, with the rig in the autopilot's place
+//! (docs/bridges.md).
+//!
+//! The simulator is the server (`tcp:HOST:PORT`, PX4's port 4560) or a UDP peer
+//! (`udp:HOST:PORT`); the rig connects as PX4 does. At the start of the flight it sends a
+//! HEARTBEAT (quadrotor, PX4) and `MAV_CMD_SET_MESSAGE_INTERVAL` for HIL_STATE_QUATERNION
+//! at the rig's rate, then a HEARTBEAT every second. Each step sends HIL_ACTUATOR_CONTROLS
+//! and waits (at most the step timeout) for a state newer than the one it answered:
+//! HIL_STATE_QUATERNION (ground truth) with, by default, the body rates of the HIL_SENSOR
+//! of the same time (`[bridge] rates_from`).
+//!
+//! The pure parts are public for the tests: [`Framer`] (bytes to messages, counting what
+//! it drops), [`Assembler`] (messages to complete samples, counting repeats, reordering
+//! and resets) and [`to_plant_state`] (a sample to the rig's [`PlantState`]).
 
-use super::{BridgeOptions, BridgeSetupError};
+use super::{BridgeOptions, BridgeSetupError, LinkWatch};
+use crate::clock::now_ns;
+use crate::signals::termination_requested;
+use mavlink::dialects::common::{
+    HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
+};
+use mavlink::{MavHeader, MavlinkVersion, Message};
+use quadrig::bridge::{BridgeConfig, Origin, RatesFrom};
 use quadrig::config::RunConfig;
-use quadrig::msg::{MotorCmd, PlantState};
-use quadrig::node::{BackendError, PlantBackend};
+use quadrig::frames::{self, Geodetic};
+use quadrig::model::Airframe;
+use quadrig::msg::{flags, MotorCmd, PlantState};
+use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::os::fd::{AsRawFd, RawFd};
+use std::time::{Duration, Instant};
+
+/// HIL_STATE_QUATERNION's message id.
+pub const HIL_STATE_QUATERNION_ID: u32 = 115;
+/// Largest buffered input before the framer gives up on it (a peer sending garbage).
+const MAX_BUFFER: usize = 1 << 16;
+/// A state whose time goes back by more than this is a simulator reset, us; less is a
+/// reordered state and is dropped.
+pub const RESET_BACKWARDS_US: u64 = 1_000_000;
+
+/// The MAVLink X.25 checksum (CRC-16/MCRF4XX) of `bytes`, continuing from `crc`.
+pub fn crc_x25(mut crc: u16, bytes: &[u8]) -> u16 {
+    for b in bytes {
+        let mut t = *b ^ (crc & 0xff) as u8;
+        t ^= t << 4;
+        let t = u16::from(t);
+        crc = (crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4);
+    }
+    crc
+}
+
+/// MAVLink 1 and 2 frames out of a byte stream. Whatever cannot be a valid frame (junk
+/// between frames, a bad checksum, an unknown message or a payload that does not parse)
+/// is dropped and counted in [`Framer::bad`].
+#[derive(Debug, Default)]
+pub struct Framer {
+    buf: Vec<u8>,
+    /// Frames (or runs of junk bytes) dropped as malformed.
+    pub bad: u64,
+    /// Frames decoded.
+    pub good: u64,
+}
+
+impl Framer {
+    /// An empty framer with its buffer allocated.
+    pub fn new() -> Self {
+        Framer {
+            buf: Vec::with_capacity(MAX_BUFFER),
+            ..Default::default()
+        }
+    }
+
+    /// Appends received bytes. A buffer that grows past 64 KiB without a frame is dropped
+    /// (counted bad).
+    pub fn push(&mut self, bytes: &[u8]) {
+        if self.buf.len() + bytes.len() > MAX_BUFFER {
+            self.buf.clear();
+            self.bad += 1;
+            if bytes.len() > MAX_BUFFER {
+                return;
+            }
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Bytes waiting for the rest of a frame.
+    pub fn pending(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// The next complete, valid message, `None` when more bytes are needed.
+    pub fn next_message(&mut self) -> Option<MavMessage> {
+        loop {
+            let start = self
+                .buf
+                .iter()
+                .position(|b| *b == mavlink::MAV_STX_V2 || *b == mavlink::MAV_STX)?;
+            if start > 0 {
+                self.buf.drain(..start);
+                self.bad += 1;
+            }
+            let (hdr, id, version) = match *self.buf.first()? {
+                mavlink::MAV_STX_V2 => {
+                    let h = self.buf.get(..10)?;
+                    (
+                        10,
+                        u32::from_le_bytes([h[7], h[8], h[9], 0]),
+                        MavlinkVersion::V2,
+                    )
+                }
+                _ => {
+                    let h = self.buf.get(..6)?;
+                    (6, u32::from(h[5]), MavlinkVersion::V1)
+                }
+            };
+            let len = usize::from(self.buf[1]);
+            let signed = version == MavlinkVersion::V2 && self.buf[2] & 1 != 0;
+            let total = hdr + len + 2 + if signed { 13 } else { 0 };
+            let frame = self.buf.get(..total)?;
+            let crc = crc_x25(
+                crc_x25(0xffff, &frame[1..hdr + len]),
+                &[MavMessage::extra_crc(id)],
+            );
+            let got = u16::from_le_bytes([frame[hdr + len], frame[hdr + len + 1]]);
+            let msg = if crc == got {
+                MavMessage::parse(version, id, &frame[hdr..hdr + len]).ok()
+            } else {
+                None
+            };
+            match msg {
+                Some(m) => {
+                    self.buf.drain(..total);
+                    self.good += 1;
+                    return Some(m);
+                }
+                None => {
+                    // Not a frame after all: resynchronise on the next marker.
+                    self.buf.drain(..1);
+                    self.bad += 1;
+                }
+            }
+        }
+    }
+}
+
+/// One complete sample from the simulator: the ground-truth state and the FRD gyro that
+/// goes with it (`None` when the body rates come from the state message).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// The state message.
+    pub state: HIL_STATE_QUATERNION_DATA,
+    /// HIL_SENSOR's gyro of the same time (FRD, rad/s), or the newest one held.
+    pub gyro_frd: Option<[f64; 3]>,
+}
+
+/// What the assembler counted besides the link counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Px4Counts {
+    /// HIL_STATE_QUATERNION messages received.
+    pub hil_state: u64,
+    /// HIL_SENSOR messages received.
+    pub hil_sensor: u64,
+    /// HIL_GPS messages received (logged only).
+    pub hil_gps: u64,
+    /// HEARTBEATs received.
+    pub heartbeats: u64,
+    /// Other messages received (ignored).
+    pub other: u64,
+    /// Accepted states whose time step differs from the rig's period by more than 10 %.
+    pub off_period: u64,
+    /// Samples completed without the HIL_SENSOR of their time (the newest gyro held).
+    pub gyro_held: u64,
+}
+
+/// Messages to samples: keeps the newest state and gyro, drops repeated and reordered
+/// states, and notes resets (time going back by more than [`RESET_BACKWARDS_US`]).
+#[derive(Debug, Clone)]
+pub struct Assembler {
+    rates_from: RatesFrom,
+    period_us: f64,
+    /// Time of the newest accepted state, us.
+    last_state_us: Option<u64>,
+    /// The newest accepted state not yet completed with its gyro.
+    pending: Option<HIL_STATE_QUATERNION_DATA>,
+    /// The newest gyro: (time, FRD rates).
+    gyro: Option<(u64, [f64; 3])>,
+    /// The newest complete sample not yet taken.
+    ready: Option<Sample>,
+    /// Repeats, reordering, resets (LinkStats fields).
+    pub link: LinkStats,
+    /// The other counts.
+    pub counts: Px4Counts,
+}
+
+impl Assembler {
+    /// An assembler for a rig of period `period_s`, body rates from `rates_from`.
+    pub fn new(rates_from: RatesFrom, period_s: f64) -> Self {
+        Assembler {
+            rates_from,
+            period_us: period_s * 1e6,
+            last_state_us: None,
+            pending: None,
+            gyro: None,
+            ready: None,
+            link: LinkStats::default(),
+            counts: Px4Counts::default(),
+        }
+    }
+
+    /// Takes one message in.
+    pub fn push(&mut self, m: &MavMessage) {
+        match m {
+            MavMessage::HIL_STATE_QUATERNION(s) => {
+                self.counts.hil_state += 1;
+                self.state(s.clone());
+            }
+            MavMessage::HIL_SENSOR(s) => {
+                self.counts.hil_sensor += 1;
+                let g = [f64::from(s.xgyro), f64::from(s.ygyro), f64::from(s.zgyro)];
+                self.gyro = Some((s.time_usec, g));
+                self.complete(false);
+            }
+            MavMessage::HIL_GPS(_) => self.counts.hil_gps += 1,
+            MavMessage::HEARTBEAT(_) => self.counts.heartbeats += 1,
+            _ => self.counts.other += 1,
+        }
+    }
+
+    fn state(&mut self, s: HIL_STATE_QUATERNION_DATA) {
+        let t = s.time_usec;
+        if let Some(last) = self.last_state_us {
+            if t == last {
+                self.link.duplicate += 1;
+                return;
+            }
+            if t < last {
+                if last - t <= RESET_BACKWARDS_US {
+                    self.link.out_of_order += 1;
+                    return;
+                }
+                self.link.resets += 1;
+                self.gyro = None;
+            } else {
+                let dt = (t - last) as f64;
+                if (dt - self.period_us).abs() > 0.1 * self.period_us {
+                    self.counts.off_period += 1;
+                }
+            }
+        }
+        self.last_state_us = Some(t);
+        self.pending = Some(s);
+        self.complete(false);
+    }
+
+    /// Completes the pending state: with its gyro of the same time, or (`force`) with the
+    /// newest gyro held.
+    fn complete(&mut self, force: bool) {
+        let Some(t_state) = self.pending.as_ref().map(|s| s.time_usec) else {
+            return;
+        };
+        let gyro = match (self.rates_from, self.gyro) {
+            (RatesFrom::HilState, _) => None,
+            (RatesFrom::HilSensor, Some((t, g))) if t == t_state => Some(g),
+            (RatesFrom::HilSensor, held) if force => {
+                self.counts.gyro_held += 1;
+                held.map(|(_, g)| g)
+            }
+            _ => return,
+        };
+        if let Some(state) = self.pending.take() {
+            self.ready = Some(Sample {
+                state,
+                gyro_frd: gyro,
+            });
+        }
+    }
+
+    /// The newest complete sample, taken (with `force`, a pending state is completed with
+    /// the newest gyro held).
+    pub fn take(&mut self, force: bool) -> Option<Sample> {
+        if force {
+            self.complete(true);
+        }
+        self.ready.take()
+    }
+}
+
+/// The rig's state of a sample: position the ENU offset from `origin`, velocity NED cm/s
+/// to ENU m/s, Euler angles from the FRD-to-NED quaternion, body rates FRD to FLU (from
+/// the gyro, else the state's rates), `motor_speeds` as given. ON_GROUND when the height
+/// is at most 1 cm and the speed under 0.1 m/s. `None` for a quaternion that is not a
+/// rotation or a non-finite rate.
+pub fn to_plant_state(
+    sample: &Sample,
+    origin: &Geodetic,
+    motor_speeds: [f64; 4],
+) -> Option<PlantState> {
+    let s = &sample.state;
+    let q = s.attitude_quaternion.map(f64::from);
+    let euler = frames::ned_quaternion_to_euler(q)?;
+    let pos = Geodetic::from_mavlink(s.lat, s.lon, s.alt).enu_from(origin);
+    let vel = frames::ned_to_enu([
+        f64::from(s.vx) * 0.01,
+        f64::from(s.vy) * 0.01,
+        f64::from(s.vz) * 0.01,
+    ]);
+    let rates_frd = sample.gyro_frd.unwrap_or([
+        f64::from(s.rollspeed),
+        f64::from(s.pitchspeed),
+        f64::from(s.yawspeed),
+    ]);
+    if !rates_frd.iter().all(|r| r.is_finite()) {
+        return None;
+    }
+    let body_rates = frames::frd_to_flu(rates_frd);
+    let speed = vel.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let mut f = 0;
+    if pos[2] <= 0.01 && speed < 0.1 {
+        f |= flags::ON_GROUND;
+    }
+    Some(PlantState {
+        pos,
+        vel,
+        euler,
+        euler_rates: frames::body_to_euler_rates(euler, body_rates),
+        body_rates,
+        motor_speeds,
+        flags: f,
+        ..Default::default()
+    })
+}
+
+/// The position origin of a flight: `[bridge] home`, or the first fix received.
+pub fn origin_of(cfg: &BridgeConfig, first: &HIL_STATE_QUATERNION_DATA) -> Geodetic {
+    match cfg.origin {
+        Origin::Home => Geodetic {
+            lat_deg: cfg.home.lat_deg,
+            lon_deg: cfg.home.lon_deg,
+            alt_m: cfg.home.alt_m,
+        },
+        Origin::FirstFix => Geodetic::from_mavlink(first.lat, first.lon, first.alt),
+    }
+}
+
+/// The HIL_ACTUATOR_CONTROLS answering the state of `time_usec`: armed with the motor
+/// command's channel fractions, or disarmed and all zero (`cmd` `None` or CMD_EXPIRED).
+pub fn actuator_controls(
+    bridge: &BridgeConfig,
+    af: &Airframe,
+    cmd: Option<&MotorCmd>,
+    time_usec: u64,
+    lockstep: bool,
+) -> HIL_ACTUATOR_CONTROLS_DATA {
+    let armed = cmd.filter(|c| c.flags & flags::CMD_EXPIRED == 0);
+    let mut controls = [0.0f32; 16];
+    if let Some(c) = armed {
+        for (o, u) in controls.iter_mut().zip(bridge.outputs(af, &c.omega)) {
+            *o = u as f32;
+        }
+    }
+    HIL_ACTUATOR_CONTROLS_DATA {
+        time_usec,
+        flags: if lockstep {
+            HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        } else {
+            HilActuatorControlsFlags::empty()
+        },
+        controls,
+        mode: if armed.is_some() {
+            MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+        } else {
+            MavModeFlag::empty()
+        },
+    }
+}
+
+/// The motor speeds a command reports: clamped to the airframe's limits, zero when
+/// disarmed.
+fn commanded_speeds(af: &Airframe, cmd: Option<&MotorCmd>) -> [f64; 4] {
+    match cmd {
+        Some(c) if c.flags & flags::CMD_EXPIRED == 0 => c.omega.map(|w| {
+            if w.is_finite() {
+                w.clamp(af.motor.w_min.max(0.0), af.motor.w_max)
+            } else {
+                0.0
+            }
+        }),
+        _ => [0.0; 4],
+    }
+}
+
+/// Writes `msg` as one MAVLink 2 frame from system 1, component 1 (the autopilot).
+pub fn encode(buf: &mut Vec<u8>, seq: u8, msg: &MavMessage) {
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: seq,
+    };
+    // Writing into a Vec cannot fail.
+    let _ = mavlink::write_v2_msg(buf, header, msg);
+}
+
+enum Link {
+    Tcp(TcpStream),
+    Udp(UdpSocket),
+}
+
+impl Link {
+    fn fd(&self) -> RawFd {
+        match self {
+            Link::Tcp(s) => s.as_raw_fd(),
+            Link::Udp(s) => s.as_raw_fd(),
+        }
+    }
+}
+
+/// Round-trip times (command sent to the next state received), us.
+#[derive(Debug, Clone)]
+struct Rtt {
+    hist: hdrhistogram::Histogram<u64>,
+}
 
 /// The plant behind PX4's simulator MAVLink interface.
-pub struct Px4Bridge;
+pub struct Px4Bridge {
+    addr: String,
+    link: Link,
+    closed: bool,
+    cfg: BridgeConfig,
+    af: Airframe,
+    rate_hz: f64,
+    opts: BridgeOptions,
+    lockstep: bool,
+    begun: bool,
+    watch: LinkWatch,
+    framer: Framer,
+    asm: Assembler,
+    origin: Option<Geodetic>,
+    /// Time of the state last returned, us (the time the next command answers).
+    answered_us: u64,
+    seq: u8,
+    out: Vec<u8>,
+    last_heartbeat: Option<Instant>,
+    sent_ns: Option<u64>,
+    rtt: Rtt,
+}
 
 impl Px4Bridge {
-    /// Connects to the far end at `addr`.
+    /// Connects to the simulator at `addr` (`tcp:HOST:PORT`, `udp:HOST:PORT`, or
+    /// `HOST:PORT` for TCP), retrying a refused TCP connection until the connect timeout.
     pub fn connect(
         addr: &str,
-        _cfg: &RunConfig,
-        _opts: &BridgeOptions,
+        cfg: &RunConfig,
+        opts: &BridgeOptions,
     ) -> Result<Self, BridgeSetupError> {
-        Err(BridgeSetupError::Config {
-            backend: "px4",
-            what: format!("not built yet (address {addr})"),
+        cfg.bridge
+            .validate(&cfg.airframe)
+            .map_err(|what| BridgeSetupError::Config {
+                backend: "px4-mavlink",
+                what,
+            })?;
+        let (udp, hostport) = match addr.split_once(':') {
+            Some(("tcp", rest)) => (false, rest),
+            Some(("udp", rest)) => (true, rest),
+            _ => (false, addr),
+        };
+        let remote: SocketAddr = hostport
+            .to_socket_addrs()
+            .ok()
+            .and_then(|mut a| a.next())
+            .ok_or_else(|| BridgeSetupError::Address(addr.into()))?;
+        let sock_err = |source| BridgeSetupError::Socket {
+            addr: addr.into(),
+            source,
+        };
+        let link = if udp {
+            let local = if remote.is_ipv4() {
+                "0.0.0.0:0"
+            } else {
+                "[::]:0"
+            };
+            let s = UdpSocket::bind(local).map_err(sock_err)?;
+            s.connect(remote).map_err(sock_err)?;
+            s.set_nonblocking(true).map_err(sock_err)?;
+            Link::Udp(s)
+        } else {
+            let start = Instant::now();
+            let stream = loop {
+                match TcpStream::connect_timeout(&remote, Duration::from_secs(1)) {
+                    Ok(s) => break s,
+                    Err(_)
+                        if start.elapsed() < opts.connect_timeout && !termination_requested() =>
+                    {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    Err(_) => {
+                        return Err(BridgeSetupError::NoPeer {
+                            backend: "px4-mavlink",
+                            addr: addr.into(),
+                            secs: opts.connect_timeout.as_secs_f64(),
+                        })
+                    }
+                }
+            };
+            stream.set_nodelay(true).map_err(sock_err)?;
+            stream.set_nonblocking(true).map_err(sock_err)?;
+            Link::Tcp(stream)
+        };
+        let hist = hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).map_err(|e| {
+            BridgeSetupError::Config {
+                backend: "px4-mavlink",
+                what: e.to_string(),
+            }
+        })?;
+        Ok(Px4Bridge {
+            addr: format!("{}:{hostport}", if udp { "udp" } else { "tcp" }),
+            link,
+            closed: false,
+            cfg: cfg.bridge,
+            af: cfg.airframe.clone(),
+            rate_hz: cfg.sim.rate_hz,
+            opts: *opts,
+            lockstep: false,
+            begun: false,
+            watch: LinkWatch::new(opts.link_timeout),
+            framer: Framer::new(),
+            asm: Assembler::new(cfg.bridge.rates_from, cfg.sim.period()),
+            origin: None,
+            answered_us: 0,
+            seq: 0,
+            out: Vec::with_capacity(512),
+            last_heartbeat: None,
+            sent_ns: None,
+            rtt: Rtt { hist },
         })
+    }
+
+    /// What the simulator's messages counted (besides [`PlantBackend::link`]).
+    pub fn counts(&self) -> Px4Counts {
+        self.asm.counts
+    }
+
+    /// Round-trip percentiles so far, us: (count, p50, p99, max).
+    pub fn rtt_us(&self) -> (u64, u64, u64, u64) {
+        let h = &self.rtt.hist;
+        (
+            h.len(),
+            h.value_at_quantile(0.5),
+            h.value_at_quantile(0.99),
+            h.max(),
+        )
+    }
+
+    fn send(&mut self, msg: &MavMessage) -> Result<(), BackendError> {
+        self.out.clear();
+        encode(&mut self.out, self.seq, msg);
+        self.seq = self.seq.wrapping_add(1);
+        if self.closed {
+            return Ok(());
+        }
+        let r = match &mut self.link {
+            Link::Tcp(s) => s.write_all(&self.out),
+            Link::Udp(s) => s.send(&self.out).map(|_| ()),
+        };
+        match r {
+            Ok(()) => {
+                self.watch.stats.sent += 1;
+                Ok(())
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::BrokenPipe
+                        | std::io::ErrorKind::ConnectionReset
+                        | std::io::ErrorKind::ConnectionRefused
+                ) =>
+            {
+                self.close();
+                Ok(())
+            }
+            Err(e) => Err(BackendError::Link(format!("{}: {e}", self.addr))),
+        }
+    }
+
+    fn close(&mut self) {
+        self.closed = true;
+        self.watch.close();
+    }
+
+    fn heartbeat(&mut self) -> Result<(), BackendError> {
+        self.last_heartbeat = Some(Instant::now());
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_HIL_ENABLED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }))
+    }
+
+    fn start(&mut self) -> Result<(), BackendError> {
+        if self.begun {
+            return Ok(());
+        }
+        self.begun = true;
+        self.heartbeat()?;
+        let interval_us = (1e6 / self.rate_hz) as f32;
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: HIL_STATE_QUATERNION_ID as f32,
+            param2: interval_us,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: 0,
+            target_component: 0,
+            confirmation: 0,
+        }))
+    }
+
+    /// Reads whatever the socket holds into the framer and the assembler, without
+    /// blocking.
+    fn drain(&mut self) -> Result<(), BackendError> {
+        let mut buf = [0u8; 4096];
+        while !self.closed {
+            let r = match &mut self.link {
+                Link::Tcp(s) => s.read(&mut buf),
+                Link::Udp(s) => s.recv(&mut buf),
+            };
+            match r {
+                Ok(0) if matches!(self.link, Link::Tcp(_)) => self.close(),
+                Ok(n) => self.framer.push(&buf[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::ConnectionReset | std::io::ErrorKind::ConnectionRefused
+                    ) =>
+                {
+                    self.close()
+                }
+                Err(e) => return Err(BackendError::Link(format!("{}: {e}", self.addr))),
+            }
+        }
+        while let Some(m) = self.framer.next_message() {
+            self.watch.stats.received += 1;
+            self.asm.push(&m);
+        }
+        Ok(())
+    }
+
+    /// Waits until the socket is readable or `ns` pass.
+    fn wait_readable(&self, ns: u64) {
+        let mut p = libc::pollfd {
+            fd: self.link.fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: (ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: one valid pollfd and a valid timespec, both on the stack for the call.
+        unsafe {
+            libc::ppoll(&mut p, 1, &ts, std::ptr::null());
+        }
+    }
+
+    /// The next sample newer than the one answered, waiting at most `timeout`.
+    fn await_sample(&mut self, timeout: Duration) -> Result<Option<Sample>, BackendError> {
+        let start = now_ns();
+        let end = start.saturating_add(timeout.as_nanos() as u64);
+        loop {
+            self.drain()?;
+            if let Some(s) = self.asm.take(false) {
+                return Ok(Some(s));
+            }
+            let now = now_ns();
+            if now >= end || self.closed || termination_requested() {
+                return Ok(self.asm.take(true));
+            }
+            self.wait_readable((end - now).min(5_000_000));
+        }
     }
 }
 
 impl PlantBackend for Px4Bridge {
-    fn step(&mut self, _cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
-        Err(BackendError::Link("not built yet".into()))
+    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
+        self.lockstep = lockstep;
+        self.start()
+    }
+
+    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
+        self.start()?;
+        if self
+            .last_heartbeat
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            self.heartbeat()?;
+        }
+        let since = now_ns();
+        let timeout = match cmd {
+            // The first state: the simulator starts once it has seen the heartbeat.
+            None => self.opts.connect_timeout,
+            Some(_) => self.opts.step_timeout,
+        };
+        if cmd.is_some() {
+            let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
+            self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c))?;
+            self.sent_ns = Some(now_ns());
+        }
+        let sample = self.await_sample(timeout)?;
+        let now = now_ns();
+        let got = sample.and_then(|s| {
+            let origin = *self
+                .origin
+                .get_or_insert_with(|| origin_of(&self.cfg, &s.state));
+            let x = to_plant_state(&s, &origin, commanded_speeds(&self.af, cmd));
+            if x.is_none() {
+                self.watch.stats.bad += 1;
+            }
+            x.map(|x| (s.state.time_usec, x))
+        });
+        Ok(match got {
+            Some((t, x)) => {
+                self.answered_us = t;
+                if let Some(sent) = self.sent_ns.take() {
+                    let _ = self
+                        .rtt
+                        .hist
+                        .record((now.saturating_sub(sent) / 1000).max(1));
+                }
+                self.watch.fresh(now, x)
+            }
+            None => self.watch.missing(now, since),
+        })
+    }
+
+    fn link(&self) -> Option<LinkStats> {
+        let mut s = self.watch.stats;
+        s.bad += self.framer.bad;
+        s.duplicate += self.asm.link.duplicate;
+        s.out_of_order += self.asm.link.out_of_order;
+        s.resets += self.asm.link.resets;
+        Some(s)
+    }
+
+    fn describe(&self) -> String {
+        format!("px4-mavlink {}", self.addr)
+    }
+}
+
+impl Drop for Px4Bridge {
+    /// One summary line on stderr (the rig's report does not carry a bridge's counters
+    /// yet): the link counters, the message counts and the round-trip percentiles.
+    fn drop(&mut self) {
+        let (n, p50, p99, max) = self.rtt_us();
+        let line = serde_json::json!({
+            "bridge": self.describe(),
+            "link": self.link(),
+            "counts": self.asm.counts,
+            "rtt_us": {"n": n, "p50": p50, "p99": p99, "max": max},
+        });
+        eprintln!("px4-mavlink summary: {line}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state_at(t: u64) -> HIL_STATE_QUATERNION_DATA {
+        HIL_STATE_QUATERNION_DATA {
+            time_usec: t,
+            attitude_quaternion: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    fn frame(msg: &MavMessage) -> Vec<u8> {
+        let mut v = Vec::new();
+        encode(&mut v, 7, msg);
+        v
+    }
+
+    fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
+    }
+
+    #[test]
+    fn crc_matches_the_reference_check_value() {
+        // CRC-16/MCRF4XX of "123456789".
+        assert_eq!(crc_x25(0xffff, b"123456789"), 0x6f91);
+    }
+
+    #[test]
+    fn framer_decodes_split_frames_and_counts_junk() {
+        let f = frame(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
+        let mut fr = Framer::new();
+        fr.push(b"junk");
+        fr.push(&f[..5]);
+        assert!(fr.next_message().is_none());
+        fr.push(&f[5..]);
+        let m = fr.next_message().expect("a frame");
+        assert!(matches!(m, MavMessage::HIL_STATE_QUATERNION(s) if s.time_usec == 4000));
+        assert_eq!((fr.bad, fr.good), (1, 1));
+        let mut bad = f.clone();
+        let n = bad.len();
+        bad[n - 3] ^= 0x55;
+        fr.push(&bad);
+        fr.push(&f);
+        assert!(fr.next_message().is_some());
+        assert!(fr.bad >= 2, "{}", fr.bad);
+        assert_eq!(fr.pending(), 0);
+    }
+
+    #[test]
+    fn assembler_pairs_state_and_gyro_and_counts_time() {
+        let mut a = Assembler::new(RatesFrom::HilSensor, 0.004);
+        let sensor = |t: u64| {
+            MavMessage::HIL_SENSOR(mavlink::dialects::common::HIL_SENSOR_DATA {
+                time_usec: t,
+                xgyro: 0.5,
+                ..Default::default()
+            })
+        };
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(0)));
+        assert!(a.take(false).is_none(), "waits for the gyro of its time");
+        a.push(&sensor(0));
+        assert_eq!(
+            a.take(false).and_then(|s| s.gyro_frd),
+            Some([0.5, 0.0, 0.0])
+        );
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(0)));
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(3000)));
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(10000)));
+        assert_eq!((a.link.duplicate, a.link.out_of_order), (1, 1));
+        assert_eq!(
+            a.counts.off_period, 1,
+            "10000 - 4000 is not one 4 ms period"
+        );
+        let s = a.take(true).expect("completed with the held gyro");
+        assert_eq!((s.state.time_usec, a.counts.gyro_held), (10000, 1));
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(0)));
+        assert_eq!(a.link.resets, 0, "10 ms back is reordering, not a reset");
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(5_000_000)));
+        a.push(&MavMessage::HIL_STATE_QUATERNION(state_at(4)));
+        assert_eq!(a.link.resets, 1);
+    }
+
+    #[test]
+    fn known_poses_convert() {
+        let home = Geodetic {
+            lat_deg: 40.0,
+            lon_deg: -74.3,
+            alt_m: 0.0,
+        };
+        // 1 m east, 2 m north, 3 m up; flying north at 1 m/s, climbing 0.5 m/s; nose east
+        // (NED yaw 90 deg), rolling right at 0.1 rad/s (FRD x = FLU x).
+        let at = Geodetic::at_enu(&home, [1.0, 2.0, 3.0]);
+        let h = std::f32::consts::FRAC_PI_4;
+        let s = Sample {
+            state: HIL_STATE_QUATERNION_DATA {
+                time_usec: 8000,
+                attitude_quaternion: [h.cos(), 0.0, 0.0, h.sin()],
+                lat: (at.lat_deg * 1e7).round() as i32,
+                lon: (at.lon_deg * 1e7).round() as i32,
+                alt: (at.alt_m * 1e3).round() as i32,
+                vx: 100,
+                vy: 0,
+                vz: -50,
+                ..Default::default()
+            },
+            gyro_frd: Some([0.1, 0.2, 0.3]),
+        };
+        let x = to_plant_state(&s, &home, [1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert!(close(&x.pos, &[1.0, 2.0, 3.0], 0.02), "{:?}", x.pos);
+        assert!(close(&x.vel, &[0.0, 1.0, 0.5], 1e-12), "{:?}", x.vel);
+        assert!(close(&x.euler, &[0.0, 0.0, 0.0], 1e-6), "{:?}", x.euler);
+        assert!(close(&x.body_rates, &[0.1, -0.2, -0.3], 1e-12));
+        assert!(close(&x.euler_rates, &[0.1, -0.2, -0.3], 1e-6));
+        assert_eq!(x.flags & flags::ON_GROUND, 0);
+        assert_eq!(x.motor_speeds, [1.0, 2.0, 3.0, 4.0]);
+        // At rest on the ground, level, nose north: ENU yaw 90 deg, ON_GROUND.
+        let rest = Sample {
+            state: HIL_STATE_QUATERNION_DATA {
+                lat: 400_000_000,
+                lon: -743_000_000,
+                ..state_at(0)
+            },
+            gyro_frd: None,
+        };
+        let x = to_plant_state(&rest, &home, [0.0; 4]).unwrap();
+        assert!(close(&x.pos, &[0.0; 3], 1e-9));
+        assert!(close(
+            &x.euler,
+            &[0.0, 0.0, std::f64::consts::FRAC_PI_2],
+            1e-6
+        ));
+        assert_ne!(x.flags & flags::ON_GROUND, 0);
+        let zero_q = Sample {
+            state: HIL_STATE_QUATERNION_DATA::default(),
+            gyro_frd: None,
+        };
+        assert!(to_plant_state(&zero_q, &home, [0.0; 4]).is_none());
+    }
+
+    #[test]
+    fn controls_are_armed_fractions_or_disarmed_zero() {
+        let af = Airframe::hummingbird();
+        let b = BridgeConfig::default();
+        let mut cmd = MotorCmd {
+            omega: [0.0, 419.0, 838.0, 2000.0],
+            ..Default::default()
+        };
+        let c = actuator_controls(&b, &af, Some(&cmd), 4000, true);
+        assert_eq!(&c.controls[..4], &[0.0, 0.5, 1.0, 1.0]);
+        assert!(c.mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        assert_eq!((c.time_usec, c.flags.bits()), (4000, 1));
+        cmd.flags = flags::CMD_EXPIRED;
+        let c = actuator_controls(&b, &af, Some(&cmd), 4000, false);
+        assert!(c.controls.iter().all(|u| *u == 0.0) && c.mode.is_empty());
+        assert_eq!(c.flags.bits(), 0);
+        assert_eq!(commanded_speeds(&af, Some(&cmd)), [0.0; 4]);
     }
 }
