@@ -32,7 +32,6 @@ pub(super) fn plant_loop(
     let input_timeout = opts.input_timeout.as_nanos() as u64;
     let mode = run.mode();
     let mut outcome = Outcome::Done;
-    backend.begin(mode == Mode::Lockstep)?;
     let mut k: u64 = 0;
     'cycles: while k <= n {
         if hs.stop_requested() {
