@@ -416,12 +416,6 @@ impl Link {
     }
 }
 
-/// Round-trip times (command sent to the next state received), us.
-#[derive(Debug, Clone)]
-struct Rtt {
-    hist: hdrhistogram::Histogram<u64>,
-}
-
 /// The plant behind PX4's simulator MAVLink interface.
 pub struct Px4Bridge {
     addr: String,
@@ -442,8 +436,6 @@ pub struct Px4Bridge {
     seq: u8,
     out: Vec<u8>,
     last_heartbeat: Option<Instant>,
-    sent_ns: Option<u64>,
-    rtt: Rtt,
 }
 
 impl Px4Bridge {
@@ -507,12 +499,6 @@ impl Px4Bridge {
             stream.set_nonblocking(true).map_err(sock_err)?;
             Link::Tcp(stream)
         };
-        let hist = hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).map_err(|e| {
-            BridgeSetupError::Config {
-                backend: "px4-mavlink",
-                what: e.to_string(),
-            }
-        })?;
         Ok(Px4Bridge {
             addr: format!("{}:{hostport}", if udp { "udp" } else { "tcp" }),
             link,
@@ -531,8 +517,6 @@ impl Px4Bridge {
             seq: 0,
             out: Vec::with_capacity(512),
             last_heartbeat: None,
-            sent_ns: None,
-            rtt: Rtt { hist },
         })
     }
 
@@ -541,18 +525,8 @@ impl Px4Bridge {
         self.asm.counts
     }
 
-    /// Round-trip percentiles so far, us: (count, p50, p99, max).
-    pub fn rtt_us(&self) -> (u64, u64, u64, u64) {
-        let h = &self.rtt.hist;
-        (
-            h.len(),
-            h.value_at_quantile(0.5),
-            h.value_at_quantile(0.99),
-            h.max(),
-        )
-    }
-
-    fn send(&mut self, msg: &MavMessage) -> Result<(), BackendError> {
+    /// Sends one message; a command (`is_cmd`) starts a round trip.
+    fn send_as(&mut self, msg: &MavMessage, is_cmd: bool) -> Result<(), BackendError> {
         self.out.clear();
         encode(&mut self.out, self.seq, msg);
         self.seq = self.seq.wrapping_add(1);
@@ -564,6 +538,10 @@ impl Px4Bridge {
             Link::Udp(s) => s.send(&self.out).map(|_| ()),
         };
         match r {
+            Ok(()) if is_cmd => {
+                self.watch.sent(now_ns());
+                Ok(())
+            }
             Ok(()) => {
                 self.watch.stats.sent += 1;
                 Ok(())
@@ -581,6 +559,10 @@ impl Px4Bridge {
             }
             Err(e) => Err(BackendError::Link(format!("{}: {e}", self.addr))),
         }
+    }
+
+    fn send(&mut self, msg: &MavMessage) -> Result<(), BackendError> {
+        self.send_as(msg, false)
     }
 
     fn close(&mut self) {
@@ -711,8 +693,7 @@ impl PlantBackend for Px4Bridge {
         };
         if cmd.is_some() {
             let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
-            self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c))?;
-            self.sent_ns = Some(now_ns());
+            self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
         }
         let sample = self.await_sample(timeout)?;
         let now = now_ns();
@@ -729,20 +710,20 @@ impl PlantBackend for Px4Bridge {
         Ok(match got {
             Some((t, x)) => {
                 self.answered_us = t;
-                if let Some(sent) = self.sent_ns.take() {
-                    let _ = self
-                        .rtt
-                        .hist
-                        .record((now.saturating_sub(sent) / 1000).max(1));
-                }
                 self.watch.fresh(now, x)
             }
             None => self.watch.missing(now, since),
         })
     }
 
+    fn end(&mut self) {
+        // Disarmed, all zero: the simulator's motors stop. A failed send is moot now.
+        let c = actuator_controls(&self.cfg, &self.af, None, self.answered_us, self.lockstep);
+        let _ = self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c));
+    }
+
     fn link(&self) -> Option<LinkStats> {
-        let mut s = self.watch.stats;
+        let mut s = self.watch.report();
         s.bad += self.framer.bad;
         s.duplicate += self.asm.link.duplicate;
         s.out_of_order += self.asm.link.out_of_order;
@@ -756,15 +737,13 @@ impl PlantBackend for Px4Bridge {
 }
 
 impl Drop for Px4Bridge {
-    /// One summary line on stderr (the rig's report does not carry a bridge's counters
-    /// yet): the link counters, the message counts and the round-trip percentiles.
+    /// One summary line on stderr: the link counters (also in the plant's timing
+    /// summary) and the PX4 message counts (only here).
     fn drop(&mut self) {
-        let (n, p50, p99, max) = self.rtt_us();
         let line = serde_json::json!({
             "bridge": self.describe(),
             "link": self.link(),
             "counts": self.asm.counts,
-            "rtt_us": {"n": n, "p50": p50, "p99": p99, "max": max},
         });
         eprintln!("px4-mavlink summary: {line}");
     }
