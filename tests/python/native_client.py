@@ -40,16 +40,14 @@ def parse(data):
 
 class Vehicle:
     """RotorPy's hummingbird. RotorPy's world is z-up and its body FLU, like the rig's;
-    its quaternion is [x, y, z, w]. The rig's X layout numbers its motors back-right,
-    front-right, front-left, back-left with front-left turning the other way from
-    RotorPy's, so speeds are reordered and RotorPy's rotor directions flipped."""
-    ORDER = (2, 1, 0, 3)  # RotorPy rotor i gets the rig's motor ORDER[i]
+    its quaternion is [x, y, z, w]. The rig's `rotorpy-hummingbird` airframe numbers and
+    spins its motors as RotorPy does: motor i is RotorPy's rotor i."""
 
     def __init__(self, dt):
         import numpy as np
         from rotorpy.vehicles.multirotor import Multirotor
         from rotorpy.vehicles.hummingbird_params import quad_params
-        params = dict(quad_params, rotor_directions=-np.asarray(quad_params["rotor_directions"]))
+        params = quad_params
         self.np, self.dt = np, dt
         self.lo, self.hi = params["rotor_speed_min"], params["rotor_speed_max"]
         self.quad = Multirotor(params, aero=False, enable_ground=True,
@@ -58,15 +56,13 @@ class Vehicle:
                   "w": np.zeros(3), "wind": np.zeros(3), "rotor_speeds": np.zeros(4)}
 
     def step(self, omega):
-        cmd = [min(max(omega[i], self.lo), self.hi) for i in self.ORDER]
+        cmd = [min(max(w, self.lo), self.hi) for w in omega]
         self.s = self.quad.step(self.s, {"cmd_motor_speeds": self.np.array(cmd)}, self.dt)
 
     def state(self):
         s = self.s
         x, y, z, w = (float(v) for v in s["q"])
-        motors = [0.0] * 4
-        for i, m in enumerate(self.ORDER):
-            motors[m] = float(s["rotor_speeds"][i])
+        motors = [float(w) for w in s["rotor_speeds"]]
         flags = ON_GROUND if s["x"][2] <= 1e-6 and abs(s["v"][2]) < 1e-6 else 0
         return POS | VEL | QUAT | RATES | MOTORS, flags, [*map(float, s["x"]), *map(float, s["v"]),
                                                           w, x, y, z, *map(float, s["w"]),

@@ -29,17 +29,10 @@ def main():
     ap.add_argument("--vehicle", default="hummingbird", choices=["hummingbird"])
     ap.add_argument("--idle-exit", type=float, default=2.0,
                     help="stop after this many seconds without a command (the rig is gone)")
-    ap.add_argument("--rotor-directions", default=None,
-                    help="override the vehicle's rotor spin directions, e.g. -1,1,-1,1 "
-                         "(the rig's X airframe spins each rotor the other way round)")
     a = ap.parse_args()
 
     from rotorpy.vehicles.hummingbird_params import quad_params
 
-    quad_params = dict(quad_params)
-    if a.rotor_directions:
-        quad_params["rotor_directions"] = np.array(
-            [int(v) for v in a.rotor_directions.split(",")])
 
     dt = 1.0 / a.rate
     vehicle = PX4Multirotor(

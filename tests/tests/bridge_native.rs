@@ -8,7 +8,7 @@ use quadrig::config::RunConfig;
 use quadrig::msg::{flags, MotorCmd};
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::telemetry::TelemetryRow;
-use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial, telemetry_of};
+use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial, telemetry_of, u};
 use quadrig_runtime::bridge::native::{serve, wire, NativeBridge};
 use quadrig_runtime::bridge::BridgeOptions;
 use std::io::BufRead;
@@ -17,22 +17,6 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(120);
-
-/// RotorPy 3.0's hummingbird in the rig's terms (its `quad_params`: mass, inertia, thrust
-/// and yaw coefficients, arm 0.12020815 * sqrt 2, X layout, 0..1500 rad/s, tau_m).
-const ROTORPY_HUMMINGBIRD: &str = r#"
-[airframe]
-mass = 0.5
-arm = 0.17
-inertia = [0.00365, 0.00368, 0.00703]
-b = 5.57e-6
-d = 1.36e-7
-geometry = "x"
-[airframe.motor]
-w_min = 0.0
-w_max = 1500.0
-tau = 0.005
-"#;
 
 /// The Python vehicle, started and its address read (bounded).
 fn start_client(py: &Path, extra: &[&str]) -> (Child, String) {
@@ -74,17 +58,10 @@ fn stop(mut c: Child) {
     }
 }
 
-/// A flight against the vehicle at `addr`: the report and the bridge's counters from the
-/// line the plant process prints at its end (`name value` pairs).
-fn flight(
-    dir: &Path,
-    addr: &str,
-    mode: &str,
-    extra: &[&str],
-) -> (serde_json::Value, std::collections::HashMap<String, u64>) {
-    let cfg = dir.join("rotorpy.toml");
-    std::fs::write(&cfg, ROTORPY_HUMMINGBIRD).expect("config");
-    let (c, o) = (cfg.display().to_string(), dir.display().to_string());
+/// A flight of `rotorpy-hummingbird` (RotorPy's hummingbird in the rig's terms) against
+/// the vehicle at `addr`: the rig's output, exit status not judged.
+fn flight_output(dir: &Path, addr: &str, mode: &str, extra: &[&str]) -> quadrig_e2e::Output {
+    let o = dir.display().to_string();
     let mut args = vec![
         "run",
         "--plant",
@@ -100,38 +77,31 @@ fn flight(
         "--scenario",
         "fixed-point",
         "--airframe",
-        "hummingbird",
-        "--config",
-        &c,
+        "rotorpy-hummingbird",
         "--json",
         "--out",
         &o,
     ];
     args.extend_from_slice(extra);
-    let o = rig(&args, T);
-    let line = o
-        .stderr
-        .lines()
-        .find(|l| l.starts_with("native udp:"))
-        .unwrap_or_else(|| panic!("no link line in:\n{}", o.stderr))
-        .to_string();
-    let mut counts = std::collections::HashMap::new();
-    let words: Vec<&str> = line
-        .split([' ', ',', '(', ')'])
-        .filter(|w| !w.is_empty())
-        .collect();
-    for w in words.windows(2) {
-        if let Ok(v) = w[1].parse::<u64>() {
-            counts.insert(w[0].to_string(), v);
-        }
-    }
-    (o.ok_json("rig run --plant native"), counts)
+    rig(&args, T)
+}
+
+/// [`flight_output`] that must succeed: the report and the plant's link counters.
+fn flight(
+    dir: &Path,
+    addr: &str,
+    mode: &str,
+    extra: &[&str],
+) -> (serde_json::Value, serde_json::Value) {
+    let r = flight_output(dir, addr, mode, extra).ok_json("rig run --plant native");
+    let link = r["timing"]["plant"]["link"].clone();
+    assert!(link.is_object(), "no link counters in the report: {r}");
+    (r, link)
 }
 
 /// The same flight in the rig's own simulator.
 fn sim(dir: &Path) -> Vec<TelemetryRow> {
-    let cfg = dir.join("rotorpy.toml");
-    let (c, o) = (cfg.display().to_string(), dir.display().to_string());
+    let o = dir.display().to_string();
     let r = rig_json(
         &[
             "sim",
@@ -142,9 +112,7 @@ fn sim(dir: &Path) -> Vec<TelemetryRow> {
             "--scenario",
             "fixed-point",
             "--airframe",
-            "hummingbird",
-            "--config",
-            &c,
+            "rotorpy-hummingbird",
             "--json",
             "--out",
             &o,
@@ -183,8 +151,12 @@ fn rotorpy_vehicle_flies_fixed_point_in_lockstep() {
     let (client, addr) = start_client(&py, &[]);
     let (r, link) = flight(&dir, &addr, "lockstep", &[]);
     stop(client);
-    eprintln!("link: {link:?}");
-    assert_eq!((link["fresh"], link["missing"], link["bad"]), (1001, 0, 0));
+    eprintln!("link: {link}");
+    assert_eq!(
+        (u(&link["fresh"]), u(&link["missing"]), u(&link["bad"])),
+        (1001, 0, 0),
+        "{link}"
+    );
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
     assert_eq!(rows.len(), 1000);
@@ -223,8 +195,8 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     stop(client);
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
-    let n = link["missing"];
-    assert_eq!(link["fresh"] + n, 1001, "{link:?}");
+    let n = u(&link["missing"]);
+    assert_eq!(u(&link["fresh"]) + n, 1001, "{link}");
     assert!(
         stale(&rows) as u64 >= n,
         "every missing state is flagged STALE"
@@ -234,7 +206,7 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     eprintln!(
         "RotorPy realtime, every 10th answer lost: {n} of 1001 states missing ({} rows \
          STALE); max |p - p_sim| {worst:.3} m; {end:.3} m from target at 4 s (rig sim \
-         {end_sim:.3} m); link {link:?}",
+         {end_sim:.3} m); link {link}",
         stale(&rows)
     );
     // 1 in 10 answers lost: 100 of 1000 (answers later than 2 ms on a busy host add theirs).
@@ -302,4 +274,50 @@ fn loopback_round_trip_against_the_rust_server() {
         wire::BYE_LEN
     );
     assert!(p(0.5) < 5_000.0, "median round trip {} us", p(0.5));
+}
+
+/// The vehicle goes silent 2 s into a realtime flight (its process lives on: a radio
+/// link lost, not a crash). The bridge holds the newest state, flags the link lost after
+/// `--link-timeout-ms`, the mixer's failsafe engages with reason `link`, and the plant ends
+/// the run a few periods later: exit non-zero, and the error names the link.
+#[test]
+fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming_it() {
+    let _g = serial();
+    let Some(py) = ci_python("native bridge link loss") else {
+        return;
+    };
+    let dir = scratch("native-link-loss");
+    let (client, addr) = start_client(&py, &["--stop-after", "2"]);
+    let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
+    stop(client);
+    assert_ne!(
+        o.code,
+        Some(0),
+        "a lost link must fail the run:\n{}",
+        o.stderr
+    );
+    assert!(
+        o.stderr.contains("link lost: native udp:"),
+        "the error names the link:\n{}",
+        o.stderr
+    );
+    let r = o.json();
+    let link = &r["timing"]["plant"]["link"];
+    assert_eq!(u(&link["lost"]), 1, "{link}");
+    // Bounded: 200 ms of silence is 50 periods at 250 Hz before LINK_LOST, then
+    // stale_periods + 2 = 5 more under the failsafe; a few more for host stalls.
+    let missing = u(&link["missing"]);
+    assert!(
+        (1..=50 + 5 + 10).contains(&missing),
+        "{missing} missing steps: {link}"
+    );
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    let enter = fs
+        .iter()
+        .find(|e| e["kind"] == "enter" && e["reason"] == "link")
+        .unwrap_or_else(|| panic!("no failsafe entry for the link: {fs:?}"));
+    let t = enter["t_s"].as_f64().expect("t_s");
+    eprintln!("link loss: failsafe entered at t = {t:.3} s, {missing} missing steps; {link}");
+    assert!(t > 1.5 && t < 4.0, "failsafe entered at t = {t} s");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2,39 +2,17 @@
 //! (`rotorpy.vehicles.px4_multirotor.PX4Multirotor`, unchanged, driven by
 //! `tests/python/rotorpy_px4.py`): lockstep and realtime at 250 Hz, fixed point.
 //!
-//! The airframe is RotorPy's hummingbird written as an override of the rig's `hummingbird`
-//! preset (mass, inertia, thrust and yaw coefficients, arm, X geometry, motor range and
-//! lag). The rig's X layout numbers its motors rear-right, front-right, front-left,
-//! rear-left (RotorPy: front-left, front-right, rear-right, rear-left), hence
-//! `[bridge] channels = [2, 1, 0, 3]`, and spins each rotor the other way round from
-//! RotorPy's hummingbird, hence the driver's `--rotor-directions=-1,1,-1,1`.
+//! The airframe is the `rotorpy-hummingbird` preset: RotorPy's hummingbird parameters with
+//! its own rotor order, positions and spins, so RotorPy's rotor i is the rig's motor i
+//! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
 use quadrig_e2e::{ci_python, rig_json, scratch, serial, u};
 use std::io::Read;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(180);
-
-const AIRFRAME: &str = r#"
-[airframe]
-preset = "hummingbird"
-mass = 0.5
-arm = 0.17
-inertia = [3.65e-3, 3.68e-3, 7.03e-3]
-b = 5.57e-6
-d = 1.36e-7
-jr = 0.0
-geometry = "x"
-[airframe.motor]
-ideal = false
-w_min = 0.0
-w_max = 1500.0
-tau = 0.005
-[bridge]
-channels = [2, 1, 0, 3]
-"#;
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -54,7 +32,6 @@ fn driver(py: &Path, port: u16, seconds: f64) -> Child {
             "--vehicle",
             "hummingbird",
         ])
-        .arg("--rotor-directions=-1,1,-1,1")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -82,24 +59,16 @@ fn driver_report(mut child: Child, timeout: Duration) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("driver output `{out}`: {e}"))
 }
 
-fn config(dir: &Path) -> PathBuf {
-    let p = dir.join("rotorpy-hummingbird.toml");
-    std::fs::write(&p, AIRFRAME).expect("write the config");
-    p
-}
-
-fn common<'a>(cfg: &'a str, out: &'a str) -> Vec<&'a str> {
+fn common(out: &str) -> Vec<&str> {
     vec![
         "--rate",
         "250",
         "--scenario",
         "fixed-point",
         "--airframe",
-        "hummingbird",
-        "--config",
-        cfg,
+        "rotorpy-hummingbird",
         "--duration",
-        "6",
+        "10",
         "--json",
         "--out",
         out,
@@ -125,12 +94,10 @@ fn fly(mode: &str, what: &str) -> Option<(serde_json::Value, serde_json::Value)>
     let py = ci_python(what)?;
     let _g = serial();
     let dir = scratch(what);
-    let cfg = config(&dir);
-    let cfg = cfg.to_str().expect("utf-8 path");
     let out = dir.to_str().expect("utf-8 path");
-    let sim = rig_json(&[&["sim"][..], &common(cfg, out)].concat(), T);
+    let sim = rig_json(&[&["sim"][..], &common(out)].concat(), T);
     let port = free_port();
-    let drv = driver(&py, port, 6.0);
+    let drv = driver(&py, port, 10.0);
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
         &[
@@ -143,7 +110,7 @@ fn fly(mode: &str, what: &str) -> Option<(serde_json::Value, serde_json::Value)>
                 "--mode",
                 mode,
             ][..],
-            &common(cfg, out),
+            &common(out),
         ]
         .concat(),
         T,
@@ -186,7 +153,7 @@ fn lockstep_fixed_point_against_rotorpy() {
         iae < 1.4 * iae_sim && iae > 0.95 * iae_sim,
         "IAE {iae} against rig sim {iae_sim}"
     );
-    assert!(u(&link["fresh"]) > 1400, "{link}");
+    assert!(u(&link["fresh"]) > 2400, "{link}");
     assert_eq!(u(&link["bad"]), 0, "{link}");
     assert_eq!(u(&link["out_of_order"]) + u(&link["resets"]), 0, "{link}");
 }
@@ -208,6 +175,6 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
     assert!(err < 0.3, "final position error {err} m");
     assert!(iae < 2.0 * iae_sim, "IAE {iae} against rig sim {iae_sim}");
     let (fresh, missing) = (u(&link["fresh"]), u(&link["missing"]));
-    assert_eq!(fresh + missing, 1501, "every cycle counted once: {link}");
-    assert!(fresh > 1000, "{link}");
+    assert_eq!(fresh + missing, 2501, "every cycle counted once: {link}");
+    assert!(fresh > 2000, "{link}");
 }

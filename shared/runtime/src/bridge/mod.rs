@@ -80,6 +80,19 @@ pub struct BridgeOptions {
     pub connect_timeout: Duration,
 }
 
+impl BridgeOptions {
+    /// How long a step waits for its fresh state: the step timeout in lockstep; in
+    /// realtime at most half a period as well, so that a late state costs the step its
+    /// freshness, not the plant its deadline.
+    pub fn step_wait(&self, lockstep: bool, period: Duration) -> Duration {
+        if lockstep {
+            self.step_timeout
+        } else {
+            self.step_timeout.min(period / 2)
+        }
+    }
+}
+
 impl Default for BridgeOptions {
     fn default() -> Self {
         BridgeOptions {
@@ -175,7 +188,8 @@ impl LinkWatch {
     }
 
     /// A command (not a re-send) went out at `now_ns`: the next fresh state answers it,
-    /// and the time between is a round trip.
+    /// and the time between is a round trip. Bridges call it in lockstep only: in
+    /// realtime the state a step reads usually answers the previous period's command.
     pub fn sent(&mut self, now_ns: u64) {
         self.stats.sent += 1;
         self.pending_ns = Some(now_ns);
@@ -249,6 +263,15 @@ impl LinkWatch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn realtime_waits_at_most_half_a_period() {
+        let o = BridgeOptions::default();
+        let p = Duration::from_millis(4);
+        assert_eq!(o.step_wait(true, p), o.step_timeout);
+        assert_eq!(o.step_wait(false, p), Duration::from_millis(2));
+        assert_eq!(o.step_wait(false, Duration::from_secs(1)), o.step_timeout);
+    }
 
     #[test]
     fn names_round_trip() {

@@ -538,7 +538,9 @@ impl Px4Bridge {
             Link::Udp(s) => s.send(&self.out).map(|_| ()),
         };
         match r {
-            Ok(()) if is_cmd => {
+            // Round trips are timed in lockstep, where the next state answers this command
+            // (in realtime it usually answers the previous period's).
+            Ok(()) if is_cmd && self.lockstep => {
                 self.watch.sent(now_ns());
                 Ok(())
             }
@@ -689,7 +691,9 @@ impl PlantBackend for Px4Bridge {
         let timeout = match cmd {
             // The first state: the simulator starts once it has seen the heartbeat.
             None => self.opts.connect_timeout,
-            Some(_) => self.opts.step_timeout,
+            Some(_) => self
+                .opts
+                .step_wait(self.lockstep, Duration::from_secs_f64(1.0 / self.rate_hz)),
         };
         if cmd.is_some() {
             let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);

@@ -332,7 +332,12 @@ impl PlantBackend for NativeBridge {
         self.seq += 1;
         let want = self.seq;
         self.send(&frame);
-        let step_ns = self.opts.step_timeout.as_nanos() as u64;
+        if self.lockstep {
+            // Timed in lockstep only, where the awaited state answers this command.
+            self.watch.sent(start);
+        }
+        let period = Duration::from_micros(u64::from(self.period_us));
+        let step_ns = self.opts.step_wait(self.lockstep, period).as_nanos() as u64;
         let end = start.saturating_add(step_ns);
         // Lockstep re-sends the command (same seq) four times per step timeout.
         let resend_every = (step_ns / 4).max(1_000_000);
@@ -388,7 +393,7 @@ impl PlantBackend for NativeBridge {
             duplicate: r.duplicate,
             out_of_order: r.out_of_order,
             resent: self.resent,
-            ..self.watch.stats
+            ..self.watch.report()
         })
     }
 
