@@ -22,6 +22,7 @@
 //!   whether or not cyclictest is installed; the host verdict ([`run::host_verdict`], the
 //!   sentence `rig run` prints) judges the worst process against it.
 
+mod bridges;
 mod cyclictest;
 mod stress;
 
@@ -31,6 +32,7 @@ use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
+use quadrig_runtime::bridge::BackendKind;
 use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::sched::Policy;
 use quadrig_runtime::shell::ProcTiming;
@@ -200,6 +202,31 @@ pub struct BenchArgs {
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
+    /// Also time the round trip over these plant bridges on loopback, comma-separated:
+    /// native (against plant-native-sim), px4-mavlink and ardupilot-json (against RotorPy,
+    /// which needs --peer-python). One lockstep fixed-point flight of
+    /// rotorpy-hummingbird each, at 250 Hz for --seconds.
+    #[arg(long, value_name = "BRIDGE,...", value_delimiter = ',', value_parser = parse_bridge)]
+    pub bridges: Option<Vec<BackendKind>>,
+    /// Only the bridge rows (--bridges): no rate points.
+    #[arg(long, requires = "bridges")]
+    pub only_bridges: bool,
+    /// The Python with rotorpy and pymavlink for the RotorPy peers [default:
+    /// .venv-ci/bin/python if it exists].
+    #[arg(long, value_name = "PYTHON")]
+    pub peer_python: Option<PathBuf>,
+    /// The directory of rotorpy_px4.py and rotorpy_json.py [default: tests/python].
+    #[arg(long, value_name = "DIR")]
+    pub peer_scripts: Option<PathBuf>,
+}
+
+fn parse_bridge(s: &str) -> Result<BackendKind, String> {
+    match BackendKind::parse(s) {
+        Some(BackendKind::Sim) | None => Err(format!(
+            "unknown bridge `{s}` (allowed: native, px4-mavlink, ardupilot-json)"
+        )),
+        Some(k) => Ok(k),
+    }
 }
 
 const AFTER_HELP: &str = "\
@@ -554,6 +581,7 @@ struct BenchReport {
     rows: Vec<Row>,
     highest_rate_under_0_1pct_misses: Vec<Highest>,
     fifo_1khz_idle_vs_cyclictest: Option<Comparison>,
+    bridges: Vec<bridges::BridgeRow>,
     notes: Vec<String>,
 }
 
@@ -836,10 +864,14 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let mut curves = Vec::new();
     let mut machine = serde_json::Value::Null;
-    let total = loads.len() * plan.schedulers.len() * plan.rates.len();
+    let total = if a.only_bridges {
+        0
+    } else {
+        loads.len() * plan.schedulers.len() * plan.rates.len()
+    };
     let mut done = 0;
     let progress = Progress::new(total as u64, a.json);
-    'points: for &load in &loads {
+    'points: for &load in loads.iter().filter(|_| !a.only_bridges) {
         for &sched in &plan.schedulers {
             for &rate in &plan.rates {
                 if termination_requested() {
@@ -983,6 +1015,30 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
             }
         }
     }
+    let bridge_rows = match &a.bridges {
+        Some(kinds) if !termination_requested() => {
+            progress.set_message("bridge round trips");
+            let peers = bridges::Peers {
+                bin_dir: match &a.bin_dir {
+                    Some(d) => d.clone(),
+                    None => std::env::current_exe()?
+                        .parent()
+                        .map(Path::to_path_buf)
+                        .unwrap_or_default(),
+                },
+                python: a.peer_python.clone().or_else(|| {
+                    let p = PathBuf::from(".venv-ci/bin/python");
+                    p.exists().then_some(p)
+                }),
+                scripts: a
+                    .peer_scripts
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from("tests/python")),
+            };
+            bridges::rows(kinds, &peers, &dir, 250.0, plan.seconds)
+        }
+        _ => Vec::new(),
+    };
     if !a.no_plots {
         progress.set_message("plots");
     }
@@ -1007,6 +1063,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         stress_ng: stress_exe.map(|p| p.display().to_string()),
         highest_rate_under_0_1pct_misses: highest(&rows, &plan),
         fifo_1khz_idle_vs_cyclictest: comparison(&rows),
+        bridges: bridge_rows,
         rows,
         notes,
     };
@@ -1020,6 +1077,9 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
         print!("{}", render(&rep));
+        if !rep.bridges.is_empty() {
+            print!("{}", bridges::render(&rep.bridges));
+        }
     }
     if termination_requested() {
         anyhow::bail!("interrupted (partial results in {})", dir.display());

@@ -387,7 +387,7 @@ fn phases(s: Option<&str>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
     Ok((c, m))
 }
 
-fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
+pub(crate) fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
     let controller = match (a.controller, a.motor_speeds) {
         (None, Some(_)) => Some(ControllerKind::OpenLoop),
         (Some(k), Some(_)) if k != ControllerKind::OpenLoop => {
