@@ -1159,6 +1159,7 @@ mod tests {
             rows,
             highest_rate_under_0_1pct_misses: h,
             fifo_1khz_idle_vs_cyclictest: Some(c),
+            bridges: vec![],
             notes: vec![],
         })
         .contains("1 kHz fifo idle"));
