@@ -33,6 +33,8 @@ pub(super) fn plant_loop(
     let mode = run.mode();
     let mut outcome = Outcome::Done;
     let mut k: u64 = 0;
+    // A bridge tells its far end whether the rig's time waits for it.
+    backend.begin(mode == Mode::Lockstep)?;
     'cycles: while k <= n {
         if hs.stop_requested() {
             outcome = Outcome::Terminated;

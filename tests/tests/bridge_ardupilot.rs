@@ -1,0 +1,420 @@
+//! The ArduPilot JSON bridge flown against RotorPy's physics (`tests/python/rotorpy_json.py`
+//! around RotorPy 3.0's `Multirotor`, hummingbird parameters): lockstep and realtime
+//! flights that track, re-sends when the physics drops packets, a physics reset survived,
+//! and the servo packet's bytes as both ends read them.
+//!
+//! The rig flies RotorPy's hummingbird as an airframe override (RotorPy's mass, inertia,
+//! thrust and yaw coefficients, arm, motor limit and lag, no rotor inertia, no drag model)
+//! on its own `x` geometry, with `[bridge] channels` mapping its motors onto RotorPy's
+//! rotors by position. The rig's `x` spins each rotor the other way from RotorPy's
+//! hummingbird, so the physics is told the rig's spin directions
+//! (`--rotor-directions -1,1,-1,1`). RotorPy's aerodynamics (parasitic drag, rotor drag,
+//! translational lift) stay on: the controller does not model them.
+
+use quadrig_e2e::{ci_python, rig, scratch, serial, Output};
+use quadrig_runtime::bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
+use std::io::{BufRead, BufReader};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const AIRFRAME: &str = r#"
+[airframe]
+preset = "hummingbird"
+source = "RotorPy 3.0 hummingbird_params (rotors mapped by [bridge] channels)"
+mass = 0.5
+arm = 0.17
+inertia = [3.65e-3, 3.68e-3, 7.03e-3]
+b = 5.57e-6
+d = 1.36e-7
+g = 9.81
+jr = 0.0
+geometry = "x"
+dynamics = "rigid-body"
+ground = true
+crash_speed = 3.0
+drag_lin = [0.0, 0.0, 0.0]
+drag_rot = [0.0, 0.0, 0.0]
+
+[airframe.motor]
+ideal = false
+w_min = 0.0
+w_max = 1500.0
+tau = 0.005
+
+[bridge]
+# Rig motors 1..4 (back-right, front-right, front-left, back-left) on RotorPy's rotors
+# 1..4 (front-left, front-right, back-right, back-left), channel i = rotor i + 1.
+channels = [2, 1, 0, 3]
+"#;
+
+/// RotorPy's spin directions for the rig's `x` geometry (see the module docs).
+const DIRECTIONS: &str = "-1,1,-1,1";
+
+fn script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("python/rotorpy_json.py")
+}
+
+fn config(dir: &Path) -> PathBuf {
+    let p = dir.join("rotorpy-hummingbird.toml");
+    std::fs::write(&p, AIRFRAME).expect("write config");
+    p
+}
+
+/// A free UDP port on loopback (bound and released).
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// The physics, started and waited for (its "listening" line, at most 90 s: importing
+/// RotorPy is slow on a loaded machine). Killed on drop.
+struct Physics {
+    child: Child,
+    stderr: std::sync::mpsc::Receiver<String>,
+}
+
+impl Physics {
+    fn start(py: &Path, port: u16, extra: &[&str]) -> Physics {
+        let mut child = Command::new(py)
+            .arg(script())
+            .args(["--port", &port.to_string(), "--idle", "5"])
+            .arg(format!("--rotor-directions={DIRECTIONS}"))
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the physics script");
+        let err = child.stderr.take().expect("piped stderr");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let end = Instant::now() + Duration::from_secs(90);
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(l) if l.contains("listening") => break,
+                Ok(_) => continue,
+                Err(e) => {
+                    let _ = child.kill();
+                    panic!("the physics did not start within 90 s: {e}");
+                }
+            }
+        }
+        Physics { child, stderr: rx }
+    }
+
+    /// Its stderr so far (and until it exits, at most `wait`).
+    fn finish(mut self, wait: Duration) -> String {
+        let end = Instant::now() + wait;
+        while Instant::now() < end {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.stderr.try_iter().collect::<Vec<_>>().join("\n")
+    }
+}
+
+impl Drop for Physics {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The bridge's counters from the plant's stderr line `ardupilot-json ... link: {JSON}`.
+fn link_stats(out: &Output) -> serde_json::Value {
+    let line = out
+        .stderr
+        .lines()
+        .rev()
+        .find_map(|l| {
+            l.split_once("link: ")
+                .filter(|_| l.contains("ardupilot-json"))
+        })
+        .unwrap_or_else(|| panic!("no link counters on stderr:\n{}", out.stderr));
+    serde_json::from_str(line.1).expect("link counters are JSON")
+}
+
+fn fly(port: u16, cfg: &Path, out: &Path, mode: &str, extra: &[&str]) -> Output {
+    let addr = format!("127.0.0.1:{port}");
+    let cfg = cfg.to_string_lossy();
+    let out = out.to_string_lossy();
+    let mut args = vec![
+        "run",
+        "--plant",
+        "ardupilot-json",
+        "--plant-addr",
+        &addr,
+        "--mode",
+        mode,
+        "--rate",
+        "250",
+        "--scenario",
+        "fixed-point",
+        "--duration",
+        "6",
+        "--config",
+        &cfg,
+        "--json",
+        "--no-plots",
+        "--out",
+        &out,
+    ];
+    args.extend_from_slice(extra);
+    rig(&args, Duration::from_secs(240))
+}
+
+fn pos_error(report: &serde_json::Value) -> f64 {
+    let pos = &report["final_state"]["pos"];
+    let target = [10.0, 5.0, 3.0];
+    (0..3)
+        .map(|i| (pos[i].as_f64().expect("final position") - target[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn iae(report: &serde_json::Value, ch: &str) -> f64 {
+    report["channels"][ch]["iae"].as_f64().expect("iae")
+}
+
+fn sim_reference(cfg: &Path, out: &Path) -> serde_json::Value {
+    let cfg = cfg.to_string_lossy();
+    let out = out.to_string_lossy();
+    rig(
+        &[
+            "sim",
+            "--scenario",
+            "fixed-point",
+            "--rate",
+            "250",
+            "--duration",
+            "6",
+            "--config",
+            &cfg,
+            "--json",
+            "--no-plots",
+            "--out",
+            &out,
+        ],
+        Duration::from_secs(120),
+    )
+    .ok_json("rig sim on the RotorPy hummingbird")
+}
+
+/// The bytes each end reads: a packet encoded here is logged by the physics with the
+/// documented fields (magic at 0, frame_rate at 2, frame_count at 4, pwm[16] from 8),
+/// its reply decodes here, a re-sent frame gets the same reply without a step, and the
+/// next frame steps the physics by 1 / frame_rate.
+#[test]
+fn servo_bytes_and_replies_as_both_ends_read_them() {
+    let _g = serial();
+    let Some(py) = ci_python("servo_bytes_and_replies_as_both_ends_read_them") else {
+        return;
+    };
+    let dir = scratch("ardupilot-bytes");
+    let log = dir.join("packets.jsonl");
+    let port = free_port();
+    let physics = Physics::start(&py, port, &["--log", &log.to_string_lossy()]);
+    let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    sock.connect(("127.0.0.1", port)).expect("connect");
+    sock.set_read_timeout(Some(Duration::from_secs(10)))
+        .expect("timeout");
+    let mut pwm = [1000u16; 16];
+    pwm[0] = 1500;
+    pwm[1] = 1501;
+    pwm[2] = 1502;
+    pwm[3] = 1503;
+    pwm[15] = 1999;
+    let mut buf = [0u8; 4096];
+    let mut exchange = |frame_count: u32| {
+        let pkt = ServoPacket {
+            frame_rate: 250,
+            frame_count,
+            pwm,
+        };
+        let bytes = encode_servo(&pkt);
+        sock.send(&bytes).expect("send");
+        let n = sock.recv(&mut buf).expect("a reply within 10 s");
+        (bytes, decode_state(&buf[..n]).expect("the reply decodes"))
+    };
+    let (bytes, first) = exchange(7);
+    let (_, again) = exchange(7);
+    let (_, next) = exchange(8);
+    assert_eq!(
+        first.timestamp, 0.0,
+        "the first packet gets the initial state"
+    );
+    assert_eq!(again, first, "a re-sent frame gets the same reply");
+    assert!((next.timestamp - 0.004).abs() < 1e-12, "{}", next.timestamp);
+    assert_eq!(first.position, [0.0; 3]);
+    drop(physics);
+    let text = std::fs::read_to_string(&log).expect("packet log");
+    let rec: serde_json::Value =
+        serde_json::from_str(text.lines().next().expect("one packet logged")).expect("json");
+    let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(rec["raw"], hex.as_str());
+    assert_eq!(bytes.len(), 40);
+    assert_eq!(rec["magic"], 18458);
+    assert_eq!(rec["frame_rate"], 250);
+    assert_eq!(rec["frame_count"], 7);
+    let logged: Vec<u64> = rec["pwm"]
+        .as_array()
+        .expect("pwm")
+        .iter()
+        .map(|v| v.as_u64().expect("u16"))
+        .collect();
+    assert_eq!(
+        logged,
+        pwm.iter().map(|p| u64::from(*p)).collect::<Vec<_>>()
+    );
+    // The offsets themselves, read from the bytes: little-endian magic, rate, count, pwm.
+    assert_eq!(&bytes[0..2], &[0x1a, 0x48]);
+    assert_eq!(&bytes[2..4], &[250, 0]);
+    assert_eq!(&bytes[4..8], &[7, 0, 0, 0]);
+    assert_eq!(&bytes[8..10], &1500u16.to_le_bytes());
+    assert_eq!(&bytes[38..40], &1999u16.to_le_bytes());
+}
+
+/// Lockstep at 250 Hz against RotorPy without its aerodynamics: the physics the rig's own
+/// simulator models, so the flight matches `rig sim` on the same airframe.
+///
+/// Measured (fixed-point, 6 s, 250 Hz): `rig sim` IAE x 15.610, y 9.476, z 3.559,
+/// psi 0.204, final error 0.003 m; over the bridge x 16.227, y 9.672, z 3.401,
+/// psi 0.218 (+4 %, +2 %, -4 %, +7 %), final error 0.004 m, 1501 fresh replies, no
+/// re-sends. With RotorPy's aerodynamics on (drag the controller does not model):
+/// x 18.677, y 10.889, z 4.444, psi 0.225, final error 0.082 m.
+/// Tolerance: each channel within 10 % of `rig sim`.
+#[test]
+fn lockstep_flight_matches_rig_sim() {
+    let _g = serial();
+    let Some(py) = ci_python("lockstep_flight_matches_rig_sim") else {
+        return;
+    };
+    let dir = scratch("ardupilot-lockstep");
+    let cfg = config(&dir);
+    let sim = sim_reference(&cfg, &dir);
+    let port = free_port();
+    let physics = Physics::start(&py, port, &["--no-aero"]);
+    let out = fly(port, &cfg, &dir, "lockstep", &[]);
+    let report = out.ok_json("rig run over ardupilot-json, lockstep");
+    let m = &report["metrics"];
+    let err = pos_error(m);
+    assert!(err < 0.1, "final position error {err} m");
+    for ch in ["x", "y", "z", "psi"] {
+        let (a, b) = (iae(m, ch), iae(&sim, ch));
+        assert!(
+            (a - b).abs() <= 0.10 * b,
+            "IAE {ch}: bridge {a:.3} vs rig sim {b:.3} (more than 10 % apart)"
+        );
+    }
+    let link = link_stats(&out);
+    assert_eq!(link["fresh"], 1501, "{link}");
+    assert_eq!(link["bad"], 0, "{link}");
+    assert_eq!(link["lost"], 0, "{link}");
+    let log = physics.finish(Duration::from_secs(10));
+    assert!(log.contains("1500 steps"), "physics log: {log}");
+}
+
+/// Realtime at 250 Hz (step timeout 3 ms) with RotorPy's aerodynamics on: the flight
+/// tracks. Measured: final error 0.077 m, IAE x 18.264, y 10.876, z 4.492, psi 0.219,
+/// 1492 of 1501 steps fresh (9 replies later than 3 ms), no re-sends, no lost link.
+#[test]
+fn realtime_flight_tracks() {
+    let _g = serial();
+    let Some(py) = ci_python("realtime_flight_tracks") else {
+        return;
+    };
+    let dir = scratch("ardupilot-realtime");
+    let cfg = config(&dir);
+    let port = free_port();
+    let _physics = Physics::start(&py, port, &[]);
+    let out = fly(port, &cfg, &dir, "realtime", &["--step-timeout-ms", "3"]);
+    let report = out.ok_json("rig run over ardupilot-json, realtime");
+    let err = pos_error(&report["metrics"]);
+    assert!(err < 0.2, "final position error {err} m");
+    let link = link_stats(&out);
+    assert_eq!(link["lost"], 0, "{link}");
+    assert_eq!(link["resent"], 0, "realtime never re-sends: {link}");
+    let fresh = link["fresh"].as_u64().expect("fresh");
+    assert!(
+        fresh >= 1400,
+        "only {fresh} of 1501 steps got a fresh state: {link}"
+    );
+}
+
+/// The physics ignores every 50th packet: each is re-sent after the step timeout and the
+/// flight goes on as if nothing happened (lockstep: the same physics steps). Measured: 30
+/// drops, 30 re-sends, IAE and final state identical to the flight without drops.
+#[test]
+fn dropped_packets_are_resent() {
+    let _g = serial();
+    let Some(py) = ci_python("dropped_packets_are_resent") else {
+        return;
+    };
+    let dir = scratch("ardupilot-drops");
+    let cfg = config(&dir);
+    let port = free_port();
+    let physics = Physics::start(&py, port, &["--no-aero", "--drop-every", "50"]);
+    let out = fly(port, &cfg, &dir, "lockstep", &["--step-timeout-ms", "10"]);
+    let report = out.ok_json("rig run over ardupilot-json with drops");
+    let err = pos_error(&report["metrics"]);
+    assert!(err < 0.1, "final position error {err} m");
+    let link = link_stats(&out);
+    let log = physics.finish(Duration::from_secs(10));
+    let dropped: u64 = log
+        .split(" dropped")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no drop count in the physics log: {log}"));
+    assert!(dropped >= 25, "physics dropped only {dropped}: {log}");
+    // Every drop costs one re-send (a handshake packet dropped is re-sent uncounted); a
+    // reply merely later than the step timeout is re-sent as well, and its second reply
+    // is then a duplicate.
+    let resent = link["resent"].as_u64().expect("resent");
+    let duplicate = link["duplicate"].as_u64().expect("duplicate");
+    assert!(
+        resent + 1 >= dropped && resent <= dropped + duplicate,
+        "resent {resent} for {dropped} drops: {link}"
+    );
+    assert_eq!(link["fresh"], 1501, "{link}");
+    assert_eq!(link["lost"], 0, "{link}");
+}
+
+/// The physics restarts its time (and the vehicle, on the ground at the origin) at 2 s:
+/// the bridge counts one reset, takes the new state, and the rig flies on to the end.
+#[test]
+fn physics_reset_is_counted_and_survived() {
+    let _g = serial();
+    let Some(py) = ci_python("physics_reset_is_counted_and_survived") else {
+        return;
+    };
+    let dir = scratch("ardupilot-reset");
+    let cfg = config(&dir);
+    let port = free_port();
+    let _physics = Physics::start(&py, port, &["--no-aero", "--reset-at", "2.0"]);
+    let out = fly(port, &cfg, &dir, "lockstep", &[]);
+    let report = out.ok_json("rig run over ardupilot-json with a physics reset");
+    let link = link_stats(&out);
+    assert_eq!(link["resets"], 1, "{link}");
+    assert_eq!(link["fresh"], 1501, "{link}");
+    assert_eq!(link["lost"], 0, "{link}");
+    // Measured: the vehicle is back on the ground at 2 s and reaches the target again
+    // (final error 0.289 m at 6 s; IAE x 29.93, y 17.72, z 6.46, psi 0.44).
+    let err = pos_error(&report["metrics"]);
+    assert!(err < 0.6, "final position error {err} m after the reset");
+}
