@@ -3,13 +3,11 @@
 //! flights that track, re-sends when the physics drops packets, a physics reset survived,
 //! and the servo packet's bytes as both ends read them.
 //!
-//! The rig flies RotorPy's hummingbird as an airframe override (RotorPy's mass, inertia,
-//! thrust and yaw coefficients, arm, motor limit and lag, no rotor inertia, no drag model)
-//! on its own `x` geometry, with `[bridge] channels` mapping its motors onto RotorPy's
-//! rotors by position. The rig's `x` spins each rotor the other way from RotorPy's
-//! hummingbird, so the physics is told the rig's spin directions
-//! (`--rotor-directions -1,1,-1,1`). RotorPy's aerodynamics (parasitic drag, rotor drag,
-//! translational lift) stay on: the controller does not model them.
+//! The rig flies the `rotorpy-hummingbird` preset (RotorPy's mass, inertia, thrust and
+//! yaw coefficients, rotor positions and spins in RotorPy's order, motor limit and lag),
+//! so rig motor i is RotorPy rotor i (identity `[bridge] channels`). RotorPy's
+//! aerodynamics (parasitic drag, rotor drag, translational lift), which the preset does
+//! not model, are off (`--no-aero`) where a flight is compared with `rig sim`.
 
 use quadrig_e2e::{ci_python, rig, scratch, serial, Output};
 use quadrig_runtime::bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
@@ -19,47 +17,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const AIRFRAME: &str = r#"
-[airframe]
-preset = "hummingbird"
-source = "RotorPy 3.0 hummingbird_params (rotors mapped by [bridge] channels)"
-mass = 0.5
-arm = 0.17
-inertia = [3.65e-3, 3.68e-3, 7.03e-3]
-b = 5.57e-6
-d = 1.36e-7
-g = 9.81
-jr = 0.0
-geometry = "x"
-dynamics = "rigid-body"
-ground = true
-crash_speed = 3.0
-drag_lin = [0.0, 0.0, 0.0]
-drag_rot = [0.0, 0.0, 0.0]
-
-[airframe.motor]
-ideal = false
-w_min = 0.0
-w_max = 1500.0
-tau = 0.005
-
-[bridge]
-# Rig motors 1..4 (back-right, front-right, front-left, back-left) on RotorPy's rotors
-# 1..4 (front-left, front-right, back-right, back-left), channel i = rotor i + 1.
-channels = [2, 1, 0, 3]
-"#;
-
-/// RotorPy's spin directions for the rig's `x` geometry (see the module docs).
-const DIRECTIONS: &str = "-1,1,-1,1";
-
 fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("python/rotorpy_json.py")
-}
-
-fn config(dir: &Path) -> PathBuf {
-    let p = dir.join("rotorpy-hummingbird.toml");
-    std::fs::write(&p, AIRFRAME).expect("write config");
-    p
 }
 
 /// A free UDP port on loopback (bound and released).
@@ -82,7 +41,6 @@ impl Physics {
         let mut child = Command::new(py)
             .arg(script())
             .args(["--port", &port.to_string(), "--idle", "5"])
-            .arg(format!("--rotor-directions={DIRECTIONS}"))
             .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -135,23 +93,30 @@ impl Drop for Physics {
     }
 }
 
-/// The bridge's counters from the plant's stderr line `ardupilot-json ... link: {JSON}`.
-fn link_stats(out: &Output) -> serde_json::Value {
-    let line = out
-        .stderr
-        .lines()
-        .rev()
-        .find_map(|l| {
-            l.split_once("link: ")
-                .filter(|_| l.contains("ardupilot-json"))
-        })
-        .unwrap_or_else(|| panic!("no link counters on stderr:\n{}", out.stderr));
-    serde_json::from_str(line.1).expect("link counters are JSON")
+/// The bridge's counters: the `link` object (with its `backend`) in the run's report.
+fn link_stats(report: &serde_json::Value) -> serde_json::Value {
+    fn find(v: &serde_json::Value) -> Option<&serde_json::Value> {
+        match v {
+            serde_json::Value::Object(m) => m
+                .get("link")
+                .filter(|l| l.get("backend").is_some())
+                .or_else(|| m.values().find_map(find)),
+            serde_json::Value::Array(a) => a.iter().find_map(find),
+            _ => None,
+        }
+    }
+    let link = find(report).unwrap_or_else(|| panic!("no link counters in {report}"));
+    assert!(
+        link["backend"]
+            .as_str()
+            .is_some_and(|b| b.starts_with("ardupilot-json udp:127.0.0.1:")),
+        "{link}"
+    );
+    link.clone()
 }
 
-fn fly(port: u16, cfg: &Path, out: &Path, mode: &str, extra: &[&str]) -> Output {
+fn fly(port: u16, out: &Path, mode: &str, extra: &[&str]) -> Output {
     let addr = format!("127.0.0.1:{port}");
-    let cfg = cfg.to_string_lossy();
     let out = out.to_string_lossy();
     let mut args = vec![
         "run",
@@ -167,8 +132,8 @@ fn fly(port: u16, cfg: &Path, out: &Path, mode: &str, extra: &[&str]) -> Output 
         "fixed-point",
         "--duration",
         "6",
-        "--config",
-        &cfg,
+        "--airframe",
+        "rotorpy-hummingbird",
         "--json",
         "--no-plots",
         "--out",
@@ -191,8 +156,7 @@ fn iae(report: &serde_json::Value, ch: &str) -> f64 {
     report["channels"][ch]["iae"].as_f64().expect("iae")
 }
 
-fn sim_reference(cfg: &Path, out: &Path) -> serde_json::Value {
-    let cfg = cfg.to_string_lossy();
+fn sim_reference(out: &Path) -> serde_json::Value {
     let out = out.to_string_lossy();
     rig(
         &[
@@ -203,8 +167,8 @@ fn sim_reference(cfg: &Path, out: &Path) -> serde_json::Value {
             "250",
             "--duration",
             "6",
-            "--config",
-            &cfg,
+            "--airframe",
+            "rotorpy-hummingbird",
             "--json",
             "--no-plots",
             "--out",
@@ -292,11 +256,10 @@ fn servo_bytes_and_replies_as_both_ends_read_them() {
 /// Lockstep at 250 Hz against RotorPy without its aerodynamics: the physics the rig's own
 /// simulator models, so the flight matches `rig sim` on the same airframe.
 ///
-/// Measured (fixed-point, 6 s, 250 Hz): `rig sim` IAE x 15.610, y 9.476, z 3.559,
-/// psi 0.204, final error 0.003 m; over the bridge x 16.227, y 9.672, z 3.401,
-/// psi 0.218 (+4 %, +2 %, -4 %, +7 %), final error 0.004 m, 1501 fresh replies, no
-/// re-sends. With RotorPy's aerodynamics on (drag the controller does not model):
-/// x 18.677, y 10.889, z 4.444, psi 0.225, final error 0.082 m.
+/// Measured (fixed-point, 6 s, 250 Hz, `rotorpy-hummingbird`): `rig sim` IAE x 15.783,
+/// y 9.824, z 3.541, psi 0.242, final error 0.003 m; over the bridge x 16.403, y 9.940,
+/// z 3.380, psi 0.248 (+4 %, +1 %, -5 %, +3 %), final error 0.004 m, 1501 fresh replies,
+/// no re-sends, round trip p50 0.9 ms, p99 6.3 ms (a loaded 2-core machine).
 /// Tolerance: each channel within 10 % of `rig sim`.
 #[test]
 fn lockstep_flight_matches_rig_sim() {
@@ -305,11 +268,10 @@ fn lockstep_flight_matches_rig_sim() {
         return;
     };
     let dir = scratch("ardupilot-lockstep");
-    let cfg = config(&dir);
-    let sim = sim_reference(&cfg, &dir);
+    let sim = sim_reference(&dir);
     let port = free_port();
     let physics = Physics::start(&py, port, &["--no-aero"]);
-    let out = fly(port, &cfg, &dir, "lockstep", &[]);
+    let out = fly(port, &dir, "lockstep", &[]);
     let report = out.ok_json("rig run over ardupilot-json, lockstep");
     let m = &report["metrics"];
     let err = pos_error(m);
@@ -321,12 +283,13 @@ fn lockstep_flight_matches_rig_sim() {
             "IAE {ch}: bridge {a:.3} vs rig sim {b:.3} (more than 10 % apart)"
         );
     }
-    let link = link_stats(&out);
+    let link = link_stats(&report);
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["bad"], 0, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
     let log = physics.finish(Duration::from_secs(10));
-    assert!(log.contains("1500 steps"), "physics log: {log}");
+    // 1500 steps of the flight and the disarmed one at its end.
+    assert!(log.contains("1501 steps"), "physics log: {log}");
 }
 
 /// Realtime at 250 Hz (step timeout 3 ms) with RotorPy's aerodynamics on: the flight
@@ -339,14 +302,13 @@ fn realtime_flight_tracks() {
         return;
     };
     let dir = scratch("ardupilot-realtime");
-    let cfg = config(&dir);
     let port = free_port();
     let _physics = Physics::start(&py, port, &[]);
-    let out = fly(port, &cfg, &dir, "realtime", &["--step-timeout-ms", "3"]);
+    let out = fly(port, &dir, "realtime", &["--step-timeout-ms", "3"]);
     let report = out.ok_json("rig run over ardupilot-json, realtime");
     let err = pos_error(&report["metrics"]);
     assert!(err < 0.2, "final position error {err} m");
-    let link = link_stats(&out);
+    let link = link_stats(&report);
     assert_eq!(link["lost"], 0, "{link}");
     assert_eq!(link["resent"], 0, "realtime never re-sends: {link}");
     let fresh = link["fresh"].as_u64().expect("fresh");
@@ -366,14 +328,13 @@ fn dropped_packets_are_resent() {
         return;
     };
     let dir = scratch("ardupilot-drops");
-    let cfg = config(&dir);
     let port = free_port();
     let physics = Physics::start(&py, port, &["--no-aero", "--drop-every", "50"]);
-    let out = fly(port, &cfg, &dir, "lockstep", &["--step-timeout-ms", "10"]);
+    let out = fly(port, &dir, "lockstep", &["--step-timeout-ms", "10"]);
     let report = out.ok_json("rig run over ardupilot-json with drops");
     let err = pos_error(&report["metrics"]);
     assert!(err < 0.1, "final position error {err} m");
-    let link = link_stats(&out);
+    let link = link_stats(&report);
     let log = physics.finish(Duration::from_secs(10));
     let dropped: u64 = log
         .split(" dropped")
@@ -404,12 +365,11 @@ fn physics_reset_is_counted_and_survived() {
         return;
     };
     let dir = scratch("ardupilot-reset");
-    let cfg = config(&dir);
     let port = free_port();
     let _physics = Physics::start(&py, port, &["--no-aero", "--reset-at", "2.0"]);
-    let out = fly(port, &cfg, &dir, "lockstep", &[]);
+    let out = fly(port, &dir, "lockstep", &[]);
     let report = out.ok_json("rig run over ardupilot-json with a physics reset");
-    let link = link_stats(&out);
+    let link = link_stats(&report);
     assert_eq!(link["resets"], 1, "{link}");
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["lost"], 0, "{link}");

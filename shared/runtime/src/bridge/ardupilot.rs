@@ -36,8 +36,7 @@
 //! re-sent every 100 ms, not counted in `resent`) until the physics answers, for at most
 //! the connect timeout: that answer is the initial state.
 //!
-//! When the bridge is dropped (the plant process ends) it prints its counters on stderr as
-//! `ardupilot-json udp:HOST:PORT link: {"sent":..,"resent":..,..}`.
+//! When the flight ends the bridge sends one more, disarmed, packet.
 //!
 //! # Outputs
 //!
@@ -46,16 +45,18 @@
 //! CMD_EXPIRED, every channel is `pwm.min_us` (disarmed).
 //!
 //! ArduPilot numbers its motors its own way; [`channels_for`] computes `channels` from the
-//! airframe's rotor positions for its two quad frames:
+//! airframe's rotor positions ([`Airframe::rotor_positions`]) for its two quad frames:
 //!
 //! - `quad-x` (FRAME_CLASS 1, FRAME_TYPE 1): motor 1 front-right, 2 back-left,
 //!   3 front-left, 4 back-right;
 //! - `quad-plus` (FRAME_TYPE 0): motor 1 right, 2 left, 3 front, 4 back.
 //!
-//! For the rig's own `x` geometry (motors 1..4 back-right, front-right, front-left,
-//! back-left) that is `channels = [3, 0, 2, 1]` for `quad-x`; for `plus` (front, left,
-//! back, right) `channels = [2, 1, 3, 0]` for `quad-plus`. Write the result in the
-//! config's `[bridge] channels`.
+//! For the rig's `x` geometry (motors 1..4 back-right, front-right, front-left, back-left)
+//! that is `channels = [3, 0, 2, 1]` for `quad-x`; for `plus` (rear, right, front, left)
+//! also `[3, 0, 2, 1]`, for `quad-plus`; for `rotorpy-hummingbird` (front-left,
+//! front-right, rear-right, rear-left) `[2, 0, 3, 1]` for `quad-x`. Write the result in
+//! the config's `[bridge] channels`. A physics that numbers its rotors as the rig does
+//! (the RotorPy backend of the tests) takes the default identity channels.
 
 use super::{BridgeOptions, BridgeSetupError, LinkWatch};
 use crate::clock::now_ns;
@@ -63,7 +64,7 @@ use crate::signals::termination_requested;
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
 use quadrig::frames;
-use quadrig::model::{Airframe, Geometry};
+use quadrig::model::Airframe;
 use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -317,17 +318,6 @@ pub fn servo_of(
         frame_rate,
         frame_count,
         pwm,
-    }
-}
-
-/// The rotor positions (FLU, x front, y left; unit arm) of the rig's geometry, motors 1..4.
-pub fn rotor_positions(geometry: Geometry) -> [[f64; 2]; 4] {
-    let h = std::f64::consts::FRAC_1_SQRT_2;
-    match geometry {
-        // Front, left, back, right (eq. 2's signs).
-        Geometry::Plus => [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]],
-        // 225, 315, 45, 135 degrees: back-right, front-right, front-left, back-left.
-        Geometry::X => [[-h, -h], [h, -h], [h, h], [-h, h]],
     }
 }
 
@@ -629,15 +619,14 @@ impl PlantBackend for ArdupilotBridge {
         ));
         let send = |b: &mut Self| -> Result<(), BackendError> {
             match b.sock.send(&pkt) {
-                Ok(_) => {}
+                Ok(_) => Ok(()),
                 // The physics went away: silence, for LinkWatch to judge.
-                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
-                Err(e) => return Err(link(e)),
+                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => Ok(()),
+                Err(e) => Err(link(e)),
             }
-            b.watch.stats.sent += 1;
-            Ok(())
         };
         send(self)?;
+        self.watch.sent(now_ns());
         let step_ns = dur_ns(self.step_timeout);
         if !self.lockstep {
             let until = start.saturating_add(step_ns);
@@ -679,6 +668,7 @@ impl PlantBackend for ArdupilotBridge {
                         return Ok(self.watch.missing(now, start));
                     }
                     send(self)?;
+                    self.watch.stats.sent += 1;
                     self.watch.stats.resent += 1;
                     resend_at = now.saturating_add(step_ns);
                 }
@@ -686,22 +676,26 @@ impl PlantBackend for ArdupilotBridge {
         }
     }
 
+    fn end(&mut self) {
+        self.frame_count = self.frame_count.wrapping_add(1);
+        let pkt = encode_servo(&servo_of(
+            &self.bridge,
+            &self.airframe,
+            self.frame_rate,
+            self.frame_count,
+            None,
+        ));
+        if self.sock.send(&pkt).is_ok() {
+            self.watch.stats.sent += 1;
+        }
+    }
+
     fn link(&self) -> Option<LinkStats> {
-        Some(self.watch.stats)
+        Some(self.watch.report())
     }
 
     fn describe(&self) -> String {
         format!("ardupilot-json udp:{}", self.addr)
-    }
-}
-
-impl Drop for ArdupilotBridge {
-    /// Reports the link's counters on stderr, one line: `ardupilot-json link: {JSON}`
-    /// (the run's report does not carry them yet).
-    fn drop(&mut self) {
-        if let Ok(j) = serde_json::to_string(&self.watch.stats) {
-            eprintln!("{} link: {j}", self.describe());
-        }
     }
 }
 
@@ -755,10 +749,11 @@ mod tests {
             decode_state(br#"{"timestamp":"x","imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,0],"velocity":[0,0,0],"attitude":[0,0,0]}"#),
             Err(DecodeError::Type("timestamp"))
         ));
-        assert!(matches!(
-            decode_state(br#"{"timestamp":1,"imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,1e999],"velocity":[0,0,0],"attitude":[0,0,0]}"#),
-            Err(_)
-        ));
+        // 1e999 is out of f64's range: refused, never infinity.
+        assert!(decode_state(
+            br#"{"timestamp":1,"imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,1e999],"velocity":[0,0,0],"attitude":[0,0,0]}"#
+        )
+        .is_err());
     }
 
     #[test]
@@ -773,13 +768,15 @@ mod tests {
 
     #[test]
     fn motor_orders_from_positions() {
-        let x = rotor_positions(Geometry::X);
+        let mut af = Airframe::hummingbird();
+        af.geometry = quadrig::model::Geometry::X;
+        let x = af.rotor_positions();
         assert_eq!(channels_for("quad-x", &x), Ok([3, 0, 2, 1]));
-        let plus = rotor_positions(Geometry::Plus);
-        assert_eq!(channels_for("quad-plus", &plus), Ok([2, 1, 3, 0]));
+        af.geometry = quadrig::model::Geometry::Plus;
+        let plus = af.rotor_positions();
+        assert_eq!(channels_for("quad-plus", &plus), Ok([3, 0, 2, 1]));
         // RotorPy's order: front-left, front-right, back-right, back-left.
-        let h = std::f64::consts::FRAC_1_SQRT_2;
-        let rp = [[h, h], [h, -h], [-h, -h], [-h, h]];
+        let rp = Airframe::rotorpy_hummingbird().rotor_positions();
         assert_eq!(channels_for("quad-x", &rp), Ok([2, 0, 3, 1]));
         assert!(channels_for("quad-x", &plus)
             .unwrap_err()

@@ -37,8 +37,6 @@ pub(super) fn plant_loop(
     let linger = u64::from(opts.config.failsafe.stale_periods) + 2;
     let mut lost_since: Option<u64> = None;
     let mut k: u64 = 0;
-    // A bridge tells its far end whether the rig's time waits for it.
-    backend.begin(mode == Mode::Lockstep)?;
     'cycles: while k <= n {
         if hs.stop_requested() {
             outcome = Outcome::Terminated;
