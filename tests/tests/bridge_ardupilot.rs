@@ -259,7 +259,9 @@ fn servo_bytes_and_replies_as_both_ends_read_them() {
 /// Measured (fixed-point, 6 s, 250 Hz, `rotorpy-hummingbird`): `rig sim` IAE x 15.783,
 /// y 9.824, z 3.541, psi 0.242, final error 0.003 m; over the bridge x 16.403, y 9.940,
 /// z 3.380, psi 0.248 (+4 %, +1 %, -5 %, +3 %), final error 0.004 m, 1501 fresh replies,
-/// no re-sends, round trip p50 0.9 ms, p99 6.3 ms (a loaded 2-core machine).
+/// no re-sends, round trip p50 0.9 ms, p99 6.3 ms (a loaded 2-core machine). With
+/// RotorPy's aerodynamics on (drag the controller does not model): x 18.724, y 11.115,
+/// z 4.448, psi 0.253, final error 0.083 m.
 /// Tolerance: each channel within 10 % of `rig sim`.
 #[test]
 fn lockstep_flight_matches_rig_sim() {
@@ -293,8 +295,9 @@ fn lockstep_flight_matches_rig_sim() {
 }
 
 /// Realtime at 250 Hz (step timeout 3 ms) with RotorPy's aerodynamics on: the flight
-/// tracks. Measured: final error 0.077 m, IAE x 18.264, y 10.876, z 4.492, psi 0.219,
-/// 1492 of 1501 steps fresh (9 replies later than 3 ms), no re-sends, no lost link.
+/// tracks. Measured: final error 0.084 m, IAE x 18.702, y 11.146, z 4.431, psi 0.254,
+/// 1500 of 1501 steps fresh (one reply later than 3 ms; an earlier run under heavier load:
+/// 1492), no re-sends, no lost link, round trip p50 1.1 ms, p99 4.1 ms.
 #[test]
 fn realtime_flight_tracks() {
     let _g = serial();
@@ -374,7 +377,7 @@ fn physics_reset_is_counted_and_survived() {
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
     // Measured: the vehicle is back on the ground at 2 s and reaches the target again
-    // (final error 0.289 m at 6 s; IAE x 29.93, y 17.72, z 6.46, psi 0.44).
+    // (final error 0.302 m at 6 s; IAE x 30.217, y 18.186, z 6.422, psi 0.505).
     let err = pos_error(&report["metrics"]);
     assert!(err < 0.6, "final position error {err} m after the reset");
 }
