@@ -15,6 +15,7 @@ first packet gets the initial state (at rest on the ground at the origin, or at 
 without a step.
 
 Test options: --drop-every N ignores every N-th packet received (no step, no reply);
+--garbage-every N sends the first half of every N-th reply as a datagram of its own first;
 --reset-at S restarts the physics (initial state, time 0) once its time reaches S;
 --log FILE writes one JSON line per packet received (its raw bytes and fields as parsed
 here); --rotor-directions overrides RotorPy's spin directions. Exits after --seconds of
@@ -83,6 +84,8 @@ def main():
     ap.add_argument("--idle", type=float, default=5.0, help="exit after this long without a packet")
     ap.add_argument("--z0", type=float, default=0.0, help="initial height, m")
     ap.add_argument("--drop-every", type=int, default=0, help="ignore every N-th packet (0: none)")
+    ap.add_argument("--garbage-every", type=int, default=0,
+                    help="precede every N-th reply with a truncated JSON datagram (0: none)")
     ap.add_argument("--reset-at", type=float, default=None, help="restart the physics once at S s")
     ap.add_argument("--no-aero", action="store_true", help="RotorPy without aerodynamic drag")
     ap.add_argument("--rotor-directions", default=None, help="spin directions, e.g. -1,1,-1,1")
@@ -108,6 +111,8 @@ def main():
     last_reply = None
     received = 0
     dropped = 0
+    garbage = 0
+    replies = 0
     steps = 0
     reset_done = False
     last_packet = time.monotonic()
@@ -161,8 +166,13 @@ def main():
                 accel = np.zeros(3)
                 print(f"rotorpy_json: physics reset at step {steps}", file=sys.stderr, flush=True)
             last_reply = reply(t, state, accel, vehicle.g)
+        replies += 1
+        if a.garbage_every and replies % a.garbage_every == 0:
+            garbage += 1
+            sock.sendto(last_reply[: len(last_reply) // 2], peer)
         sock.sendto(last_reply, peer)
-    print(f"rotorpy_json: {received} packets, {dropped} dropped, {steps} steps, t = {t:.3f} s",
+    print(f"rotorpy_json: {received} packets, {dropped} dropped, {garbage} garbage, "
+          f"{steps} steps, t = {t:.3f} s",
           file=sys.stderr, flush=True)
 
 

@@ -321,7 +321,8 @@ fn realtime_flight_tracks() {
     );
 }
 
-/// The physics ignores every 50th packet: each is re-sent after the step timeout and the
+/// The physics ignores every 50th packet and sends every 40th reply truncated first: each
+/// drop is re-sent after the step timeout, each truncated reply counted bad, and the
 /// flight goes on as if nothing happened (lockstep: the same physics steps). Measured: 30
 /// drops, 30 re-sends, IAE and final state identical to the flight without drops.
 #[test]
@@ -332,7 +333,11 @@ fn dropped_packets_are_resent() {
     };
     let dir = scratch("ardupilot-drops");
     let port = free_port();
-    let physics = Physics::start(&py, port, &["--no-aero", "--drop-every", "50"]);
+    let physics = Physics::start(
+        &py,
+        port,
+        &["--no-aero", "--drop-every", "50", "--garbage-every", "40"],
+    );
     let out = fly(port, &dir, "lockstep", &["--step-timeout-ms", "10"]);
     let report = out.ok_json("rig run over ardupilot-json with drops");
     let err = pos_error(&report["metrics"]);
@@ -357,6 +362,23 @@ fn dropped_packets_are_resent() {
     );
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
+    // Every truncated datagram is counted bad and dropped; the whole reply after it is used.
+    let garbage: u64 = log
+        .split(" garbage")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no garbage count in the physics log: {log}"));
+    assert!(
+        garbage >= 30,
+        "physics sent only {garbage} truncated replies: {log}"
+    );
+    // (The reply to the disarmed packet at the end is not read: one may go uncounted.)
+    let bad = link["bad"].as_u64().expect("bad");
+    assert!(
+        bad <= garbage && bad + 1 >= garbage,
+        "bad {bad} for {garbage} truncated: {link}"
+    );
 }
 
 /// The physics restarts its time (and the vehicle, on the ground at the origin) at 2 s:
