@@ -31,8 +31,8 @@
 //! In lockstep each step waits for its reply, re-sending the same packet (same frame
 //! count, counted in `resent`) after each step timeout without one, and hands over to
 //! [`LinkWatch`] (STALE, LINK_LOST) once the link timeout has passed. In realtime a step
-//! takes the newest fresh reply that arrives within the step timeout, and the next step's
-//! packet is the next attempt. At setup the bridge sends a disarmed packet (frame 1,
+//! takes the newest fresh reply that arrives within [`BridgeOptions::step_wait`] (the
+//! step timeout, at most half a period), and the next step's packet is the next attempt. At setup the bridge sends a disarmed packet (frame 1,
 //! re-sent every 100 ms, not counted in `resent`) until the physics answers, for at most
 //! the connect timeout: that answer is the initial state.
 //!
@@ -404,6 +404,7 @@ pub struct ArdupilotBridge {
     airframe: Airframe,
     frame_rate: u16,
     period: f64,
+    opts: BridgeOptions,
     step_timeout: Duration,
     link_timeout: Duration,
     lockstep: bool,
@@ -453,6 +454,7 @@ impl ArdupilotBridge {
             airframe: cfg.airframe.clone(),
             frame_rate: rate,
             period: cfg.sim.period(),
+            opts: *opts,
             step_timeout: opts.step_timeout,
             link_timeout: opts.link_timeout,
             lockstep: true,
@@ -626,10 +628,18 @@ impl PlantBackend for ArdupilotBridge {
             }
         };
         send(self)?;
-        self.watch.sent(now_ns());
+        if self.lockstep {
+            // Timed round trips: in lockstep the next fresh state answers this command.
+            self.watch.sent(now_ns());
+        } else {
+            self.watch.stats.sent += 1;
+        }
         let step_ns = dur_ns(self.step_timeout);
         if !self.lockstep {
-            let until = start.saturating_add(step_ns);
+            let wait = self
+                .opts
+                .step_wait(false, Duration::from_secs_f64(self.period.max(0.0)));
+            let until = start.saturating_add(dur_ns(wait));
             let mut got = None;
             while let Some(n) = self.recv_until(until).map_err(link)? {
                 if let Some(s) = self.accept(n, Some(motors)) {
