@@ -29,16 +29,18 @@ def main():
     ap.add_argument("--vehicle", default="hummingbird", choices=["hummingbird"])
     ap.add_argument("--idle-exit", type=float, default=2.0,
                     help="stop after this many seconds without a command (the rig is gone)")
+    ap.add_argument("--no-aero", action="store_true",
+                    help="RotorPy without its aerodynamics (frame drag, rotor drag, inflow)")
     a = ap.parse_args()
 
     from rotorpy.vehicles.hummingbird_params import quad_params
-
 
     dt = 1.0 / a.rate
     vehicle = PX4Multirotor(
         quad_params,
         mavlink_url=f"tcpin:localhost:{a.port}",
         lockstep=True,
+        aero=not a.no_aero,
         integrator_kwargs={"method": "RK45", "first_step": dt, "max_step": dt},
     )
 

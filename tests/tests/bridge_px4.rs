@@ -6,7 +6,7 @@
 //! its own rotor order, positions and spins, so RotorPy's rotor i is the rig's motor i
 //! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
-use quadrig_e2e::{ci_python, rig_json, scratch, serial, u};
+use quadrig_e2e::{ci_python, rig_json, scratch, serial, spawn_rig, u, wait_output};
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -21,7 +21,7 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
-fn driver(py: &Path, port: u16, seconds: f64) -> Child {
+fn driver(py: &Path, port: u16, seconds: f64, aero: bool) -> Child {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/rotorpy_px4.py");
     Command::new(py)
         .arg(script)
@@ -32,6 +32,7 @@ fn driver(py: &Path, port: u16, seconds: f64) -> Child {
             "--vehicle",
             "hummingbird",
         ])
+        .args((!aero).then_some("--no-aero"))
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -59,12 +60,12 @@ fn driver_report(mut child: Child, timeout: Duration) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("driver output `{out}`: {e}"))
 }
 
-fn common(out: &str) -> Vec<&str> {
+fn common<'a>(out: &'a str, scenario: &'a str) -> Vec<&'a str> {
     vec![
         "--rate",
         "250",
         "--scenario",
-        "fixed-point",
+        scenario,
         "--airframe",
         "rotorpy-hummingbird",
         "--duration",
@@ -90,14 +91,19 @@ fn pos_error(m: &serde_json::Value, target: [f64; 3]) -> f64 {
         .sqrt()
 }
 
-fn fly(mode: &str, what: &str) -> Option<(serde_json::Value, serde_json::Value)> {
+fn fly(
+    mode: &str,
+    what: &str,
+    scenario: &str,
+    aero: bool,
+) -> Option<(serde_json::Value, serde_json::Value)> {
     let py = ci_python(what)?;
     let _g = serial();
     let dir = scratch(what);
     let out = dir.to_str().expect("utf-8 path");
-    let sim = rig_json(&[&["sim"][..], &common(out)].concat(), T);
+    let sim = rig_json(&[&["sim"][..], &common(out, scenario)].concat(), T);
     let port = free_port();
-    let drv = driver(&py, port, 10.0);
+    let drv = driver(&py, port, 10.0, aero);
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
         &[
@@ -110,7 +116,7 @@ fn fly(mode: &str, what: &str) -> Option<(serde_json::Value, serde_json::Value)>
                 "--mode",
                 mode,
             ][..],
-            &common(out),
+            &common(out, scenario),
         ]
         .concat(),
         T,
@@ -131,7 +137,7 @@ fn metrics(v: &serde_json::Value) -> &serde_json::Value {
 
 #[test]
 fn lockstep_fixed_point_against_rotorpy() {
-    let Some((run, sim)) = fly("lockstep", "px4_lockstep") else {
+    let Some((run, sim)) = fly("lockstep", "px4_lockstep", "fixed-point", true) else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
@@ -160,7 +166,7 @@ fn lockstep_fixed_point_against_rotorpy() {
 
 #[test]
 fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
-    let Some((run, sim)) = fly("realtime", "px4_realtime") else {
+    let Some((run, sim)) = fly("realtime", "px4_realtime", "fixed-point", true) else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
@@ -177,4 +183,113 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
     let (fresh, missing) = (u(&link["fresh"]), u(&link["missing"]));
     assert_eq!(fresh + missing, 2501, "every cycle counted once: {link}");
     assert!(fresh > 2000, "{link}");
+}
+
+/// The feasible spiral (the paper's spiral scaled to what a 0.5 kg vehicle can fly) in
+/// lockstep against RotorPy, with and without its aerodynamics. Without them RotorPy's
+/// vehicle is the rig's model, and the two flights must agree per channel within 20 % +
+/// 0.1 (a mean error of 1 cm, or 0.01 rad, over the 10 s): what is left is RotorPy's
+/// integrator and its IMU noise (always on in its PX4 vehicle), the rates the bridge flies.
+/// With them, the spiral's speed brings in the frame and rotor drag that the rig's model
+/// leaves out, and the tracking error roughly doubles (measured: IAE sum 6.59 against
+/// 3.45; the fixed point, flown mostly at rest, differs by 18 %): bounded at 2.5x.
+#[test]
+fn lockstep_feasible_spiral_against_rotorpy() {
+    let Some((run, sim)) = fly("lockstep", "px4_spiral_no_aero", "spiral-feasible", false) else {
+        return;
+    };
+    let (m, s) = (metrics(&run), metrics(&sim));
+    for c in ["x", "y", "z", "psi"] {
+        let (a, b) = (
+            m["channels"][c]["iae"].as_f64().expect("iae"),
+            s["channels"][c]["iae"].as_f64().expect("iae"),
+        );
+        eprintln!("spiral, no aero: IAE {c} {a:.4} vs rig sim {b:.4}");
+        // Measured: x 2.63 / 2.57, y 0.99 / 0.84, z 0.057 / 0.007, psi 0.035 / 0.034.
+        assert!(
+            (a - b).abs() <= 0.2 * b + 0.1,
+            "IAE {c}: {a} against rig sim {b}"
+        );
+    }
+    let Some((run, sim)) = fly("lockstep", "px4_spiral", "spiral-feasible", true) else {
+        return;
+    };
+    let (m, s) = (metrics(&run), metrics(&sim));
+    let (iae, iae_sim) = (iae_sum(m), iae_sum(s));
+    let link = &run["timing"]["plant"]["link"];
+    eprintln!("spiral, aero: IAE {iae:.3} vs rig sim {iae_sim:.3}; link {link}");
+    assert!(
+        iae < 2.5 * iae_sim && iae > 0.95 * iae_sim,
+        "IAE {iae} against rig sim {iae_sim}"
+    );
+    assert!(u(&link["fresh"]) > 2400, "{link}");
+}
+
+/// The simulator is killed mid-flight: its TCP connection closes, the bridge declares the
+/// link lost at once, the mixer's failsafe engages (reason `link`) and the run fails,
+/// naming the link, within a bounded time.
+#[test]
+fn killing_the_simulator_mid_flight_is_a_lost_link() {
+    let Some(py) = ci_python("px4_kill") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch("px4_kill");
+    let out = dir.to_str().expect("utf-8 path");
+    let port = free_port();
+    let mut drv = driver(&py, port, 10.0, true);
+    let addr = format!("tcp:127.0.0.1:{port}");
+    let rig = spawn_rig(
+        &[
+            &["run", "--plant", "px4-mavlink", "--plant-addr", &addr][..],
+            &common(out, "fixed-point"),
+        ]
+        .concat(),
+    );
+    // Kill it once the flight is under way: RotorPy's import takes seconds, so wait for
+    // the plant's first steps in its cycle log rather than for a fixed time.
+    let cycles = |d: &Path| {
+        std::fs::read_dir(d)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| e.path().join("plant.cycles").exists())
+    };
+    let start = Instant::now();
+    while !cycles(&dir) {
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "the flight never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    drv.kill().expect("kill the simulator");
+    let killed = Instant::now();
+    let _ = drv.wait();
+    let o = wait_output(rig, T);
+    let took = killed.elapsed();
+    assert_ne!(
+        o.code,
+        Some(0),
+        "a lost link must fail the run:\n{}",
+        o.stderr
+    );
+    assert!(
+        o.stderr.contains("link lost: px4-mavlink tcp:127.0.0.1"),
+        "the error names the link:\n{}",
+        o.stderr
+    );
+    let r = o.json();
+    let link = &r["timing"]["plant"]["link"];
+    assert_eq!(u(&link["lost"]), 1, "{link}");
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    assert!(
+        fs.iter()
+            .any(|e| e["kind"] == "enter" && e["reason"] == "link"),
+        "no failsafe entry for the link: {fs:?}"
+    );
+    eprintln!("kill: the run ended {took:?} after the kill; link {link}");
+    // The launcher ends the others after the plant; all of it well within seconds.
+    assert!(took < Duration::from_secs(20), "took {took:?}");
 }
