@@ -90,6 +90,10 @@ pub struct BridgeConfig {
     /// `channels[i]`: the far end's actuator channel (0-based) that drives the rig's motor
     /// `i`. Default `[0, 1, 2, 3]`: the airframe's motor order is the far end's.
     pub channels: [usize; 4],
+    /// A named motor order of the far end (`quad-x`, `quad-plus`); when set, it replaces
+    /// `channels`, computed from the airframe's rotor positions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub motor_order: Option<MotorOrder>,
     /// How an actuator value relates to the motor.
     pub law: ActuatorLaw,
     /// PWM range (ArduPilot JSON).
@@ -106,6 +110,7 @@ impl Default for BridgeConfig {
     fn default() -> Self {
         BridgeConfig {
             channels: [0, 1, 2, 3],
+            motor_order: None,
             law: ActuatorLaw::Speed,
             pwm: PwmConfig::default(),
             origin: Origin::FirstFix,
@@ -113,6 +118,82 @@ impl Default for BridgeConfig {
             rates_from: RatesFrom::HilSensor,
         }
     }
+}
+
+/// A named motor order of the far end: PX4's and ArduPilot's quad frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MotorOrder {
+    /// PX4's and ArduPilot's quad X: motor 1 front-right, 2 back-left, 3 front-left,
+    /// 4 back-right.
+    QuadX,
+    /// ArduPilot's quad +: motor 1 right, 2 left, 3 front, 4 back.
+    QuadPlus,
+}
+
+impl MotorOrder {
+    /// `quad-x` or `quad-plus`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MotorOrder::QuadX => "quad-x",
+            MotorOrder::QuadPlus => "quad-plus",
+        }
+    }
+
+    /// The channels of the rig's motors at `rotor_positions` in this order.
+    pub fn channels(self, rotor_positions: &[[f64; 2]; 4]) -> Result<[usize; 4], String> {
+        channels_for(self.as_str(), rotor_positions)
+    }
+}
+
+/// `[bridge] channels` for one of ArduPilot's motor orders (`quad-x` or `quad-plus`)
+/// given the rig's rotor positions (FLU, x front, y left): channel `c` is ArduPilot's
+/// motor `c + 1`. Each rig motor goes to the ArduPilot motor whose direction is nearest
+/// its own; the error names the order or the motors that do not fit.
+fn channels_for(order: &str, rotor_positions: &[[f64; 2]; 4]) -> Result<[usize; 4], String> {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let ap: [[f64; 2]; 4] = match order {
+        "quad-x" => [[h, -h], [-h, h], [h, h], [-h, -h]],
+        "quad-plus" => [[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]],
+        _ => {
+            return Err(format!(
+                "motor order `{order}` is not known (allowed: quad-x, quad-plus)"
+            ))
+        }
+    };
+    let mut out = [0usize; 4];
+    for (i, p) in rotor_positions.iter().enumerate() {
+        let n = (p[0] * p[0] + p[1] * p[1]).sqrt();
+        if !(n.is_finite() && n > 1e-9) {
+            return Err(format!("rotor {} has no direction from the centre", i + 1));
+        }
+        let (best, cos) = ap
+            .iter()
+            .enumerate()
+            .map(|(c, a)| (c, (a[0] * p[0] + a[1] * p[1]) / n))
+            .fold((0, f64::NEG_INFINITY), |b, x| if x.1 > b.1 { x } else { b });
+        if cos < (22.5f64).to_radians().cos() {
+            return Err(format!(
+                "rotor {} at ({:.3}, {:.3}) is not where any {order} motor is",
+                i + 1,
+                p[0],
+                p[1]
+            ));
+        }
+        if out[..i].contains(&best) {
+            return Err(format!(
+                "rotors {} and {} both sit at {order} motor {}",
+                out[..i]
+                    .iter()
+                    .position(|c| *c == best)
+                    .map_or(0, |j| j + 1),
+                i + 1,
+                best + 1
+            ));
+        }
+        out[i] = best;
+    }
+    Ok(out)
 }
 
 /// Highest actuator channel a bridge drives (PX4 and ArduPilot both carry 16).
@@ -123,6 +204,7 @@ impl BridgeConfig {
     /// (`law`, the airframe's motor limits; clamped; NaN gives 0).
     pub fn outputs(&self, af: &Airframe, omega: &[f64; 4]) -> [f64; CHANNELS] {
         let mut out = [0.0; CHANNELS];
+        let channels = self.channels_of(af).unwrap_or(self.channels);
         let (lo, hi) = motor_range(af);
         for (i, w) in omega.iter().enumerate() {
             let w = if w.is_finite() { w.clamp(lo, hi) } else { lo };
@@ -130,7 +212,7 @@ impl BridgeConfig {
                 ActuatorLaw::Speed => (w - lo) / (hi - lo),
                 ActuatorLaw::Thrust => (w * w - lo * lo) / (hi * hi - lo * lo),
             };
-            if let Some(o) = out.get_mut(self.channels[i]) {
+            if let Some(o) = out.get_mut(channels[i]) {
                 *o = if u.is_finite() {
                     u.clamp(0.0, 1.0)
                 } else {
@@ -139,6 +221,17 @@ impl BridgeConfig {
             }
         }
         out
+    }
+
+    /// The channels of the rig's motors: `motor_order`'s for this airframe, else
+    /// `channels`.
+    pub fn channels_of(&self, af: &Airframe) -> Result<[usize; 4], String> {
+        match self.motor_order {
+            Some(o) => o
+                .channels(&af.rotor_positions())
+                .map_err(|e| format!("bridge.motor_order = \"{}\": {e}", o.as_str())),
+            None => Ok(self.channels),
+        }
     }
 
     /// The motor speed an actuator fraction `u` means (the inverse of one channel of
@@ -177,6 +270,7 @@ impl BridgeConfig {
     /// Checks the section: channels distinct and below [`CHANNELS`], PWM range ordered,
     /// spin-min in [0, 1), home finite. The error names the field and its range.
     pub fn validate(&self, af: &Airframe) -> Result<(), String> {
+        self.channels_of(af)?;
         for (i, c) in self.channels.iter().enumerate() {
             if *c >= CHANNELS {
                 return Err(format!(
@@ -256,6 +350,44 @@ mod tests {
             b.outputs(&af, &[f64::NAN, 1e9, -5.0, 419.0])[..3],
             [0.0, 1.0, 0.0]
         );
+    }
+
+    #[test]
+    fn motor_orders_from_positions() {
+        let mut af = Airframe::hummingbird();
+        af.geometry = crate::model::Geometry::X;
+        let x = af.rotor_positions();
+        assert_eq!(channels_for("quad-x", &x), Ok([3, 0, 2, 1]));
+        af.geometry = crate::model::Geometry::Plus;
+        let plus = af.rotor_positions();
+        assert_eq!(channels_for("quad-plus", &plus), Ok([3, 0, 2, 1]));
+        // RotorPy's order: front-left, front-right, back-right, back-left.
+        let rp = Airframe::rotorpy_hummingbird().rotor_positions();
+        assert_eq!(channels_for("quad-x", &rp), Ok([2, 0, 3, 1]));
+        assert!(channels_for("quad-x", &plus)
+            .unwrap_err()
+            .contains("rotor 1"));
+        assert!(channels_for("hexa", &x).unwrap_err().contains("quad-x"));
+    }
+
+    #[test]
+    fn a_motor_order_replaces_the_channels() {
+        let af = Airframe::rotorpy_hummingbird();
+        let b = BridgeConfig {
+            motor_order: Some(MotorOrder::QuadX),
+            ..Default::default()
+        };
+        assert_eq!(b.channels_of(&af), Ok([2, 0, 3, 1]));
+        let out = b.outputs(&af, &[0.0, 1500.0, 0.0, 0.0]);
+        assert_eq!(out[0], 1.0);
+        let plus = BridgeConfig {
+            motor_order: Some(MotorOrder::QuadPlus),
+            ..Default::default()
+        };
+        assert!(plus
+            .validate(&af)
+            .unwrap_err()
+            .contains("bridge.motor_order"));
     }
 
     #[test]

@@ -44,8 +44,9 @@
 //! with `[bridge.pwm]` (`min_us`, `max_us`, `spin_min`). With no command, or one flagged
 //! CMD_EXPIRED, every channel is `pwm.min_us` (disarmed).
 //!
-//! ArduPilot numbers its motors its own way; [`channels_for`] computes `channels` from the
-//! airframe's rotor positions ([`Airframe::rotor_positions`]) for its two quad frames:
+//! ArduPilot numbers its motors its own way; `[bridge] motor_order = "quad-x"` or
+//! `"quad-plus"` ([`quadrig::bridge::MotorOrder`]) maps the rig's motors onto them from the
+//! airframe's rotor positions ([`Airframe::rotor_positions`]):
 //!
 //! - `quad-x` (FRAME_CLASS 1, FRAME_TYPE 1): motor 1 front-right, 2 back-left,
 //!   3 front-left, 4 back-right;
@@ -55,7 +56,7 @@
 //! that is `channels = [3, 0, 2, 1]` for `quad-x`; for `plus` (rear, right, front, left)
 //! also `[3, 0, 2, 1]`, for `quad-plus`; for `rotorpy-hummingbird` (front-left,
 //! front-right, rear-right, rear-left) `[2, 0, 3, 1]` for `quad-x`. Write the result in
-//! the config's `[bridge] channels`. A physics that numbers its rotors as the rig does
+//! the config's `[bridge] channels`, or let `motor_order` do it. A physics that numbers its rotors as the rig does
 //! (the RotorPy backend of the tests) takes the default identity channels.
 
 use super::{BridgeOptions, BridgeSetupError, LinkWatch};
@@ -319,56 +320,6 @@ pub fn servo_of(
         frame_count,
         pwm,
     }
-}
-
-/// `[bridge] channels` for one of ArduPilot's motor orders (`quad-x` or `quad-plus`)
-/// given the rig's rotor positions (FLU, x front, y left): channel `c` is ArduPilot's
-/// motor `c + 1`. Each rig motor goes to the ArduPilot motor whose direction is nearest
-/// its own; the error names the order or the motors that do not fit.
-pub fn channels_for(order: &str, rotor_positions: &[[f64; 2]; 4]) -> Result<[usize; 4], String> {
-    let h = std::f64::consts::FRAC_1_SQRT_2;
-    let ap: [[f64; 2]; 4] = match order {
-        "quad-x" => [[h, -h], [-h, h], [h, h], [-h, -h]],
-        "quad-plus" => [[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]],
-        _ => {
-            return Err(format!(
-                "motor order `{order}` is not known (allowed: quad-x, quad-plus)"
-            ))
-        }
-    };
-    let mut out = [0usize; 4];
-    for (i, p) in rotor_positions.iter().enumerate() {
-        let n = (p[0] * p[0] + p[1] * p[1]).sqrt();
-        if !(n.is_finite() && n > 1e-9) {
-            return Err(format!("rotor {} has no direction from the centre", i + 1));
-        }
-        let (best, cos) = ap
-            .iter()
-            .enumerate()
-            .map(|(c, a)| (c, (a[0] * p[0] + a[1] * p[1]) / n))
-            .fold((0, f64::NEG_INFINITY), |b, x| if x.1 > b.1 { x } else { b });
-        if cos < (22.5f64).to_radians().cos() {
-            return Err(format!(
-                "rotor {} at ({:.3}, {:.3}) is not where any {order} motor is",
-                i + 1,
-                p[0],
-                p[1]
-            ));
-        }
-        if out[..i].contains(&best) {
-            return Err(format!(
-                "rotors {} and {} both sit at {order} motor {}",
-                out[..i]
-                    .iter()
-                    .position(|c| *c == best)
-                    .map_or(0, |j| j + 1),
-                i + 1,
-                best + 1
-            ));
-        }
-        out[i] = best;
-    }
-    Ok(out)
 }
 
 /// What a reply is, against the newest timestamp used.
@@ -774,24 +725,6 @@ mod tests {
         assert_eq!(classify(1.0, Some(1.0), p), Freshness::Duplicate);
         assert_eq!(classify(0.996, Some(1.0), p), Freshness::OutOfOrder);
         assert_eq!(classify(0.0, Some(1.0), p), Freshness::Reset);
-    }
-
-    #[test]
-    fn motor_orders_from_positions() {
-        let mut af = Airframe::hummingbird();
-        af.geometry = quadrig::model::Geometry::X;
-        let x = af.rotor_positions();
-        assert_eq!(channels_for("quad-x", &x), Ok([3, 0, 2, 1]));
-        af.geometry = quadrig::model::Geometry::Plus;
-        let plus = af.rotor_positions();
-        assert_eq!(channels_for("quad-plus", &plus), Ok([3, 0, 2, 1]));
-        // RotorPy's order: front-left, front-right, back-right, back-left.
-        let rp = Airframe::rotorpy_hummingbird().rotor_positions();
-        assert_eq!(channels_for("quad-x", &rp), Ok([2, 0, 3, 1]));
-        assert!(channels_for("quad-x", &plus)
-            .unwrap_err()
-            .contains("rotor 1"));
-        assert!(channels_for("hexa", &x).unwrap_err().contains("quad-x"));
     }
 
     #[test]
