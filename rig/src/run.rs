@@ -121,10 +121,10 @@ pub struct RunArgs {
     /// place to an external simulator or a vehicle: `px4-mavlink` (PX4's simulator MAVLink
     /// interface, e.g. jMAVSim, Gazebo Classic, RotorPy), `ardupilot-json` (ArduPilot's
     /// JSON physics interface) or `native` (the rig's own protocol; docs/bridges.md). The
-    /// controller and the mixer are the same processes whichever it is.
-    #[arg(long, value_name = "PLANT", default_value = "sim",
+    /// controller and the mixer are the same processes whichever it is [default: sim].
+    #[arg(long, value_name = "PLANT",
           value_parser = clap::builder::PossibleValuesParser::new(quadrig_runtime::bridge::BackendKind::NAMES))]
-    pub plant: String,
+    pub plant: Option<String>,
     /// The bridge's far end: px4-mavlink `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or
     /// `udp:HOST:PORT`; ardupilot-json HOST:PORT (default 127.0.0.1:9002); native
     /// HOST:PORT (default 127.0.0.1:9100).
@@ -806,7 +806,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
                 args.extend(["--prio".into(), pr.to_string()]);
             }
             if role == Role::Plant {
-                args.extend(["--backend".into(), a.plant.clone()]);
+                args.extend([
+                    "--backend".into(),
+                    a.plant.clone().unwrap_or_else(|| "sim".into()),
+                ]);
                 if let Some(p) = &a.plant_addr {
                     args.extend(["--peer".into(), p.clone()]);
                 }

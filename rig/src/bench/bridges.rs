@@ -189,7 +189,7 @@ fn measure(
         },
         controller: Some(ControllerKind::Fobsmc),
         mode: Some(Mode::Lockstep),
-        plant: kind.as_str().into(),
+        plant: Some(kind.as_str().into()),
         out: Some(dir.to_path_buf()),
         no_plots: true,
         bin_dir: Some(peers.bin_dir.clone()),

@@ -59,7 +59,7 @@
 //! the config's `[bridge] channels`, or let `motor_order` do it. A physics that numbers its rotors as the rig does
 //! (the RotorPy backend of the tests) takes the default identity channels.
 
-use super::{BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{check_config, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
 use crate::clock::now_ns;
 use crate::signals::termination_requested;
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
@@ -68,7 +68,7 @@ use quadrig::frames;
 use quadrig::model::Airframe;
 use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
-use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::net::UdpSocket;
 use std::time::Duration;
 
 /// The servo packet's magic number.
@@ -375,28 +375,9 @@ impl ArdupilotBridge {
         cfg: &RunConfig,
         opts: &BridgeOptions,
     ) -> Result<Self, BridgeSetupError> {
-        cfg.bridge
-            .validate(&cfg.airframe)
-            .map_err(|what| BridgeSetupError::Config {
-                backend: "ardupilot-json",
-                what,
-            })?;
-        let remote: SocketAddr = addr
-            .to_socket_addrs()
-            .ok()
-            .and_then(|mut a| a.next())
-            .ok_or_else(|| BridgeSetupError::Address(addr.into()))?;
-        let sock_err = |source| BridgeSetupError::Socket {
-            addr: addr.into(),
-            source,
-        };
-        let local = if remote.is_ipv4() {
-            "0.0.0.0:0"
-        } else {
-            "[::]:0"
-        };
-        let sock = UdpSocket::bind(local).map_err(sock_err)?;
-        sock.connect(remote).map_err(sock_err)?;
+        check_config(cfg, "ardupilot-json")?;
+        let remote = resolve(addr, addr)?;
+        let sock = udp_to(addr, remote)?;
         let rate = cfg.sim.rate_hz.round().clamp(1.0, f64::from(u16::MAX)) as u16;
         let mut b = ArdupilotBridge {
             sock,

@@ -17,6 +17,7 @@ pub mod px4;
 use quadrig::config::RunConfig;
 use quadrig::msg::{flags, PlantState};
 use quadrig::node::{LinkStats, PlantBackend, PlantNode};
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::Duration;
 
 /// Which plant the plant process flies: `--backend`.
@@ -135,6 +136,42 @@ pub enum BridgeSetupError {
         /// What does not fit (names the field and the allowed values).
         what: String,
     },
+}
+
+/// Refuses a `[bridge]` section that does not fit the airframe, for `backend`.
+pub(crate) fn check_config(cfg: &RunConfig, backend: &'static str) -> Result<(), BridgeSetupError> {
+    cfg.bridge
+        .validate(&cfg.airframe)
+        .map_err(|what| BridgeSetupError::Config { backend, what })
+}
+
+/// The first socket address `hostport` resolves to (`addr` names it in the error).
+pub(crate) fn resolve(addr: &str, hostport: &str) -> Result<SocketAddr, BridgeSetupError> {
+    hostport
+        .to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| BridgeSetupError::Address(addr.into()))
+}
+
+/// A setup error of the socket for `addr`.
+pub(crate) fn socket_error(addr: &str) -> impl Fn(std::io::Error) -> BridgeSetupError + '_ {
+    move |source| BridgeSetupError::Socket {
+        addr: addr.into(),
+        source,
+    }
+}
+
+/// A UDP socket on any local port of `remote`'s family, connected to it.
+pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, BridgeSetupError> {
+    let local = if remote.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
+    let sock = UdpSocket::bind(local).map_err(socket_error(addr))?;
+    sock.connect(remote).map_err(socket_error(addr))?;
+    Ok(sock)
 }
 
 /// Builds the plant backend `kind` for the run `cfg`; `peer` is the far end's address

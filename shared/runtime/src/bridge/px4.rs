@@ -13,7 +13,9 @@
 //! it drops), [`Assembler`] (messages to complete samples, counting repeats, reordering
 //! and resets) and [`to_plant_state`] (a sample to the rig's [`PlantState`]).
 
-use super::{BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{
+    check_config, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+};
 use crate::clock::now_ns;
 use crate::signals::termination_requested;
 use mavlink::dialects::common::{
@@ -28,7 +30,7 @@ use quadrig::model::Airframe;
 use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::net::{TcpStream, UdpSocket};
 use std::os::fd::{AsRawFd, RawFd};
 use std::time::{Duration, Instant};
 
@@ -446,35 +448,17 @@ impl Px4Bridge {
         cfg: &RunConfig,
         opts: &BridgeOptions,
     ) -> Result<Self, BridgeSetupError> {
-        cfg.bridge
-            .validate(&cfg.airframe)
-            .map_err(|what| BridgeSetupError::Config {
-                backend: "px4-mavlink",
-                what,
-            })?;
+        check_config(cfg, "px4-mavlink")?;
         let (udp, hostport) = match addr.split_once(':') {
             Some(("tcp", rest)) => (false, rest),
             Some(("udp", rest)) => (true, rest),
             _ => (false, addr),
         };
-        let remote: SocketAddr = hostport
-            .to_socket_addrs()
-            .ok()
-            .and_then(|mut a| a.next())
-            .ok_or_else(|| BridgeSetupError::Address(addr.into()))?;
-        let sock_err = |source| BridgeSetupError::Socket {
-            addr: addr.into(),
-            source,
-        };
+        let remote = resolve(addr, hostport)?;
+        let sock_err = socket_error(addr);
         let link = if udp {
-            let local = if remote.is_ipv4() {
-                "0.0.0.0:0"
-            } else {
-                "[::]:0"
-            };
-            let s = UdpSocket::bind(local).map_err(sock_err)?;
-            s.connect(remote).map_err(sock_err)?;
-            s.set_nonblocking(true).map_err(sock_err)?;
+            let s = udp_to(addr, remote)?;
+            s.set_nonblocking(true).map_err(&sock_err)?;
             Link::Udp(s)
         } else {
             let start = Instant::now();
@@ -495,8 +479,8 @@ impl Px4Bridge {
                     }
                 }
             };
-            stream.set_nodelay(true).map_err(sock_err)?;
-            stream.set_nonblocking(true).map_err(sock_err)?;
+            stream.set_nodelay(true).map_err(&sock_err)?;
+            stream.set_nonblocking(true).map_err(&sock_err)?;
             Link::Tcp(stream)
         };
         Ok(Px4Bridge {

@@ -15,7 +15,7 @@ pub mod wire;
 
 pub use serve::serve;
 
-use super::{BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
 use crate::clock::now_ns;
 use crate::signals::termination_requested;
 use quadrig::bridge::BridgeConfig;
@@ -24,7 +24,7 @@ use quadrig::frames;
 use quadrig::model::Airframe;
 use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
-use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 use wire::{cmd_flags, mask, Command, Frame, Header, Hello, Receiver, State, Verdict, MAX_FRAME};
 
@@ -176,22 +176,8 @@ impl NativeBridge {
         };
         // Fractions need a finite motor range (an ideal actuator has none: they go out 0).
         let fractions = cfg.bridge.validate(&cfg.airframe).is_ok();
-        let remote: SocketAddr = addr
-            .to_socket_addrs()
-            .ok()
-            .and_then(|mut a| a.next())
-            .ok_or_else(|| BridgeSetupError::Address(addr.into()))?;
-        let sock_err = |source| BridgeSetupError::Socket {
-            addr: addr.into(),
-            source,
-        };
-        let local = if remote.is_ipv4() {
-            "0.0.0.0:0"
-        } else {
-            "[::]:0"
-        };
-        let sock = UdpSocket::bind(local).map_err(sock_err)?;
-        sock.connect(remote).map_err(sock_err)?;
+        let remote = resolve(addr, addr)?;
+        let sock = udp_to(addr, remote)?;
         let period_ns = (1e9 / cfg.sim.rate_hz).round() as u64;
         let session = new_session();
         let mut b = NativeBridge {
