@@ -116,6 +116,10 @@ fn link_stats(report: &serde_json::Value) -> serde_json::Value {
 }
 
 fn fly(port: u16, out: &Path, mode: &str, extra: &[&str]) -> Output {
+    fly_scenario(port, out, mode, "fixed-point", extra)
+}
+
+fn fly_scenario(port: u16, out: &Path, mode: &str, scenario: &str, extra: &[&str]) -> Output {
     let addr = format!("127.0.0.1:{port}");
     let out = out.to_string_lossy();
     let mut args = vec![
@@ -129,7 +133,7 @@ fn fly(port: u16, out: &Path, mode: &str, extra: &[&str]) -> Output {
         "--rate",
         "250",
         "--scenario",
-        "fixed-point",
+        scenario,
         "--duration",
         "6",
         "--airframe",
@@ -157,12 +161,16 @@ fn iae(report: &serde_json::Value, ch: &str) -> f64 {
 }
 
 fn sim_reference(out: &Path) -> serde_json::Value {
+    sim_scenario(out, "fixed-point")
+}
+
+fn sim_scenario(out: &Path, scenario: &str) -> serde_json::Value {
     let out = out.to_string_lossy();
     rig(
         &[
             "sim",
             "--scenario",
-            "fixed-point",
+            scenario,
             "--rate",
             "250",
             "--duration",
@@ -292,6 +300,37 @@ fn lockstep_flight_matches_rig_sim() {
     let log = physics.finish(Duration::from_secs(10));
     // 1500 steps of the flight and the disarmed one at its end.
     assert!(log.contains("1501 steps"), "physics log: {log}");
+}
+
+/// The feasible spiral in lockstep against RotorPy without its aerodynamics: each
+/// channel's IAE within 20 % + 0.1 of `rig sim`'s on the same airframe (as over the PX4
+/// bridge; the small z and psi errors are at the level of the integrator's differences).
+/// Measured (6 s): x 2.619 / 2.565, y 0.980 / 0.840, z 0.054 / 0.007, psi 0.036 / 0.032.
+#[test]
+fn lockstep_feasible_spiral_matches_rig_sim() {
+    let _g = serial();
+    let Some(py) = ci_python("lockstep_feasible_spiral_matches_rig_sim") else {
+        return;
+    };
+    let dir = scratch("ardupilot-spiral");
+    let sim = sim_scenario(&dir, "spiral-feasible");
+    let port = free_port();
+    let physics = Physics::start(&py, port, &["--no-aero"]);
+    let out = fly_scenario(port, &dir, "lockstep", "spiral-feasible", &[]);
+    let report = out.ok_json("rig run over ardupilot-json, lockstep spiral");
+    let m = &report["metrics"];
+    for ch in ["x", "y", "z", "psi"] {
+        let (a, b) = (iae(m, ch), iae(&sim, ch));
+        eprintln!("ardupilot spiral, no aero: IAE {ch} {a:.4} vs rig sim {b:.4}");
+        assert!(
+            (a - b).abs() <= 0.2 * b + 0.1,
+            "IAE {ch}: bridge {a:.3} vs rig sim {b:.3}"
+        );
+    }
+    let link = link_stats(&report);
+    assert_eq!(link["fresh"], 1501, "{link}");
+    assert_eq!(link["bad"], 0, "{link}");
+    drop(physics);
 }
 
 /// Realtime at 250 Hz (step timeout 3 ms) with RotorPy's aerodynamics on: the flight

@@ -189,7 +189,8 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
 /// lockstep against RotorPy, with and without its aerodynamics. Without them RotorPy's
 /// vehicle is the rig's model, and the two flights must agree per channel within 20 % +
 /// 0.1 (a mean error of 1 cm, or 0.01 rad, over the 10 s): what is left is RotorPy's
-/// integrator and its IMU noise (always on in its PX4 vehicle), the rates the bridge flies.
+/// own (its integrator, and here its IMU noise, always on in its PX4 vehicle, in the rates
+/// the bridge flies); over the ArduPilot bridge, with no noise, y differs by as much.
 /// With them, the spiral's speed brings in the frame and rotor drag that the rig's model
 /// leaves out, and the tracking error roughly doubles (measured: IAE sum 6.59 against
 /// 3.45; the fixed point, flown mostly at rest, differs by 18 %): bounded at 2.5x.
