@@ -740,3 +740,82 @@ fn duration_and_size_flags_out_of_range_are_refused() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The bridge example (`examples/px4-sih-quadx.toml`: a custom quad X in PX4's motor
+/// order with `[bridge] motor_order = "quad-x"`) resolves, keeps its section in the
+/// resolved configuration the processes take, and its vehicle flies the fixed point in
+/// the rig's own simulator; a motor order that does not fit the rotors is refused by the
+/// bridge, naming the field.
+#[test]
+fn the_bridge_example_resolves_and_flies() {
+    let example =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/px4-sih-quadx.toml");
+    let ex = example.to_str().expect("utf-8 path");
+    let printed = rig(&["run", "--print-config", "--config", ex]);
+    assert!(
+        printed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&printed.stderr)
+    );
+    let text = String::from_utf8_lossy(&printed.stdout);
+    assert!(text.contains("motor_order = \"quad-x\""), "{text}");
+    assert!(text.contains("geometry = \"custom\""), "{text}");
+    let d = tmp("bridge-example");
+    let out = d.display().to_string();
+    let r = json(&rig(&[
+        "sim",
+        "--config",
+        ex,
+        "--rate",
+        "250",
+        "--json",
+        "--no-plots",
+        "--out",
+        &out,
+    ]));
+    let p = &r["final_state"]["pos"];
+    let err = (0..3)
+        .map(|i| (p[i].as_f64().expect("pos") - [10.0, 5.0, 3.0][i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(err < 0.1, "final position error {err} m: {r}");
+    // quad-plus cannot place rotors at 45 degrees: the plant's bridge refuses it at setup.
+    let bad = d.join("plus.toml");
+    std::fs::write(
+        &bad,
+        std::fs::read_to_string(&example)
+            .expect("example")
+            .replace("motor_order = \"quad-x\"", "motor_order = \"quad-plus\""),
+    )
+    .expect("write");
+    let printed = rig(&[
+        "run",
+        "--print-config",
+        "--config",
+        &bad.display().to_string(),
+    ]);
+    let cfg = d.join("resolved.toml");
+    std::fs::write(&cfg, &printed.stdout).expect("write");
+    let o = Command::new(bin_dir().join("plant-proc"))
+        .args([
+            "--backend",
+            "ardupilot-json",
+            "--peer",
+            "127.0.0.1:9",
+            "--prefix",
+            "quadrig-bad-order",
+        ])
+        .args([
+            "--connect-timeout",
+            "0.5",
+            "--config",
+            &cfg.display().to_string(),
+        ])
+        .args(["--out-dir", &d.join("o").display().to_string()])
+        .output()
+        .expect("run plant-proc");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("bridge.motor_order = \"quad-plus\""), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
