@@ -33,7 +33,8 @@ struct Args {
     #[arg(long, value_name = "ADDR")]
     peer: Option<String>,
     /// Over a bridge: how long one step waits for a fresh state before it flies on with
-    /// the newest one held, in milliseconds, (0, 60000].
+    /// the newest one held, in milliseconds, (0, 60000]; in realtime at most half a
+    /// period as well.
     #[arg(long, value_name = "MS", default_value_t = 20.0)]
     step_timeout_ms: f64,
     /// Over a bridge: silence after which the link is lost, in milliseconds, (0, 60000].

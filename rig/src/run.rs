@@ -136,7 +136,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub link_timeout_ms: Option<f64>,
     /// Over a bridge: how long one step waits for a fresh state before the plant flies on
-    /// with the newest one held, in ms, in (0, 60000] [default: 20].
+    /// with the newest one held, in ms, in (0, 60000]; in realtime at most half a period
+    /// as well [default: 20].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub step_timeout_ms: Option<f64>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
