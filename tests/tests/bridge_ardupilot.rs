@@ -9,7 +9,7 @@
 //! aerodynamics (parasitic drag, rotor drag, translational lift), which the preset does
 //! not model, are off (`--no-aero`) where a flight is compared with `rig sim`.
 
-use quadrig_e2e::{ci_python, rig, scratch, serial, Output};
+use quadrig_e2e::{ci_python, free_udp_port, rig, scratch, serial, Output};
 use quadrig_runtime::bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
 use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
@@ -22,13 +22,6 @@ fn script() -> PathBuf {
 }
 
 /// A free UDP port on loopback (bound and released).
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .expect("free port")
-}
-
 /// The physics, started and waited for (its "listening" line, at most 90 s: importing
 /// RotorPy is slow on a loaded machine). Killed on drop.
 struct Physics {
@@ -199,7 +192,7 @@ fn servo_bytes_and_replies_as_both_ends_read_them() {
     };
     let dir = scratch("ardupilot-bytes");
     let log = dir.join("packets.jsonl");
-    let port = free_port();
+    let port = free_udp_port();
     let physics = Physics::start(&py, port, &["--log", &log.to_string_lossy()]);
     let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
     sock.connect(("127.0.0.1", port)).expect("connect");
@@ -279,7 +272,7 @@ fn lockstep_flight_matches_rig_sim() {
     };
     let dir = scratch("ardupilot-lockstep");
     let sim = sim_reference(&dir);
-    let port = free_port();
+    let port = free_udp_port();
     let physics = Physics::start(&py, port, &["--no-aero"]);
     let out = fly(port, &dir, "lockstep", &[]);
     let report = out.ok_json("rig run over ardupilot-json, lockstep");
@@ -314,7 +307,7 @@ fn lockstep_feasible_spiral_matches_rig_sim() {
     };
     let dir = scratch("ardupilot-spiral");
     let sim = sim_scenario(&dir, "spiral-feasible");
-    let port = free_port();
+    let port = free_udp_port();
     let physics = Physics::start(&py, port, &["--no-aero"]);
     let out = fly_scenario(port, &dir, "lockstep", "spiral-feasible", &[]);
     let report = out.ok_json("rig run over ardupilot-json, lockstep spiral");
@@ -344,7 +337,7 @@ fn realtime_flight_tracks() {
         return;
     };
     let dir = scratch("ardupilot-realtime");
-    let port = free_port();
+    let port = free_udp_port();
     let _physics = Physics::start(&py, port, &[]);
     let out = fly(port, &dir, "realtime", &["--step-timeout-ms", "3"]);
     let report = out.ok_json("rig run over ardupilot-json, realtime");
@@ -371,7 +364,7 @@ fn dropped_packets_are_resent() {
         return;
     };
     let dir = scratch("ardupilot-drops");
-    let port = free_port();
+    let port = free_udp_port();
     let physics = Physics::start(
         &py,
         port,
@@ -429,7 +422,7 @@ fn physics_reset_is_counted_and_survived() {
         return;
     };
     let dir = scratch("ardupilot-reset");
-    let port = free_port();
+    let port = free_udp_port();
     let _physics = Physics::start(&py, port, &["--no-aero", "--reset-at", "2.0"]);
     let out = fly(port, &dir, "lockstep", &[]);
     let report = out.ok_json("rig run over ardupilot-json with a physics reset");

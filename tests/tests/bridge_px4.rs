@@ -6,20 +6,13 @@
 //! its own rotor order, positions and spins, so RotorPy's rotor i is the rig's motor i
 //! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
-use quadrig_e2e::{ci_python, rig_json, scratch, serial, spawn_rig, u, wait_output};
+use quadrig_e2e::{ci_python, free_tcp_port, rig_json, scratch, serial, spawn_rig, u, wait_output};
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(180);
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
 
 fn driver(py: &Path, port: u16, seconds: f64, aero: bool) -> Child {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/rotorpy_px4.py");
@@ -102,7 +95,7 @@ fn fly(
     let dir = scratch(what);
     let out = dir.to_str().expect("utf-8 path");
     let sim = rig_json(&[&["sim"][..], &common(out, scenario)].concat(), T);
-    let port = free_port();
+    let port = free_tcp_port();
     let drv = driver(&py, port, 10.0, aero);
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
@@ -237,7 +230,7 @@ fn killing_the_simulator_mid_flight_is_a_lost_link() {
     let _g = serial();
     let dir = scratch("px4_kill");
     let out = dir.to_str().expect("utf-8 path");
-    let port = free_port();
+    let port = free_tcp_port();
     let mut drv = driver(&py, port, 10.0, true);
     let addr = format!("tcp:127.0.0.1:{port}");
     let rig = spawn_rig(

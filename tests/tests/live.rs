@@ -14,11 +14,6 @@ use tungstenite::Message;
 const T: Duration = Duration::from_secs(120);
 const ROLES: [&str; 3] = ["plant", "ctrl", "mixer"];
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
-}
-
 fn keep_off_last_cpu() {
     let n = std::thread::available_parallelism().map_or(1, |n| n.get());
     if n < 2 {
@@ -62,7 +57,7 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
     // The client runs off the rig's CPU (the last one), as a user's Foxglove should: its
     // socket reads would otherwise run the loopback's softirq work on the rig's CPU.
     keep_off_last_cpu();
-    let port = free_port();
+    let port = free_tcp_port();
     let addr = format!("127.0.0.1:{port}");
     let mut args = flight.to_vec();
     args.extend(["--live", &addr]);
