@@ -341,3 +341,30 @@ pub fn free_udp_port() -> u16 {
         .map(|a| a.port())
         .expect("a free UDP port")
 }
+
+/// A run that lost its bridge's link: it failed, its error names `link` (e.g.
+/// `native udp:`), the plant's counters say the link was lost once, and the mixer's
+/// failsafe entered with reason `link`. Returns the report and that entry's time, s.
+pub fn assert_link_lost(o: &Output, link: &str) -> (serde_json::Value, f64) {
+    assert_ne!(
+        o.code,
+        Some(0),
+        "a lost link must fail the run:\n{}",
+        o.stderr
+    );
+    assert!(
+        o.stderr.contains(&format!("link lost: {link}")),
+        "the error names the link `{link}`:\n{}",
+        o.stderr
+    );
+    let r = o.json();
+    let counters = &r["timing"]["plant"]["link"];
+    assert_eq!(u(&counters["lost"]), 1, "{counters}");
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    let enter = fs
+        .iter()
+        .find(|e| e["kind"] == "enter" && e["reason"] == "link")
+        .unwrap_or_else(|| panic!("no failsafe entry for the link: {fs:?}"));
+    let t = enter["t_s"].as_f64().expect("t_s");
+    (r, t)
+}

@@ -8,7 +8,7 @@ use quadrig::config::RunConfig;
 use quadrig::msg::{flags, MotorCmd};
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::telemetry::TelemetryRow;
-use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial, telemetry_of, u};
+use quadrig_e2e::{assert_link_lost, ci_python, rig, rig_json, scratch, serial, telemetry_of, u};
 use quadrig_runtime::bridge::native::{serve, wire, NativeBridge};
 use quadrig_runtime::bridge::BridgeOptions;
 use std::io::BufRead;
@@ -290,20 +290,8 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
     let (client, addr) = start_client(&py, &["--stop-after", "2"]);
     let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
     stop(client);
-    assert_ne!(
-        o.code,
-        Some(0),
-        "a lost link must fail the run:\n{}",
-        o.stderr
-    );
-    assert!(
-        o.stderr.contains("link lost: native udp:"),
-        "the error names the link:\n{}",
-        o.stderr
-    );
-    let r = o.json();
+    let (r, t) = assert_link_lost(&o, "native udp:");
     let link = &r["timing"]["plant"]["link"];
-    assert_eq!(u(&link["lost"]), 1, "{link}");
     // Bounded: 200 ms of silence is 50 periods at 250 Hz before LINK_LOST, then
     // stale_periods + 2 = 5 more under the failsafe; a few more for host stalls.
     let missing = u(&link["missing"]);
@@ -311,12 +299,6 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
         (1..=50 + 5 + 10).contains(&missing),
         "{missing} missing steps: {link}"
     );
-    let fs = r["failsafe"].as_array().expect("failsafe events");
-    let enter = fs
-        .iter()
-        .find(|e| e["kind"] == "enter" && e["reason"] == "link")
-        .unwrap_or_else(|| panic!("no failsafe entry for the link: {fs:?}"));
-    let t = enter["t_s"].as_f64().expect("t_s");
     eprintln!("link loss: failsafe entered at t = {t:.3} s, {missing} missing steps; {link}");
     assert!(t > 1.5 && t < 4.0, "failsafe entered at t = {t} s");
     let _ = std::fs::remove_dir_all(&dir);

@@ -6,7 +6,10 @@
 //! its own rotor order, positions and spins, so RotorPy's rotor i is the rig's motor i
 //! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
-use quadrig_e2e::{ci_python, free_tcp_port, rig_json, scratch, serial, spawn_rig, u, wait_output};
+use quadrig_e2e::{
+    assert_link_lost, ci_python, free_tcp_port, rig_json, scratch, serial, spawn_rig, u,
+    wait_output,
+};
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -263,27 +266,9 @@ fn killing_the_simulator_mid_flight_is_a_lost_link() {
     let _ = drv.wait();
     let o = wait_output(rig, T);
     let took = killed.elapsed();
-    assert_ne!(
-        o.code,
-        Some(0),
-        "a lost link must fail the run:\n{}",
-        o.stderr
-    );
-    assert!(
-        o.stderr.contains("link lost: px4-mavlink tcp:127.0.0.1"),
-        "the error names the link:\n{}",
-        o.stderr
-    );
-    let r = o.json();
+    let (r, t) = assert_link_lost(&o, "px4-mavlink tcp:127.0.0.1");
     let link = &r["timing"]["plant"]["link"];
-    assert_eq!(u(&link["lost"]), 1, "{link}");
-    let fs = r["failsafe"].as_array().expect("failsafe events");
-    assert!(
-        fs.iter()
-            .any(|e| e["kind"] == "enter" && e["reason"] == "link"),
-        "no failsafe entry for the link: {fs:?}"
-    );
-    eprintln!("kill: the run ended {took:?} after the kill; link {link}");
+    eprintln!("kill: failsafe at t = {t:.3} s, the run ended {took:?} after the kill; {link}");
     // The launcher ends the others after the plant; all of it well within seconds.
     assert!(took < Duration::from_secs(20), "took {took:?}");
 }
