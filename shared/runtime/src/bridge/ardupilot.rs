@@ -2,7 +2,7 @@
 //!
 //! Each step the rig sends the physics backend (UDP, default `127.0.0.1:9002`) one
 //! 40-byte little-endian servo packet, and the backend answers the sender with one JSON
-//! object (ArduPilot's `libraries/SITL/examples/JSON/readme.md`):
+//! object (as ArduPilot documents its SIM_JSON backend, in its SITL JSON example):
 //!
 //! | offset | field         | type       | meaning                                      |
 //! |--------|---------------|------------|----------------------------------------------|
