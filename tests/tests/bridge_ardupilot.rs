@@ -353,6 +353,15 @@ fn realtime_flight_tracks() {
     );
 }
 
+/// The count the physics log gives before ` WORD` (`... 30 dropped, 31 garbage ...`).
+fn count_in(log: &str, word: &str) -> u64 {
+    log.split(&format!(" {word}"))
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no `{word}` count in the physics log: {log}"))
+}
+
 /// The physics ignores every 50th packet and sends every 40th reply truncated first: each
 /// drop is re-sent after the step timeout, each truncated reply counted bad, and the
 /// flight goes on as if nothing happened (lockstep: the same physics steps). Measured: 30
@@ -376,12 +385,7 @@ fn dropped_packets_are_resent() {
     assert!(err < 0.1, "final position error {err} m");
     let link = link_stats(&report);
     let log = physics.finish(Duration::from_secs(10));
-    let dropped: u64 = log
-        .split(" dropped")
-        .next()
-        .and_then(|s| s.rsplit(' ').next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no drop count in the physics log: {log}"));
+    let dropped: u64 = count_in(&log, "dropped");
     assert!(dropped >= 25, "physics dropped only {dropped}: {log}");
     // Every drop costs one re-send (a handshake packet dropped is re-sent uncounted); a
     // reply merely later than the step timeout is re-sent as well, and its second reply
@@ -395,12 +399,7 @@ fn dropped_packets_are_resent() {
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
     // Every truncated datagram is counted bad and dropped; the whole reply after it is used.
-    let garbage: u64 = log
-        .split(" garbage")
-        .next()
-        .and_then(|s| s.rsplit(' ').next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no garbage count in the physics log: {log}"));
+    let garbage: u64 = count_in(&log, "garbage");
     assert!(
         garbage >= 30,
         "physics sent only {garbage} truncated replies: {log}"
