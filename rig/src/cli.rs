@@ -39,6 +39,20 @@ pub struct FlightOptions {
     pub config: Option<PathBuf>,
 }
 
+/// What a flight's run directory keeps besides its metrics and config.
+#[derive(Args, Debug, Clone, Default)]
+pub struct RecordingOptions {
+    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
+    #[arg(long)]
+    pub csv: bool,
+    /// How flight.mcap's chunks are compressed: lz4 (fast; the 100 s spiral at 1 kHz is
+    /// 0.43 of its CSV), zstd (level 16: under a third of the CSV, about 60 ms of CPU per
+    /// second of flight at 1 kHz) or zstd-N, N in 1..=22. Every MCAP reader decodes both.
+    #[arg(long, value_name = "CODEC", default_value = "lz4",
+          value_parser = crate::recording::Compression::parse)]
+    pub compression: crate::recording::Compression,
+}
+
 /// A clap value parser for a flag in seconds, `lo < S <= hi`: the one check
 /// ([`quadrig::config::parse_seconds_in`]) behind every duration flag of `rig`.
 pub fn seconds_arg(flag: &str, s: &str, lo: f64, hi: f64) -> Result<f64, String> {

@@ -22,7 +22,7 @@ mod tune;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use cli::{parse_controller, parse_motor_speeds, FlightOptions};
+use cli::{parse_controller, parse_motor_speeds, FlightOptions, RecordingOptions};
 use quadrig::control::ControllerKind;
 use quadrig::sim::{evaluate, MetricsReport};
 use std::path::{Path, PathBuf};
@@ -88,9 +88,8 @@ struct SimArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
-    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
-    #[arg(long)]
-    csv: bool,
+    #[command(flatten)]
+    rec: RecordingOptions,
 }
 
 #[derive(clap::Args, Debug)]
@@ -106,9 +105,8 @@ struct CompareArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
-    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
-    #[arg(long)]
-    csv: bool,
+    #[command(flatten)]
+    rec: RecordingOptions,
 }
 
 #[derive(clap::Args, Debug)]
@@ -127,9 +125,8 @@ struct SweepArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
-    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
-    #[arg(long)]
-    csv: bool,
+    #[command(flatten)]
+    rec: RecordingOptions,
     /// Re-tune FOBSMC at each alpha (rig tune's options) and plot the held-out cost with its
     /// CI against alpha; needs --out-dir.
     #[arg(long)]
@@ -210,8 +207,9 @@ fn with_dir(mut v: serde_json::Value, dir: &Path) -> serde_json::Value {
 fn fly_recorded(
     dir: &Path,
     cfg: &quadrig::config::RunConfig,
+    compression: recording::Compression,
 ) -> anyhow::Result<(quadrig::sim::Flight, recording::Streamer)> {
-    let mut rec = recording::Streamer::start(dir, cfg)?;
+    let mut rec = recording::Streamer::start(dir, cfg, compression)?;
     let flight =
         quadrig::sim::simulate_blocks(cfg, recording::CYCLES_PER_CHUNK, &mut |b| rec.push(b));
     Ok((flight, rec))
@@ -236,9 +234,9 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
         &a.out,
         &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
     )?;
-    let (flight, rec) = fly_recorded(&dir, &cfg)?;
+    let (flight, rec) = fly_recorded(&dir, &cfg, a.rec.compression)?;
     let m = evaluate(&cfg, &flight.rows, &flight.final_state);
-    output::write_flight(&dir, &cfg, &flight.rows, &m, a.csv, Some(rec))?;
+    output::write_flight(&dir, &cfg, &flight.rows, &m, a.rec.csv, rec)?;
     if !a.no_plots {
         plot::flight_plots(
             &dir,
@@ -278,7 +276,7 @@ fn batch(
     stem: &str,
     cfgs: &[(String, quadrig::config::RunConfig)],
     json: bool,
-    csv: bool,
+    rec: &RecordingOptions,
     plots: Option<BatchPlot>,
     table: impl Fn(&[Flown]) -> String,
 ) -> anyhow::Result<()> {
@@ -290,9 +288,9 @@ fn batch(
         progress.step(label.replacen('-', " ", 1));
         let sub = dir.join(label);
         std::fs::create_dir(&sub).with_context(|| format!("creating {}", sub.display()))?;
-        let (flight, rec) = fly_recorded(&sub, cfg)?;
+        let (flight, streamer) = fly_recorded(&sub, cfg, rec.compression)?;
         let m = evaluate(cfg, &flight.rows, &flight.final_state);
-        output::write_flight(&sub, cfg, &flight.rows, &m, csv, Some(rec))?;
+        output::write_flight(&sub, cfg, &flight.rows, &m, rec.csv, streamer)?;
         flown.push((label.clone(), flight.rows, m));
         progress.inc(1);
     }
@@ -337,7 +335,7 @@ fn compare(a: CompareArgs) -> anyhow::Result<()> {
         .map(|k| Ok((k.as_str().to_string(), a.flight.resolve(Some(k), None)?)))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let plots = (!a.no_plots).then_some(BatchPlot::Flights);
-    batch(&a.out, "compare", &cfgs, a.json, a.csv, plots, |flown| {
+    batch(&a.out, "compare", &cfgs, a.json, &a.rec, plots, |flown| {
         paper::comparison_table(&flown.iter().map(|f| &f.2).collect::<Vec<_>>())
     })
 }
@@ -374,7 +372,7 @@ fn sweep(a: SweepArgs) -> anyhow::Result<()> {
         "sweep-alpha",
         &cfgs,
         a.json,
-        a.csv,
+        &a.rec,
         plots,
         |flown| {
             paper::sweep_table(

@@ -129,17 +129,17 @@ pub fn read_telemetry(path: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
 
 /// Writes `config.toml`, `flight.mcap` and `metrics.json` of one flight into `dir`, and
 /// `telemetry.csv` with `csv`; the recording takes the chunks `streamed` built during the
-/// flight, if any.
+/// flight.
 pub fn write_flight(
     dir: &Path,
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     m: &MetricsReport,
     csv: bool,
-    streamed: Option<crate::recording::Streamer>,
+    streamed: crate::recording::Streamer,
 ) -> anyhow::Result<()> {
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
-    crate::recording::write_with(dir, cfg, rows, None, streamed)?;
+    crate::recording::write_with(dir, cfg, rows, None, Ok(streamed))?;
     if csv {
         write_telemetry(&dir.join("telemetry.csv"), rows)?;
     }

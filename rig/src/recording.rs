@@ -71,6 +71,74 @@ pub fn pose_every(pn: u64) -> u64 {
 /// chunks would compress no better: LZ4 looks back 64 KiB at most.
 pub const CYCLES_PER_CHUNK: usize = 4096;
 
+/// How the chunks are compressed (`--compression`). Both are MCAP's own names, which
+/// every MCAP reader decodes (PyPI `mcap` with its `lz4` and `zstandard` dependencies,
+/// Foxglove), and both are pure Rust here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compression {
+    /// LZ4 frames (`lz4_flex`): fast enough to keep up with the simulator; the default.
+    #[default]
+    Lz4,
+    /// Zstandard at a level in [`Compression::ZSTD_LEVELS`] (`structured-zstd`). From
+    /// level 16 (an optimal parser) the 100 s spiral at 1 kHz is under a third of its CSV,
+    /// at some 60 ms of CPU per second of flight.
+    Zstd(i32),
+}
+
+impl Compression {
+    /// The zstd levels accepted, C zstd's positive range.
+    pub const ZSTD_LEVELS: std::ops::RangeInclusive<i32> = 1..=22;
+    /// The level of a bare `zstd`.
+    pub const ZSTD_DEFAULT_LEVEL: i32 = 16;
+
+    /// Parses `lz4`, `zstd` (level [`Compression::ZSTD_DEFAULT_LEVEL`]) or `zstd-N`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let levels = Self::ZSTD_LEVELS;
+        let allowed = format!(
+            "lz4, zstd (level {}) or zstd-N, N in {}..={}",
+            Self::ZSTD_DEFAULT_LEVEL,
+            levels.start(),
+            levels.end()
+        );
+        match s {
+            "lz4" => Ok(Self::Lz4),
+            "zstd" => Ok(Self::Zstd(Self::ZSTD_DEFAULT_LEVEL)),
+            _ => match s.strip_prefix("zstd-").map(str::parse::<i32>) {
+                Some(Ok(n)) if levels.contains(&n) => Ok(Self::Zstd(n)),
+                _ => Err(format!("`{s}` (allowed: {allowed})")),
+            },
+        }
+    }
+
+    /// The chunk record's `compression` field.
+    fn mcap_name(self) -> &'static str {
+        match self {
+            Self::Lz4 => "lz4",
+            Self::Zstd(_) => "zstd",
+        }
+    }
+
+    /// One chunk's records, compressed.
+    fn compress(self, raw: &[u8]) -> anyhow::Result<Vec<u8>> {
+        match self {
+            Self::Lz4 => lz4(raw),
+            Self::Zstd(level) => Ok(structured_zstd::encoding::compress_to_vec(
+                raw,
+                structured_zstd::encoding::CompressionLevel::Level(level),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Compression {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Lz4 => f.write_str("lz4"),
+            Self::Zstd(n) => write!(f, "zstd-{n}"),
+        }
+    }
+}
+
 /// The CDR encapsulation header: plain CDR, little endian.
 const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
@@ -80,8 +148,7 @@ pub const ROS2_SCHEMAS: [(&str, &str); 5] = [
     (
         "quadrig/msg/PlantState",
         "# The state x_k of cycle k.\n\
-         uint64 tick # cycle index k\n\
-         float64 t # simulated time k T, s\n\
+         uint64 tick # cycle index k (its time k T is the log time)\n\
          float64[3] pos # position (world, z up), m\n\
          float64[3] vel # velocity, m/s\n\
          float64[3] euler # phi, theta, psi (ZYX), rad\n\
@@ -133,10 +200,8 @@ pub const ROS2_SCHEMAS: [(&str, &str); 5] = [
 /// `quadrig/msg/PlantState`: the state x_k of cycle k.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateMsg {
-    /// Cycle index k.
+    /// Cycle index k (its time, k T, is the message's log time).
     pub tick: u64,
-    /// Simulated time k T, s.
-    pub t: f64,
     /// Position (world, z up), m.
     pub pos: [f64; 3],
     /// Velocity, m/s.
@@ -245,7 +310,6 @@ impl StateMsg {
     fn encode(&self, b: &mut Vec<u8>) {
         b.extend_from_slice(&CDR_LE);
         b.extend_from_slice(&self.tick.to_le_bytes());
-        put_f64s(b, &[self.t]);
         put_f64s(b, &self.pos);
         put_f64s(b, &self.vel);
         put_f64s(b, &self.euler);
@@ -254,12 +318,20 @@ impl StateMsg {
         b.extend_from_slice(&self.flags.to_le_bytes());
     }
 
+    /// The CDR size of a message, and of one written before `t` left the schema (its
+    /// `float64 t` after the tick, equal to tick x period, is skipped when read).
+    const SIZE: usize = 4 + 8 + 16 * 8 + 4;
+    const SIZE_WITH_T: usize = Self::SIZE + 8;
+
     /// Decodes a CDR message of `quadrig/msg/PlantState`.
     pub fn decode(data: &[u8]) -> anyhow::Result<Self> {
         let mut r = Cdr::new(data)?;
+        let tick = r.u64()?;
+        if data.len() == Self::SIZE_WITH_T {
+            r.f64()?;
+        }
         let m = Self {
-            tick: r.u64()?,
-            t: r.f64()?,
+            tick,
             pos: r.f64s()?,
             vel: r.f64s()?,
             euler: r.f64s()?,
@@ -799,6 +871,7 @@ struct BuiltChunk {
     end: u64,
     uncompressed_size: u64,
     uncompressed_crc: u32,
+    compression: Compression,
     compressed: Vec<u8>,
     /// Messages per channel id.
     counts: [u64; id::COUNT + 1],
@@ -859,8 +932,8 @@ fn lz4(raw: &[u8]) -> anyhow::Result<Vec<u8>> {
 
 impl ChunkBuf {
     /// Compresses the chunk; gives back the raw buffer.
-    fn finish(self) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
-        let compressed = lz4(&self.raw)?;
+    fn finish(self, compression: Compression) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
+        let compressed = compression.compress(&self.raw)?;
         let built = BuiltChunk {
             start: if self.start == u64::MAX {
                 0
@@ -870,6 +943,7 @@ impl ChunkBuf {
             end: self.end,
             uncompressed_size: self.raw.len() as u64,
             uncompressed_crc: crc32fast::hash(&self.raw),
+            compression,
             compressed,
             counts: self.counts,
         };
@@ -1109,7 +1183,7 @@ fn row_chunk(
     rows: &[TelemetryRow],
     r0: usize,
     procs: Option<&ProcLogs>,
-    pn: u64,
+    (pn, compression): (u64, Compression),
     mut pose_seq: u32,
     raw: Vec<u8>,
 ) -> anyhow::Result<(BuiltChunk, Vec<u8>)> {
@@ -1124,7 +1198,6 @@ fn row_chunk(
         let (pp, cp, mp) = publish_times(procs, i, log);
         let state = StateMsg {
             tick: k,
-            t: r.t,
             pos: r.pos,
             vel: r.vel,
             euler: r.euler,
@@ -1170,7 +1243,7 @@ fn row_chunk(
             pose_seq += 1;
         }
     }
-    b.finish()
+    b.finish(compression)
 }
 
 /// The last chunk: the reference path (at the first tick), the events (each at the first
@@ -1180,7 +1253,7 @@ fn final_chunk(
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
-    pn: u64,
+    (pn, compression): (u64, Compression),
 ) -> anyhow::Result<BuiltChunk> {
     let mut b = ChunkBuf::new(Vec::with_capacity(64 << 10));
     let t0 = rows.first().map_or(0, |r| r.tick) * pn;
@@ -1204,7 +1277,7 @@ fn final_chunk(
     if let Some((r, plog, publ)) = last_pose {
         put_pose(&mut b, r, poses, plog, publ);
     }
-    Ok(b.finish()?.0)
+    Ok(b.finish(compression)?.0)
 }
 
 /// `flight.mcap.tmp` being written: the data section as chunks come, then the summary.
@@ -1290,7 +1363,7 @@ impl FileWriter {
         h.u64(c.end);
         h.u64(c.uncompressed_size);
         h.u32(c.uncompressed_crc);
-        h.string("lz4");
+        h.string(c.compression.mcap_name());
         h.u64(c.compressed.len() as u64);
         let len = (h.len() - at - 9 + c.compressed.len()) as u64;
         h[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
@@ -1398,6 +1471,7 @@ impl FileWriter {
 /// directory's `flight.mcap.tmp`, so that only the last, partial chunk and the summary are
 /// left for [`write_with`]. The file is byte for byte the one [`write`] makes.
 pub struct Streamer {
+    compression: Compression,
     tx: Option<std::sync::mpsc::Sender<Vec<TelemetryRow>>>,
     back: std::sync::mpsc::Receiver<Vec<TelemetryRow>>,
     worker: Option<std::thread::JoinHandle<anyhow::Result<FileWriter>>>,
@@ -1406,7 +1480,7 @@ pub struct Streamer {
 
 impl Streamer {
     /// Starts recording a flight of `cfg` (the simulator: no process logs) into `dir`.
-    pub fn start(dir: &Path, cfg: &RunConfig) -> anyhow::Result<Self> {
+    pub fn start(dir: &Path, cfg: &RunConfig, compression: Compression) -> anyhow::Result<Self> {
         let pn = period_ns(cfg);
         let mut file = FileWriter::create(dir, cfg, false)?;
         let (tx, rx) = std::sync::mpsc::channel::<Vec<TelemetryRow>>();
@@ -1414,21 +1488,47 @@ impl Streamer {
         let worker = std::thread::Builder::new()
             .name("mcap-chunks".into())
             .spawn(move || -> anyhow::Result<FileWriter> {
-                let mut r0 = 0;
-                let mut pose_seq = 0u32;
-                let mut raw = Vec::new();
-                for block in rx {
-                    let (c, r) = row_chunk(&block, r0, None, pn, pose_seq, raw)?;
-                    raw = r;
-                    file.chunk(&c)?;
-                    r0 += block.len();
-                    pose_seq += block.iter().filter(|r| pose_due(r, pn)).count() as u32;
-                    let _ = back_tx.send(block);
+                let (mut r0, mut pose_seq) = (0, 0u32);
+                let mut raws: Vec<Vec<u8>> = Vec::new();
+                // The blocks waiting are built at once, in parallel (zstd's optimal parser
+                // is slower than the flight), and written in order.
+                while let Ok(first) = rx.recv() {
+                    let blocks: Vec<_> = std::iter::once(first).chain(rx.try_iter()).collect();
+                    let starts: Vec<(usize, u32)> = blocks
+                        .iter()
+                        .map(|b| {
+                            let at = (r0, pose_seq);
+                            r0 += b.len();
+                            pose_seq += b.iter().filter(|r| pose_due(r, pn)).count() as u32;
+                            at
+                        })
+                        .collect();
+                    if raws.len() < blocks.len() {
+                        raws.resize_with(blocks.len(), Vec::new);
+                    }
+                    let built = blocks
+                        .par_iter()
+                        .zip(&starts)
+                        .zip(&mut raws[..blocks.len()])
+                        .map(|((b, &(r0, seq)), raw)| {
+                            let (c, r) =
+                                row_chunk(b, r0, None, (pn, compression), seq, std::mem::take(raw))?;
+                            *raw = r;
+                            Ok(c)
+                        })
+                        .collect::<anyhow::Result<Vec<BuiltChunk>>>()?;
+                    for c in &built {
+                        file.chunk(c)?;
+                    }
+                    for b in blocks {
+                        let _ = back_tx.send(b);
+                    }
                 }
                 Ok(file)
             })
             .context("starting the recording thread")?;
         Ok(Self {
+            compression,
             tx: Some(tx),
             back,
             worker: Some(worker),
@@ -1472,19 +1572,26 @@ pub fn write(
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
+    compression: Compression,
 ) -> anyhow::Result<()> {
-    write_with(dir, cfg, rows, procs, None)
+    write_with(dir, cfg, rows, procs, Err(compression))
 }
 
 /// Writes `dir/flight.mcap` for one flight, continuing the file a [`Streamer`] started in
-/// `dir` for these `rows` (it has the chunks of the blocks it was given).
+/// `dir` for these `rows` (it has the chunks of the blocks it was given, compressed as
+/// it was told), or (`Err`) writes it whole, compressed so.
 pub fn write_with(
     dir: &Path,
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
-    streamed: Option<Streamer>,
+    streamed: Result<Streamer, Compression>,
 ) -> anyhow::Result<()> {
+    let compression = match &streamed {
+        Ok(s) => s.compression,
+        Err(c) => *c,
+    };
+    let streamed = streamed.ok();
     ensure!(
         streamed.is_none() || procs.is_none(),
         "a streamed recording has no process logs"
@@ -1508,14 +1615,20 @@ pub fn write_with(
                 .par_iter()
                 .map_init(Vec::new, |raw, &(r0, pose_seq)| {
                     let r1 = (r0 + CYCLES_PER_CHUNK).min(rows.len());
-                    let (c, r) =
-                        row_chunk(&rows[r0..r1], r0, procs, pn, pose_seq, std::mem::take(raw))?;
+                    let (c, r) = row_chunk(
+                        &rows[r0..r1],
+                        r0,
+                        procs,
+                        (pn, compression),
+                        pose_seq,
+                        std::mem::take(raw),
+                    )?;
                     *raw = r;
                     Ok(c)
                 })
                 .collect::<anyhow::Result<Vec<BuiltChunk>>>()
         },
-        || final_chunk(cfg, rows, procs, pn),
+        || final_chunk(cfg, rows, procs, (pn, compression)),
     );
     let mut file = match streamed {
         Some(s) => s.join()?.0,
@@ -1556,6 +1669,8 @@ fn records(mut b: &[u8]) -> impl Iterator<Item = anyhow::Result<(u8, &[u8])>> {
 #[derive(Default)]
 struct Reader {
     topics: BTreeMap<u16, String>,
+    /// The period from the `quadrig` metadata: t = tick x period, as the telemetry's.
+    period_s: Option<f64>,
     rows: Vec<TelemetryRow>,
     ctrl: Vec<ControlMsg>,
     motor: Vec<MotorMsg>,
@@ -1565,28 +1680,34 @@ struct Reader {
 impl Reader {
     fn record(&mut self, opcode: u8, body: &[u8]) -> anyhow::Result<()> {
         match opcode {
-            op::CHANNEL | op::CHUNK | op::MESSAGE => {}
+            op::CHANNEL | op::CHUNK | op::MESSAGE | op::METADATA => {}
             _ => return Ok(()),
         }
         match mcap::parse_record(opcode, body)? {
             mcap::records::Record::Channel(c) => {
                 self.topics.insert(c.id, c.topic);
             }
+            mcap::records::Record::Metadata(m) if m.name == "quadrig" => {
+                let p = m.metadata.get("period_s").context("no period_s in its metadata")?;
+                let h: f64 = p
+                    .parse()
+                    .ok()
+                    .filter(|h: &f64| h.is_finite() && *h > 0.0)
+                    .with_context(|| format!("period_s {p:?} in its metadata"))?;
+                self.period_s = Some(h);
+            }
             mcap::records::Record::Chunk { header, data } => {
                 let raw: Cow<[u8]> = match header.compression.as_str() {
                     "" => data,
-                    "lz4" => {
-                        // The header's size comes from the file: it bounds what is read
-                        // (one byte more shows a lie) but is never trusted to allocate.
-                        let want = header.uncompressed_size;
-                        let mut out = Vec::with_capacity(want.min(MAX_CHUNK_PREALLOC) as usize);
-                        lz4_flex::frame::FrameDecoder::new(&data[..])
-                            .take(want.saturating_add(1))
-                            .read_to_end(&mut out)
-                            .context("decompressing an lz4 chunk")?;
-                        Cow::Owned(out)
-                    }
-                    c => bail!("chunk compression {c:?} not supported (lz4 or none)"),
+                    "lz4" => Cow::Owned(inflate(
+                        lz4_flex::frame::FrameDecoder::new(&data[..]),
+                        header.uncompressed_size,
+                    )?),
+                    "zstd" => Cow::Owned(inflate(
+                        structured_zstd::decoding::StreamingDecoder::new(&data[..]),
+                        header.uncompressed_size,
+                    )?),
+                    c => bail!("chunk compression {c:?} not supported (lz4, zstd or none)"),
                 };
                 ensure!(
                     raw.len() as u64 == header.uncompressed_size,
@@ -1617,7 +1738,6 @@ impl Reader {
                         let s = StateMsg::decode(&data).with_context(bad)?;
                         self.rows.push(TelemetryRow {
                             tick: s.tick,
-                            t: s.t,
                             pos: s.pos,
                             vel: s.vel,
                             euler: s.euler,
@@ -1643,6 +1763,17 @@ impl Reader {
         }
         Ok(())
     }
+}
+
+/// A chunk's records from its decompressor. The header's size comes from the file: it
+/// bounds what is read (one byte more shows a lie) but is never trusted to allocate.
+fn inflate(decoder: impl Read, want: u64) -> anyhow::Result<Vec<u8>> {
+    let mut out = Vec::with_capacity(want.min(MAX_CHUNK_PREALLOC) as usize);
+    decoder
+        .take(want.saturating_add(1))
+        .read_to_end(&mut out)
+        .context("decompressing a chunk")?;
+    Ok(out)
 }
 
 /// The most a chunk's decompression preallocates, bytes (a chunk of 4096 rows is far
@@ -1678,8 +1809,11 @@ fn rows_from_bytes(bytes: &[u8], path: &Path) -> anyhow::Result<Vec<TelemetryRow
         ctrl,
         motor,
         refs,
+        period_s,
         ..
     } = rd;
+    let h = period_s
+        .with_context(|| format!("{}: no `quadrig` metadata record", path.display()))?;
     if ctrl.len() != rows.len() || motor.len() != rows.len() || refs.len() != rows.len() {
         bail!(
             "{}: {} states but {} control, {} motor and {} reference messages",
@@ -1698,6 +1832,7 @@ fn rows_from_bytes(bytes: &[u8], path: &Path) -> anyhow::Result<Vec<TelemetryRow
                 r.tick
             );
         }
+        r.t = r.tick as f64 * h;
         r.wrench = c.wrench;
         r.omega_cmd = m.omega;
         r.wrench_applied = m.wrench_applied;
@@ -1748,7 +1883,6 @@ mod tests {
         let f = |i: u64| f64::from_bits(0x3ff0_0000_0000_0001 + i * 0x1234_5678_9abc);
         let s = StateMsg {
             tick: 7,
-            t: f(0),
             pos: [f(1), -0.0, f64::MIN_POSITIVE],
             vel: [f(2), f(3), f(4)],
             euler: [f(5), f(6), f(7)],
@@ -1789,10 +1923,15 @@ mod tests {
         };
         let mut b = Vec::new();
         s.encode(&mut b);
-        assert_eq!(b.len(), 4 + 8 + 8 + 12 * 8 + 4 * 8 + 4);
+        assert_eq!(b.len(), 4 + 8 + 12 * 8 + 4 * 8 + 4);
         let d = StateMsg::decode(&b).unwrap();
         assert_eq!(d.pos[1].to_bits(), (-0.0f64).to_bits());
         assert_eq!(d, s);
+        // A message written while the schema still had `float64 t` after the tick.
+        let mut old = b[..12].to_vec();
+        old.extend(0.007f64.to_le_bytes());
+        old.extend(&b[12..]);
+        assert_eq!(StateMsg::decode(&old).unwrap(), s);
         b.push(0);
         assert!(StateMsg::decode(&b).is_err(), "a byte left over");
         b.clear();
@@ -1834,37 +1973,38 @@ mod tests {
         use quadrig::config::Overrides;
         // Two full blocks and a tail; exactly two blocks (the last row's pose in the last
         // chunk).
-        for duration in [9.0, 8.192] {
+        let codecs = [Compression::Lz4, Compression::Zstd(Compression::ZSTD_DEFAULT_LEVEL)];
+        for (duration, codec) in [9.0, 8.192].into_iter().flat_map(|d| codecs.map(|c| (d, c))) {
             let ov = Overrides {
                 duration_s: Some(duration),
                 ..Overrides::default()
             };
             let cfg = RunConfig::resolve(None, &ov).unwrap();
             let base = std::env::temp_dir().join(format!(
-                "quadrig-recording-test-{}-{duration}",
+                "quadrig-recording-test-{}-{duration}-{codec}",
                 std::process::id()
             ));
             let (a, b) = (base.join("a"), base.join("b"));
             std::fs::create_dir_all(&a).unwrap();
             std::fs::create_dir_all(&b).unwrap();
-            let mut rec = Streamer::start(&a, &cfg).unwrap();
+            let mut rec = Streamer::start(&a, &cfg, codec).unwrap();
             let flight =
                 quadrig::sim::simulate_blocks(&cfg, CYCLES_PER_CHUNK, &mut |b| rec.push(b));
             assert!(rec.rows >= 2 * CYCLES_PER_CHUNK);
-            write_with(&a, &cfg, &flight.rows, None, Some(rec)).unwrap();
-            write(&b, &cfg, &flight.rows, None).unwrap();
+            write_with(&a, &cfg, &flight.rows, None, Ok(rec)).unwrap();
+            write(&b, &cfg, &flight.rows, None, codec).unwrap();
             let fa = std::fs::read(a.join(FILE)).unwrap();
-            assert!(fa == std::fs::read(b.join(FILE)).unwrap(), "{duration} s");
+            assert!(fa == std::fs::read(b.join(FILE)).unwrap(), "{duration} s, {codec}");
             let back = read_rows(&a).unwrap();
             assert_eq!(format!("{back:?}"), format!("{:?}", flight.rows));
-            check_layout(&fa, flight.rows.len());
+            check_layout(&fa, flight.rows.len(), codec);
             std::fs::remove_dir_all(&base).unwrap();
         }
     }
 
     /// The top-level records: no message or chunk index; the statistics count the messages
     /// in the chunks (four per cycle, a pose pair every 20 cycles and the last, the path).
-    fn check_layout(file: &[u8], cycles: usize) {
+    fn check_layout(file: &[u8], cycles: usize, codec: Compression) {
         use mcap::records::Record;
         let mut ops = Vec::new();
         let (mut in_chunks, mut chunks, mut stats) = (0u64, 0u32, None);
@@ -1872,9 +2012,21 @@ mod tests {
             let (o, body) = r.unwrap();
             ops.push(o);
             match mcap::parse_record(o, body).unwrap() {
-                Record::Chunk { data, .. } => {
+                Record::Chunk { header, data } => {
                     chunks += 1;
-                    for m in records(&unlz4(&data)) {
+                    assert_eq!(header.compression, codec.mcap_name());
+                    let raw = match codec {
+                        Compression::Lz4 => unlz4(&data),
+                        Compression::Zstd(_) => {
+                            let mut out = Vec::new();
+                            structured_zstd::decoding::StreamingDecoder::new(&data[..])
+                                .read_to_end(&mut out)
+                                .unwrap();
+                            out
+                        }
+                    };
+                    assert_eq!(raw.len() as u64, header.uncompressed_size);
+                    for m in records(&raw) {
                         assert_eq!(m.unwrap().0, op::MESSAGE);
                         in_chunks += 1;
                     }
@@ -1912,24 +2064,29 @@ mod tests {
         assert_eq!(pose_every(100_000_000), 1);
     }
 
-    /// A small recording's bytes, written once.
-    fn small_recording() -> &'static [u8] {
-        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
-        BYTES.get_or_init(|| {
+    /// A small recording's bytes in each codec, written once.
+    fn small_recordings() -> &'static [Vec<u8>; 2] {
+        static BYTES: std::sync::OnceLock<[Vec<u8>; 2]> = std::sync::OnceLock::new();
+        BYTES.get_or_init(|| [Compression::Lz4, Compression::Zstd(3)].map(small_recording))
+    }
+
+    fn small_recording(codec: Compression) -> Vec<u8> {
+        {
             let ov = quadrig::config::Overrides {
                 duration_s: Some(0.5),
                 ..Default::default()
             };
             let cfg = RunConfig::resolve(None, &ov).unwrap();
-            let dir = std::env::temp_dir().join(format!("quadrig-rec-prop-{}", std::process::id()));
+            let dir = std::env::temp_dir()
+                .join(format!("quadrig-rec-prop-{}-{codec}", std::process::id()));
             std::fs::create_dir_all(&dir).unwrap();
             let flight = quadrig::sim::simulate(&cfg);
-            write(&dir, &cfg, &flight.rows, None).unwrap();
+            write(&dir, &cfg, &flight.rows, None, codec).unwrap();
             let b = std::fs::read(dir.join(FILE)).unwrap();
             std::fs::remove_dir_all(&dir).unwrap();
             assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
             b
-        })
+        }
     }
 
     /// Found by the property test below: a chunk header claiming a huge uncompressed size
@@ -1937,16 +2094,24 @@ mod tests {
     #[test]
     fn a_chunk_header_lying_about_its_size_is_an_error_not_an_abort() {
         let mut chunk = Vec::new();
-        for v in [0u64, u64::MAX / 2, u64::MAX, 1 << 40] {
+        let empty_zstd = structured_zstd::encoding::compress_to_vec(
+            &[][..],
+            structured_zstd::encoding::CompressionLevel::Level(3),
+        );
+        let frames: [(&[u8], &[u8]); 2] = [(b"lz4", lz4_header()), (b"zstd", &empty_zstd)];
+        for (v, (name, frame)) in [0u64, u64::MAX / 2, u64::MAX, 1 << 40]
+            .into_iter()
+            .flat_map(|v| frames.map(|f| (v, f)))
+        {
             chunk.clear();
             chunk.extend(0u64.to_le_bytes()); // message_start_time
             chunk.extend(0u64.to_le_bytes()); // message_end_time
             chunk.extend(v.to_le_bytes()); // uncompressed_size
             chunk.extend(0u32.to_le_bytes()); // uncompressed_crc
-            chunk.extend(3u32.to_le_bytes());
-            chunk.extend(b"lz4");
-            chunk.extend(4u64.to_le_bytes());
-            chunk.extend(lz4_header());
+            chunk.extend((name.len() as u32).to_le_bytes());
+            chunk.extend(name);
+            chunk.extend((frame.len() as u64).to_le_bytes());
+            chunk.extend(frame);
             let mut file = MAGIC.to_vec();
             file.push(op::CHUNK);
             file.extend((chunk.len() as u64).to_le_bytes());
@@ -1971,12 +2136,13 @@ mod tests {
             let mut junk = MAGIC.to_vec();
             junk.extend(&tail);
             let _ = rows_from_bytes(&junk, Path::new("junk"));
-            let good = small_recording();
-            let mut bad = good.to_vec();
-            let i = at % bad.len();
-            bad[i] ^= byte | 1;
-            let _ = rows_from_bytes(&bad, Path::new("flipped"));
-            let _ = rows_from_bytes(&good[..cut % good.len()], Path::new("cut"));
+            for good in small_recordings() {
+                let mut bad = good.to_vec();
+                let i = at % bad.len();
+                bad[i] ^= byte | 1;
+                let _ = rows_from_bytes(&bad, Path::new("flipped"));
+                let _ = rows_from_bytes(&good[..cut % good.len()], Path::new("cut"));
+            }
             for decode in [
                 |d: &[u8]| StateMsg::decode(d).is_ok(),
                 |d: &[u8]| ControlMsg::decode(d).is_ok(),

@@ -95,9 +95,8 @@ pub struct RunArgs {
     /// Skip the plots.
     #[arg(long)]
     pub no_plots: bool,
-    /// Also write telemetry.csv (the recording, flight.mcap, is always written).
-    #[arg(long)]
-    pub csv: bool,
+    #[command(flatten)]
+    pub rec: crate::cli::RecordingOptions,
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
@@ -1288,8 +1287,9 @@ fn gather(
             mixer: &mixer,
             verdict: report.host.as_ref().map(|h| h.verdict.clone()),
         }),
+        a.rec.compression,
     )?;
-    if a.csv {
+    if a.rec.csv {
         output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
     }
     output::write_atomic(

@@ -3,8 +3,8 @@
 
 Usage: check_flight.py RUN_DIR [RUN_DIR ...]
 
-For each run directory: reads every message of flight.mcap (its LZ4 chunks decompressed by
-the reader) and decodes it against the schema embedded in the file: CDR messages with the
+For each run directory: reads every message of flight.mcap (its LZ4 or zstd chunks
+decompressed by the reader, which names the compressions it met) and decodes it against the schema embedded in the file: CDR messages with the
 official ROS 2 decoder (PyPI `mcap-ros2-support`) from their `ros2msg` schema, whose
 layout must also account for every byte of the message; JSON messages validated against
 their JSON Schema (PyPI `jsonschema`). Checks the message count against the summary's
@@ -23,6 +23,8 @@ from pathlib import Path
 
 import jsonschema
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 PRIMITIVE_SIZE = {
@@ -159,9 +161,12 @@ def check(run_dir: Path) -> None:
             f"{path}: read {total} messages, the statistics say "
             f"{summary.statistics.message_count}"
         )
+    with path.open("rb") as f:
+        records = StreamReader(f, emit_chunks=True, validate_crcs=True).records
+        codecs = sorted({r.compression for r in records if isinstance(r, Chunk)})
     print(
-        f"{path}: {total} messages on {len(counts)} topics, decoded against their "
-        f"embedded schemas; IAE x, y, z, psi equal metrics.json exactly"
+        f"{path}: {total} messages on {len(counts)} topics ({', '.join(codecs)} chunks), "
+        f"decoded against their embedded schemas; IAE x, y, z, psi equal metrics.json exactly"
     )
 
 

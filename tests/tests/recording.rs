@@ -76,9 +76,10 @@ fn report_rebuilds_from_the_recording_alone() {
 }
 
 /// The official Python MCAP reader (PyPI `mcap`) in `.venv-ci` (made by .ci/run) reads
-/// every message of a `rig sim` and a `rig run --mode lockstep` recording and decodes each
-/// against its embedded schema (CDR from ros2msg with PyPI `mcap-ros2-support`, JSON with
-/// its JSON Schema), and recomputes IAE equal to metrics.json.
+/// every message of a `rig sim` recording in each compression and of a `rig run --mode
+/// lockstep` one (zstd) and decodes each against its embedded schema (CDR from ros2msg
+/// with PyPI `mcap-ros2-support`, JSON with its JSON Schema), and recomputes IAE equal to
+/// metrics.json.
 #[test]
 fn official_python_reader_reads_sim_and_run_recordings() {
     let Some(py) = ci_python("official_python_reader") else {
@@ -88,9 +89,12 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     let _g = serial();
     let out = scratch("rec-python");
     let s = sim(&out, &[]);
+    let sz = sim(&out, &["--compression", "zstd"]);
     let r = rig_json(
         &[
             "run",
+            "--compression",
+            "zstd-3",
             "--mode",
             "lockstep",
             "--scenario",
@@ -108,6 +112,7 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     let o = std::process::Command::new(&py)
         .arg(root.join("tests/python/check_flight.py"))
         .arg(&s)
+        .arg(&sz)
         .arg(run_dir(&r))
         .output()
         .expect("run python");
@@ -117,5 +122,49 @@ fn official_python_reader_reads_sim_and_run_recordings() {
         "check_flight.py failed\nstdout:\n{stdout}\nstderr:\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert_eq!(stdout.lines().count(), 2, "{stdout}");
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 3, "{stdout}");
+    for (line, codec) in lines.iter().zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"]) {
+        assert!(line.contains(codec), "{line}: not {codec}");
+    }
+}
+
+/// The size goal of the recording, on its own flight (sizes are deterministic): the 100 s
+/// spiral at 1 kHz with `--compression zstd` is at most a third of the CSV that `--csv`
+/// writes beside it, and `rig export --csv` gives that CSV back byte for byte.
+#[test]
+fn zstd_recording_of_100_s_is_at_most_a_third_of_the_csv_and_exports_it_exactly() {
+    let out = scratch("rec-zstd-size");
+    let args = ["sim", "--scenario", "spiral", "--duration", "100", "--no-plots", "--json"];
+    let extra = ["--compression", "zstd", "--csv", "--out", out.to_str().unwrap()];
+    let d = run_dir(&rig_json(&[&args[..], &extra[..]].concat(), T));
+    let mcap = std::fs::metadata(d.join("flight.mcap")).unwrap().len();
+    let csv_path = d.join("telemetry.csv");
+    let csv = std::fs::read(&csv_path).unwrap();
+    assert!(csv.len() > 60_000_000, "{} bytes of CSV", csv.len());
+    assert!(
+        3 * mcap <= csv.len() as u64,
+        "flight.mcap is {mcap} bytes, {:.4} of the CSV's {}",
+        mcap as f64 / csv.len() as f64,
+        csv.len()
+    );
+    std::fs::remove_file(&csv_path).unwrap();
+    let o = rig(&["export", d.to_str().unwrap(), "--csv"], T);
+    assert_eq!(o.code, Some(0), "rig export failed: {}", o.stderr);
+    assert!(std::fs::read(&csv_path).unwrap() == csv, "export differs from --csv");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// A compression the rig does not write is refused before anything flies, naming the
+/// flag and what it allows.
+#[test]
+fn an_unknown_compression_is_refused_naming_the_flag() {
+    let out = scratch("rec-bad-codec");
+    for bad in ["zstd-0", "zstd-23", "gzip", "zstd-x"] {
+        let o = rig(&["sim", "--compression", bad, "--out", out.to_str().unwrap()], T);
+        assert_eq!(o.code, Some(2), "{bad}: {}", o.stderr);
+        assert!(o.stderr.contains("--compression"), "{bad}: {}", o.stderr);
+        assert!(o.stderr.contains("1..=22"), "{bad}: {}", o.stderr);
+    }
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "a run directory was made");
 }
