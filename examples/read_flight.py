@@ -6,8 +6,9 @@
     .venv/bin/python examples/read_flight.py runs/<run-dir> [out.png]
 
 The full-rate channels are CDR with ros2msg schemas (decoded by mcap-ros2-support), the
-others JSON; chunks are LZ4, which the reader decompresses. The log time of every message
-is the rig's clock, tick x period. Without matplotlib it prints a summary instead of a plot.
+others JSON; chunks are LZ4 or zstd (`--compression`), which the reader decompresses. The
+log time of every message is the rig's clock, tick x period, in ns: it is the time axis
+here. Without matplotlib it prints a summary instead of a plot.
 """
 
 import json
@@ -49,6 +50,7 @@ def main() -> None:
         raise SystemExit(__doc__)
     run_dir = Path(sys.argv[1])
     topics = load(run_dir)
+    times = [t * 1e-9 for t, _ in topics.get("/plant/state", [])]
     states = [m for _, m in topics.get("/plant/state", [])]
     refs = [m for _, m in topics.get("/reference", [])]
     events = [m for _, m in topics.get("/events", [])]
@@ -58,7 +60,7 @@ def main() -> None:
     if states:
         last, ref = states[-1], refs[-1]
         err = [last["pos"][i] - ref["pos"][i] for i in range(3)]
-        print(f"  {len(states)} cycles, t = {states[0]['t']} .. {last['t']} s")
+        print(f"  {len(states)} cycles, t = {times[0]} .. {times[-1]} s")
         print(f"  final position {last['pos']}, error {err}")
     for e in events[:20]:
         state = "enter" if e["active"] else "leave"
@@ -71,7 +73,7 @@ def main() -> None:
     except ImportError:
         print("(matplotlib not installed: summary only)")
         return
-    t = [s["t"] for s in states]
+    t = times
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     for i, name in enumerate(["x", "y", "z"]):
         axes[i].plot(t, [s["pos"][i] for s in states], label=name)

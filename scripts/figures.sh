@@ -69,6 +69,16 @@ telemetry.csv %d bytes: %.4f of the CSV (goal <= 1/3), %.1f bytes per cycle\n\n"
           run "$sec" /usr/bin/time -f "%e s wall" .venv-ci/bin/python tests/python/check_flight.py "$d"
         fi
       done
+      # The zstd levels: size and time of the same spiral.
+      for c in zstd-1 zstd-3 zstd-9 zstd-12 zstd zstd-19; do
+        rec="$tmp/rec-$c"
+        { /usr/bin/time -f "%e s wall, %U s user" $rig sim --scenario spiral --duration 100 \
+          --no-plots --json --compression "$c" --out "$rec" >/dev/null; } 2>&1 |
+          sed "s/^/--compression $c: /" | tee -a "$out/$sec.txt"
+        d=$(ls -d "$rec"/*/)
+        echo "--compression $c: flight.mcap $(stat -c %s "$d/flight.mcap") bytes" |
+          tee -a "$out/$sec.txt"
+      done
       # The wall time of the default recording (no plots, no CSV), five times.
       cmd=($rig sim --scenario spiral --duration 100 --no-plots --json --out "$tmp/rec-time")
       echo "\$ 5 x /usr/bin/time -f '%e s wall, %U s user' ${cmd[*]} >/dev/null" | tee -a "$out/$sec.txt"

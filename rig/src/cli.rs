@@ -46,7 +46,7 @@ pub struct RecordingOptions {
     #[arg(long)]
     pub csv: bool,
     /// How flight.mcap's chunks are compressed: lz4 (fast; the 100 s spiral at 1 kHz is
-    /// 0.43 of its CSV), zstd (level 16: under a third of the CSV, about 60 ms of CPU per
+    /// 0.43 of its CSV), zstd (level 16: under a third of the CSV, about 65 ms of CPU per
     /// second of flight at 1 kHz) or zstd-N, N in 1..=22. Every MCAP reader decodes both.
     #[arg(long, value_name = "CODEC", default_value = "lz4",
           value_parser = crate::recording::Compression::parse)]

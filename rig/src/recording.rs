@@ -81,7 +81,7 @@ pub enum Compression {
     Lz4,
     /// Zstandard at a level in [`Compression::ZSTD_LEVELS`] (`structured-zstd`). From
     /// level 16 (an optimal parser) the 100 s spiral at 1 kHz is under a third of its CSV,
-    /// at some 60 ms of CPU per second of flight.
+    /// at about 65 ms of CPU per second of flight.
     Zstd(i32),
 }
 
@@ -1511,8 +1511,14 @@ impl Streamer {
                         .zip(&starts)
                         .zip(&mut raws[..blocks.len()])
                         .map(|((b, &(r0, seq)), raw)| {
-                            let (c, r) =
-                                row_chunk(b, r0, None, (pn, compression), seq, std::mem::take(raw))?;
+                            let (c, r) = row_chunk(
+                                b,
+                                r0,
+                                None,
+                                (pn, compression),
+                                seq,
+                                std::mem::take(raw),
+                            )?;
                             *raw = r;
                             Ok(c)
                         })
@@ -1688,7 +1694,10 @@ impl Reader {
                 self.topics.insert(c.id, c.topic);
             }
             mcap::records::Record::Metadata(m) if m.name == "quadrig" => {
-                let p = m.metadata.get("period_s").context("no period_s in its metadata")?;
+                let p = m
+                    .metadata
+                    .get("period_s")
+                    .context("no period_s in its metadata")?;
                 let h: f64 = p
                     .parse()
                     .ok()
@@ -1812,8 +1821,8 @@ fn rows_from_bytes(bytes: &[u8], path: &Path) -> anyhow::Result<Vec<TelemetryRow
         period_s,
         ..
     } = rd;
-    let h = period_s
-        .with_context(|| format!("{}: no `quadrig` metadata record", path.display()))?;
+    let h =
+        period_s.with_context(|| format!("{}: no `quadrig` metadata record", path.display()))?;
     if ctrl.len() != rows.len() || motor.len() != rows.len() || refs.len() != rows.len() {
         bail!(
             "{}: {} states but {} control, {} motor and {} reference messages",
@@ -1973,8 +1982,14 @@ mod tests {
         use quadrig::config::Overrides;
         // Two full blocks and a tail; exactly two blocks (the last row's pose in the last
         // chunk).
-        let codecs = [Compression::Lz4, Compression::Zstd(Compression::ZSTD_DEFAULT_LEVEL)];
-        for (duration, codec) in [9.0, 8.192].into_iter().flat_map(|d| codecs.map(|c| (d, c))) {
+        let codecs = [
+            Compression::Lz4,
+            Compression::Zstd(Compression::ZSTD_DEFAULT_LEVEL),
+        ];
+        for (duration, codec) in [9.0, 8.192]
+            .into_iter()
+            .flat_map(|d| codecs.map(|c| (d, c)))
+        {
             let ov = Overrides {
                 duration_s: Some(duration),
                 ..Overrides::default()
@@ -1994,7 +2009,10 @@ mod tests {
             write_with(&a, &cfg, &flight.rows, None, Ok(rec)).unwrap();
             write(&b, &cfg, &flight.rows, None, codec).unwrap();
             let fa = std::fs::read(a.join(FILE)).unwrap();
-            assert!(fa == std::fs::read(b.join(FILE)).unwrap(), "{duration} s, {codec}");
+            assert!(
+                fa == std::fs::read(b.join(FILE)).unwrap(),
+                "{duration} s, {codec}"
+            );
             let back = read_rows(&a).unwrap();
             assert_eq!(format!("{back:?}"), format!("{:?}", flight.rows));
             check_layout(&fa, flight.rows.len(), codec);
@@ -2071,22 +2089,20 @@ mod tests {
     }
 
     fn small_recording(codec: Compression) -> Vec<u8> {
-        {
-            let ov = quadrig::config::Overrides {
-                duration_s: Some(0.5),
-                ..Default::default()
-            };
-            let cfg = RunConfig::resolve(None, &ov).unwrap();
-            let dir = std::env::temp_dir()
-                .join(format!("quadrig-rec-prop-{}-{codec}", std::process::id()));
-            std::fs::create_dir_all(&dir).unwrap();
-            let flight = quadrig::sim::simulate(&cfg);
-            write(&dir, &cfg, &flight.rows, None, codec).unwrap();
-            let b = std::fs::read(dir.join(FILE)).unwrap();
-            std::fs::remove_dir_all(&dir).unwrap();
-            assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
-            b
-        }
+        let ov = quadrig::config::Overrides {
+            duration_s: Some(0.5),
+            ..Default::default()
+        };
+        let cfg = RunConfig::resolve(None, &ov).unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("quadrig-rec-prop-{}-{codec}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let flight = quadrig::sim::simulate(&cfg);
+        write(&dir, &cfg, &flight.rows, None, codec).unwrap();
+        let b = std::fs::read(dir.join(FILE)).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
+        b
     }
 
     /// Found by the property test below: a chunk header claiming a huge uncompressed size

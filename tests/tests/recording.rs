@@ -124,7 +124,10 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     );
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 3, "{stdout}");
-    for (line, codec) in lines.iter().zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"]) {
+    for (line, codec) in lines
+        .iter()
+        .zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"])
+    {
         assert!(line.contains(codec), "{line}: not {codec}");
     }
 }
@@ -135,8 +138,22 @@ fn official_python_reader_reads_sim_and_run_recordings() {
 #[test]
 fn zstd_recording_of_100_s_is_at_most_a_third_of_the_csv_and_exports_it_exactly() {
     let out = scratch("rec-zstd-size");
-    let args = ["sim", "--scenario", "spiral", "--duration", "100", "--no-plots", "--json"];
-    let extra = ["--compression", "zstd", "--csv", "--out", out.to_str().unwrap()];
+    let args = [
+        "sim",
+        "--scenario",
+        "spiral",
+        "--duration",
+        "100",
+        "--no-plots",
+        "--json",
+    ];
+    let extra = [
+        "--compression",
+        "zstd",
+        "--csv",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     let d = run_dir(&rig_json(&[&args[..], &extra[..]].concat(), T));
     let mcap = std::fs::metadata(d.join("flight.mcap")).unwrap().len();
     let csv_path = d.join("telemetry.csv");
@@ -151,7 +168,10 @@ fn zstd_recording_of_100_s_is_at_most_a_third_of_the_csv_and_exports_it_exactly(
     std::fs::remove_file(&csv_path).unwrap();
     let o = rig(&["export", d.to_str().unwrap(), "--csv"], T);
     assert_eq!(o.code, Some(0), "rig export failed: {}", o.stderr);
-    assert!(std::fs::read(&csv_path).unwrap() == csv, "export differs from --csv");
+    assert!(
+        std::fs::read(&csv_path).unwrap() == csv,
+        "export differs from --csv"
+    );
     std::fs::remove_dir_all(&out).unwrap();
 }
 
@@ -161,10 +181,17 @@ fn zstd_recording_of_100_s_is_at_most_a_third_of_the_csv_and_exports_it_exactly(
 fn an_unknown_compression_is_refused_naming_the_flag() {
     let out = scratch("rec-bad-codec");
     for bad in ["zstd-0", "zstd-23", "gzip", "zstd-x"] {
-        let o = rig(&["sim", "--compression", bad, "--out", out.to_str().unwrap()], T);
+        let o = rig(
+            &["sim", "--compression", bad, "--out", out.to_str().unwrap()],
+            T,
+        );
         assert_eq!(o.code, Some(2), "{bad}: {}", o.stderr);
         assert!(o.stderr.contains("--compression"), "{bad}: {}", o.stderr);
         assert!(o.stderr.contains("1..=22"), "{bad}: {}", o.stderr);
     }
-    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "a run directory was made");
+    assert_eq!(
+        std::fs::read_dir(&out).unwrap().count(),
+        0,
+        "a run directory was made"
+    );
 }
