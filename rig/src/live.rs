@@ -8,15 +8,22 @@
 //! per channel whatever the rig's rate, with the rig's clock (cycle x period) as the
 //! timestamp. The recording, not the live view, keeps every cycle.
 //!
-//! | channel        | schema (JSON)             | from          |
-//! |----------------|---------------------------|---------------|
-//! | `/tf`          | `foxglove.FrameTransform`, world to body | plant state |
-//! | `/pose`        | `foxglove.PoseInFrame`    | plant state   |
-//! | `/plant_state` | `quadrig.PlantState`      | plant state   |
-//! | `/control_cmd` | `quadrig.ControlCmd`      | control command |
-//! | `/motor_cmd`   | `quadrig.MotorCmd`        | motor command |
+//! The channels carry the recording's topics with the same fields (JSON here, CDR in
+//! `flight.mcap`), so one layout plots both:
+//!
+//! | channel            | schema (JSON)                            | from            |
+//! |--------------------|------------------------------------------|-----------------|
+//! | `/tf`              | `foxglove.FrameTransform`, world to body | plant state     |
+//! | `/pose`            | `foxglove.PoseInFrame`                   | plant state     |
+//! | `/plant/state`     | `quadrig/msg/PlantState` (its own flags) | plant state     |
+//! | `/reference`       | `quadrig/msg/Reference`                  | control command |
+//! | `/control/command` | `quadrig/msg/ControlCmd`                 | control command |
+//! | `/motor/command`   | `quadrig/msg/MotorCmd`                   | motor command   |
 
-use crate::recording::{foxglove_schemas, quaternion};
+use crate::recording::{
+    foxglove_schemas, json_schema_of, quaternion, topic, ControlMsg, MotorMsg, ReferenceMsg,
+    StateMsg,
+};
 use anyhow::Context;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::ipc::{self as svc, Qos};
@@ -126,63 +133,22 @@ fn keep_off(avoid: &[usize]) {
 /// The channels: (id, topic, schema name, schema).
 fn channels() -> Vec<(u32, &'static str, &'static str, String)> {
     let fox: HashMap<&str, String> = foxglove_schemas().into_iter().collect();
-    let floats = |title: &str, names: &str| {
-        let props: Vec<String> = std::iter::once(r#""tick":{"type":"integer"}"#.to_string())
-            .chain(
-                names
-                    .split(',')
-                    .map(|n| format!(r#""{n}":{{"type":"number"}}"#)),
-            )
-            .chain(std::iter::once(r#""flags":{"type":"integer"}"#.to_string()))
-            .collect();
-        format!(
-            r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"{title}","type":"object","properties":{{{}}}}}"#,
-            props.join(",")
-        )
-    };
+    let quadrig = |name| json_schema_of(name).expect("a schema of the recording");
+    let (tf, pose) = ("foxglove.FrameTransform", "foxglove.PoseInFrame");
+    let (state, reference) = ("quadrig/msg/PlantState", "quadrig/msg/Reference");
+    let (control, motor) = ("quadrig/msg/ControlCmd", "quadrig/msg/MotorCmd");
     vec![
-        (
-            1,
-            "/tf",
-            "foxglove.FrameTransform",
-            fox["foxglove.FrameTransform"].clone(),
-        ),
-        (
-            2,
-            "/pose",
-            "foxglove.PoseInFrame",
-            fox["foxglove.PoseInFrame"].clone(),
-        ),
-        (
-            3,
-            "/plant_state",
-            "quadrig.PlantState",
-            floats("quadrig.PlantState", PlantState::FLOAT_NAMES),
-        ),
-        (
-            4,
-            "/control_cmd",
-            "quadrig.ControlCmd",
-            floats("quadrig.ControlCmd", ControlCmd::FLOAT_NAMES),
-        ),
-        (
-            5,
-            "/motor_cmd",
-            "quadrig.MotorCmd",
-            floats("quadrig.MotorCmd", MotorCmd::FLOAT_NAMES),
-        ),
+        (1, topic::TF, tf, fox[tf].clone()),
+        (2, topic::POSE, pose, fox[pose].clone()),
+        (3, topic::STATE, state, quadrig(state)),
+        (4, topic::REFERENCE, reference, quadrig(reference)),
+        (5, topic::CONTROL, control, quadrig(control)),
+        (6, topic::MOTOR, motor, quadrig(motor)),
     ]
 }
 
-/// A message as a flat JSON object: tick, the named floats, flags.
-fn flat<M: Wire>(m: &M) -> Value {
-    let mut o = serde_json::Map::new();
-    o.insert("tick".into(), json!(m.header().tick));
-    for (n, v) in M::FLOAT_NAMES.split(',').zip(m.floats()) {
-        o.insert(n.into(), json!(v));
-    }
-    o.insert("flags".into(), json!(m.flags()));
-    Value::Object(o)
+fn json_bytes<T: serde::Serialize>(m: &T) -> Vec<u8> {
+    serde_json::to_vec(m).expect("JSON of plain numbers")
 }
 
 fn stamp(ns: u64) -> Value {
@@ -347,21 +313,30 @@ fn serve(listener: &TcpListener, prefix: &str, period_ns: u64, stop: &AtomicBool
             let [tf, pose] = pose_payloads(&s, t);
             out.push((1, t, tf.to_string().into_bytes()));
             out.push((2, t, pose.to_string().into_bytes()));
-            out.push((3, t, flat(&s).to_string().into_bytes()));
+            out.push((3, t, json_bytes(&StateMsg::of(&s))));
         }
         if let Some(c) = newest_ctrl {
-            out.push((
-                4,
-                c.header.tick * period_ns,
-                flat(&c).to_string().into_bytes(),
-            ));
+            let (tick, t) = (c.header.tick, c.header.tick * period_ns);
+            let reference = ReferenceMsg {
+                tick,
+                pos: c.pos_ref,
+                euler: c.euler_ref,
+            };
+            out.push((4, t, json_bytes(&reference)));
+            let control = ControlMsg {
+                tick,
+                wrench: c.wrench,
+            };
+            out.push((5, t, json_bytes(&control)));
         }
         if let Some(m) = newest_motor {
-            out.push((
-                5,
-                m.header.tick * period_ns,
-                flat(&m).to_string().into_bytes(),
-            ));
+            let motor = MotorMsg {
+                tick: m.header.tick,
+                omega: m.omega,
+                wrench_applied: m.wrench_applied,
+                clamp_depth: m.clamp_depth,
+            };
+            out.push((6, m.header.tick * period_ns, json_bytes(&motor)));
         }
         for c in clients.iter_mut() {
             for (chan, t, payload) in &out {

@@ -197,8 +197,56 @@ pub const ROS2_SCHEMAS: [(&str, &str); 5] = [
     ),
 ];
 
+/// The JSON Schema of one of [`ROS2_SCHEMAS`]' messages in its JSON form (the same field
+/// names, a float array per fixed-size array), as the live view sends it: so the same
+/// message paths (`/plant/state.pos[0]`) plot a recording and a live flight.
+pub fn json_schema_of(ros2_name: &str) -> Option<String> {
+    let (_, def) = ROS2_SCHEMAS.iter().find(|(n, _)| *n == ros2_name)?;
+    let props: Vec<String> = def
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split('#').next()?.split_whitespace();
+            let (ty, field) = (w.next()?, w.next()?);
+            let one = |t: &str| match t {
+                "float64" => r#"{"type":"number"}"#,
+                "bool" => r#"{"type":"boolean"}"#,
+                _ => r#"{"type":"integer"}"#,
+            };
+            Some(match ty.split_once('[') {
+                Some((t, n)) => {
+                    let n = n.trim_end_matches(']');
+                    format!(
+                        r#""{field}":{{"type":"array","items":{},"minItems":{n},"maxItems":{n}}}"#,
+                        one(t)
+                    )
+                }
+                None => format!(r#""{field}":{}"#, one(ty)),
+            })
+        })
+        .collect();
+    Some(format!(
+        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"{ros2_name}","type":"object","properties":{{{}}}}}"#,
+        props.join(",")
+    ))
+}
+
+impl StateMsg {
+    /// The message of a plant state as it comes off the bus (its own flags).
+    pub fn of(s: &quadrig::msg::PlantState) -> Self {
+        Self {
+            tick: s.header.tick,
+            pos: s.pos,
+            vel: s.vel,
+            euler: s.euler,
+            rates: s.body_rates,
+            motor_speeds: s.motor_speeds,
+            flags: s.flags,
+        }
+    }
+}
+
 /// `quadrig/msg/PlantState`: the state x_k of cycle k.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StateMsg {
     /// Cycle index k (its time, k T, is the message's log time).
     pub tick: u64,
@@ -217,7 +265,7 @@ pub struct StateMsg {
 }
 
 /// `quadrig/msg/ControlCmd`: the wrench u_k.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ControlMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -226,7 +274,7 @@ pub struct ControlMsg {
 }
 
 /// `quadrig/msg/MotorCmd`: the motor command m_k.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct MotorMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -239,7 +287,7 @@ pub struct MotorMsg {
 }
 
 /// `quadrig/msg/Reference`: r(kT) and the filtered attitude reference.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ReferenceMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -1449,12 +1497,14 @@ impl FileWriter {
             sm.u64(length);
             sm.close(at);
         }
-        let at = sm.open(op::FOOTER);
+        // The footer's CRC covers the summary through the footer's own summary offset
+        // field, its opcode and length included, so the length goes in first (it is fixed).
+        sm.push(op::FOOTER);
+        sm.u64(8 + 8 + 4);
         sm.u64(summary_start);
         sm.u64(summary_offset_start);
         let crc = crc32fast::hash(&sm);
         sm.u32(crc);
-        sm.close(at);
         sm.extend_from_slice(MAGIC);
         self.s.put(&sm)?;
         let mut w = self.s.w;
@@ -2054,6 +2104,16 @@ mod tests {
             }
         }
         assert!(!ops.contains(&0x07) && !ops.contains(&0x08), "{ops:?}");
+        // The footer's summary CRC, computed here from the spec: the bytes from the start
+        // of the summary through the footer's summary offset field (Foxglove's indexed
+        // reader refused the files when it covered a zero footer length instead).
+        let end = file.len() - 8;
+        let footer = &file[end - 29..end];
+        assert_eq!(footer[0], op::FOOTER);
+        assert_eq!(u64::from_le_bytes(footer[1..9].try_into().unwrap()), 20);
+        let summary_start = u64::from_le_bytes(footer[9..17].try_into().unwrap()) as usize;
+        let crc = u32::from_le_bytes(footer[25..29].try_into().unwrap());
+        assert_eq!(crc, crc32fast::hash(&file[summary_start..end - 4]), "summary CRC");
         let s = stats.expect("statistics");
         let poses = cycles.div_ceil(20) + usize::from(!(cycles - 1).is_multiple_of(20));
         assert_eq!(in_chunks, (4 * cycles + 2 * poses + 1) as u64);
