@@ -2113,7 +2113,11 @@ mod tests {
         assert_eq!(u64::from_le_bytes(footer[1..9].try_into().unwrap()), 20);
         let summary_start = u64::from_le_bytes(footer[9..17].try_into().unwrap()) as usize;
         let crc = u32::from_le_bytes(footer[25..29].try_into().unwrap());
-        assert_eq!(crc, crc32fast::hash(&file[summary_start..end - 4]), "summary CRC");
+        assert_eq!(
+            crc,
+            crc32fast::hash(&file[summary_start..end - 4]),
+            "summary CRC"
+        );
         let s = stats.expect("statistics");
         let poses = cycles.div_ceil(20) + usize::from(!(cycles - 1).is_multiple_of(20));
         assert_eq!(in_chunks, (4 * cycles + 2 * poses + 1) as u64);

@@ -10,8 +10,7 @@
 // - McapStreamReader, as that unindexed loader does: every record, chunk CRCs checked,
 //   LZ4 and zstd chunks through the same decompressors;
 // - every message decoded as Foxglove does: CDR with the ros2msg schema parsed by
-//   @foxglove/rosmsg and read by @foxglove/rosmsg2-serialization, which must consume
-//   each message exactly; JSON with JSON.parse;
+//   @foxglove/rosmsg and read by @foxglove/rosmsg2-serialization; JSON with JSON.parse;
 // - the message counts against the summary's statistics;
 // - every plotted path of the layout gives numbers, the 3D panel's topics have the schemas
 //   it draws, and /tf carries world -> body (the /timing/* plots only where the file has
@@ -39,15 +38,9 @@ let failed = false;
 function decoderFor(channel, schema) {
   if (channel.messageEncoding === "cdr" && schema.encoding === "ros2msg") {
     const reader = new MessageReader(parseRosmsg(utf8.decode(schema.data), { ros2: true }));
-    return (data) => {
-      const msg = reader.readMessage(data);
-      // The schema must account for every byte (CDR readers ignore trailing bytes).
-      if (reader.lastReadHadTrailingBytes()) {
-        const used = reader.lastReadByteLength();
-        throw new Error(`${schema.name}: ${used} of ${data.byteLength} bytes read`);
-      }
-      return msg;
-    };
+    // (That the schema accounts for every byte, which a CDR reader does not check, is
+    // tests/python/check_flight.py's.)
+    return (data) => reader.readMessage(data);
   }
   if (channel.messageEncoding === "json" && schema.encoding === "jsonschema") {
     JSON.parse(utf8.decode(schema.data));

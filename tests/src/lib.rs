@@ -326,6 +326,53 @@ pub fn ci_python(what: &str) -> Option<PathBuf> {
     None
 }
 
+/// Node.js with `tests/node/node_modules` (made by `.ci/run`: `npm ci` of the libraries the
+/// Foxglove app is built on, `@mcap/core`, `@mcap/support`, `@foxglove/rosmsg2-serialization`
+/// and `@foxglove/ws-protocol`), for the checks that read a recording or the live view as
+/// Foxglove does. Absent: skipped with a note, or a failure under QUADRIG_REQUIRE_PEERS.
+pub fn ci_node(what: &str) -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("node");
+    let node = std::process::Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if node && dir.join("node_modules/@mcap/core").is_dir() {
+        return Some(dir);
+    }
+    assert!(
+        std::env::var_os("QUADRIG_REQUIRE_PEERS").is_none(),
+        "{what}: node or {}/node_modules is absent but QUADRIG_REQUIRE_PEERS is set",
+        dir.display()
+    );
+    eprintln!(
+        "SKIPPED {what}: node or {}/node_modules is absent; install Node.js and run \
+         `npm ci --prefix tests/node --ignore-scripts` (.ci/run does)",
+        dir.display()
+    );
+    None
+}
+
+/// Runs `node SCRIPT ARGS...` from `tests/node` and returns its output, failing on a
+/// non-zero exit with what it printed; `timeout` bounds the wait.
+pub fn node_check(dir: &Path, script: &str, args: &[&str], timeout: Duration) -> String {
+    let child = std::process::Command::new("node")
+        .arg(dir.join(script))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn node");
+    let o = wait_output(child, timeout);
+    assert_eq!(
+        o.code,
+        Some(0),
+        "{script} failed\nstdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    o.stdout
+}
+
 /// A TCP port on 127.0.0.1 that was free a moment ago (for a peer that listens on it).
 pub fn free_tcp_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

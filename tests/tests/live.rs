@@ -7,6 +7,7 @@ use quadrig_e2e::*;
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::log as cyclelog;
 use std::net::TcpStream;
+use std::path::Path;
 use std::time::{Duration, Instant};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::Message;
@@ -240,4 +241,62 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
         "median window wake p99 {s99} ns while streaming, {q99} ns while not"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Foxglove's own WebSocket client (`@foxglove/ws-protocol`, in `tests/node`) connects to
+/// `rig run --live` during the flight with the app's subprotocol, subscribes to every
+/// channel, and every path the shipped layout plots gets numbers, apart from the per-cycle
+/// wake-up latency, which only the recording has; /tf carries world -> body.
+#[test]
+fn foxglove_client_feeds_the_shipped_layout_live() {
+    let Some(node) = ci_node("foxglove_client_live") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch("live-foxglove");
+    let addr = format!("127.0.0.1:{}", free_tcp_port());
+    let d = dir.display().to_string();
+    let child = spawn_rig(&[
+        "run",
+        "--duration",
+        "5",
+        "--no-plots",
+        "--json",
+        "--out",
+        &d,
+        "--live",
+        &addr,
+    ]);
+    let layout =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/foxglove/quadrig-layout.json");
+    let url = format!("ws://{addr}");
+    let stdout = node_check(
+        &node,
+        "check_live.mjs",
+        &[layout.to_str().unwrap(), &url, "2"],
+        T,
+    );
+    let r = wait_output(child, T).ok_json("rig run --live");
+    assert_eq!(r["complete"], true, "{r}");
+    for topic in [
+        "/tf",
+        "/pose",
+        "/plant/state",
+        "/reference",
+        "/control/command",
+        "/motor/command",
+    ] {
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{topic} (")))
+            .unwrap_or_else(|| panic!("{topic} not advertised:\n{stdout}"));
+        let n: usize = line
+            .rsplit(": ")
+            .next()
+            .and_then(|x| x.split(' ').next())
+            .and_then(|x| x.parse().ok())
+            .unwrap_or(0);
+        assert!(n >= 20, "{line}: fewer than 20 messages in 2 s at 50 Hz");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

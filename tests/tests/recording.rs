@@ -1,7 +1,7 @@
 //! The flight recording (`flight.mcap`): written by default instead of the CSV, exported
 //! back to the same CSV bytes, deterministic, and read by the official Python reader.
 
-use quadrig_e2e::{ci_python, rig, rig_json, scratch, serial};
+use quadrig_e2e::{ci_node, ci_python, node_check, rig, rig_json, scratch, serial};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -130,6 +130,69 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     {
         assert!(line.contains(codec), "{line}: not {codec}");
     }
+}
+
+/// Foxglove's own libraries (`@mcap/core`, `@mcap/support`, `@foxglove/rosmsg2-serialization`,
+/// in `tests/node`) read a `rig sim` recording in each compression and a `rig run` one as
+/// the app loads a file: the indexed reader finds no chunk index (so the app takes its
+/// unindexed loader), the stream reader reads every record with chunk CRCs checked, every
+/// message decodes against its schema, and every path the shipped layout plots gives
+/// numbers (the wake-up latency only in `rig run`'s).
+#[test]
+fn foxglove_readers_load_the_recordings_and_the_shipped_layout_plots_them() {
+    let Some(node) = ci_node("foxglove_readers") else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let _g = serial();
+    let out = scratch("rec-foxglove");
+    let lz4 = sim(&out, &[]);
+    let zstd = sim(&out, &["--compression", "zstd"]);
+    let r = rig_json(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--compression",
+            "zstd-3",
+            "--scenario",
+            "spiral",
+            "--duration",
+            "2",
+            "--no-plots",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        T,
+    );
+    let layout = root.join("assets/foxglove/quadrig-layout.json");
+    let dirs = [lz4, zstd, run_dir(&r)];
+    let mut args = vec![layout.to_str().unwrap()];
+    args.extend(dirs.iter().map(|d| d.to_str().unwrap()));
+    let stdout = node_check(&node, "check_recording.mjs", &args, T);
+    let files: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.contains("flight.mcap"))
+        .collect();
+    assert_eq!(files.len(), 3, "{stdout}");
+    for (line, codec) in files
+        .iter()
+        .zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"])
+    {
+        assert!(line.contains(codec), "{line}");
+        assert!(line.contains("0 chunk indexes"), "{line}");
+    }
+    let wake = stdout
+        .lines()
+        .filter(|l| l.contains("wake_latency_ns"))
+        .collect::<Vec<_>>();
+    assert_eq!(wake.len(), 9, "{stdout}");
+    assert!(
+        wake[6..].iter().all(|l| l.contains("2000 of 2000 numbers")),
+        "{stdout}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
 }
 
 /// The size goal of the recording, on its own flight (sizes are deterministic): the 100 s
