@@ -19,18 +19,25 @@
 //! | `/reference`       | `quadrig/msg/Reference`                  | control command |
 //! | `/control/command` | `quadrig/msg/ControlCmd`                 | control command |
 //! | `/motor/command`   | `quadrig/msg/MotorCmd`                   | motor command   |
+//! | `/timing/plant`, `/timing/ctrl`, `/timing/mixer` | `quadrig/msg/CycleTiming` | each process's cycle file |
+//!
+//! The timing comes from the processes' memory-mapped cycle files (`<role>.cycles` in
+//! the run directory), read one complete slot at a time: the cycle of the newest state.
 
 use crate::recording::{
-    foxglove_schemas, json_schema_of, quaternion, topic, ControlMsg, MotorMsg, ReferenceMsg,
-    StateMsg,
+    foxglove_schemas, json_schema_of, quaternion, timing_msg, topic, ControlMsg, MotorMsg,
+    ReferenceMsg, StateMsg,
 };
 use anyhow::Context;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig_runtime::cycle_file::CycleFileView;
 use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::wire::Wire;
+use quadrig_runtime::Role;
 use serde_json::{json, Value};
 use std::collections::HashMap;
 use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -71,6 +78,7 @@ impl Live {
     pub fn start(
         addr: &str,
         prefix: &str,
+        dir: &Path,
         period_ns: u64,
         avoid: &[usize],
     ) -> anyhow::Result<Self> {
@@ -81,12 +89,13 @@ impl Live {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let prefix = prefix.to_string();
+        let dir = dir.to_path_buf();
         let avoid = avoid.to_vec();
         let thread = std::thread::Builder::new()
             .name("live".into())
             .spawn(move || {
                 keep_off(&avoid);
-                serve(&listener, &prefix, period_ns, &flag)
+                serve(&listener, &prefix, &dir, period_ns, &flag)
             })?;
         Ok(Live {
             addr,
@@ -137,6 +146,7 @@ fn channels() -> Vec<(u32, &'static str, &'static str, String)> {
     let (tf, pose) = ("foxglove.FrameTransform", "foxglove.PoseInFrame");
     let (state, reference) = ("quadrig/msg/PlantState", "quadrig/msg/Reference");
     let (control, motor) = ("quadrig/msg/ControlCmd", "quadrig/msg/MotorCmd");
+    let timing = "quadrig/msg/CycleTiming";
     vec![
         (1, topic::TF, tf, fox[tf].clone()),
         (2, topic::POSE, pose, fox[pose].clone()),
@@ -144,7 +154,68 @@ fn channels() -> Vec<(u32, &'static str, &'static str, String)> {
         (4, topic::REFERENCE, reference, quadrig(reference)),
         (5, topic::CONTROL, control, quadrig(control)),
         (6, topic::MOTOR, motor, quadrig(motor)),
+        (7, topic::TIMING[0], timing, quadrig(timing)),
+        (8, topic::TIMING[1], timing, quadrig(timing)),
+        (9, topic::TIMING[2], timing, quadrig(timing)),
     ]
+}
+
+/// The three processes' cycle files, mapped once each is there.
+struct CycleViews {
+    dir: PathBuf,
+    plant: Option<CycleFileView<PlantState>>,
+    ctrl: Option<CycleFileView<ControlCmd>>,
+    mixer: Option<CycleFileView<MotorCmd>>,
+}
+
+impl CycleViews {
+    fn new(dir: &Path) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+            plant: None,
+            ctrl: None,
+            mixer: None,
+        }
+    }
+
+    fn path(&self, role: Role) -> PathBuf {
+        self.dir.join(format!("{}.cycles", role.name()))
+    }
+
+    /// The timing of cycle `k` (or, not complete yet, of `k - 1`) of each process: its
+    /// channel id, its time (the cycle x `period_ns`) and its JSON.
+    fn timing(&mut self, k: u64, period_ns: u64) -> Vec<(u32, u64, Vec<u8>)> {
+        fn one<M: quadrig_runtime::wire::Wire>(
+            view: &mut Option<CycleFileView<M>>,
+            path: PathBuf,
+            k: u64,
+        ) -> Option<(u64, Vec<u8>)> {
+            if view.is_none() {
+                *view = CycleFileView::open(&path).ok();
+            }
+            let v = view.as_ref()?;
+            let (k, r) = [k, k.checked_sub(1)?]
+                .into_iter()
+                .find_map(|k| v.get(k).map(|r| (k, r)))?;
+            Some((k, json_bytes(&timing_msg(k, &r, r.msg.header()))))
+        }
+        let mut out = Vec::new();
+        let (pp, cp, mp) = (
+            self.path(Role::Plant),
+            self.path(Role::Ctrl),
+            self.path(Role::Mixer),
+        );
+        for (id, x) in [
+            (7, one(&mut self.plant, pp, k)),
+            (8, one(&mut self.ctrl, cp, k)),
+            (9, one(&mut self.mixer, mp, k)),
+        ] {
+            if let Some((k, json)) = x {
+                out.push((id, k * period_ns, json));
+            }
+        }
+        out
+    }
 }
 
 fn json_bytes<T: serde::Serialize>(m: &T) -> Vec<u8> {
@@ -268,7 +339,13 @@ fn data_frame(sub: u32, t_ns: u64, payload: &[u8]) -> Vec<u8> {
     b
 }
 
-fn serve(listener: &TcpListener, prefix: &str, period_ns: u64, stop: &AtomicBool) -> LiveStats {
+fn serve(
+    listener: &TcpListener,
+    prefix: &str,
+    dir: &Path,
+    period_ns: u64,
+    stop: &AtomicBool,
+) -> LiveStats {
     let mut stats = LiveStats::default();
     let Ok(node) = svc::node(&format!("quadrig-live-{}", std::process::id())) else {
         return stats;
@@ -283,6 +360,7 @@ fn serve(listener: &TcpListener, prefix: &str, period_ns: u64, stop: &AtomicBool
         return stats;
     };
     let ch = channels();
+    let mut views = CycleViews::new(dir);
     let mut clients: Vec<Client> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         while let Ok((s, _)) = listener.accept() {
@@ -314,6 +392,12 @@ fn serve(listener: &TcpListener, prefix: &str, period_ns: u64, stop: &AtomicBool
             out.push((1, t, tf.to_string().into_bytes()));
             out.push((2, t, pose.to_string().into_bytes()));
             out.push((3, t, json_bytes(&StateMsg::of(&s))));
+            if clients
+                .iter()
+                .any(|c| (7..=9).any(|id| c.subs.contains_key(&id)))
+            {
+                out.extend(views.timing(s.header.tick, period_ns));
+            }
         }
         if let Some(c) = newest_ctrl {
             let (tick, t) = (c.header.tick, c.header.tick * period_ns);

@@ -298,7 +298,7 @@ pub struct ReferenceMsg {
 }
 
 /// `quadrig/msg/CycleTiming`: what one process did in one cycle (`rig run` only).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TimingMsg {
     /// Cycle index k.
     pub tick: u64,
@@ -696,7 +696,7 @@ fn edges(process: &str, seq: impl Iterator<Item = (u64, u32)>, out: &mut Vec<(u6
     }
 }
 
-fn timing_msg<M>(k: u64, r: &CycleRecord<M>, header: &Header) -> TimingMsg {
+pub(crate) fn timing_msg<M>(k: u64, r: &CycleRecord<M>, header: &Header) -> TimingMsg {
     TimingMsg {
         tick: k,
         present: r.is_present(),

@@ -863,21 +863,23 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     }
     // The live view reads the topics the processes have opened by now.
     let live = match (&a.live, &failure) {
-        (Some(addr), None) => match crate::live::Live::start(addr, &prefix, period_ns, &pinned) {
-            Ok(l) => {
-                if !a.json {
-                    eprintln!(
-                        "rig run: live on ws://{} (Foxglove: Open connection)",
-                        l.addr()
-                    );
+        (Some(addr), None) => {
+            match crate::live::Live::start(addr, &prefix, &dir, period_ns, &pinned) {
+                Ok(l) => {
+                    if !a.json {
+                        eprintln!(
+                            "rig run: live on ws://{} (Foxglove: Open connection)",
+                            l.addr()
+                        );
+                    }
+                    Some(l)
                 }
-                Some(l)
+                Err(e) => {
+                    failure = Some(format!("{e:#}"));
+                    None
+                }
             }
-            Err(e) => {
-                failure = Some(format!("{e:#}"));
-                None
-            }
-        },
+        }
         _ => None,
     };
     let lead = (200_000_000u64).max(20 * period_ns);

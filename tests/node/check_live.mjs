@@ -7,9 +7,9 @@
 // Connects (retrying for up to 30 s while the rig starts), subscribes to every advertised
 // channel, decodes each message as its advertised encoding says (JSON, against a JSON
 // Schema that must parse), and after SECONDS of messages, or when the server closes,
-// checks that every plotted path of the layout gave numbers, apart from the per-cycle
-// wake-up latency, which only the recording has, that the 3D panel's live topics have the
-// schemas it draws, and that /tf carried world -> body. Prints a line per channel and per
+// checks that every plotted path of the layout gave numbers (the wake-up latency too),
+// that the 3D panel's live topics have the schemas it draws, and that /tf carried
+// world -> body. Prints a line per channel and per
 // plot path; exits 1 with the problems if there are any.
 
 import WebSocket from "ws";
@@ -115,8 +115,7 @@ await new Promise((resolve) => {
 });
 client.close();
 
-const wake = (p) => p.includes("wake_latency");
-const res = checkLayout(layout, seen, wake);
+const res = checkLayout(layout, seen);
 problems.push(...res.problems);
 console.log(`${url} (${serverName}): ${seen.size} channels, first message at ${first} ns`);
 for (const [topic, s] of seen) {

@@ -245,8 +245,8 @@ fn live_view_streams_poses_during_the_flight_and_leaves_the_timing_alone() {
 
 /// Foxglove's own WebSocket client (`@foxglove/ws-protocol`, in `tests/node`) connects to
 /// `rig run --live` during the flight with the app's subprotocol, subscribes to every
-/// channel, and every path the shipped layout plots gets numbers, apart from the per-cycle
-/// wake-up latency, which only the recording has; /tf carries world -> body.
+/// channel, and every path the shipped layout plots gets numbers (the wake-up latency from
+/// the processes' cycle files too); /tf carries world -> body.
 #[test]
 fn foxglove_client_feeds_the_shipped_layout_live() {
     let Some(node) = ci_node("foxglove_client_live") else {
@@ -285,6 +285,9 @@ fn foxglove_client_feeds_the_shipped_layout_live() {
         "/reference",
         "/control/command",
         "/motor/command",
+        "/timing/plant",
+        "/timing/ctrl",
+        "/timing/mixer",
     ] {
         let line = stdout
             .lines()

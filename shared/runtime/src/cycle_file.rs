@@ -572,25 +572,62 @@ impl<M: Wire> CycleFile<M> {
     /// Reads the cycle file at `path` (any process, any time, also while it is written):
     /// every complete record, and where the log ends. The header must be of a log of `M`.
     pub fn recover(path: &Path) -> Result<Recovered<M>, CycleFileError> {
-        let f = File::open(path).map_err(io("opening", path))?;
-        let len = f.metadata().map_err(io("reading", path))?.len();
-        if len < HEADER_BYTES as u64 {
-            return Err(CycleFileError::NotACycleFile {
-                path: path.display().to_string(),
-                why: "shorter than the header",
-            });
-        }
-        // SAFETY: a read-only shared mapping. Its writer (if alive) changes the bytes
-        // under us: no reference into the slots is formed; records are copied out with
-        // volatile reads and checked against their marker before and after the copy, so
-        // a concurrent write can only tear a copy, which the check rejects. Nobody
-        // truncates a cycle file in place (`create` renames a new file over it), so the
-        // mapping stays backed.
-        let map = unsafe { Mmap::map(&f) }.map_err(io("mapping", path))?;
-        let h = read_header(&map);
-        let info = check_header::<M>(path, &h, len)?;
+        let (map, info) = map_for_reading::<M>(path)?;
         Ok(scan(&map, info))
     }
+}
+
+/// A cycle file that its process may still be writing, read one slot at a time: the
+/// newest cycles for a watcher (the live view), without copying the log.
+pub struct CycleFileView<M> {
+    map: Mmap,
+    slots: usize,
+    _msg: PhantomData<M>,
+}
+
+impl<M: Wire> CycleFileView<M> {
+    /// Maps the cycle file at `path` for reading; its header must be of a log of `M`.
+    pub fn open(path: &Path) -> Result<Self, CycleFileError> {
+        let (map, info) = map_for_reading::<M>(path)?;
+        let slots =
+            (info.capacity as usize).min((map.len() - HEADER_BYTES) / CycleFile::<M>::SLOT_BYTES);
+        Ok(Self {
+            map,
+            slots,
+            _msg: PhantomData,
+        })
+    }
+
+    /// The record of cycle `k` if it is complete now (by any writer generation so far).
+    pub fn get(&self, k: u64) -> Option<CycleRecord<M>> {
+        let k = usize::try_from(k).ok().filter(|&k| k < self.slots)?;
+        match read_slot(&self.map, k, read_header(&self.map).generation) {
+            Slot::Complete(r) => Some(r),
+            Slot::Unwritten | Slot::Torn => None,
+        }
+    }
+}
+
+/// Maps the cycle file at `path` read-only and checks its header against a log of `M`.
+fn map_for_reading<M: Wire>(path: &Path) -> Result<(Mmap, CycleFileInfo), CycleFileError> {
+    let f = File::open(path).map_err(io("opening", path))?;
+    let len = f.metadata().map_err(io("reading", path))?.len();
+    if len < HEADER_BYTES as u64 {
+        return Err(CycleFileError::NotACycleFile {
+            path: path.display().to_string(),
+            why: "shorter than the header",
+        });
+    }
+    // SAFETY: a read-only shared mapping. Its writer (if alive) changes the bytes
+    // under us: no reference into the slots is formed; records are copied out with
+    // volatile reads and checked against their marker before and after the copy, so
+    // a concurrent write can only tear a copy, which the check rejects. Nobody
+    // truncates a cycle file in place (`create` renames a new file over it), so the
+    // mapping stays backed.
+    let map = unsafe { Mmap::map(&f) }.map_err(io("mapping", path))?;
+    let h = read_header(&map);
+    let info = check_header::<M>(path, &h, len)?;
+    Ok((map, info))
 }
 
 impl<M> std::fmt::Debug for CycleFile<M> {
@@ -704,12 +741,55 @@ fn check_header<M: Wire>(
 }
 
 /// Reads every slot of a mapping whose header `info` describes (its length checked).
-fn scan<M: Wire>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
+/// One slot as read.
+enum Slot<M> {
+    /// A complete record of its cycle.
+    Complete(CycleRecord<M>),
+    /// Never written: a zero marker over zero bytes.
+    Unwritten,
+    /// Anything else: half written, torn by a concurrent write, or of another slot.
+    Torn,
+}
+
+/// Reads slot `k` (inside the mapping) of a cycle file whose writers so far number
+/// `generations`.
+fn read_slot<M: Wire>(map: &[u8], k: usize, generations: u32) -> Slot<M> {
     let rb = CycleFile::<M>::RECORD_BYTES;
+    let off = HEADER_BYTES + k * CycleFile::<M>::SLOT_BYTES;
+    assert!(
+        off + CycleFile::<M>::SLOT_BYTES <= map.len(),
+        "slot {k} past the mapping"
+    );
+    let base = map.as_ptr();
+    // SAFETY: the slot lies inside the mapping (asserted); the record and the marker are
+    // 8-aligned (page-aligned mapping, 8-multiple header and slots) and every bit pattern
+    // is a valid `CycleRecord<M>` (Pod). Volatile copies: the bytes may change under us
+    // while the writer is alive; the marker check below rejects a copy torn by that.
+    let (m1, rec, m2) = unsafe {
+        let mp = base.add(off + rb).cast::<u64>();
+        let m1 = ptr::read_volatile(mp);
+        fence(Ordering::Acquire);
+        let rec = ptr::read_volatile(base.add(off).cast::<CycleRecord<M>>());
+        fence(Ordering::Acquire);
+        (m1, rec, ptr::read_volatile(mp))
+    };
+    let generation = m1 >> CYCLE_BITS;
+    if m1 == m2
+        && m1 & ((1 << CYCLE_BITS) - 1) == k as u64 + 1
+        && (1..=u64::from(generations)).contains(&generation)
+    {
+        Slot::Complete(rec)
+    } else if m1 == 0 && m2 == 0 && bytemuck::bytes_of(&rec).iter().all(|&b| b == 0) {
+        Slot::Unwritten
+    } else {
+        Slot::Torn
+    }
+}
+
+fn scan<M: Wire>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
     let sb = CycleFile::<M>::SLOT_BYTES;
     // Never past the mapping, whatever the header says (it was checked against the length).
     let cap = (info.capacity as usize).min((map.len() - HEADER_BYTES) / sb);
-    let base = map.as_ptr();
     let mut records = Vec::with_capacity(cap);
     let mut end = LogEnd {
         capacity: info.capacity,
@@ -717,34 +797,19 @@ fn scan<M: Wire>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
         ..LogEnd::default()
     };
     for k in 0..cap {
-        let off = HEADER_BYTES + k * sb;
-        // SAFETY: `k < cap`, so the slot lies inside the mapping; the record and the
-        // marker are 8-aligned (page-aligned mapping, 8-multiple header and slots) and
-        // every bit pattern is a valid `CycleRecord<M>` (Pod). Volatile copies: the bytes
-        // may change under us while the writer is alive; the marker check below rejects a
-        // copy torn by that.
-        let (m1, rec, m2) = unsafe {
-            let mp = base.add(off + rb).cast::<u64>();
-            let m1 = ptr::read_volatile(mp);
-            fence(Ordering::Acquire);
-            let rec = ptr::read_volatile(base.add(off).cast::<CycleRecord<M>>());
-            fence(Ordering::Acquire);
-            (m1, rec, ptr::read_volatile(mp))
-        };
-        let generation = m1 >> CYCLE_BITS;
-        let valid = m1 == m2
-            && m1 & ((1 << CYCLE_BITS) - 1) == k as u64 + 1
-            && (1..=u64::from(info.generation)).contains(&generation);
-        if valid {
-            records.push(rec);
-            end.completed += 1;
-            end.last_cycle = Some(k as u64);
-            end.unwritten_before_end = end.unwritten;
-        } else {
-            records.push(CycleRecord::default());
-            if m1 == 0 && m2 == 0 && bytemuck::bytes_of(&rec).iter().all(|&b| b == 0) {
+        match read_slot::<M>(map, k, info.generation) {
+            Slot::Complete(rec) => {
+                records.push(rec);
+                end.completed += 1;
+                end.last_cycle = Some(k as u64);
+                end.unwritten_before_end = end.unwritten;
+            }
+            Slot::Unwritten => {
+                records.push(CycleRecord::default());
                 end.unwritten += 1;
-            } else {
+            }
+            Slot::Torn => {
+                records.push(CycleRecord::default());
                 end.torn += 1;
                 if end.torn_cycles.len() < 16 {
                     end.torn_cycles.push(k as u64);

@@ -4,7 +4,8 @@
 
 use quadrig::msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
 use quadrig_runtime::cycle_file::{
-    run_id, CycleFile, CycleFileError, CycleFileSpec, Opened, HEADER_BYTES, MAX_CAPACITY,
+    run_id, CycleFile, CycleFileError, CycleFileSpec, CycleFileView, Opened, HEADER_BYTES,
+    MAX_CAPACITY,
 };
 use quadrig_runtime::log::{CycleRecord, Logged};
 use quadrig_runtime::shell::rebuild_timing;
@@ -351,6 +352,48 @@ fn a_reader_beside_a_live_writer_sees_only_whole_records() {
     }
     writer.join().unwrap();
     assert!(reads >= 1);
+}
+
+/// The live view's reader: one slot at a time, while the writer goes on. A slot gives its
+/// record once complete and never a torn one; slots not yet written, and past the file's
+/// capacity, give none; a reopened file's records (a later writer generation) are seen.
+#[test]
+fn a_view_beside_a_live_writer_gets_each_complete_slot_and_nothing_else() {
+    let path = scratch("view");
+    let n = 20_000u64;
+    let mut f = CycleFile::<ControlCmd>::create(&path, &spec(Role::Ctrl, n)).unwrap();
+    let view = CycleFileView::<ControlCmd>::open(&path).unwrap();
+    assert_eq!(view.get(0), None, "an unwritten slot");
+    assert_eq!(view.get(n), None, "past the capacity");
+    assert_eq!(view.get(u64::MAX), None);
+    let writer = std::thread::spawn(move || {
+        for k in 0..n {
+            f.write(k as usize, &rec(k, k * 3));
+            if k % 256 == 0 {
+                std::thread::yield_now();
+            }
+        }
+        f
+    });
+    // Chase the writer: the newest complete slot, as the live view reads it.
+    let (mut k, mut got) = (0u64, 0u64);
+    while k < n {
+        match view.get(k) {
+            Some(c) => {
+                assert_eq!(c, rec(k, k * 3), "record {k} torn");
+                got += 1;
+                k += 1 + k % 7;
+            }
+            None => std::thread::yield_now(),
+        }
+    }
+    let f = writer.join().unwrap();
+    assert!(got > 1000, "{got} records read");
+    drop(f);
+    let mut g = CycleFile::<ControlCmd>::open(&path, &spec(Role::Ctrl, n)).unwrap();
+    assert_eq!(g.generation(), 2);
+    g.write(5, &rec(5, 99));
+    assert_eq!(view.get(5), Some(rec(5, 99)), "a second writer's record");
 }
 
 #[test]
