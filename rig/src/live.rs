@@ -160,7 +160,7 @@ fn channels() -> Vec<(u32, &'static str, &'static str, String)> {
     ]
 }
 
-/// The three processes' cycle files, mapped once each is there.
+/// The three processes' cycle files in the run directory, each mapped once it is there.
 struct CycleViews {
     dir: PathBuf,
     plant: Option<CycleFileView<PlantState>>,
@@ -178,43 +178,34 @@ impl CycleViews {
         }
     }
 
-    fn path(&self, role: Role) -> PathBuf {
-        self.dir.join(format!("{}.cycles", role.name()))
-    }
-
     /// The timing of cycle `k` (or, not complete yet, of `k - 1`) of each process: its
     /// channel id, its time (the cycle x `period_ns`) and its JSON.
     fn timing(&mut self, k: u64, period_ns: u64) -> Vec<(u32, u64, Vec<u8>)> {
-        fn one<M: quadrig_runtime::wire::Wire>(
+        fn one<M: Wire>(
             view: &mut Option<CycleFileView<M>>,
-            path: PathBuf,
+            dir: &Path,
+            role: Role,
             k: u64,
         ) -> Option<(u64, Vec<u8>)> {
             if view.is_none() {
-                *view = CycleFileView::open(&path).ok();
+                *view = CycleFileView::open(&dir.join(format!("{}.cycles", role.name()))).ok();
             }
             let v = view.as_ref()?;
-            let (k, r) = [k, k.checked_sub(1)?]
+            let (k, r) = [Some(k), k.checked_sub(1)]
                 .into_iter()
+                .flatten()
                 .find_map(|k| v.get(k).map(|r| (k, r)))?;
             Some((k, json_bytes(&timing_msg(k, &r, r.msg.header()))))
         }
-        let mut out = Vec::new();
-        let (pp, cp, mp) = (
-            self.path(Role::Plant),
-            self.path(Role::Ctrl),
-            self.path(Role::Mixer),
-        );
-        for (id, x) in [
-            (7, one(&mut self.plant, pp, k)),
-            (8, one(&mut self.ctrl, cp, k)),
-            (9, one(&mut self.mixer, mp, k)),
-        ] {
-            if let Some((k, json)) = x {
-                out.push((id, k * period_ns, json));
-            }
-        }
-        out
+        let d = &self.dir;
+        [
+            (7, one(&mut self.plant, d, Role::Plant, k)),
+            (8, one(&mut self.ctrl, d, Role::Ctrl, k)),
+            (9, one(&mut self.mixer, d, Role::Mixer, k)),
+        ]
+        .into_iter()
+        .filter_map(|(id, x)| x.map(|(k, json)| (id, k * period_ns, json)))
+        .collect()
     }
 }
 

@@ -2011,6 +2011,60 @@ mod tests {
         assert_eq!(TimingMsg::decode(&b).unwrap(), t);
     }
 
+    /// The live view's JSON form of each message has exactly the fields of its JSON Schema,
+    /// which are the ros2msg schema's, arrays of its sizes.
+    #[test]
+    fn json_forms_match_the_json_schemas_made_from_the_ros2msg_ones() {
+        let keys = |v: &serde_json::Value| -> Vec<String> {
+            v.as_object().unwrap().keys().cloned().collect()
+        };
+        let s = StateMsg::of(&quadrig::msg::PlantState::default());
+        let t = TimingMsg {
+            tick: 0,
+            present: true,
+            published: true,
+            flags: 0,
+            overrun: false,
+            deadline_ns: 0,
+            wake_ns: 0,
+            end_ns: 0,
+            wake_latency_ns: 0,
+            publish_t_ns: 0,
+            input_t_ns: 0,
+            input_seq: 0,
+            publish_cost_ns: 0,
+            receive_cost_ns: 0,
+        };
+        let forms = [
+            ("quadrig/msg/PlantState", serde_json::to_value(s).unwrap()),
+            (
+                "quadrig/msg/ControlCmd",
+                serde_json::to_value(ControlMsg {
+                    tick: 0,
+                    wrench: [0.0; 4],
+                })
+                .unwrap(),
+            ),
+            ("quadrig/msg/CycleTiming", serde_json::to_value(t).unwrap()),
+        ];
+        for (name, msg) in forms {
+            let schema: serde_json::Value =
+                serde_json::from_str(&json_schema_of(name).unwrap()).unwrap();
+            let props = &schema["properties"];
+            let mut a = keys(&msg);
+            let mut b = keys(props);
+            a.sort();
+            b.sort();
+            assert_eq!(a, b, "{name}");
+            for k in a {
+                if let Some(arr) = msg[&k].as_array() {
+                    assert_eq!(props[&k]["maxItems"], arr.len(), "{name}.{k}");
+                }
+            }
+        }
+        assert_eq!(json_schema_of("quadrig/msg/Nothing"), None);
+    }
+
     #[test]
     fn every_channel_has_a_schema_of_its_encoding() {
         let s = schemas();

@@ -312,17 +312,22 @@ pub fn ci_python(what: &str) -> Option<PathBuf> {
     if py.exists() {
         return Some(py);
     }
+    peer_missing(
+        what,
+        &py.display().to_string(),
+        "create it with `python3 -m venv .venv-ci && .venv-ci/bin/pip install \
+         --only-binary=:all: mcap mcap-ros2-support jsonschema rotorpy pymavlink`",
+    )
+}
+
+/// A peer a test needs is absent: a failure under QUADRIG_REQUIRE_PEERS (`.ci/run` sets
+/// it), else a skip with a note saying how to install it.
+fn peer_missing<T>(what: &str, absent: &str, how: &str) -> Option<T> {
     assert!(
         std::env::var_os("QUADRIG_REQUIRE_PEERS").is_none(),
-        "{what}: {} is absent but QUADRIG_REQUIRE_PEERS is set",
-        py.display()
+        "{what}: {absent} is absent but QUADRIG_REQUIRE_PEERS is set"
     );
-    eprintln!(
-        "SKIPPED {what}: {} is absent; create it with `python3 -m venv .venv-ci && \
-         .venv-ci/bin/pip install --only-binary=:all: mcap mcap-ros2-support jsonschema \
-         rotorpy pymavlink` (.ci/run does)",
-        py.display()
-    );
+    eprintln!("SKIPPED {what}: {absent} is absent; {how} (.ci/run does)");
     None
 }
 
@@ -339,17 +344,11 @@ pub fn ci_node(what: &str) -> Option<PathBuf> {
     if node && dir.join("node_modules/@mcap/core").is_dir() {
         return Some(dir);
     }
-    assert!(
-        std::env::var_os("QUADRIG_REQUIRE_PEERS").is_none(),
-        "{what}: node or {}/node_modules is absent but QUADRIG_REQUIRE_PEERS is set",
-        dir.display()
-    );
-    eprintln!(
-        "SKIPPED {what}: node or {}/node_modules is absent; install Node.js and run \
-         `npm ci --prefix tests/node --ignore-scripts` (.ci/run does)",
-        dir.display()
-    );
-    None
+    peer_missing(
+        what,
+        &format!("node or {}/node_modules", dir.display()),
+        "install Node.js and run `npm ci --prefix tests/node --ignore-scripts`",
+    )
 }
 
 /// Runs `node SCRIPT ARGS...` from `tests/node` and returns its output, failing on a

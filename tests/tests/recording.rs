@@ -27,6 +27,38 @@ fn sim(out: &Path, extra: &[&str]) -> PathBuf {
     run_dir(&rig_json(&args, T))
 }
 
+/// The recordings the readers are checked on, in `out`: `rig sim` with LZ4 and with zstd,
+/// and `rig run --mode lockstep` with zstd level 3 (it has the `/timing/*` channels).
+fn recordings(out: &Path) -> [PathBuf; 3] {
+    let r = rig_json(
+        &[
+            "run",
+            "--compression",
+            "zstd-3",
+            "--mode",
+            "lockstep",
+            "--scenario",
+            "spiral",
+            "--duration",
+            "2",
+            "--no-plots",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        T,
+    );
+    assert_eq!(r["complete"], true, "{r}");
+    [
+        sim(out, &[]),
+        sim(out, &["--compression", "zstd"]),
+        run_dir(&r),
+    ]
+}
+
+/// What each reader must say of [`recordings`]' chunks, in order.
+const CODECS: [&str; 3] = ["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"];
+
 #[test]
 fn sim_records_mcap_and_no_csv_by_default() {
     let out = scratch("rec-default");
@@ -88,32 +120,9 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let _g = serial();
     let out = scratch("rec-python");
-    let s = sim(&out, &[]);
-    let sz = sim(&out, &["--compression", "zstd"]);
-    let r = rig_json(
-        &[
-            "run",
-            "--compression",
-            "zstd-3",
-            "--mode",
-            "lockstep",
-            "--scenario",
-            "spiral",
-            "--duration",
-            "2",
-            "--no-plots",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        T,
-    );
-    assert_eq!(r["complete"], true, "{r}");
     let o = std::process::Command::new(&py)
         .arg(root.join("tests/python/check_flight.py"))
-        .arg(&s)
-        .arg(&sz)
-        .arg(run_dir(&r))
+        .args(recordings(&out))
         .output()
         .expect("run python");
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -124,12 +133,10 @@ fn official_python_reader_reads_sim_and_run_recordings() {
     );
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 3, "{stdout}");
-    for (line, codec) in lines
-        .iter()
-        .zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"])
-    {
+    for (line, codec) in lines.iter().zip(CODECS) {
         assert!(line.contains(codec), "{line}: not {codec}");
     }
+    std::fs::remove_dir_all(&out).unwrap();
 }
 
 /// Foxglove's own libraries (`@mcap/core`, `@mcap/support`, `@foxglove/rosmsg2-serialization`,
@@ -146,28 +153,8 @@ fn foxglove_readers_load_the_recordings_and_the_shipped_layout_plots_them() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let _g = serial();
     let out = scratch("rec-foxglove");
-    let lz4 = sim(&out, &[]);
-    let zstd = sim(&out, &["--compression", "zstd"]);
-    let r = rig_json(
-        &[
-            "run",
-            "--mode",
-            "lockstep",
-            "--compression",
-            "zstd-3",
-            "--scenario",
-            "spiral",
-            "--duration",
-            "2",
-            "--no-plots",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        T,
-    );
+    let dirs = recordings(&out);
     let layout = root.join("assets/foxglove/quadrig-layout.json");
-    let dirs = [lz4, zstd, run_dir(&r)];
     let mut args = vec![layout.to_str().unwrap()];
     args.extend(dirs.iter().map(|d| d.to_str().unwrap()));
     let stdout = node_check(&node, "check_recording.mjs", &args, T);
@@ -176,10 +163,7 @@ fn foxglove_readers_load_the_recordings_and_the_shipped_layout_plots_them() {
         .filter(|l| l.contains("flight.mcap"))
         .collect();
     assert_eq!(files.len(), 3, "{stdout}");
-    for (line, codec) in files
-        .iter()
-        .zip(["(lz4 chunks)", "(zstd chunks)", "(zstd chunks)"])
-    {
+    for (line, codec) in files.iter().zip(CODECS) {
         assert!(line.contains(codec), "{line}");
         assert!(line.contains("0 chunk indexes"), "{line}");
     }
