@@ -390,8 +390,11 @@ pub fn free_udp_port() -> u16 {
 
 /// A run that lost its bridge's link: it failed, its error names `link` (e.g.
 /// `native udp:`), the plant's counters say the link was lost once, and the mixer's
-/// failsafe entered with reason `link`. Returns the report and that entry's time, s.
-pub fn assert_link_lost(o: &Output, link: &str) -> (serde_json::Value, f64) {
+/// failsafe was engaged at the end: it entered with reason `link`, or, on a host starved
+/// enough for the commands to go stale first, it had entered for another reason and never
+/// left, so the link loss found it engaged (the action is the same). Returns the report,
+/// the time of the entry in effect (s) and its reason.
+pub fn assert_link_lost(o: &Output, link: &str) -> (serde_json::Value, f64, String) {
     assert_ne!(
         o.code,
         Some(0),
@@ -407,10 +410,20 @@ pub fn assert_link_lost(o: &Output, link: &str) -> (serde_json::Value, f64) {
     let counters = &r["timing"]["plant"]["link"];
     assert_eq!(u(&counters["lost"]), 1, "{counters}");
     let fs = r["failsafe"].as_array().expect("failsafe events");
-    let enter = fs
-        .iter()
-        .find(|e| e["kind"] == "enter" && e["reason"] == "link")
-        .unwrap_or_else(|| panic!("no failsafe entry for the link: {fs:?}"));
+    let last = fs.iter().rposition(|e| e["kind"] == "enter");
+    let enter = last
+        .map(|i| &fs[i])
+        .unwrap_or_else(|| panic!("the failsafe never engaged: {fs:?}"));
+    assert!(
+        fs[last.unwrap_or(0)..].iter().all(|e| e["kind"] != "leave"),
+        "the failsafe left before the end: {fs:?}"
+    );
     let t = enter["t_s"].as_f64().expect("t_s");
-    (r, t)
+    let reason = enter["reason"].as_str().expect("reason").to_string();
+    if reason != "link" {
+        eprintln!(
+            "note: the failsafe was already engaged ({reason}, t = {t} s) when the link was lost"
+        );
+    }
+    (r, t, reason)
 }

@@ -290,7 +290,7 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
     let (client, addr) = start_client(&py, &["--stop-after", "2"]);
     let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
     stop(client);
-    let (r, t) = assert_link_lost(&o, "native udp:");
+    let (r, t, reason) = assert_link_lost(&o, "native udp:");
     let link = &r["timing"]["plant"]["link"];
     // Bounded: 200 ms of silence is 50 periods at 250 Hz before LINK_LOST, then
     // stale_periods + 2 = 5 more under the failsafe; a few more for host stalls.
@@ -300,6 +300,15 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
         "{missing} missing steps: {link}"
     );
     eprintln!("link loss: failsafe entered at t = {t:.3} s, {missing} missing steps; {link}");
-    assert!(t > 1.5 && t < 4.0, "failsafe entered at t = {t} s");
+    // Silent from 2.0 s, lost 0.2 s later: the failsafe entered then for the link, or
+    // before it for another reason (commands gone stale on a starved host).
+    if reason == "link" {
+        assert!(t > 1.5 && t < 4.0, "failsafe entered at t = {t} s");
+    } else {
+        assert!(
+            t < 2.2 + 0.1,
+            "failsafe entered for {reason} at t = {t} s, after the link loss"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -266,7 +266,7 @@ fn killing_the_simulator_mid_flight_is_a_lost_link() {
     let _ = drv.wait();
     let o = wait_output(rig, T);
     let took = killed.elapsed();
-    let (r, t) = assert_link_lost(&o, "px4-mavlink tcp:127.0.0.1");
+    let (r, t, _) = assert_link_lost(&o, "px4-mavlink tcp:127.0.0.1");
     let link = &r["timing"]["plant"]["link"];
     eprintln!("kill: failsafe at t = {t:.3} s, the run ended {took:?} after the kill; {link}");
     // The launcher ends the others after the plant; all of it well within seconds.
