@@ -59,7 +59,9 @@
 //! the config's `[bridge] channels`, or let `motor_order` do it. A physics that numbers its rotors as the rig does
 //! (the RotorPy backend of the tests) takes the default identity channels.
 
-use super::{check_config, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{
+    check_config, recv_timed_out, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+};
 use crate::clock::now_ns;
 use crate::signals::termination_requested;
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
@@ -405,13 +407,7 @@ impl ArdupilotBridge {
         let start = now_ns();
         let end = start.saturating_add(dur_ns(timeout));
         self.frame_count = 1;
-        let pkt = encode_servo(&servo_of(
-            &self.bridge,
-            &self.airframe,
-            self.frame_rate,
-            self.frame_count,
-            None,
-        ));
+        let pkt = self.disarmed_packet();
         let no_peer = |addr: &str| BridgeSetupError::NoPeer {
             backend: "ardupilot-json",
             addr: addr.into(),
@@ -439,6 +435,18 @@ impl ArdupilotBridge {
         Err(no_peer(&self.addr))
     }
 
+    /// The servo packet of frame `frame_count` with no command: every channel at its
+    /// disarmed output.
+    fn disarmed_packet(&self) -> [u8; SERVO_LEN] {
+        encode_servo(&servo_of(
+            &self.bridge,
+            &self.airframe,
+            self.frame_rate,
+            self.frame_count,
+            None,
+        ))
+    }
+
     /// Waits until `until_ns` for one datagram; `Ok(None)` on timeout. A refused
     /// datagram (ICMP port unreachable: the physics is not up) counts as silence.
     fn recv_until(&mut self, until_ns: u64) -> std::io::Result<Option<usize>> {
@@ -452,13 +460,7 @@ impl ArdupilotBridge {
             match self.sock.recv(&mut self.buf) {
                 Ok(n) => return Ok(Some(n)),
                 Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock
-                            | std::io::ErrorKind::TimedOut
-                            | std::io::ErrorKind::Interrupted
-                            | std::io::ErrorKind::ConnectionRefused
-                    ) =>
+                    if recv_timed_out(&e) || e.kind() == std::io::ErrorKind::ConnectionRefused =>
                 {
                     continue
                 }
@@ -620,13 +622,7 @@ impl PlantBackend for ArdupilotBridge {
 
     fn end(&mut self) {
         self.frame_count = self.frame_count.wrapping_add(1);
-        let pkt = encode_servo(&servo_of(
-            &self.bridge,
-            &self.airframe,
-            self.frame_rate,
-            self.frame_count,
-            None,
-        ));
+        let pkt = self.disarmed_packet();
         if self.sock.send(&pkt).is_ok() {
             self.watch.stats.sent += 1;
         }

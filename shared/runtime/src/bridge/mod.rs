@@ -162,6 +162,17 @@ pub(crate) fn socket_error(addr: &str) -> impl Fn(std::io::Error) -> BridgeSetup
     }
 }
 
+/// A receive that timed out or was interrupted: wait on (a datagram socket's read
+/// timeout reports as either `WouldBlock` or `TimedOut`).
+pub(crate) fn recv_timed_out(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
+    )
+}
+
 /// A UDP socket on any local port of `remote`'s family, connected to it.
 pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, BridgeSetupError> {
     let local = if remote.is_ipv4() {

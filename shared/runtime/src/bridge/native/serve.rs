@@ -56,16 +56,7 @@ pub fn serve<B: PlantBackend>(
     while !termination_requested() && last.elapsed() < idle {
         let (n, from) = match sock.recv_from(&mut buf) {
             Ok(x) => x,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue
-            }
+            Err(e) if crate::bridge::recv_timed_out(&e) => continue,
             Err(e) => return Err(e),
         };
         last = Instant::now();
