@@ -2,11 +2,9 @@
 //! configured controller (`quadrig::node::CtrlNode`), publishes `ControlCmd`, all over
 //! iceoryx2. Normally started by `rig run`; see `--help` to start it by hand.
 
-#[path = "../../plant-proc/src/shell_args.rs"]
-mod shell_args;
-
 use clap::Parser;
 use quadrig::node::CtrlNode;
+use quadrig_runtime::args::{exit, ShellArgs};
 use quadrig_runtime::shell::run_stage;
 
 /// The quadrig controller process: PlantState in, ControlCmd out (iceoryx2, zero-copy).
@@ -16,14 +14,18 @@ use quadrig_runtime::shell::run_stage;
 #[command(version, about, long_about = None)]
 struct Args {
     #[command(flatten)]
-    shell: shell_args::ShellArgs,
+    shell: ShellArgs,
 }
 
 fn main() {
     let args = Args::parse();
-    let result = args.shell.options().and_then(|o| {
-        let mut node = CtrlNode::new(&o.config);
-        Ok(run_stage(&o, &mut node)?)
-    });
-    shell_args::exit("ctrl-proc", result);
+    let result = args
+        .shell
+        .options()
+        .map_err(anyhow::Error::from)
+        .and_then(|o| {
+            let mut node = CtrlNode::new(&o.config);
+            Ok(run_stage(&o, &mut node)?)
+        });
+    exit("ctrl-proc", result);
 }

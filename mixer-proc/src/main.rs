@@ -2,11 +2,9 @@
 //! mixer, limiter and saturation policy (`quadrig::node::MixerNode`), publishes `MotorCmd`, all over
 //! iceoryx2. Normally started by `rig run`; see `--help` to start it by hand.
 
-#[path = "../../plant-proc/src/shell_args.rs"]
-mod shell_args;
-
 use clap::Parser;
 use quadrig::node::MixerNode;
+use quadrig_runtime::args::{exit, ShellArgs};
 use quadrig_runtime::shell::run_stage;
 
 /// The quadrig mixer process: ControlCmd in, MotorCmd out (iceoryx2, zero-copy).
@@ -16,14 +14,18 @@ use quadrig_runtime::shell::run_stage;
 #[command(version, about, long_about = None)]
 struct Args {
     #[command(flatten)]
-    shell: shell_args::ShellArgs,
+    shell: ShellArgs,
 }
 
 fn main() {
     let args = Args::parse();
-    let result = args.shell.options().and_then(|o| {
-        let mut node = MixerNode::new(&o.config);
-        Ok(run_stage(&o, &mut node)?)
-    });
-    shell_args::exit("mixer-proc", result);
+    let result = args
+        .shell
+        .options()
+        .map_err(anyhow::Error::from)
+        .and_then(|o| {
+            let mut node = MixerNode::new(&o.config);
+            Ok(run_stage(&o, &mut node)?)
+        });
+    exit("mixer-proc", result);
 }

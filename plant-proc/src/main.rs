@@ -3,11 +3,10 @@
 //! publishes `PlantState`, over iceoryx2. Normally started by `rig run`; see `--help` to
 //! start it by hand.
 
-mod shell_args;
-
 use clap::Parser;
 use quadrig::config::seconds_in;
-use quadrig_runtime::bridge::{open, BackendKind, BridgeOptions};
+use quadrig_bridge::{open, BackendKind, BridgeOptions};
+use quadrig_runtime::args::{exit, ShellArgs};
 use quadrig_runtime::shell::{run_plant, Outcome};
 use std::time::Duration;
 
@@ -19,7 +18,7 @@ use std::time::Duration;
 #[command(version, about, long_about = None)]
 struct Args {
     #[command(flatten)]
-    shell: shell_args::ShellArgs,
+    shell: ShellArgs,
     /// Plant backend: `sim` (the built-in simulator), `px4-mavlink` (PX4's simulator
     /// MAVLink interface: the rig connects to a simulator serving it, as PX4 would),
     /// `ardupilot-json` (ArduPilot's JSON interface: servo packets to the physics backend,
@@ -79,5 +78,5 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
 
 fn main() {
     let args = Args::parse();
-    shell_args::exit("plant-proc", run(&args));
+    exit("plant-proc", run(&args));
 }

@@ -32,7 +32,7 @@ use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
 use crate::{output, plot};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
-use quadrig_runtime::bridge::BackendKind;
+use quadrig_bridge::BackendKind;
 use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
 use quadrig_runtime::sched::Policy;
 use quadrig_runtime::shell::ProcTiming;

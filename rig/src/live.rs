@@ -29,10 +29,10 @@ use crate::recording::{
     ReferenceMsg, StateMsg,
 };
 use anyhow::Context;
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::Topic;
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::cycle_file::CycleFileView;
 use quadrig_runtime::ipc::{self as svc, Qos};
-use quadrig_runtime::wire::Wire;
 use quadrig_runtime::Role;
 use serde_json::{json, Value};
 use std::collections::HashMap;
@@ -181,7 +181,7 @@ impl CycleViews {
     /// The timing of cycle `k` (or, not complete yet, of `k - 1`) of each process: its
     /// channel id, its time (the cycle x `period_ns`) and its JSON.
     fn timing(&mut self, k: u64, period_ns: u64) -> Vec<(u32, u64, Vec<u8>)> {
-        fn one<M: Wire>(
+        fn one<M: Topic>(
             view: &mut Option<CycleFileView<M>>,
             dir: &Path,
             role: Role,

@@ -21,9 +21,9 @@
 
 use anyhow::{bail, ensure, Context};
 use quadrig::config::RunConfig;
-use quadrig::msg::{flags, Header};
 use quadrig::telemetry::TelemetryRow;
-use quadrig_runtime::log::CycleRecord;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::{flags, Header};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -232,7 +232,7 @@ pub fn json_schema_of(ros2_name: &str) -> Option<String> {
 
 impl StateMsg {
     /// The message of a plant state as it comes off the bus (its own flags).
-    pub fn of(s: &quadrig::msg::PlantState) -> Self {
+    pub fn of(s: &quadrig_msg::PlantState) -> Self {
         Self {
             tick: s.header.tick,
             pos: s.pos,
@@ -636,11 +636,11 @@ pub fn quaternion(euler: &[f64; 3]) -> [f64; 4] {
 /// The three processes' own cycle logs (`rig run`).
 pub struct ProcLogs<'a> {
     /// plant-proc.
-    pub plant: &'a [CycleRecord<quadrig::msg::PlantState>],
+    pub plant: &'a [CycleRecord<quadrig_msg::PlantState>],
     /// ctrl-proc.
-    pub ctrl: &'a [CycleRecord<quadrig::msg::ControlCmd>],
+    pub ctrl: &'a [CycleRecord<quadrig_msg::ControlCmd>],
     /// mixer-proc.
-    pub mixer: &'a [CycleRecord<quadrig::msg::MotorCmd>],
+    pub mixer: &'a [CycleRecord<quadrig_msg::MotorCmd>],
     /// The host verdict, when the host was probed.
     pub verdict: Option<String>,
 }
@@ -648,7 +648,7 @@ pub struct ProcLogs<'a> {
 /// The failsafe's entries and exits in the mixer's own log (the cycles it ran).
 pub fn failsafe_events(
     cfg: &RunConfig,
-    mixer: &[CycleRecord<quadrig::msg::MotorCmd>],
+    mixer: &[CycleRecord<quadrig_msg::MotorCmd>],
 ) -> Vec<quadrig::failsafe::FailsafeEvent> {
     quadrig::failsafe::events(
         (0u64..)
@@ -2018,7 +2018,7 @@ mod tests {
         let keys = |v: &serde_json::Value| -> Vec<String> {
             v.as_object().unwrap().keys().cloned().collect()
         };
-        let s = StateMsg::of(&quadrig::msg::PlantState::default());
+        let s = StateMsg::of(&quadrig_msg::PlantState::default());
         let t = TimingMsg {
             tick: 0,
             present: true,

@@ -24,8 +24,8 @@ use iceoryx2::prelude::ipc;
 use machine::Machine;
 use quadrig::config::RunConfig;
 use quadrig::control::ControllerKind;
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig::sim::{evaluate, MetricsReport};
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
@@ -122,7 +122,7 @@ pub struct RunArgs {
     /// JSON physics interface) or `native` (the rig's own protocol; docs/bridges.md). The
     /// controller and the mixer are the same processes whichever it is [default: sim].
     #[arg(long, value_name = "PLANT",
-          value_parser = clap::builder::PossibleValuesParser::new(quadrig_runtime::bridge::BackendKind::NAMES))]
+          value_parser = clap::builder::PossibleValuesParser::new(quadrig_bridge::BackendKind::NAMES))]
     pub plant: Option<String>,
     /// The bridge's far end: px4-mavlink `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or
     /// `udp:HOST:PORT`; ardupilot-json HOST:PORT (default 127.0.0.1:9002); native

@@ -7,8 +7,8 @@ use divan::{black_box, counter::ItemsCount, Bencher};
 use quadrig::config::{Overrides, RunConfig};
 use quadrig::control::{ControlModel, Controller, ControllerKind, Measured};
 use quadrig::fractional::FoMethod;
-use quadrig::msg::MotorCmd;
 use quadrig::node::{CtrlNode, MixerNode, PlantNode};
+use quadrig_msg::MotorCmd;
 
 fn main() {
     divan::main();

@@ -10,10 +10,10 @@ use crate::control::pid::{CascadeGains, PidGains};
 use crate::control::{ControllerConfig, ControllerKind, TunedGains};
 use crate::disturbance::Gaussian;
 use crate::metrics::MetricsAccumulator;
-use crate::msg::{flags, MotorCmd};
 use crate::node::{CtrlNode, MixerNode, PlantNode};
 use crate::sim::{divergence, Status};
 use crate::telemetry::TelemetryRow;
+use quadrig_msg::{flags, MotorCmd};
 use serde::{Deserialize, Serialize};
 
 /// SplitMix64 finaliser of `(seed, stream, index)`: the seed of item `index` of a stream.

@@ -25,17 +25,6 @@ pub const MAX_DURATION_S: f64 = 3600.0;
 pub const DEFAULT_MEMORY_BUDGET_MB: u64 = 2048;
 /// Largest memory budget accepted, MiB (1 TiB).
 pub const MAX_MEMORY_BUDGET_MB: u64 = 1 << 20;
-/// Bytes a process's cycle-log slot adds to its message: the record's fields
-/// (`quadrig_runtime::log::CycleRecord`: flags, stamps, the input's header and digest)
-/// and its completion marker in the cycle file; a const assert there keeps this an upper
-/// bound.
-pub const LOG_RECORD_OVERHEAD: usize = 88;
-/// Bytes of one timing histogram (HDR, 1 ns .. 60 s, 3 digits; an upper bound checked by
-/// `quadrig_runtime::timing`'s tests).
-pub const HISTOGRAM_BYTES: usize = 256 * 1024;
-/// Timing histograms each process allocates.
-pub const HISTOGRAMS_PER_PROCESS: usize = 7;
-
 /// Timing of the simulation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -67,8 +56,8 @@ fn is_default_memory_budget(v: &u64) -> bool {
 /// What a flight preallocates, bytes ([`RunConfig::memory`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MemoryEstimate {
-    /// The three processes' cycle logs: `(N + 1) (LOG_RECORD_OVERHEAD + |PlantState|) +
-    /// N (2 LOG_RECORD_OVERHEAD + |ControlCmd| + |MotorCmd|)`.
+    /// The three processes' cycle logs: `(N + 1)` slots of the plant's and `N` each of the
+    /// controller's and the mixer's (`quadrig_msg::record::slot_bytes`).
     pub cycle_logs: u64,
     /// The telemetry rows (`rig sim`, and `rig run`'s merge): `N |TelemetryRow|`.
     pub telemetry: u64,
@@ -725,14 +714,14 @@ impl RunConfig {
     /// histograms and FOBSMC's Grunwald-Letnikov memory. Counted before anything is
     /// allocated, so that a flight too large for the machine is refused, not aborted.
     pub fn memory(&self) -> MemoryEstimate {
-        use crate::msg::{ControlCmd, MotorCmd, PlantState};
         use core::mem::size_of;
+        use quadrig_msg::record::{slot_bytes, HISTOGRAMS_PER_PROCESS, HISTOGRAM_BYTES};
+        use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
         let n = self.sim.cycles() as u64;
-        let rec = |msg: usize| (LOG_RECORD_OVERHEAD + msg) as u64;
         let cycle_logs = (n + 1)
-            .saturating_mul(rec(size_of::<PlantState>()))
+            .saturating_mul(slot_bytes::<PlantState>() as u64)
             .saturating_add(
-                n.saturating_mul(rec(size_of::<ControlCmd>()) + rec(size_of::<MotorCmd>())),
+                n.saturating_mul((slot_bytes::<ControlCmd>() + slot_bytes::<MotorCmd>()) as u64),
             );
         let fo = &self.controller.fo;
         let fo_memory = match (self.controller.kind, fo.method) {

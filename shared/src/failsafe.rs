@@ -26,7 +26,7 @@
 
 use crate::mixer::{Mix, Mixer};
 use crate::model::Airframe;
-use crate::msg::{flags, ControlCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, PlantState};
 use serde::{Deserialize, Serialize};
 
 /// What the failsafe does once engaged.

@@ -31,7 +31,6 @@ pub mod frames;
 pub mod metrics;
 pub mod mixer;
 pub mod model;
-pub mod msg;
 pub mod node;
 pub mod scenario;
 pub mod sim;

@@ -1,4 +1,4 @@
-//! The three nodes of the rig, each a pure `step` over the [`crate::msg`] types, following
+//! The three nodes of the rig, each a pure `step` over the [`quadrig_msg`] types, following
 //! the recurrence of docs/design.md (timing model). The rig processes and the in-process
 //! simulator call these same functions in the same order, which is what makes their
 //! trajectories bit-identical.
@@ -9,8 +9,8 @@ use crate::disturbance::{Gaussian, SignalGen, WindGen};
 use crate::failsafe::SafetyLayer;
 use crate::mixer::Mixer;
 use crate::model::{idx, signed_sq, ExternalWrench, Plant, StateVec};
-use crate::msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
 use crate::scenario::Scenario;
+use quadrig_msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
 
 /// Why a plant backend could not produce a state.
 #[derive(Debug, thiserror::Error)]

@@ -4,9 +4,9 @@
 use crate::config::{RunConfig, SCHEMA_VERSION};
 use crate::control::CHANNELS;
 use crate::metrics::{ChannelMetrics, ClampDepth, Effort, MetricsAccumulator};
-use crate::msg::{flags, MotorCmd, PlantState};
 use crate::node::{CtrlNode, MixerNode, PlantNode};
 use crate::telemetry::TelemetryRow;
+use quadrig_msg::{flags, MotorCmd, PlantState};
 use serde::{Deserialize, Serialize};
 
 /// Position beyond which a flight counts as diverged, m.

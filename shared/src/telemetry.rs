@@ -1,6 +1,6 @@
 //! One telemetry row per cycle, assembled from the three messages of that cycle.
 
-use crate::msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 use serde::{Deserialize, Serialize};
 
 /// A row of the telemetry: the state `x_k`, the command `u_k` and the motor command `m_k`
@@ -33,7 +33,7 @@ pub struct TelemetryRow {
     pub wrench_applied: [f64; 4],
     /// Clamp depth (fraction of the w^2 range).
     pub clamp_depth: f64,
-    /// Union of the flags of the three messages ([`crate::msg::flags`]).
+    /// Union of the flags of the three messages ([`quadrig_msg::flags`]).
     pub flags: u32,
 }
 

@@ -7,9 +7,9 @@
 use quadrig::config::{Overrides, RunConfig};
 use quadrig::control::ControllerKind;
 use quadrig::fractional::FoMethod;
-use quadrig::msg::MotorCmd;
 use quadrig::node::{CtrlNode, MixerNode, PlantNode};
 use quadrig::scenario::Scenario;
+use quadrig_msg::MotorCmd;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};

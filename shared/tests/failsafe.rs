@@ -8,9 +8,9 @@ use quadrig::config::{Overrides, RunConfig};
 use quadrig::failsafe::{events, Action, LevelLaw, Reason, State};
 use quadrig::mixer::Mixer;
 use quadrig::model::Airframe;
-use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig::node::{CtrlNode, MixerNode, PlantNode};
 use quadrig::scenario::{Scenario, ScenarioKind};
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 
 fn config(af: Airframe, action: Action) -> RunConfig {
     let mut cfg = RunConfig::defaults(af);

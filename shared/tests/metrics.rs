@@ -1,8 +1,8 @@
 //! MetricsAccumulator against closed forms on analytic error signals.
 
 use quadrig::metrics::MetricsAccumulator;
-use quadrig::msg::flags;
 use quadrig::telemetry::TelemetryRow;
+use quadrig_msg::flags;
 use std::f64::consts::PI;
 
 const H: f64 = 1e-3;

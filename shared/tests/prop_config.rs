@@ -11,8 +11,8 @@ use quadrig::config::{
 };
 use quadrig::control::ControllerKind;
 use quadrig::fractional::FoMethod;
-use quadrig::msg::MotorCmd;
 use quadrig::node::{CtrlNode, MixerNode, PlantNode};
+use quadrig_msg::MotorCmd;
 
 /// Keys of the resolved configuration, as TOML `[table]` and `key`.
 const KEYS: &[(&str, &str)] = &[

@@ -9,8 +9,8 @@ use quadrig::config::RunConfig;
 use quadrig::disturbance::Gaussian;
 use quadrig::mixer::SaturationPriority;
 use quadrig::model::Airframe;
-use quadrig::msg::{flags, ControlCmd, MotorCmd};
 use quadrig::node::MixerNode;
+use quadrig_msg::{flags, ControlCmd, MotorCmd};
 
 fn node(af: Airframe, p: SaturationPriority) -> (MixerNode, f64, f64, bool) {
     let mut cfg = RunConfig::defaults(af);

@@ -10,9 +10,9 @@ use quadrig::control::filter::CommandFilter;
 use quadrig::control::pid::{Pid, PidGains};
 use quadrig::control::{ControlModel, Controller, ControllerKind, Measured, Reference};
 use quadrig::fractional::{FoMethod, FractionalOperator};
-use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig::node::{CtrlNode, MixerNode, PlantNode};
 use quadrig::scenario::Scenario;
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 
 fn cfg(kind: ControllerKind, method: Option<FoMethod>, scenario: &str) -> RunConfig {
     let ov = Overrides {

@@ -276,7 +276,7 @@ pub fn wait_children(pid: u32, names: &[&str], timeout: Duration) -> Vec<u32> {
 
 /// Index of the first row flagged STALE, LOST or MISSED.
 pub fn first_flagged(rows: &[TelemetryRow]) -> Option<usize> {
-    use quadrig::msg::flags;
+    use quadrig_msg::flags;
     rows.iter()
         .position(|r| r.flags & (flags::STALE | flags::LOST | flags::MISSED) != 0)
 }

@@ -9,8 +9,8 @@
 //! aerodynamics (parasitic drag, rotor drag, translational lift), which the preset does
 //! not model, are off (`--no-aero`) where a flight is compared with `rig sim`.
 
+use quadrig_bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
 use quadrig_e2e::{ci_python, free_udp_port, rig, scratch, serial, Output};
-use quadrig_runtime::bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
 use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};

@@ -5,12 +5,12 @@
 //! through `plant-native-sim` is in `e2e.rs` (`udp_bridge_backend_flies_bit_identical_to_sim`).
 
 use quadrig::config::RunConfig;
-use quadrig::msg::{flags, MotorCmd};
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::telemetry::TelemetryRow;
+use quadrig_bridge::native::{serve, wire, NativeBridge};
+use quadrig_bridge::BridgeOptions;
 use quadrig_e2e::{assert_link_lost, ci_python, rig, rig_json, scratch, serial, telemetry_of, u};
-use quadrig_runtime::bridge::native::{serve, wire, NativeBridge};
-use quadrig_runtime::bridge::BridgeOptions;
+use quadrig_msg::{flags, MotorCmd};
 use std::io::BufRead;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};

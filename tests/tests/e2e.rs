@@ -3,8 +3,8 @@
 //! Every test takes the global lock (shared memory, real-time scheduling), bounds every
 //! wait, and checks by PID that no process outlives it.
 
-use quadrig::msg::flags;
 use quadrig_e2e::*;
+use quadrig_msg::flags;
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(90);
@@ -195,7 +195,7 @@ fn judge_against_host(r: &serde_json::Value, what: &str) {
 /// flagged MISSED and STALE, and a row with no such cause carries none of STALE, LOST or
 /// MISSED. Returns the number of flagged rows.
 fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::TelemetryRow]) -> usize {
-    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+    use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
     use quadrig_runtime::log::read;
     let dir = std::path::Path::new(r["run_dir"].as_str().expect("run_dir"));
     let plant = read::<PlantState>(&dir.join("plant.csv")).expect("plant.csv");
@@ -231,7 +231,7 @@ fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::Telemetr
         flagged += usize::from(expect != 0);
     }
     // A process counts as missed every cycle it ran late and every slot it skipped.
-    fn misses<M>(log: &[quadrig_runtime::log::CycleRecord<M>]) -> u64 {
+    fn misses<M>(log: &[quadrig_msg::CycleRecord<M>]) -> u64 {
         log.iter()
             .filter(|c| !c.is_present() || c.flags & flags::MISSED != 0)
             .count() as u64
@@ -321,13 +321,13 @@ fn realtime_5s_matches_lockstep_and_is_judged_against_the_host() {
 /// number, by the hash each side took of the bytes. Loss is allowed (it is counted); a
 /// changed sample is not. Returns the number of samples compared.
 /// `S` is the sender's output type, `R` the receiver's (each log holds its own output).
-fn samples_match_sender<S: quadrig_runtime::wire::Wire, R: quadrig_runtime::wire::Wire>(
+fn samples_match_sender<S: quadrig_msg::Topic, R: quadrig_msg::Topic>(
     r: &serde_json::Value,
     sender: &str,
     receiver: &str,
 ) -> usize {
+    use quadrig_msg::fnv;
     use quadrig_runtime::log::read;
-    use quadrig_runtime::wire::fnv;
     let dir = std::path::Path::new(r["run_dir"].as_str().expect("run_dir"));
     let sent = read::<S>(&dir.join(format!("{sender}.csv"))).expect("sender log");
     let got = read::<R>(&dir.join(format!("{receiver}.csv"))).expect("receiver log");
@@ -369,7 +369,7 @@ fn samples_match_sender<S: quadrig_runtime::wire::Wire, R: quadrig_runtime::wire
 
 #[test]
 fn event_mode_sensor_to_actuator_is_fast() {
-    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+    use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
     let _g = serial();
     let dir = scratch("event");
     let ev = run_json("run", &["--duration", "3", "--mode", "event"], &dir);

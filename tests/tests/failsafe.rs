@@ -6,9 +6,10 @@
 //! Every test takes the global lock, bounds every wait, and checks by PID that no process
 //! outlives it.
 
-use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig_e2e::*;
-use quadrig_runtime::log::{read, CycleRecord};
+use quadrig_msg::CycleRecord;
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig_runtime::log::read;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

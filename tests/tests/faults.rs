@@ -3,8 +3,8 @@
 //! what the user would see: the faulty process named, its role's failsafe, the restart,
 //! and nothing left behind.
 
-use quadrig::msg::{flags, PlantState};
 use quadrig_e2e::*;
+use quadrig_msg::{flags, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::log as cyclelog;
 use std::path::Path;

@@ -5,12 +5,12 @@
 //! Takes the global lock, bounds every wait, and checks by PID that no process outlives
 //! the test.
 
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_e2e::*;
+use quadrig_msg::Topic;
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::cycle_file::{CycleFile, Recovered};
 use quadrig_runtime::log::read;
 use quadrig_runtime::shell::{rebuild_timing, ProcTiming};
-use quadrig_runtime::wire::Wire;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -62,7 +62,7 @@ fn own_timing(dir: &Path, role: &str) -> ProcTiming {
 
 /// The timing a surviving process wrote equals the one rebuilt from its cycle file, in
 /// every figure the records hold (the rebuild is what a killed process gets).
-fn rebuilt_matches_own<M: Wire>(dir: &Path, role: &str) {
+fn rebuilt_matches_own<M: Topic>(dir: &Path, role: &str) {
     let log = CycleFile::<M>::recover(&dir.join(format!("{role}.cycles"))).expect(role);
     let own = own_timing(dir, role);
     let t = rebuild_timing(&log).expect("histograms").timing;

@@ -2,8 +2,8 @@
 //! the vehicle's pose while the flight runs, and the extra readers leave the processes'
 //! timing alone (judged against the host probe of the same two runs).
 
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_e2e::*;
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::log as cyclelog;
 use std::net::TcpStream;

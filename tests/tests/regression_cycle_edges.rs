@@ -5,8 +5,8 @@
 //! the same CPU. Fixed by a 20 ms warm-up on the cycle grid before cycle 0 and by each
 //! process dropping to SCHED_OTHER before writing its outputs.
 
-use quadrig::msg::flags;
 use quadrig_e2e::*;
+use quadrig_msg::flags;
 use std::time::Duration;
 
 #[test]

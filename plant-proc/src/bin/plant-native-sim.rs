@@ -1,5 +1,5 @@
 //! plant-native-sim: the built-in simulator as a vehicle speaking the rig's native protocol
-//! over UDP (`quadrig_runtime::bridge::native`, docs/bridges.md). A stand-in for hardware:
+//! over UDP (`quadrig_bridge::native`, docs/bridges.md). A stand-in for hardware:
 //! `plant-proc --backend native --peer HOST:PORT` (or `rig run --plant native
 //! --plant-addr HOST:PORT`) flies against it exactly as against its own simulator.
 
@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use quadrig::config::{seconds_in, RunConfig};
 use quadrig::node::PlantNode;
-use quadrig_runtime::bridge::native::serve;
+use quadrig_bridge::native::serve;
 use quadrig_runtime::signals::install_termination_handlers;
 use std::net::UdpSocket;
 use std::path::PathBuf;

@@ -12,7 +12,7 @@ use crate::cli::FlightOptions;
 use crate::run::{self, RunArgs};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
-use quadrig_runtime::bridge::BackendKind;
+use quadrig_bridge::BackendKind;
 use quadrig_runtime::Mode;
 use serde::Serialize;
 use std::io::BufRead;

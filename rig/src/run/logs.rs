@@ -7,10 +7,11 @@
 
 use crate::output;
 use anyhow::Context;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::Topic;
 use quadrig_runtime::cycle_file::{CycleFile, CycleFileError, LogEnd, Recovered};
-use quadrig_runtime::log::{self as cyclelog, CycleRecord};
+use quadrig_runtime::log as cyclelog;
 use quadrig_runtime::shell::rebuild_timing;
-use quadrig_runtime::wire::Wire;
 use quadrig_runtime::Role;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -72,7 +73,7 @@ pub fn cycle_file_name(role: Role) -> String {
 
 /// Reads the cycle file of `role` in `dir`, refusing one of another flight (`flight`:
 /// the configuration hash and run id of this one).
-fn recover<M: Wire>(dir: &Path, role: Role, flight: (u64, u64)) -> anyhow::Result<Recovered<M>> {
+fn recover<M: Topic>(dir: &Path, role: Role, flight: (u64, u64)) -> anyhow::Result<Recovered<M>> {
     let path = dir.join(cycle_file_name(role));
     let f = CycleFile::<M>::recover(&path)?;
     if (f.info.config_hash, f.info.run_id) != flight {
@@ -90,7 +91,7 @@ fn recover<M: Wire>(dir: &Path, role: Role, flight: (u64, u64)) -> anyhow::Resul
 /// and the timing summary and histograms if those are missing too). A log found in
 /// neither is added to `missing`. `flight`: the configuration hash and the run id
 /// ([`quadrig_runtime::cycle_file::run_id`]) of this flight.
-pub fn load<M: Wire>(
+pub fn load<M: Topic>(
     dir: &Path,
     role: Role,
     flight: (u64, u64),

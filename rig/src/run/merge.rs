@@ -1,10 +1,10 @@
 //! Merging the three processes' own logs, cycle by cycle, into the run's telemetry.
 
 use quadrig::config::RunConfig;
-use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig::sim::divergence;
 use quadrig::telemetry::TelemetryRow;
-use quadrig_runtime::log::CycleRecord;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::timing::Hist;
 
 /// The merged flight.

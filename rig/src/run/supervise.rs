@@ -16,12 +16,12 @@ use anyhow::bail;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{ipc, Node};
 use quadrig::config::RunConfig;
-use quadrig::msg::{ControlCmd, PlantState};
+use quadrig_msg::Topic;
+use quadrig_msg::{ControlCmd, PlantState};
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{state, Command};
 use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::signals::termination_requested;
-use quadrig_runtime::wire::Wire;
 use quadrig_runtime::{Mode, Role};
 use serde::{Deserialize, Serialize};
 

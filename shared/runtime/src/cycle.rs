@@ -22,7 +22,7 @@
 
 use crate::{Mode, Role};
 use core::ops::Range;
-use quadrig::msg::flags;
+use quadrig_msg::flags;
 
 /// The flags a stage passes on from its input and its own cycle to its output: STALE and
 /// LOST.
@@ -137,7 +137,7 @@ pub enum Expect {
 /// The verdict on a cycle's input.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct InputCheck {
-    /// STALE and/or LOST ([`quadrig::msg::flags`]), or 0.
+    /// STALE and/or LOST ([`quadrig_msg::flags`]), or 0.
     pub flags: u32,
     /// Samples lost ([`Arrivals::lost`]; 0 under [`Expect::Nothing`]).
     pub lost: u64,

@@ -18,12 +18,11 @@
 //! its cycles into their slots; any reader can [`CycleFile::recover`] a file at any time,
 //! also while it is being written.
 
-use crate::log::{CycleRecord, Logged};
 use crate::sched::SchedReport;
-use crate::wire::Wire;
 use crate::{Mode, Role};
 use bytemuck::{Pod, Zeroable};
 use memmap2::{Mmap, MmapMut};
+use quadrig_msg::{CycleRecord, Topic};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::fs::{File, OpenOptions};
@@ -40,7 +39,7 @@ pub const VERSION: u32 = 1;
 /// Size of the header; slot 0 starts here.
 pub const HEADER_BYTES: usize = 256;
 /// Size of a slot's completion marker.
-pub const MARKER_BYTES: usize = 8;
+pub const MARKER_BYTES: usize = quadrig_msg::record::SLOT_MARKER_BYTES;
 /// The most slots a cycle file has (the marker keeps `k + 1` in its low 40 bits).
 pub const MAX_CAPACITY: u64 = 1 << 39;
 /// The most writers (the creator, then each reopening process) a file counts.
@@ -109,7 +108,7 @@ pub fn run_id(prefix: &str) -> u64 {
 pub struct CycleFileInfo {
     /// The process that writes it.
     pub role: Role,
-    /// The message type name ([`Logged::TYPE_NAME`]).
+    /// The message type name ([`Topic::TYPE_NAME`]).
     pub type_name: String,
     /// Slots.
     pub capacity: u64,
@@ -328,7 +327,7 @@ pub struct CycleFile<M> {
     _msg: PhantomData<M>,
 }
 
-impl<M: Wire> CycleFile<M> {
+impl<M: Topic> CycleFile<M> {
     /// Bytes of one record.
     pub const RECORD_BYTES: usize = size_of::<CycleRecord<M>>();
     /// Bytes of one slot: the record and its marker.
@@ -585,7 +584,7 @@ pub struct CycleFileView<M> {
     _msg: PhantomData<M>,
 }
 
-impl<M: Wire> CycleFileView<M> {
+impl<M: Topic> CycleFileView<M> {
     /// Maps the cycle file at `path` for reading; its header must be of a log of `M`.
     pub fn open(path: &Path) -> Result<Self, CycleFileError> {
         let (map, info) = map_for_reading::<M>(path)?;
@@ -609,7 +608,7 @@ impl<M: Wire> CycleFileView<M> {
 }
 
 /// Maps the cycle file at `path` read-only and checks its header against a log of `M`.
-fn map_for_reading<M: Wire>(path: &Path) -> Result<(Mmap, CycleFileInfo), CycleFileError> {
+fn map_for_reading<M: Topic>(path: &Path) -> Result<(Mmap, CycleFileInfo), CycleFileError> {
     let f = File::open(path).map_err(io("opening", path))?;
     let len = f.metadata().map_err(io("reading", path))?.len();
     if len < HEADER_BYTES as u64 {
@@ -670,7 +669,7 @@ fn info_of(role: Role, h: &RawHeader) -> CycleFileInfo {
 }
 
 /// Checks the format fields of a header against a log of `M` and the file length.
-fn check_header<M: Wire>(
+fn check_header<M: Topic>(
     path: &Path,
     h: &RawHeader,
     len: u64,
@@ -705,7 +704,7 @@ fn check_header<M: Wire>(
         );
     }
     let name = field_text(&h.type_name);
-    if name != <M as Logged>::TYPE_NAME {
+    if name != <M as Topic>::TYPE_NAME {
         return mismatch("message type", name, M::TYPE_NAME.into());
     }
     if h.record_bytes as usize != CycleFile::<M>::RECORD_BYTES {
@@ -753,7 +752,7 @@ enum Slot<M> {
 
 /// Reads slot `k` (inside the mapping) of a cycle file whose writers so far number
 /// `generations`.
-fn read_slot<M: Wire>(map: &[u8], k: usize, generations: u32) -> Slot<M> {
+fn read_slot<M: Topic>(map: &[u8], k: usize, generations: u32) -> Slot<M> {
     let rb = CycleFile::<M>::RECORD_BYTES;
     let off = HEADER_BYTES + k * CycleFile::<M>::SLOT_BYTES;
     assert!(
@@ -786,7 +785,7 @@ fn read_slot<M: Wire>(map: &[u8], k: usize, generations: u32) -> Slot<M> {
     }
 }
 
-fn scan<M: Wire>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
+fn scan<M: Topic>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
     let sb = CycleFile::<M>::SLOT_BYTES;
     // Never past the mapping, whatever the header says (it was checked against the length).
     let cap = (info.capacity as usize).min((map.len() - HEADER_BYTES) / sb);

@@ -8,18 +8,21 @@
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
 //! - [`nonce`]: the per-run nonce those commands carry, and the tag statuses echo;
-//! - [`wire`]: topic bytes (digests) and their exact text form;
-//! - [`log`]: the per-process cycle log (its record, and its CSV form);
+//! - [`log`]: the per-process cycle log's CSV form (its record is
+//!   [`quadrig_msg::CycleRecord`]);
 //! - [`cycle_file`]: the cycle log in a memory-mapped file that survives a kill, and its
 //!   reader (recovery);
 //! - [`probe`]: the host probe, a cyclictest-like plain SCHED_FIFO loop the rig is judged against;
 //! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
 //!   slots, loss counts, the lockstep wait decision;
 //! - [`shell`]: the cycle loops of the three processes in the three modes;
-//! - [`bridge`]: plant backends for a far end: PX4 MAVLink, ArduPilot JSON, the native
-//!   protocol (external simulators and real vehicles).
+//! - [`args`]: the command-line flags every rig process takes, and the shell options they
+//!   resolve to.
+//!
+//! The plant backends over a link (PX4, ArduPilot, native) are the separate
+//! `quadrig-bridge` crate, which only the plant process links.
 
-pub mod bridge;
+pub mod args;
 pub mod clock;
 pub mod cycle;
 pub mod cycle_file;
@@ -32,7 +35,6 @@ pub mod sched;
 pub mod shell;
 pub mod signals;
 pub mod timing;
-pub mod wire;
 
 use serde::{Deserialize, Serialize};
 

@@ -3,131 +3,10 @@
 //! the loop the process also writes it as CSV. It is the authoritative record of a
 //! process; the launcher merges the three by cycle.
 
-use super::wire::Wire;
-use quadrig::msg::{ControlCmd, Header, MotorCmd, PlantState};
+use quadrig_msg::{CycleRecord, Header, Topic};
 use std::fmt::Write as _;
 use std::io::{BufRead, Write as _};
 use std::path::Path;
-
-/// What one process did in one cycle (slot `k` of the schedule).
-///
-/// `#[repr(C)]` and [`bytemuck::Pod`] (integers, byte flags and the message; no padding,
-/// checked at compile time per topic type), so a record is written to its cycle file by
-/// copying its bytes.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-#[repr(C)]
-pub struct CycleRecord<M> {
-    /// When the cycle should have started, CLOCK_MONOTONIC ns (in lockstep and for
-    /// event-woken stages: the upstream publish stamp).
-    pub deadline_ns: u64,
-    /// When the process woke, ns.
-    pub wake_ns: u64,
-    /// When its work ended (after publishing), ns.
-    pub end_ns: u64,
-    /// The input's header (zero if none).
-    pub input: Header,
-    /// The input's [`crate::wire::fnv`] hash, to compare with the sender's message of the
-    /// same sequence number (0 if none).
-    pub input_fnv: u64,
-    /// Shell flags of the cycle ([`quadrig::msg::flags`]: STALE, LOST, MISSED).
-    pub flags: u32,
-    /// iceoryx2 publish cost (loan, write, send), ns.
-    pub publish_ns: u32,
-    /// iceoryx2 receive cost (draining the subscriber), ns.
-    pub receive_ns: u32,
-    /// Input samples lost this cycle (gaps and superseded samples; not in the CSV).
-    pub lost: u32,
-    /// 1: the process ran this cycle (0: skipped after an overrun, or never reached).
-    pub present: u8,
-    /// 1: it published a new message this cycle (0: the input was stale; `msg` is held).
-    pub published: u8,
-    /// 1: the work ended after the next period's start.
-    pub overrun: u8,
-    /// Padding, always zero.
-    pub _pad: [u8; 5],
-    /// The message in effect: the one published, or the held one.
-    pub msg: M,
-}
-
-/// Bytes of a [`CycleRecord`] before its message.
-pub const RECORD_FIXED_BYTES: usize = 80;
-
-impl<M> CycleRecord<M> {
-    /// The process ran this cycle.
-    #[inline]
-    pub fn is_present(&self) -> bool {
-        self.present != 0
-    }
-
-    /// It published a new message this cycle.
-    #[inline]
-    pub fn is_published(&self) -> bool {
-        self.published != 0
-    }
-
-    /// The work overran the period.
-    #[inline]
-    pub fn is_overrun(&self) -> bool {
-        self.overrun != 0
-    }
-}
-
-mod sealed {
-    pub trait Sealed {}
-}
-
-/// A topic type a cycle log holds: its [`CycleRecord`] has no padding, checked at compile
-/// time for each implementation. Sealed: implemented for the three topic types only.
-pub trait Logged: bytemuck::Pod + sealed::Sealed {
-    /// The type name in a cycle file's header (the iceoryx2 type name, with its version).
-    const TYPE_NAME: &'static str;
-}
-
-macro_rules! logged {
-    ($($t:ty => $name:literal),* $(,)?) => {$(
-        impl sealed::Sealed for $t {}
-        impl Logged for $t {
-            const TYPE_NAME: &'static str = $name;
-        }
-        // No padding: the record is exactly its fields (the message is 8-aligned and a
-        // multiple of 8 bytes, after 80 bytes of integers).
-        const _: () = assert!(
-            core::mem::size_of::<CycleRecord<$t>>()
-                == RECORD_FIXED_BYTES + core::mem::size_of::<$t>()
-        );
-        const _: () = assert!(core::mem::align_of::<CycleRecord<$t>>() == 8);
-    )*};
-}
-
-logged!(
-    PlantState => "quadrig::PlantState/v1",
-    ControlCmd => "quadrig::ControlCmd/v1",
-    MotorCmd => "quadrig::MotorCmd/v1",
-);
-
-// SAFETY: `CycleRecord<M>` is `#[repr(C)]` over integers, byte arrays and `M: Pod`, so
-// every bit pattern is valid and all-zero is a valid value; `Logged` is sealed and each of
-// its implementations asserts above that the record has no padding bytes.
-unsafe impl<M: Logged> bytemuck::Zeroable for CycleRecord<M> {}
-// SAFETY: as above; `M: Pod` makes the record `Copy + 'static`.
-unsafe impl<M: Logged> bytemuck::Pod for CycleRecord<M> {}
-
-// The core's memory budget (`RunConfig::memory`) counts a record as its message plus
-// `LOG_RECORD_OVERHEAD`: keep that an upper bound.
-const _: () = {
-    use core::mem::size_of;
-    use quadrig::config::LOG_RECORD_OVERHEAD;
-    use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
-    // A slot of the cycle file is the record and its 8-byte completion marker.
-    const M: usize = crate::cycle_file::MARKER_BYTES;
-    assert!(
-        size_of::<CycleRecord<PlantState>>() + M <= LOG_RECORD_OVERHEAD + size_of::<PlantState>()
-    );
-    assert!(
-        size_of::<CycleRecord<ControlCmd>>() + M <= LOG_RECORD_OVERHEAD + size_of::<ControlCmd>()
-    );
-    assert!(size_of::<CycleRecord<MotorCmd>>() + M <= LOG_RECORD_OVERHEAD + size_of::<MotorCmd>());
-};
 
 /// Reading a cycle log failed.
 #[derive(Debug, thiserror::Error)]
@@ -156,12 +35,12 @@ const FIXED: &str = "cycle,present,published,flags,overrun,deadline_ns,wake_ns,e
 in_seq,in_tick,in_t_ns,publish_ns,receive_ns,seq,tick,t_ns,msg_flags,in_fnv";
 
 /// The CSV header of a log of `M`.
-pub fn header<M: Wire>() -> String {
+pub fn header<M: Topic>() -> String {
     format!("{FIXED},{}", M::FLOAT_NAMES)
 }
 
 /// Writes a log as CSV (floats in shortest round-trip form, so they read back bit-exact).
-pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Result<()> {
+pub fn write<M: Topic>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Result<()> {
     let tmp = path.with_extension("tmp");
     let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
     writeln!(w, "{}", header::<M>())?;
@@ -202,7 +81,7 @@ pub fn write<M: Wire>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resul
 }
 
 /// Reads a log written by [`write`].
-pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
+pub fn read<M: Topic>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
     let p = path.display().to_string();
     let f = std::fs::File::open(path).map_err(|source| LogReadError::Io {
         path: p.clone(),
@@ -213,7 +92,7 @@ pub fn read<M: Wire>(path: &Path) -> Result<Vec<CycleRecord<M>>, LogReadError> {
 
 /// Parses the text of a log written by [`write`] (named `p` in errors). Any text gives a
 /// log or an error, never a panic.
-pub fn parse<M: Wire>(p: &str, text: impl BufRead) -> Result<Vec<CycleRecord<M>>, LogReadError> {
+pub fn parse<M: Topic>(p: &str, text: impl BufRead) -> Result<Vec<CycleRecord<M>>, LogReadError> {
     let p = p.to_string();
     let io = |source| LogReadError::Io {
         path: p.clone(),

@@ -144,6 +144,9 @@ mod tests {
     fn a_histogram_fits_the_budgeted_size() {
         let h = Hist::new().expect("bounds");
         let bytes = h.0.distinct_values() * core::mem::size_of::<u64>();
-        assert!(bytes <= quadrig::config::HISTOGRAM_BYTES, "{bytes} bytes");
+        assert!(
+            bytes <= quadrig_msg::record::HISTOGRAM_BYTES,
+            "{bytes} bytes"
+        );
     }
 }

@@ -1,7 +1,7 @@
 //! The per-cycle bookkeeping ([`quadrig_runtime::cycle`]) case by case: no clock, no port,
 //! no process; every input is a plain number.
 
-use quadrig::msg::flags::{LOST, MISSED, STALE};
+use quadrig_msg::flags::{LOST, MISSED, STALE};
 use quadrig_runtime::cycle::{
     check_input, command_expired, missing_ranges, seq_gap, stage_wait, stand_in_at, stand_in_due,
     stand_in_grace_ns, timer_driven, wait_step, waits_for_upstream, woken_cycle, Arrivals, Expect,

@@ -2,12 +2,12 @@
 //! told apart from complete ones, a reopened file goes on, a file of another log is
 //! refused, and the timing rebuilt from a file counts what the records say.
 
-use quadrig::msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, Header, MotorCmd, PlantState};
+use quadrig_msg::{CycleRecord, Topic};
 use quadrig_runtime::cycle_file::{
     run_id, CycleFile, CycleFileError, CycleFileSpec, CycleFileView, Opened, HEADER_BYTES,
     MAX_CAPACITY,
 };
-use quadrig_runtime::log::{CycleRecord, Logged};
 use quadrig_runtime::shell::rebuild_timing;
 use quadrig_runtime::{Mode, Role};
 use std::os::unix::fs::FileExt;
@@ -403,15 +403,15 @@ fn type_names_are_the_iceoryx2_type_names() {
     unsafe {
         assert_eq!(
             <PlantState as ZeroCopySend>::type_name(),
-            <PlantState as Logged>::TYPE_NAME
+            <PlantState as Topic>::TYPE_NAME
         );
         assert_eq!(
             <ControlCmd as ZeroCopySend>::type_name(),
-            <ControlCmd as Logged>::TYPE_NAME
+            <ControlCmd as Topic>::TYPE_NAME
         );
         assert_eq!(
             <MotorCmd as ZeroCopySend>::type_name(),
-            <MotorCmd as Logged>::TYPE_NAME
+            <MotorCmd as Topic>::TYPE_NAME
         );
     }
 }

@@ -39,7 +39,6 @@ use crate::ipc as svc;
 use crate::nonce::RunNonce;
 use crate::sched::{self, SchedReport, SchedRequest};
 use crate::signals;
-use crate::wire::Wire;
 use crate::{Mode, Role};
 use handshake::Handshake;
 use iceoryx2::prelude::*;
@@ -47,8 +46,9 @@ use output::finish;
 use plant_loop::plant_loop;
 use ports::Io;
 use quadrig::config::RunConfig;
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig::node::{CtrlNode, MixerNode, PlantBackend};
+use quadrig_msg::Topic;
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use run::{Hists, Run};
 use serde::{Deserialize, Serialize};
 use stage_loop::stage_loop;
@@ -178,7 +178,7 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
 
 /// Opens the role's cycle file `<role>.cycles` in the output directory: the one of this
 /// flight if it is there (a restarted process goes on writing into it), else a new one.
-fn open_log<O: Wire>(
+fn open_log<O: Topic>(
     opts: &ShellOptions,
     role: Role,
     slots: usize,
@@ -212,7 +212,7 @@ fn open_log<O: Wire>(
 /// node, the ports and the handshake; apply the scheduling; wait for START; warm up on the
 /// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
 /// (`fly`); drop back to SCHED_OTHER; write the outputs.
-fn run_role<I: Wire, O: Wire, A: Wire>(
+fn run_role<I: Topic, O: Topic, A: Topic>(
     opts: &ShellOptions,
     role: Role,
     log_cycles: usize,
@@ -280,12 +280,12 @@ pub trait Stage {
     /// The role.
     const ROLE: Role;
     /// Input topic.
-    type In: Wire;
+    type In: Topic;
     /// Output topic.
-    type Out: Wire;
+    type Out: Topic;
     /// A second input, read without waiting for it; the stage sees its newest sample
     /// (the mixer: the plant state).
-    type Aux: Wire;
+    type Aux: Topic;
     /// Whether the stage reads [`Stage::Aux`] at all (opens its subscriber).
     const READS_AUX: bool;
     /// Whether the stage steps every period, with or without a fresh input (the mixer).

@@ -9,9 +9,9 @@ use super::{Outcome, ShellOptions};
 use crate::handshake::state;
 use crate::log as cyclelog;
 use crate::sched::SchedReport;
-use crate::wire::{Digest, Wire};
 use crate::Role;
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{Digest, Topic};
 use std::path::Path;
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ShellError> {
@@ -23,7 +23,7 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ShellError> {
 
 /// Writes the log, the timing summary and the histograms; then tells the starter and
 /// lingers until STOP (not after `--exit-after`, which exits at once).
-pub(super) fn finish<O: Wire>(
+pub(super) fn finish<O: Topic>(
     opts: &ShellOptions,
     hs: &mut Handshake,
     run: &Run<O>,

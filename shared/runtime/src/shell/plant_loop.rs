@@ -8,14 +8,14 @@ use super::run::{ns_as_u32, Run};
 use super::{inject, Outcome, ShellOptions, WAIT_SLICE};
 use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{self, check_input, wait_step, Expect, InputCheck, WaitStep};
-use crate::log::CycleRecord;
 use crate::signals::termination_requested;
-use crate::wire::Wire;
 use crate::Mode;
 use quadrig::config::RunConfig;
 use quadrig::mixer::Mixer;
-use quadrig::msg::{flags, Header, MotorCmd, PlantState};
 use quadrig::node::PlantBackend;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::Topic;
+use quadrig_msg::{flags, Header, MotorCmd, PlantState};
 
 pub(super) fn plant_loop(
     opts: &ShellOptions,

@@ -8,13 +8,13 @@ use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{Arrivals, SeqTracker};
 use crate::ipc::{self as svc, Qos};
 use crate::signals::termination_requested;
-use crate::wire::{fnv, Digest, Wire};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use quadrig_msg::{fnv, Digest, Topic};
 use std::time::Duration;
 
 /// How long before its first slot a timer-driven process starts ticking on the cycle grid
@@ -24,7 +24,7 @@ pub const PREROLL_NS: u64 = 20_000_000;
 /// Everything one role needs: its input and output ports and their bookkeeping, and the
 /// optional second input `A` (no digest, no sequence check, no event: only its newest
 /// sample counts).
-pub(super) struct Io<I: Wire, O: Wire, A: Wire = I> {
+pub(super) struct Io<I: Topic, O: Topic, A: Topic = I> {
     sub: Subscriber<ipc::Service, I, ()>,
     aux: Option<Subscriber<ipc::Service, A, ()>>,
     /// The newest sample of the second input, if any.
@@ -49,7 +49,7 @@ pub(super) struct Drained {
     pub(super) cost_ns: u64,
 }
 
-impl<I: Wire, O: Wire, A: Wire> Io<I, O, A> {
+impl<I: Topic, O: Topic, A: Topic> Io<I, O, A> {
     /// Opens the ports, the output publisher first (one per topic: if it is taken, nothing
     /// else of this process has joined the run); the subscriber of the second input only
     /// if `aux`.

@@ -14,9 +14,9 @@ use super::Outcome;
 use crate::cycle_file::Recovered;
 use crate::sched::SchedReport;
 use crate::timing::{Hist, HistCreateError, Summary};
-use crate::wire::{Digest, Wire};
 use crate::{Mode, Role};
-use quadrig::msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{Digest, Topic};
 
 /// A rebuilt timing summary and its `.hgrm` files.
 #[derive(Debug, Clone)]
@@ -38,7 +38,7 @@ fn input_topic(role: Role) -> &'static str {
 }
 
 /// Rebuilds the timing summary and histograms of the log `log`.
-pub fn rebuild_timing<M: Wire>(log: &Recovered<M>) -> Result<Rebuilt, HistCreateError> {
+pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreateError> {
     let info = &log.info;
     let role = info.role;
     let name = role.name();

@@ -4,7 +4,7 @@
 use super::Outcome;
 use crate::sched::SchedReport;
 use crate::timing::Summary;
-use crate::wire::Digest;
+use quadrig_msg::Digest;
 use serde::{Deserialize, Serialize};
 
 /// A digest as reported.

@@ -5,11 +5,11 @@
 use crate::cycle::{self, Schedule, Tally};
 use crate::cycle_file::CycleFile;
 use crate::handshake::Command;
-use crate::log::CycleRecord;
 use crate::timing::{Hist, HistCreateError};
-use crate::wire::Wire;
 use crate::{Mode, Role};
-use quadrig::msg::flags;
+use quadrig_msg::flags;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::Topic;
 
 /// The histograms of a process.
 pub(super) struct Hists {
@@ -37,7 +37,7 @@ impl Hists {
 }
 
 /// Common per-process state of a run.
-pub(super) struct Run<O: Wire> {
+pub(super) struct Run<O: Topic> {
     /// The role's cycle grid (set from START by [`Run::arm`]).
     pub(super) sched: Schedule,
     pub(super) log: CycleFile<O>,
@@ -55,7 +55,7 @@ pub(super) struct Run<O: Wire> {
     lost_logged: u64,
 }
 
-impl<O: Wire> Run<O> {
+impl<O: Topic> Run<O> {
     pub(super) fn new(role: Role, log: CycleFile<O>, hists: Hists) -> Self {
         Run {
             sched: Schedule {

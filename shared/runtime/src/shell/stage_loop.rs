@@ -12,11 +12,11 @@ use super::run::{ns_as_u32, Run};
 use super::{inject, Outcome, ShellOptions, Stage};
 use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{self, check_input, stage_wait, woken_cycle, Expect, WaitStep};
-use crate::log::CycleRecord;
 use crate::signals::termination_requested;
-use crate::wire::Wire;
 use crate::Mode;
-use quadrig::msg::flags;
+use quadrig_msg::flags;
+use quadrig_msg::CycleRecord;
+use quadrig_msg::Topic;
 use std::time::Duration;
 
 /// Longest single block on the input event in lockstep and event mode, ns: the heartbeat

@@ -1,10 +1,11 @@
-//! Command-line flags shared by plant-proc, ctrl-proc and mixer-proc (included by path in
-//! each binary, so the library stays free of clap).
+//! The command-line flags every rig process takes (plant-proc, ctrl-proc, mixer-proc, and
+//! a controller process of a user's own): a `clap` argument group to flatten into the
+//! process's own arguments, and the [`ShellOptions`] it resolves to.
 
-use anyhow::Context;
-use quadrig::config::RunConfig;
-use quadrig_runtime::sched::{Policy, SchedRequest};
-use quadrig_runtime::shell::ShellOptions;
+use crate::nonce::{NonceError, RunNonce};
+use crate::sched::{Policy, SchedRequest};
+use crate::shell::{Outcome, ShellOptions};
+use quadrig::config::{ConfigError, RunConfig};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -75,27 +76,60 @@ const MAX_INJECT_DELAY_US: u64 = 1_000_000;
 
 /// A timeout flag in seconds, refused outside (0, [`MAX_TIMEOUT_S`]] (it would otherwise
 /// overflow `Duration`).
-fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
-    Ok(quadrig::config::seconds_in(
-        &format!("--{name}"),
-        v,
-        0.0,
-        MAX_TIMEOUT_S,
-    )?)
+fn secs(name: &str, v: f64) -> Result<Duration, ArgsError> {
+    quadrig::config::seconds_in(&format!("--{name}"), v, 0.0, MAX_TIMEOUT_S)
+        .map_err(ArgsError::Flag)
+}
+
+/// [`ShellArgs::options`] failed; nothing was started.
+#[derive(Debug, thiserror::Error)]
+pub enum ArgsError {
+    /// A flag is out of its range (the error names the flag and the range).
+    #[error(transparent)]
+    Flag(ConfigError),
+    /// The `--config` file could not be read.
+    #[error("reading config {path}: {source}")]
+    ReadConfig {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The `--config` file is not a valid run configuration.
+    #[error(transparent)]
+    Config(ConfigError),
+    /// The `--out-dir` could not be created.
+    #[error("creating {path}: {source}")]
+    OutDir {
+        /// The directory.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The run's nonce in the environment is malformed or unreadable.
+    #[error(transparent)]
+    Nonce(#[from] NonceError),
 }
 
 impl ShellArgs {
-    /// Loads the configuration and builds the shell options.
-    pub fn options(&self) -> anyhow::Result<ShellOptions> {
+    /// Checks every flag, loads the configuration, creates the output directory and builds
+    /// the shell options; nothing is read or created before every flag has passed.
+    pub fn options(&self) -> Result<ShellOptions, ArgsError> {
         // Every flag is checked before anything is read or created.
         let start_timeout = secs("start-timeout", self.start_timeout)?;
         let input_timeout = secs("input-timeout", self.input_timeout)?;
         let linger_timeout = secs("linger-timeout", self.linger_timeout)?;
-        let text = std::fs::read_to_string(&self.config)
-            .with_context(|| format!("reading config {}", self.config.display()))?;
-        let cfg = RunConfig::from_toml(&self.config.display().to_string(), &text)?;
-        std::fs::create_dir_all(&self.out_dir)
-            .with_context(|| format!("creating {}", self.out_dir.display()))?;
+        let path = self.config.display().to_string();
+        let text =
+            std::fs::read_to_string(&self.config).map_err(|source| ArgsError::ReadConfig {
+                path: path.clone(),
+                source,
+            })?;
+        let cfg = RunConfig::from_toml(&path, &text).map_err(ArgsError::Config)?;
+        std::fs::create_dir_all(&self.out_dir).map_err(|source| ArgsError::OutDir {
+            path: self.out_dir.display().to_string(),
+            source,
+        })?;
         let sched = SchedRequest {
             policy: self.sched,
             priority: self.prio,
@@ -109,14 +143,14 @@ impl ShellArgs {
         o.inject_delay_us = self.inject_delay_us;
         o.inject_every = self.inject_every;
         o.exit_after = self.exit_after;
-        o.nonce = quadrig_runtime::nonce::RunNonce::from_env()?;
+        o.nonce = RunNonce::from_env()?;
         Ok(o)
     }
 }
 
 /// Ends a rig process: the outcome's exit code, or the error on stderr (naming the
-/// process) and exit code 2.
-pub fn exit(name: &str, result: anyhow::Result<quadrig_runtime::shell::Outcome>) -> ! {
+/// process; `{:#}`, so an `anyhow::Error` prints its whole chain) and exit code 2.
+pub fn exit<E: std::fmt::Display>(name: &str, result: Result<Outcome, E>) -> ! {
     let code = match result {
         Ok(outcome) => outcome.exit_code(),
         Err(e) => {

@@ -4,7 +4,7 @@
 //! offsets and round-trip.
 
 use proptest::prelude::*;
-use quadrig_runtime::bridge::ardupilot::{
+use quadrig_bridge::ardupilot::{
     decode_servo, decode_state, encode_servo, to_plant_state, ServoPacket, MAGIC, SERVO_LEN,
 };
 

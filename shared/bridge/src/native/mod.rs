@@ -16,14 +16,14 @@ pub mod wire;
 pub use serve::serve;
 
 use super::{resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
-use crate::clock::now_ns;
-use crate::signals::termination_requested;
 use quadrig::bridge::BridgeConfig;
 use quadrig::config::RunConfig;
 use quadrig::frames;
 use quadrig::model::Airframe;
-use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig_msg::{flags, MotorCmd, PlantState};
+use quadrig_runtime::clock::now_ns;
+use quadrig_runtime::signals::termination_requested;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 use wire::{cmd_flags, mask, Command, Frame, Header, Hello, Receiver, State, Verdict, MAX_FRAME};

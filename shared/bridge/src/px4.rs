@@ -16,8 +16,6 @@
 use super::{
     check_config, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
 };
-use crate::clock::now_ns;
-use crate::signals::termination_requested;
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
@@ -27,8 +25,10 @@ use quadrig::bridge::{BridgeConfig, Origin, RatesFrom};
 use quadrig::config::RunConfig;
 use quadrig::frames::{self, Geodetic};
 use quadrig::model::Airframe;
-use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig_msg::{flags, MotorCmd, PlantState};
+use quadrig_runtime::clock::now_ns;
+use quadrig_runtime::signals::termination_requested;
 use std::io::{Read, Write};
 use std::net::{TcpStream, UdpSocket};
 use std::os::fd::{AsRawFd, RawFd};

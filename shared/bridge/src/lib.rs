@@ -15,8 +15,8 @@ pub mod native;
 pub mod px4;
 
 use quadrig::config::RunConfig;
-use quadrig::msg::{flags, PlantState};
 use quadrig::node::{LinkStats, PlantBackend, PlantNode};
+use quadrig_msg::{flags, PlantState};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::Duration;
 

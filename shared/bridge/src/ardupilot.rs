@@ -62,14 +62,14 @@
 use super::{
     check_config, recv_timed_out, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
 };
-use crate::clock::now_ns;
-use crate::signals::termination_requested;
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
 use quadrig::frames;
 use quadrig::model::Airframe;
-use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig_msg::{flags, MotorCmd, PlantState};
+use quadrig_runtime::clock::now_ns;
+use quadrig_runtime::signals::termination_requested;
 use std::net::UdpSocket;
 use std::time::Duration;
 

@@ -5,10 +5,10 @@ use super::euler_to_enu_quaternion;
 use super::wire::{
     self, cmd_flags, mask, Frame, Header, HelloAck, Receiver, State, Verdict, MAX_FRAME,
 };
-use crate::clock::now_ns;
-use crate::signals::termination_requested;
-use quadrig::msg::{flags, MotorCmd, PlantState};
 use quadrig::node::PlantBackend;
+use quadrig_msg::{flags, MotorCmd, PlantState};
+use quadrig_runtime::clock::now_ns;
+use quadrig_runtime::signals::termination_requested;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
@@ -56,7 +56,7 @@ pub fn serve<B: PlantBackend>(
     while !termination_requested() && last.elapsed() < idle {
         let (n, from) = match sock.recv_from(&mut buf) {
             Ok(x) => x,
-            Err(e) if crate::bridge::recv_timed_out(&e) => continue,
+            Err(e) if crate::recv_timed_out(&e) => continue,
             Err(e) => return Err(e),
         };
         last = Instant::now();

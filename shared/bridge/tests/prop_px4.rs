@@ -6,7 +6,7 @@ use mavlink::dialects::common::{MavMessage, HIL_SENSOR_DATA, HIL_STATE_QUATERNIO
 use proptest::prelude::*;
 use quadrig::bridge::RatesFrom;
 use quadrig::frames::Geodetic;
-use quadrig_runtime::bridge::px4::{encode, to_plant_state, Assembler, Framer};
+use quadrig_bridge::px4::{encode, to_plant_state, Assembler, Framer};
 
 fn state_frame(t: u64) -> Vec<u8> {
     let mut v = Vec::new();
