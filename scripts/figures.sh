@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Regenerates the figures quoted in README.md. Each section prints the exact command
-# behind a README figure, runs it, and keeps its output in OUT/<section>.txt.
+# Regenerates the figures quoted in README.md and docs/. Each section prints the exact
+# command behind a figure, runs it, and keeps its output in OUT/<section>.txt.
 #
 #   scripts/figures.sh [OUT] [SECTION...]
 #
@@ -8,7 +8,7 @@
 # lockstep, probe, doctor, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
 # VM; `bench60`, `verdict` and `suite` are the long ones). The tracking results are deterministic: any machine
 # prints the same digits. The timing figures are this machine's and vary run to run;
-# the README names the machine they were measured on.
+# docs/speed.md names the machine and the commit they were measured on.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-figures}
@@ -33,24 +33,24 @@ trap 'rm -rf "$tmp"' EXIT
 for sec in "${sections[@]}"; do
   : >"$out/$sec.txt"
   case $sec in
-    results) # "Results: ours beside the paper's Table 2" (all four tables)
+    results) # docs/results.md, "The tables" (the four tables, and the paper's spiral on hummingbird)
       run "$sec" $rig compare --scenario fixed-point --no-plots --out "$tmp"
       run "$sec" $rig compare --scenario spiral --no-plots --out "$tmp"
       run "$sec" $rig compare --airframe hummingbird --scenario fixed-point --no-plots --out "$tmp"
       run "$sec" $rig compare --airframe hummingbird --scenario spiral-feasible --no-plots --out "$tmp"
       run "$sec" $rig compare --airframe hummingbird --scenario spiral --no-plots --out "$tmp"
       ;;
-    sweep) # "Alpha sweep"
+    sweep) # docs/results.md, "Alpha sweep"
       run "$sec" $rig sweep-alpha --scenario spiral --alphas 0.01,0.05,0.1,0.2 --no-plots --out "$tmp"
       ;;
-    robustness) # "Robustness" bullet: mass mismatch, gust, noise
+    robustness) # docs/results.md, the "Robustness" bullet: mass mismatch, side force, noise
       run "$sec" $rig compare --airframe hummingbird --scenario spiral-feasible \
         --config examples/gusty-mismatch.toml --no-plots --out "$tmp"
       ;;
-    core) # "Speed: the pure core"
+    core) # docs/speed.md, "The pure core"
       run "$sec" cargo bench -p quadrig --bench steps
       ;;
-    recording) # "Recordings": size against the CSV, and times, 100 s at 1 kHz
+    recording) # docs/recordings.md, "Size and speed, 100 s at 1 kHz": size against the CSV, and times
       for sc in spiral fixed-point; do
         rec="$tmp/rec-$sc"
         run "$sec" $rig sim --scenario "$sc" --duration 100 --no-plots --csv --out "$rec"
@@ -87,17 +87,18 @@ telemetry.csv %d bytes: %.4f of the CSV (goal <= 1/3), %.1f bytes per cycle\n\n"
       done
       echo | tee -a "$out/$sec.txt"
       ;;
-    bench) # "Speed: the three-process rig", 5 s per point
+    bench) # docs/speed.md, "The three-process rig", 5 s per point
       run "$sec" $rig bench --rates 250,500,1000,2000,4000 --seconds 5 --no-plots --out "$tmp"
       ;;
-    bench60) # "Speed: the three-process rig", the 60 s rows at 1 kHz
+    bench60) # docs/speed.md, "The three-process rig", the 60 s figures at 1 kHz
       run "$sec" $rig bench --rates 1000 --seconds 60 --load idle --no-plots --out "$tmp"
       ;;
-    scale) # "Scale": 5 controllers x 1000 Monte Carlo flights of 10 s at 1 kHz
+    scale) # docs/speed.md, "Campaigns": 5 controllers x 1000 Monte Carlo flights of 10 s at 1 kHz
       run "$sec" /usr/bin/time -f "%e s wall, %U s user" $rig montecarlo -n 1000 \
         --airframe hummingbird --scenario spiral-feasible --no-plots --out "$tmp/scale"
       ;;
-    verdict) # "Does FOBSMC beat BC, SMC and BSMC when all are tuned alike?" (about 10 min)
+    verdict) # docs/campaigns.md, "Does FOBSMC beat BC, SMC and BSMC when all are tuned alike?"
+      # (about 10 min on an idle 2-vCPU VM)
       for af in hummingbird:spiral-feasible paper:fixed-point; do
         a=${af%%:*}
         s=${af##*:}
@@ -107,17 +108,18 @@ telemetry.csv %d bytes: %.4f of the CSV (goal <= 1/3), %.1f bytes per cycle\n\n"
           --scenario "$s" -n 200 --seed 2 --no-plots --out "$tmp/$a-mc"
       done
       ;;
-    lockstep) # "Lockstep" steps per second
+    lockstep) # docs/speed.md, the "Lockstep" bullet: steps per second
       run "$sec" $rig run --mode lockstep --duration 10 --no-plots --out "$tmp"
       ;;
-    probe) # "Checking the host": the probe with and without keep-awake
+    probe) # docs/host-checks.md, "rig probe": the probe with and without keep-awake
       run "$sec" $rig probe --seconds 5
       run "$sec" $rig probe --seconds 5 --no-keep-awake
       ;;
-    doctor) # "Checking the host": rig doctor
+    doctor) # docs/host-checks.md, "rig doctor"
       run "$sec" $rig doctor
       ;;
-    suite) # "Tests on a noisy host": the test command 10 times quiet, 10 beside stress-ng
+    suite) # docs/testing.md, "Timing tests on a noisy host": the test command 10 times quiet,
+      # 10 beside stress-ng
       for load in quiet stress; do
         pid=
         if [ $load = stress ]; then
