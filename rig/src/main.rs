@@ -9,6 +9,7 @@ mod campaign_plot;
 mod clean;
 mod cli;
 mod doctor;
+mod host;
 mod live;
 mod montecarlo;
 mod output;

@@ -1,13 +1,12 @@
-//! `rig probe`: the host probe ([`quadrig_runtime::probe`]) on its own, with the rig's
+//! `rig probe`: the host probe ([`crate::host::probe`]) on its own, with the rig's
 //! scheduling and keep-awake thread, printed as a latency summary or JSON.
 
-use anyhow::Context;
-use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
-use quadrig_runtime::sched::{self, KeepAwake, Policy};
+use crate::host::facts::allowed_cpus;
+use crate::host::parse::format_cpu_list;
+use crate::host::probe::{check_cycles, run_probe, ProbeRun};
+use quadrig_runtime::probe::ProbeResult;
+use quadrig_runtime::sched::{self, Policy};
 use serde::Serialize;
-
-/// Most wake-ups one probe may take (the limit of [`probe::run`]).
-pub const MAX_CYCLES: u64 = 100_000_000;
 
 /// Measure how late this machine wakes a plain SCHED_FIFO loop (cyclictest-like) on the
 /// rig's CPU: the floor under the rig's own timing figures.
@@ -96,7 +95,7 @@ pub fn parse_cpu(s: &str) -> Result<usize, String> {
     let list = if allowed.is_empty() {
         "unknown".to_string()
     } else {
-        crate::doctor::format_cpu_list(&allowed)
+        format_cpu_list(&allowed)
     };
     match s.trim().parse::<usize>() {
         Ok(c) if allowed.contains(&c) => Ok(c),
@@ -104,81 +103,6 @@ pub fn parse_cpu(s: &str) -> Result<usize, String> {
             "`{s}` is not a CPU this process may use (allowed: {list})"
         )),
     }
-}
-
-/// The CPUs in the calling thread's affinity mask (empty when it cannot be read).
-pub fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: a zeroed cpu_set_t is a valid out-buffer of the size passed.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
-}
-
-/// A probe as `rig probe` and `rig doctor` run it.
-#[derive(Debug, Clone, Copy)]
-pub struct ProbeRun {
-    /// Rate, Hz.
-    pub rate_hz: f64,
-    /// Duration, s.
-    pub seconds: f64,
-    /// CPU to pin to.
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority.
-    pub priority: u8,
-    /// Policy asked for.
-    pub policy: Policy,
-    /// Start a keep-awake thread on `cpu` for the measurement.
-    pub keep_awake: bool,
-}
-
-/// What a probe run gave: the result, and whether the CPU was really kept awake.
-#[derive(Debug, Clone)]
-pub struct ProbeOutcome {
-    /// The probe's result.
-    pub result: ProbeResult,
-    /// Whether a keep-awake thread ran for the measurement.
-    pub kept_awake: bool,
-}
-
-/// Refuses a probe of more than [`MAX_CYCLES`] wake-ups, naming both flags.
-pub fn check_cycles(rate_hz: f64, seconds: f64) -> anyhow::Result<()> {
-    let cycles = ProbeConfig::for_rig(rate_hz, seconds, None).cycles;
-    if cycles > MAX_CYCLES {
-        anyhow::bail!(
-            "--seconds {seconds} at --rate {rate_hz} is {cycles} wake-ups; at most {MAX_CYCLES} (shorten --seconds)"
-        );
-    }
-    Ok(())
-}
-
-/// Runs the probe, with the keep-awake thread where asked (a keep-awake failure is a
-/// warning on stderr, the probe runs without it). The SCHED_FIFO fallback is reported by
-/// the result's `policy`.
-pub fn run_probe(p: &ProbeRun) -> anyhow::Result<ProbeOutcome> {
-    check_cycles(p.rate_hz, p.seconds)?;
-    let mut cfg = ProbeConfig::for_rig(p.rate_hz, p.seconds, p.cpu);
-    cfg.sched.policy = p.policy;
-    cfg.sched.priority = p.priority;
-    let awake = match (p.keep_awake, p.cpu) {
-        (true, Some(c)) => match KeepAwake::start(&[c]) {
-            Ok(k) => Some(k),
-            Err(e) => {
-                eprintln!("warning: {e}; probing without keep-awake");
-                None
-            }
-        },
-        _ => None,
-    };
-    let kept_awake = awake.is_some();
-    let result = probe::run(&cfg).context("host probe")?;
-    drop(awake);
-    Ok(ProbeOutcome { result, kept_awake })
 }
 
 #[derive(Serialize)]
