@@ -5,7 +5,6 @@
 
 mod bench;
 mod campaign;
-mod campaign_plot;
 mod clean;
 mod cli;
 mod doctor;
@@ -13,11 +12,10 @@ mod host;
 mod live;
 mod montecarlo;
 mod output;
-mod paper;
-mod plot;
 mod probe_cmd;
 mod progress;
 mod recording;
+mod report;
 mod run;
 mod tune;
 
@@ -26,6 +24,7 @@ use clap::{Parser, Subcommand};
 use cli::{parse_controller, parse_motor_speeds, FlightOptions, RecordingOptions};
 use quadrig::control::ControllerKind;
 use quadrig::sim::{evaluate, MetricsReport};
+use report::{paper, plot, table};
 use std::path::{Path, PathBuf};
 
 /// quadrig: a hardware-in-the-loop style rig for quadrotor flight control (FOBSMC and
@@ -254,7 +253,7 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
             serde_json::to_string_pretty(&with_dir(serde_json::to_value(&m)?, &dir))?
         );
     } else {
-        print!("{}", output::metrics_table(&m));
+        print!("{}", table::metrics_table(&m));
         println!("run directory: {}", dir.display());
     }
     Ok(())
@@ -459,7 +458,7 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&metrics)?);
     } else if single {
-        print!("{}", output::metrics_table(metrics[0]));
+        print!("{}", table::metrics_table(metrics[0]));
     } else {
         print!("{}", paper::comparison_table(&metrics));
     }

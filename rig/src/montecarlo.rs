@@ -301,7 +301,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
                     ))
                 })
                 .collect();
-            crate::campaign_plot::boxes(
+            crate::report::plot::campaign::boxes(
                 &o.out,
                 &format!("montecarlo-{m}"),
                 &format!(

@@ -1,4 +1,5 @@
-//! Run directories, telemetry CSV (bit-exact floats) and the metrics table.
+//! Run directories, atomic writes, telemetry CSV (bit-exact floats) and the files of one
+//! flight.
 
 use anyhow::{bail, Context};
 use quadrig::config::RunConfig;
@@ -148,70 +149,4 @@ pub fn write_flight(
         serde_json::to_string_pretty(m)?.as_bytes(),
     )?;
     Ok(())
-}
-
-fn opt(v: Option<f64>) -> String {
-    v.map_or_else(|| "never".into(), |s| format!("{s:.3}"))
-}
-
-/// A human-readable metrics table for one flight.
-pub fn metrics_table(m: &MetricsReport) -> String {
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{} / {} / {} at {} Hz for {} s: status {}{}",
-        m.scenario,
-        m.controller,
-        m.airframe,
-        m.rate_hz,
-        m.duration_s,
-        serde_json::to_value(m.status)
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default(),
-        m.status_reason
-            .as_ref()
-            .map_or(String::new(), |r| format!(" ({r})"))
-    );
-    let _ = writeln!(
-        s,
-        "fo: {} alpha={} window={} band={:?} N={}",
-        m.fo.method, m.fo.alpha, m.fo.window, m.fo.band, m.fo.n
-    );
-    let _ = writeln!(
-        s,
-        "{:<8}{:>12}{:>12}{:>10}{:>12}{:>11}",
-        "channel", "IAE", "ISE", "t_s (s)", "overshoot%", "band"
-    );
-    let c = &m.channels;
-    for (name, ch) in [("x", &c.x), ("y", &c.y), ("z", &c.z), ("psi", &c.psi)] {
-        let _ = writeln!(
-            s,
-            "{:<8}{:>12.4}{:>12.4}{:>10}{:>12.2}{:>11.4}",
-            name,
-            ch.iae,
-            ch.ise,
-            opt(ch.settling_s),
-            ch.overshoot_pct,
-            ch.band
-        );
-    }
-    let e = &m.effort;
-    let _ = writeln!(
-        s,
-        "U1 peak {:.3} N, rms {:.3} N; torque peak [{:.3}, {:.3}, {:.3}] N m, rms [{:.3}, {:.3}, {:.3}] N m",
-        e.u1_peak, e.u1_rms, e.torque_peak[0], e.torque_peak[1], e.torque_peak[2], e.torque_rms[0], e.torque_rms[1], e.torque_rms[2]
-    );
-    let _ = writeln!(
-        s,
-        "chattering (TV of U2..U4) [{:.3}, {:.3}, {:.3}]; saturated {:.2} % of cycles (clamp max {:.3}, mean {:.3} of the w^2 range); {} cycles",
-        e.chattering_tv[0],
-        e.chattering_tv[1],
-        e.chattering_tv[2],
-        100.0 * m.saturation_fraction,
-        m.clamp_depth.max,
-        m.clamp_depth.mean,
-        m.cycles
-    );
-    s
 }

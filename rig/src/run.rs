@@ -1309,10 +1309,10 @@ fn gather(
             cfg.airframe.preset,
             mode.name()
         );
-        if let Err(e) = crate::plot::flight_plots(
+        if let Err(e) = crate::report::plot::flight_plots(
             dir,
             &title,
-            &[crate::plot::Series {
+            &[crate::report::plot::Series {
                 label: cfg.controller.kind.as_str(),
                 rows: &merged.rows,
             }],
@@ -1332,7 +1332,7 @@ fn fmt_us(ns: u64) -> String {
 
 /// The human-readable report of a run.
 pub fn render(r: &RunReport) -> String {
-    let mut s = output::metrics_table(&r.metrics);
+    let mut s = crate::report::table::metrics_table(&r.metrics);
     let _ = writeln!(
         s,
         "\nrig mode {}, {} flagged cycles; timing in us:",
@@ -1540,10 +1540,10 @@ pub fn report(dir: &Path, json: bool, no_plots: bool) -> anyhow::Result<()> {
                 "{} / {} / rig {}",
                 r.metrics.scenario, r.metrics.airframe, r.mode
             );
-            crate::plot::flight_plots(
+            crate::report::plot::flight_plots(
                 dir,
                 &title,
-                &[crate::plot::Series {
+                &[crate::report::plot::Series {
                     label: &r.metrics.controller,
                     rows: &rows,
                 }],

@@ -538,7 +538,7 @@ pub fn finish_sweep(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow
     text.push_str(&table(&units));
     text.push_str(&format!(
         "beside it, {}\n",
-        crate::campaign_plot::FIGURE4_CLAIM
+        crate::report::plot::campaign::FIGURE4_CLAIM
     ));
     let pts: Vec<(f64, Summary)> = units
         .iter()
@@ -551,7 +551,7 @@ pub fn finish_sweep(spec: &TuneSpec, units: Vec<TuneUnit>, o: &Finish) -> anyhow
     let json = serde_json::to_string_pretty(&r)?;
     write_out(&o.out, SWEEP_KIND, &json, &text)?;
     if o.plots() {
-        crate::campaign_plot::cost_vs_alpha(
+        crate::report::plot::campaign::cost_vs_alpha(
             &o.out,
             &format!(
                 "FOBSMC re-tuned per alpha, {} / {}",

@@ -1,5 +1,6 @@
 //! The paper's Table 2, and the tables that put our measurements beside it.
 
+use super::table::{secs_or_never, status_name};
 use quadrig::control::wrap_angle;
 use quadrig::sim::MetricsReport;
 use quadrig::telemetry::TelemetryRow;
@@ -49,10 +50,6 @@ pub const TABLE2: [(&str, [Table2Cell; 4]); 4] = [
     ),
 ];
 
-fn ts(v: Option<f64>) -> String {
-    v.map_or_else(|| "never".into(), |s| format!("{s:.3}"))
-}
-
 /// A Table-2-style comparison: IAE, ISE, t_s per channel, peak thrust and saturation, with
 /// the paper's values beside ours for the fixed-point flight (on any airframe: the header
 /// names the one flown).
@@ -97,7 +94,7 @@ pub fn comparison_table(ms: &[&MetricsReport]) -> String {
                 name,
                 ch.iae,
                 ch.ise,
-                ts(ch.settling_s)
+                secs_or_never(ch.settling_s)
             );
             if let (true, Some(p)) = (with_paper, paper) {
                 let (iae, ise, t) = p.1[i];
@@ -107,10 +104,7 @@ pub fn comparison_table(ms: &[&MetricsReport]) -> String {
             }
             let _ = writeln!(s);
         }
-        let st = serde_json::to_value(m.status)
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default();
+        let st = status_name(m);
         let _ = writeln!(
             s,
             "{:<14}status {st}; U1 peak {:.2} N; torque peak [{:.2}, {:.2}, {:.2}] N m; saturated {:.2} %",

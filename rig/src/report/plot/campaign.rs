@@ -1,7 +1,7 @@
 //! Campaign plots: box plots of Monte Carlo metrics and the cost-against-alpha curve (SVG and
-//! PNG, with the embedded font of [`crate::plot`]).
+//! PNG, with the embedded font of [`super::draw`]).
 
-use crate::plot::{ensure_font, FONT};
+use super::draw::{ensure_font, FONT};
 use anyhow::anyhow;
 use plotters::coord::Shift;
 use plotters::prelude::*;
