@@ -1,5 +1,7 @@
 //! Shared machinery of the seeded campaigns (`tune`, `montecarlo`, `sweep-alpha --tuned`):
-//! `--shard I/N`, `--threads`, shard files and `rig merge`.
+//! `--shard I/N`, `--threads`, shard files (written by a shard, read back by `rig merge`,
+//! whose subcommand is [`crate::merge`]) and where a finished campaign is written
+//! ([`Finish`]).
 //!
 //! A campaign is a list of units (a controller to tune, a flight to fly, an alpha to
 //! re-tune), each a pure function of the campaign spec and its index. A shard computes the
@@ -205,44 +207,6 @@ pub struct MergeArgs {
     pub output: Finish,
 }
 
-/// Runs `rig merge`.
-pub fn merge_main(a: MergeArgs) -> anyhow::Result<()> {
-    let mut paths = Vec::new();
-    for p in &a.inputs {
-        if p.is_dir() {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(p)?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|q| {
-                    q.file_name()
-                        .is_some_and(|n| n.to_string_lossy().contains(".shard-"))
-                })
-                .collect();
-            v.sort();
-            paths.extend(v);
-        } else {
-            paths.push(p.clone());
-        }
-    }
-    let first = paths.first().context("no shard files found")?;
-    let kind = shard_kind(first)?;
-    let opts = &a.output;
-    match kind.as_str() {
-        crate::montecarlo::KIND => {
-            let (spec, units) = read_shards(&paths, &kind)?;
-            crate::montecarlo::finish(&spec, units, opts)
-        }
-        crate::tune::KIND => {
-            let (spec, units) = read_shards(&paths, &kind)?;
-            crate::tune::finish(&spec, units, opts)
-        }
-        crate::tune::SWEEP_KIND => {
-            let (spec, units) = read_shards(&paths, &kind)?;
-            crate::tune::finish_sweep(&spec, units, opts)
-        }
-        k => bail!("{}: unknown campaign kind `{k}`", first.display()),
-    }
-}
-
 /// Where and how a finished campaign is written (`--out`, `--json`, `--no-plots`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct Finish {
@@ -281,5 +245,63 @@ pub fn f4(v: f64) -> String {
         format!("{v:.4}")
     } else {
         "-".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_parse_and_cover_every_unit_once() {
+        assert_eq!(parse_shard("2/4"), Ok(Shard { index: 2, count: 4 }));
+        for bad in ["0/4", "5/4", "1/0", "x/2", "3"] {
+            assert!(parse_shard(bad).is_err(), "{bad}");
+        }
+        for total in [0, 1, 5, 7, 100] {
+            for count in 1..=8 {
+                let units: Vec<usize> = (1..=count)
+                    .flat_map(|index| Shard { index, count }.range(total))
+                    .collect();
+                assert_eq!(units, (0..total).collect::<Vec<_>>(), "{total} in {count}");
+            }
+        }
+    }
+
+    #[test]
+    fn shard_files_read_back_in_index_order_and_refuse_gaps_repeats_and_strangers() {
+        let d = std::env::temp_dir().join(format!("quadrig-shards-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let spec = "spec".to_string();
+        let write = |index, units: Vec<(usize, u32)>| {
+            write_shard(&d, "tune", &spec, Shard { index, count: 2 }, 3, units).unwrap()
+        };
+        let b = write(2, vec![(2, 20)]);
+        let a = write(1, vec![(0, 0), (1, 10)]);
+        assert_eq!(a, d.join("tune.shard-1-of-2.json"));
+        assert_eq!(shard_kind(&a).unwrap(), "tune");
+        let (s, units): (String, Vec<u32>) = read_shards(&[b.clone(), a.clone()], "tune").unwrap();
+        assert_eq!((s, units), (spec.clone(), vec![0, 10, 20]));
+        let e = read_shards::<String, u32>(&[a.clone()], "tune").unwrap_err();
+        assert!(e.to_string().contains("shards [2] of 2 are missing"), "{e}");
+        let e = read_shards::<String, u32>(&[a.clone(), a.clone()], "tune").unwrap_err();
+        assert!(e.to_string().contains("given twice"), "{e}");
+        let e = read_shards::<String, u32>(&[a.clone(), b.clone()], "montecarlo").unwrap_err();
+        assert!(
+            e.to_string().contains("a tune shard, not montecarlo"),
+            "{e}"
+        );
+        let other = write_shard(
+            &d.join("o"),
+            "tune",
+            &"other",
+            Shard { index: 2, count: 2 },
+            3,
+            vec![(2, 1u32)],
+        )
+        .unwrap();
+        let e = read_shards::<String, u32>(&[a, other], "tune").unwrap_err();
+        assert!(e.to_string().contains("a different campaign"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

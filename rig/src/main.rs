@@ -10,6 +10,7 @@ mod cli;
 mod doctor;
 mod host;
 mod live;
+mod merge;
 mod montecarlo;
 mod output;
 mod probe_cmd;
@@ -186,7 +187,7 @@ fn main() {
         Some(Cmd::Probe(a)) => probe_cmd::main(a),
         Some(Cmd::Tune(a)) => tune::main(a),
         Some(Cmd::Montecarlo(a)) => montecarlo::main(a),
-        Some(Cmd::Merge(a)) => campaign::merge_main(a),
+        Some(Cmd::Merge(a)) => merge::main(a),
         Some(Cmd::Clean(a)) => clean::main(a),
     };
     if let Err(e) = result {
