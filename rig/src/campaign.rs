@@ -1,7 +1,7 @@
 //! Shared machinery of the seeded campaigns (`tune`, `montecarlo`, `sweep-alpha --tuned`):
 //! `--shard I/N`, `--threads`, shard files (written by a shard, read back by `rig merge`,
-//! whose subcommand is [`crate::merge`]) and where a finished campaign is written
-//! ([`Finish`]).
+//! the subcommand in `merge.rs`) and where a finished campaign is written ([`Finish`]).
+//! This module imports none of the campaigns.
 //!
 //! A campaign is a list of units (a controller to tune, a flight to fly, an alpha to
 //! re-tune), each a pure function of the campaign spec and its index. A shard computes the
@@ -282,7 +282,7 @@ mod tests {
         assert_eq!(shard_kind(&a).unwrap(), "tune");
         let (s, units): (String, Vec<u32>) = read_shards(&[b.clone(), a.clone()], "tune").unwrap();
         assert_eq!((s, units), (spec.clone(), vec![0, 10, 20]));
-        let e = read_shards::<String, u32>(&[a.clone()], "tune").unwrap_err();
+        let e = read_shards::<String, u32>(std::slice::from_ref(&a), "tune").unwrap_err();
         assert!(e.to_string().contains("shards [2] of 2 are missing"), "{e}");
         let e = read_shards::<String, u32>(&[a.clone(), a.clone()], "tune").unwrap_err();
         assert!(e.to_string().contains("given twice"), "{e}");

@@ -143,3 +143,57 @@ pub fn sweep_table(flights: &[(f64, &[TelemetryRow], &MetricsReport)]) -> String
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::table::tests::flown;
+    use quadrig::control::ControllerKind;
+
+    #[test]
+    fn a_fixed_point_comparison_puts_table_2_beside_ours() {
+        let (bc, pid) = (flown(ControllerKind::Bc), flown(ControllerKind::Pid));
+        let t = comparison_table(&[&bc, &pid]);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(
+            lines[0].starts_with("fixed-point on paper, 1000 Hz, 0.5 s"),
+            "{}",
+            lines[0]
+        );
+        assert!(lines[1].starts_with("algo") && lines[1].contains(" |paper IAE"));
+        assert!(
+            lines[2].starts_with("bc      x ")
+                && lines[2].ends_with(" |   3.8451   2.4223  1.0139")
+        );
+        assert!(lines[5].starts_with("        psi "));
+        assert!(lines[6].contains("status ok; U1 peak"));
+        // PID is not in the paper.
+        assert!(lines[7].starts_with("pid") && lines[7].ends_with(" |        -        -       -"));
+        assert_eq!(lines.len(), 2 + 2 * 5);
+    }
+
+    #[test]
+    fn the_sweep_table_has_one_row_per_alpha() {
+        let m = flown(ControllerKind::Fobsmc);
+        let rows = [TelemetryRow {
+            t: 6.0,
+            euler: [0.0, 0.0, 0.25],
+            ..Default::default()
+        }];
+        let t = sweep_table(&[(0.05, &rows[..], &m), (0.2, &[], &m)]);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(
+            lines[0].trim_start().starts_with("alpha") && lines[0].ends_with("max|e_psi| t>5s")
+        );
+        let cols = |l: &str| l.split_whitespace().map(String::from).collect::<Vec<_>>();
+        let (a, b) = (cols(lines[1]), cols(lines[2]));
+        assert_eq!(
+            (a[0].as_str(), a[3].as_str(), a[4].as_str()),
+            ("0.05", "0.250000", "2.500e-1")
+        );
+        assert_eq!(
+            (b[0].as_str(), b[3].as_str(), b[4].as_str()),
+            ("0.2", "0.000000", "0.000e0")
+        );
+    }
+}

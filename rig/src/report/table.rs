@@ -74,3 +74,54 @@ pub fn metrics_table(m: &MetricsReport) -> String {
     );
     s
 }
+
+#[cfg(test)]
+pub(super) mod tests {
+    use super::*;
+    use quadrig::control::ControllerKind;
+
+    /// The metrics of a short fixed-point flight of `kind` on the paper's airframe,
+    /// flown in process.
+    pub(in crate::report) fn flown(kind: ControllerKind) -> MetricsReport {
+        let cfg = crate::cli::FlightOptions {
+            duration: Some(0.5),
+            ..Default::default()
+        }
+        .resolve(Some(kind), None)
+        .unwrap();
+        let f = quadrig::sim::simulate(&cfg);
+        quadrig::sim::evaluate(&cfg, &f.rows, &f.final_state)
+    }
+
+    #[test]
+    fn the_table_names_the_flight_then_one_row_per_channel() {
+        let m = flown(ControllerKind::Bc);
+        let t = metrics_table(&m);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(
+            lines[0],
+            format!(
+                "fixed-point / bc / paper at 1000 Hz for 0.5 s: status {}",
+                status_name(&m)
+            )
+        );
+        assert!(
+            lines[1].starts_with("fo: oustaloup alpha=0.01"),
+            "{}",
+            lines[1]
+        );
+        assert!(lines[2].starts_with("channel") && lines[2].contains("IAE"));
+        for (line, name) in lines[3..7].iter().zip(["x", "y", "z", "psi"]) {
+            assert!(line.starts_with(name), "{line}");
+        }
+        assert!(lines[7].starts_with("U1 peak") && lines[8].starts_with("chattering"));
+        assert!(lines[8].ends_with(&format!("; {} cycles", m.cycles)));
+        assert_eq!(status_name(&m), "ok");
+    }
+
+    #[test]
+    fn settling_times_have_three_decimals_or_never() {
+        assert_eq!(secs_or_never(Some(1.23456)), "1.235");
+        assert_eq!(secs_or_never(None), "never");
+    }
+}

@@ -130,6 +130,7 @@ pub(super) fn tick_format(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     }
 }
 
+/// The tick label of a percentile axis at x = 1/(1-p): `50%`, `99.99%`.
 pub(super) fn percentile_label(x: f64) -> String {
     if x <= 1.0 {
         return "0%".into();

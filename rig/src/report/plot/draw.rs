@@ -13,6 +13,7 @@ use std::sync::OnceLock;
 
 /// DejaVu Sans (licence: assets/fonts/LICENSE-DejaVu.txt).
 static FONT_BYTES: &[u8] = include_bytes!("../../../../assets/fonts/DejaVuSans.ttf");
+/// The family the embedded font is registered under.
 pub(super) const FONT: &str = "sans-serif";
 
 /// Registers the embedded font with plotters once.
@@ -72,7 +73,7 @@ pub(super) fn save(dir: &Path, name: &str, fig: &Figure) -> anyhow::Result<Vec<P
 }
 
 /// Converts plotters' errors (which borrow the backend's error type) into anyhow errors.
-pub(super) trait Plotted<T> {
+trait Plotted<T> {
     fn plotted(self) -> anyhow::Result<T>;
 }
 impl<T, E: std::fmt::Display> Plotted<T> for Result<T, E> {

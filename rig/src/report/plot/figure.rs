@@ -5,7 +5,7 @@
 use plotters::style::RGBColor;
 
 /// Series colours (Tableau 10 without grey; black is kept for references).
-pub(super) const PALETTE: [RGBColor; 9] = [
+const PALETTE: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -16,33 +16,47 @@ pub(super) const PALETTE: [RGBColor; 9] = [
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
 ];
+/// The colour of a reference shared by every series.
 pub(super) const REF_COLOR: RGBColor = RGBColor(0, 0, 0);
 
+/// The colour of series `i`.
 pub(super) fn color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
 /// A polyline; non-finite points split it into segments.
 pub(super) struct Line<P> {
+    /// Its colour.
     pub(super) color: RGBColor,
+    /// Dashed (a reference) or solid (a series).
     pub(super) dashed: bool,
+    /// Stroke width, pixels.
     pub(super) width: u32,
+    /// Its points.
     pub(super) pts: Vec<P>,
 }
 
+/// One entry of a figure's legend: a line sample and its label.
 pub(super) struct LegendEntry {
+    /// The label.
     pub(super) label: String,
+    /// The sample's colour.
     pub(super) color: RGBColor,
+    /// A dashed sample.
     pub(super) dashed: bool,
 }
 
+/// One panel of stacked panels: lines against time.
 pub(super) struct Panel {
+    /// The y axis's label.
     pub(super) y_label: String,
+    /// Its lines, `(t, value)` points.
     pub(super) lines: Vec<Line<(f64, f64)>>,
     /// Use the panel's own x range instead of the range shared by all panels.
     pub(super) own_x: bool,
 }
 
+/// What a figure draws below its title and legend.
 pub(super) enum Body {
     /// Stacked panels sharing the x axis.
     Panels { x_label: String, panels: Vec<Panel> },
@@ -55,9 +69,14 @@ pub(super) enum Body {
     },
 }
 
+/// One figure, backend independent.
 pub(super) struct Figure {
+    /// Its title.
     pub(super) title: String,
+    /// Its legend, in rows under the title.
     pub(super) legend: Vec<LegendEntry>,
+    /// Width and height, pixels.
     pub(super) size: (u32, u32),
+    /// What it draws.
     pub(super) body: Body,
 }

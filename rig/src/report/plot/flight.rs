@@ -15,6 +15,7 @@ pub struct Series<'a> {
     pub rows: &'a [TelemetryRow],
 }
 
+/// The legend entry for references drawn per series (they differ between flights).
 const OWN_REF_LABEL: &str = "own reference (dashed, series colour)";
 
 /// Position, attitude, control inputs, motor speeds and the 3D path.
@@ -127,6 +128,7 @@ fn time_figure(title: &str, legend_base: &[LegendEntry], panels: Vec<Panel>) -> 
     }
 }
 
+/// A panel of `f` against time, one line per flight, no reference.
 pub(super) fn plain_panel(
     y_label: &str,
     flights: &[Series],
