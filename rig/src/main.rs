@@ -5,18 +5,18 @@
 
 mod bench;
 mod campaign;
-mod campaign_plot;
 mod clean;
 mod cli;
 mod doctor;
+mod host;
 mod live;
+mod merge;
 mod montecarlo;
 mod output;
-mod paper;
-mod plot;
 mod probe_cmd;
 mod progress;
 mod recording;
+mod report;
 mod run;
 mod tune;
 
@@ -25,6 +25,7 @@ use clap::{Parser, Subcommand};
 use cli::{parse_controller, parse_motor_speeds, FlightOptions, RecordingOptions};
 use quadrig::control::ControllerKind;
 use quadrig::sim::{evaluate, MetricsReport};
+use report::{paper, plot, table};
 use std::path::{Path, PathBuf};
 
 /// quadrig: a hardware-in-the-loop style rig for quadrotor flight control (FOBSMC and
@@ -186,7 +187,7 @@ fn main() {
         Some(Cmd::Probe(a)) => probe_cmd::main(a),
         Some(Cmd::Tune(a)) => tune::main(a),
         Some(Cmd::Montecarlo(a)) => montecarlo::main(a),
-        Some(Cmd::Merge(a)) => campaign::merge_main(a),
+        Some(Cmd::Merge(a)) => merge::main(a),
         Some(Cmd::Clean(a)) => clean::main(a),
     };
     if let Err(e) = result {
@@ -253,7 +254,7 @@ fn sim(a: SimArgs) -> anyhow::Result<()> {
             serde_json::to_string_pretty(&with_dir(serde_json::to_value(&m)?, &dir))?
         );
     } else {
-        print!("{}", output::metrics_table(&m));
+        print!("{}", table::metrics_table(&m));
         println!("run directory: {}", dir.display());
     }
     Ok(())
@@ -458,7 +459,7 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&metrics)?);
     } else if single {
-        print!("{}", output::metrics_table(metrics[0]));
+        print!("{}", table::metrics_table(metrics[0]));
     } else {
         print!("{}", paper::comparison_table(&metrics));
     }

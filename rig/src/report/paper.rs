@@ -1,5 +1,6 @@
 //! The paper's Table 2, and the tables that put our measurements beside it.
 
+use super::table::{secs_or_never, status_name};
 use quadrig::control::wrap_angle;
 use quadrig::sim::MetricsReport;
 use quadrig::telemetry::TelemetryRow;
@@ -49,10 +50,6 @@ pub const TABLE2: [(&str, [Table2Cell; 4]); 4] = [
     ),
 ];
 
-fn ts(v: Option<f64>) -> String {
-    v.map_or_else(|| "never".into(), |s| format!("{s:.3}"))
-}
-
 /// A Table-2-style comparison: IAE, ISE, t_s per channel, peak thrust and saturation, with
 /// the paper's values beside ours for the fixed-point flight (on any airframe: the header
 /// names the one flown).
@@ -97,7 +94,7 @@ pub fn comparison_table(ms: &[&MetricsReport]) -> String {
                 name,
                 ch.iae,
                 ch.ise,
-                ts(ch.settling_s)
+                secs_or_never(ch.settling_s)
             );
             if let (true, Some(p)) = (with_paper, paper) {
                 let (iae, ise, t) = p.1[i];
@@ -107,10 +104,7 @@ pub fn comparison_table(ms: &[&MetricsReport]) -> String {
             }
             let _ = writeln!(s);
         }
-        let st = serde_json::to_value(m.status)
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default();
+        let st = status_name(m);
         let _ = writeln!(
             s,
             "{:<14}status {st}; U1 peak {:.2} N; torque peak [{:.2}, {:.2}, {:.2}] N m; saturated {:.2} %",
@@ -148,4 +142,58 @@ pub fn sweep_table(flights: &[(f64, &[TelemetryRow], &MetricsReport)]) -> String
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::table::tests::flown;
+    use quadrig::control::ControllerKind;
+
+    #[test]
+    fn a_fixed_point_comparison_puts_table_2_beside_ours() {
+        let (bc, pid) = (flown(ControllerKind::Bc), flown(ControllerKind::Pid));
+        let t = comparison_table(&[&bc, &pid]);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(
+            lines[0].starts_with("fixed-point on paper, 1000 Hz, 0.5 s"),
+            "{}",
+            lines[0]
+        );
+        assert!(lines[1].starts_with("algo") && lines[1].contains(" |paper IAE"));
+        assert!(
+            lines[2].starts_with("bc      x ")
+                && lines[2].ends_with(" |   3.8451   2.4223  1.0139")
+        );
+        assert!(lines[5].starts_with("        psi "));
+        assert!(lines[6].contains("status ok; U1 peak"));
+        // PID is not in the paper.
+        assert!(lines[7].starts_with("pid") && lines[7].ends_with(" |        -        -       -"));
+        assert_eq!(lines.len(), 2 + 2 * 5);
+    }
+
+    #[test]
+    fn the_sweep_table_has_one_row_per_alpha() {
+        let m = flown(ControllerKind::Fobsmc);
+        let rows = [TelemetryRow {
+            t: 6.0,
+            euler: [0.0, 0.0, 0.25],
+            ..Default::default()
+        }];
+        let t = sweep_table(&[(0.05, &rows[..], &m), (0.2, &[], &m)]);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(
+            lines[0].trim_start().starts_with("alpha") && lines[0].ends_with("max|e_psi| t>5s")
+        );
+        let cols = |l: &str| l.split_whitespace().map(String::from).collect::<Vec<_>>();
+        let (a, b) = (cols(lines[1]), cols(lines[2]));
+        assert_eq!(
+            (a[0].as_str(), a[3].as_str(), a[4].as_str()),
+            ("0.05", "0.250000", "2.500e-1")
+        );
+        assert_eq!(
+            (b[0].as_str(), b[3].as_str(), b[4].as_str()),
+            ("0.2", "0.000000", "0.000e0")
+        );
+    }
 }
