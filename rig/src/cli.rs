@@ -49,8 +49,8 @@ pub struct RecordingOptions {
     /// 0.43 of its CSV), zstd (level 16: under a third of the CSV, about 65 ms of CPU per
     /// second of flight at 1 kHz) or zstd-N, N in 1..=22. Every MCAP reader decodes both.
     #[arg(long, value_name = "CODEC", default_value = "lz4",
-          value_parser = crate::recording::Compression::parse)]
-    pub compression: crate::recording::Compression,
+          value_parser = quadrig_mcap::Compression::parse)]
+    pub compression: quadrig_mcap::Compression,
 }
 
 /// A clap value parser for a flag in seconds, `lo < S <= hi`: the one check

@@ -24,12 +24,12 @@
 //! The timing comes from the processes' memory-mapped cycle files (`<role>.cycles` in
 //! the run directory), read one complete slot at a time: the cycle of the newest state.
 
-use crate::recording::{
-    foxglove_schemas, json_schema_of, quaternion, timing_msg, topic, ControlMsg, MotorMsg,
-    ReferenceMsg, StateMsg,
-};
 use anyhow::Context;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
+use quadrig_mcap::cdr::{ControlMsg, MotorMsg, ReferenceMsg, StateMsg};
+use quadrig_mcap::foxglove::{body_pose, foxglove_schemas};
+use quadrig_mcap::logs::timing_msg;
+use quadrig_mcap::schema::{json_schema_of, topic};
 use quadrig_runtime::cycle_file::CycleFileView;
 use quadrig_runtime::ipc::{self as svc, Qos};
 use quadrig_runtime::wire::Wire;
@@ -213,23 +213,6 @@ fn json_bytes<T: serde::Serialize>(m: &T) -> Vec<u8> {
     serde_json::to_vec(m).expect("JSON of plain numbers")
 }
 
-fn stamp(ns: u64) -> Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
-}
-
-/// The payloads of one plant state on `/tf` and `/pose`.
-fn pose_payloads(s: &PlantState, t_ns: u64) -> [Value; 2] {
-    let q = quaternion(&s.euler);
-    let xyz = json!({"x": s.pos[0], "y": s.pos[1], "z": s.pos[2]});
-    let rot = json!({"x": q[0], "y": q[1], "z": q[2], "w": q[3]});
-    [
-        json!({"timestamp": stamp(t_ns), "parent_frame_id": "world", "child_frame_id": "body",
-               "translation": xyz, "rotation": rot}),
-        json!({"timestamp": stamp(t_ns), "frame_id": "world",
-               "pose": {"position": xyz, "orientation": rot}}),
-    ]
-}
-
 struct Client {
     ws: WebSocket<TcpStream>,
     /// channel id -> subscription id.
@@ -379,9 +362,9 @@ fn serve(
         let mut out: Vec<(u32, u64, Vec<u8>)> = Vec::new();
         if let Some(s) = newest_state {
             let t = s.header.tick * period_ns;
-            let [tf, pose] = pose_payloads(&s, t);
-            out.push((1, t, tf.to_string().into_bytes()));
-            out.push((2, t, pose.to_string().into_bytes()));
+            let (tf, pose) = body_pose(&s.pos, &s.euler, t);
+            out.push((1, t, json_bytes(&tf)));
+            out.push((2, t, json_bytes(&pose)));
             out.push((3, t, json_bytes(&StateMsg::of(&s))));
             if clients
                 .iter()

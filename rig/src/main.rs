@@ -16,7 +16,6 @@ mod paper;
 mod plot;
 mod probe_cmd;
 mod progress;
-mod recording;
 mod run;
 mod tune;
 
@@ -207,11 +206,11 @@ fn with_dir(mut v: serde_json::Value, dir: &Path) -> serde_json::Value {
 fn fly_recorded(
     dir: &Path,
     cfg: &quadrig::config::RunConfig,
-    compression: recording::Compression,
-) -> anyhow::Result<(quadrig::sim::Flight, recording::Streamer)> {
-    let mut rec = recording::Streamer::start(dir, cfg, compression)?;
+    compression: quadrig_mcap::Compression,
+) -> anyhow::Result<(quadrig::sim::Flight, quadrig_mcap::Streamer)> {
+    let mut rec = quadrig_mcap::Streamer::start(dir, cfg, compression)?;
     let flight =
-        quadrig::sim::simulate_blocks(cfg, recording::CYCLES_PER_CHUNK, &mut |b| rec.push(b));
+        quadrig::sim::simulate_blocks(cfg, quadrig_mcap::CYCLES_PER_CHUNK, &mut |b| rec.push(b));
     Ok((flight, rec))
 }
 
@@ -467,20 +466,20 @@ fn report(a: ReportArgs) -> anyhow::Result<()> {
 
 /// The flight directories of a run directory: itself, or its sub-directories (batches).
 fn flight_dirs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    if dir.join(recording::FILE).exists() {
+    if dir.join(quadrig_mcap::FILE).exists() {
         return Ok(vec![dir.to_path_buf()]);
     }
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join(recording::FILE).exists())
+        .filter(|p| p.join(quadrig_mcap::FILE).exists())
         .collect();
     v.sort();
     if v.is_empty() {
         anyhow::bail!(
             "{}: no {} found (not a run directory)",
             dir.display(),
-            recording::FILE
+            quadrig_mcap::FILE
         );
     }
     Ok(v)
@@ -491,7 +490,7 @@ fn export(a: ExportArgs) -> anyhow::Result<()> {
         anyhow::bail!("nothing to export: pass --csv");
     }
     for d in flight_dirs(&a.run_dir)? {
-        let rows = recording::read_rows(&d)?;
+        let rows = quadrig_mcap::read_rows(&d)?;
         let path = d.join("telemetry.csv");
         output::write_telemetry(&path, &rows)?;
         println!("{}", path.display());

@@ -84,8 +84,8 @@ pub fn write_telemetry(path: &Path, rows: &[TelemetryRow]) -> anyhow::Result<()>
 
 /// The telemetry of a run directory: from `flight.mcap`, else (older runs) `telemetry.csv`.
 pub fn read_flight_rows(dir: &Path) -> anyhow::Result<Vec<TelemetryRow>> {
-    if dir.join(crate::recording::FILE).exists() || !dir.join("telemetry.csv").exists() {
-        crate::recording::read_rows(dir)
+    if dir.join(quadrig_mcap::FILE).exists() || !dir.join("telemetry.csv").exists() {
+        Ok(quadrig_mcap::read_rows(dir)?)
     } else {
         read_telemetry(&dir.join("telemetry.csv"))
     }
@@ -136,10 +136,10 @@ pub fn write_flight(
     rows: &[TelemetryRow],
     m: &MetricsReport,
     csv: bool,
-    streamed: crate::recording::Streamer,
+    streamed: quadrig_mcap::Streamer,
 ) -> anyhow::Result<()> {
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
-    crate::recording::write_with(dir, cfg, rows, None, Ok(streamed))?;
+    streamed.finish(rows)?;
     if csv {
         write_telemetry(&dir.join("telemetry.csv"), rows)?;
     }

@@ -1263,7 +1263,7 @@ fn gather(
         faults,
         not_run,
         logs,
-        failsafe: crate::recording::failsafe_events(cfg, &mixer),
+        failsafe: quadrig_mcap::failsafe_events(cfg, &mixer),
         host,
         timing,
         pids: Pids {
@@ -1279,11 +1279,11 @@ fn gather(
         run_dir: dir.display().to_string(),
     };
     // The recording, after the flight, from the processes' own logs.
-    crate::recording::write(
+    quadrig_mcap::write(
         dir,
         cfg,
         &merged.rows,
-        Some(&crate::recording::ProcLogs {
+        Some(&quadrig_mcap::ProcLogs {
             plant: &plant,
             ctrl: &ctrl,
             mixer: &mixer,
