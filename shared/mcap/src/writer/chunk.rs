@@ -2,9 +2,9 @@
 //! cuts do not depend on which thread builds them, and a last chunk with the reference
 //! path, the events and the last pose; each compressed on its own.
 
+use super::channels::id;
 use super::compress::Compression;
 use super::error::WriteError;
-use super::file::id;
 use crate::cdr::{ControlMsg, MotorMsg, ReferenceMsg, StateMsg};
 use crate::events::events;
 use crate::foxglove::{body_pose, path_scene};

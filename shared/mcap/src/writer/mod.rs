@@ -3,6 +3,7 @@
 //! they come ([`Streamer`]), after a `rig run` [`write`] writes them all. The summary has
 //! no message or chunk indexes (why: `file::FileWriter::finish`).
 
+mod channels;
 mod chunk;
 mod compress;
 mod error;
