@@ -280,6 +280,36 @@ impl ControllerConfig {
         }
         g
     }
+
+    /// This configuration with the flying family's resolved gains (and FOBSMC's alpha)
+    /// written into its `tuned` entry: a file of it shows the gains the flight uses, and
+    /// resolving it again gives the same gains ([`ControllerConfig::resolved_gains`] is
+    /// unchanged). Only the flying family's entry is written, so the same file flown with
+    /// another `--controller` gets that family's own rule. Open loop has no gains.
+    pub fn with_gains_pinned(&self) -> ControllerConfig {
+        let mut c = self.clone();
+        let g = self.resolved_gains();
+        let [x, y, z, phi, theta, psi] = g.channels.map(Some);
+        let entry = match self.kind {
+            ControllerKind::OpenLoop => return c,
+            ControllerKind::Pid => TunedGains {
+                pid: Some(g.pid),
+                ..TunedGains::default()
+            },
+            kind => TunedGains {
+                alpha: (kind == ControllerKind::Fobsmc).then_some(self.fo.alpha),
+                x,
+                y,
+                z,
+                phi,
+                theta,
+                psi,
+                pid: None,
+            },
+        };
+        c.tuned.insert(self.kind, entry);
+        c
+    }
 }
 
 /// What the controller knows of the vehicle: the paper's model with nominal parameters
