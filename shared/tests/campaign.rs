@@ -75,7 +75,8 @@ fn gain_vectors_round_trip_and_the_tuned_file_resolves() {
         let r = RunConfig::resolve(Some(("tuned.toml", &file)), &ov).expect("resolves");
         assert_eq!(r.controller.resolved_gains(), b);
         let back = RunConfig::from_toml("resolved", &r.to_toml()).expect("round trip");
-        assert_eq!(back, r);
+        assert_eq!(back.to_toml(), r.to_toml());
+        assert_eq!(back.controller.resolved_gains(), b);
     }
 }
 

@@ -152,7 +152,7 @@ fn resolved_config_round_trips_and_validates() {
     let cfg =
         from_toml("[controller.fo]\nalpha = 0.3\nmethod = \"gl\"\nwindow = 500\n").expect("valid");
     let back = RunConfig::from_toml("resolved", &cfg.to_toml()).expect("round trip");
-    assert_eq!(back, cfg);
+    assert_same_flight(&back, &cfg);
     assert_eq!(back.hash(), cfg.hash());
     // A resolved file edited to an invalid value is refused on load as well.
     let bad = cfg.to_toml().replace("alpha = 0.3", "alpha = 1.5");
@@ -180,7 +180,8 @@ fn failsafe_section_has_defaults_and_every_field_is_checked() {
     assert_eq!(cfg.failsafe.land_speed_mps, 0.5);
     // The resolved form round-trips (an unset bound stays unset).
     let back = RunConfig::from_toml("resolved", &cfg.to_toml()).expect("round trip");
-    assert_eq!(back, cfg);
+    assert_same_flight(&back, &cfg);
+    assert_eq!(back.failsafe, cfg.failsafe);
     assert_err(
         from_toml("[failsafe]\naction = \"panic\"\n"),
         &["action", "hold", "land", "cut"],
@@ -239,4 +240,74 @@ fn failsafe_envelope_defaults_follow_the_airframe() {
         "ideal actuator: 100 m g"
     );
     assert_eq!(e.max_torque, 1.0e4 * 2.2);
+}
+
+/// A configuration read back from its `config.toml` flies the same flight: the same text
+/// again, the same gains, and everything else equal but the pinned `tuned` entry.
+fn assert_same_flight(back: &RunConfig, cfg: &RunConfig) {
+    assert_eq!(back.to_toml(), cfg.to_toml());
+    assert_eq!(
+        back.controller.resolved_gains(),
+        cfg.controller.resolved_gains()
+    );
+    let pinned = RunConfig {
+        controller: cfg.controller.with_gains_pinned(),
+        ..cfg.clone()
+    };
+    assert_eq!(back, &pinned);
+}
+
+#[test]
+fn config_toml_holds_the_gains_the_flight_uses_and_only_for_its_family() {
+    use quadrig::control::ControllerKind;
+    for kind in ControllerKind::COMPARED {
+        let ov = Overrides {
+            controller: Some(kind),
+            ..Default::default()
+        };
+        let cfg = RunConfig::resolve(None, &ov).expect("resolves");
+        let text = cfg.to_toml();
+        let g = cfg.controller.resolved_gains();
+        let back: toml::Value = toml::from_str(&text).expect("toml");
+        let entry = &back["controller"]["tuned"][kind.as_str()];
+        if kind == ControllerKind::Pid {
+            assert_eq!(
+                entry["pid"]["position"]["kp"].as_float(),
+                Some(g.pid.position.kp),
+                "{text}"
+            );
+        } else {
+            for (i, ch) in quadrig::control::CHANNELS.iter().enumerate() {
+                assert_eq!(
+                    entry[ch]["k1"].as_float(),
+                    Some(g.channels[i].k1),
+                    "{kind:?} {ch}"
+                );
+                assert_eq!(
+                    entry[ch]["eta"].as_float(),
+                    Some(g.channels[i].eta),
+                    "{kind:?} {ch}"
+                );
+            }
+        }
+        // Only the flying family is pinned: the file flown with another controller gets
+        // that controller's own rule, not these gains.
+        let tuned = back["controller"]["tuned"].as_table().expect("table");
+        assert_eq!(tuned.len(), 1, "{text}");
+        let other = if kind == ControllerKind::Bsmc {
+            ControllerKind::Smc
+        } else {
+            ControllerKind::Bsmc
+        };
+        let ov = Overrides {
+            controller: Some(other),
+            ..Default::default()
+        };
+        let flown = RunConfig::resolve(Some(("config.toml", &text)), &ov).expect("resolves");
+        let rule = RunConfig::resolve(None, &ov).expect("resolves");
+        assert_eq!(
+            flown.controller.resolved_gains(),
+            rule.controller.resolved_gains()
+        );
+    }
 }

@@ -318,7 +318,8 @@ fn custom_airframe_round_trips_through_toml() {
     let text = cfg.to_toml();
     assert!(text.contains("[[airframe.rotors]]"), "{text}");
     let back = RunConfig::from_toml("resolved.toml", &text).expect("round trip");
-    assert_eq!(back, cfg);
+    assert_eq!(back.airframe, cfg.airframe);
+    assert_eq!(back.to_toml(), text);
     assert_eq!(back.hash(), cfg.hash());
     assert_eq!(back.airframe.allocation(), cfg.airframe.allocation());
     // plus and x leave `rotors` out of the TOML, as before the field existed.
@@ -337,7 +338,9 @@ fn custom_airframe_round_trips_through_toml() {
     };
     let rp = RunConfig::resolve(None, &ov).unwrap();
     assert_eq!(rp.airframe, Airframe::rotorpy_hummingbird());
-    assert_eq!(RunConfig::from_toml("rp.toml", &rp.to_toml()).unwrap(), rp);
+    let back = RunConfig::from_toml("rp.toml", &rp.to_toml()).unwrap();
+    assert_eq!(back.airframe, rp.airframe);
+    assert_eq!(back.to_toml(), rp.to_toml());
 }
 
 #[test]

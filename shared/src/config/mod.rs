@@ -237,9 +237,17 @@ impl RunConfig {
         Ok(cfg)
     }
 
-    /// The resolved configuration as TOML (the form the rig hands to its processes).
+    /// The resolved configuration as TOML: the form the rig hands to its processes and
+    /// writes as a run's `config.toml`. The gains the flight uses are written out in the
+    /// flying family's `[controller.tuned.<kind>]` entry
+    /// ([`ControllerConfig::with_gains_pinned`]), so the file shows them and flies them
+    /// again; parsing it and writing it again gives the same text (and [`RunConfig::hash`]).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_default()
+        let pinned = RunConfig {
+            controller: self.controller.with_gains_pinned(),
+            ..self.clone()
+        };
+        toml::to_string(&pinned).unwrap_or_default()
     }
 
     /// FNV-1a hash of the resolved configuration, exchanged at the rig's handshake.
