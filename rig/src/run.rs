@@ -3,43 +3,46 @@
 //! ([`quadrig_runtime::handshake`]), supervises, stops them in order, merges their own
 //! logs into the run directory and prints one report.
 //!
-//! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler).
+//! [`execute`] is the reusable core (`rig bench` calls it per rate and scheduler): a
+//! sequence of steps, one module each: `spawn` the processes, `handshake` with them,
+//! `supervise` the flight, `stop` them, `gather` their outputs into the report
+//! (`report`, `timing`), `render` it as text; the host probe around the flight
+//! (`host_probe`) and its verdict (`host`).
 
+mod gather;
+mod handshake;
 pub mod host;
+mod host_probe;
 pub mod logs;
 mod machine;
 mod merge;
+mod render;
+mod report;
+mod spawn;
+mod stop;
 pub mod supervise;
+pub mod timing;
 
-pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses};
-pub use logs::LogsReport;
-pub use supervise::{Fault, Restart};
+pub use host::{host_verdict, worst_misses, ProcMisses};
+pub use render::render;
+pub use report::{Pids, RunReport};
+pub use supervise::Restart;
 
 use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
 use crate::output;
 use anyhow::{bail, Context};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::ipc;
-use machine::Machine;
+use handshake::Starter;
+use host_probe::HostProbes;
 use quadrig::config::RunConfig;
 use quadrig::control::ControllerKind;
-use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
-use quadrig::sim::{evaluate, MetricsReport};
-use quadrig_runtime::clock::{now_ns, sleep_for};
-use quadrig_runtime::handshake::{command, state, Command, Status};
-use quadrig_runtime::ipc::{self as svc, Qos};
-use quadrig_runtime::nonce::{self, RunNonce};
-use quadrig_runtime::probe::{self, ProbeConfig, ProbeResult};
-use quadrig_runtime::shell::ProcTiming;
-use quadrig_runtime::signals::{install_termination_handlers, termination_requested};
-use quadrig_runtime::timing::Summary;
+use quadrig_runtime::clock::now_ns;
+use quadrig_runtime::ipc as svc;
+use quadrig_runtime::nonce::RunNonce;
+use quadrig_runtime::probe::ProbeConfig;
+use quadrig_runtime::signals::install_termination_handlers;
 use quadrig_runtime::{Mode, Role};
-use serde::{Deserialize, Serialize};
-use std::fmt::Write as _;
-use std::os::unix::process::CommandExt;
+use spawn::{Group, Proc, ProcArgs};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
 
 /// Options of `rig run`.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -245,95 +248,6 @@ fn parse_role(s: &str) -> anyhow::Result<Role> {
         .with_context(|| format!("unknown process `{s}` (allowed: plant, ctrl, mixer)"))
 }
 
-/// The timing section of the report.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct TimingReport {
-    /// plant-proc's own summary (None if it wrote none).
-    pub plant: Option<ProcTiming>,
-    /// ctrl-proc's own summary.
-    pub ctrl: Option<ProcTiming>,
-    /// mixer-proc's own summary.
-    pub mixer: Option<ProcTiming>,
-    /// The loop as a whole.
-    #[serde(rename = "loop")]
-    pub loop_: LoopTiming,
-}
-
-/// Whole-loop timing.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct LoopTiming {
-    /// Plant publish of x_k to mixer publish of m_k, ns.
-    pub sensor_to_actuator_ns: Summary,
-}
-
-/// Process ids.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Pids {
-    /// plant-proc.
-    pub plant: u32,
-    /// ctrl-proc.
-    pub ctrl: u32,
-    /// mixer-proc.
-    pub mixer: u32,
-}
-
-/// The report of one `rig run` (`timing.json` in the run directory; `--json` prints it).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunReport {
-    /// Schema version.
-    pub schema_version: u32,
-    /// Tracking metrics of the merged telemetry.
-    pub metrics: MetricsReport,
-    /// realtime, lockstep or event.
-    pub mode: String,
-    /// Whether the flight ran to its end: every process ran to DONE and wrote all its
-    /// outputs. Deadline misses and cycles not run are reported beside it (`timing`,
-    /// `not_run`, `host`), not folded into it.
-    pub complete: bool,
-    /// Why the run failed, if it did.
-    pub failure: Option<String>,
-    /// Outputs that are missing (a process wrote no log or no timing summary).
-    pub missing: Vec<String>,
-    /// What the live view did (`--live`), if it ran.
-    #[serde(default)]
-    pub live: Option<crate::live::LiveStats>,
-    /// Processes that died or hung during the flight, and what became of them.
-    #[serde(default)]
-    pub faults: Vec<Fault>,
-    /// The cycles each process did not run (all of them in `not_run.csv`).
-    #[serde(default)]
-    pub not_run: NotRunReport,
-    /// Where each process's log ends, read from its cycle file (`<role>.cycles`), and
-    /// whether the launcher recovered it (a process killed before it wrote its log).
-    #[serde(default)]
-    pub logs: LogsReport,
-    /// The failsafe's entries and exits, from the mixer's own log (tick, time, action,
-    /// reason).
-    #[serde(default)]
-    pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
-    /// The host probed just before and after the flight, judged against the rig's misses
-    /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
-    #[serde(default)]
-    pub host: Option<HostReport>,
-    /// Per-process and loop timing.
-    pub timing: TimingReport,
-    /// Process ids.
-    pub pids: Pids,
-    /// The machine.
-    pub machine: Machine,
-    /// iceoryx2 service prefix.
-    pub prefix: String,
-    /// Period, phases of ctrl and mixer, ns.
-    pub schedule_ns: [u64; 3],
-    /// Start epoch, CLOCK_MONOTONIC ns.
-    pub t0_ns: u64,
-    /// CPUs kept out of idle by a SCHED_IDLE spinner during the flight (see --no-keep-awake).
-    #[serde(default)]
-    pub keep_awake_cpus: Vec<usize>,
-    /// The run directory.
-    pub run_dir: String,
-}
-
 /// What [`execute`] returns.
 pub struct RunOutcome {
     /// The run directory.
@@ -404,256 +318,50 @@ pub(crate) fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
     a.flight.resolve(controller, a.motor_speeds)
 }
 
-fn find_binaries(a: &RunArgs) -> anyhow::Result<[PathBuf; 3]> {
-    let dir = match &a.bin_dir {
-        Some(d) => d.clone(),
-        None => std::env::current_exe()
-            .context("locating the rig executable")?
-            .parent()
-            .context("the rig executable has no parent directory")?
-            .to_path_buf(),
-    };
-    let mut out: [PathBuf; 3] = Default::default();
-    let mut missing = Vec::new();
-    for (i, r) in Role::ALL.iter().enumerate() {
-        let p = dir.join(r.binary());
-        if !p.is_file() {
-            missing.push(r.binary());
-        }
-        out[i] = p;
-    }
-    if !missing.is_empty() {
-        bail!(
-            "{} not found in {} (build them with `cargo build --release --workspace --bins`, or point --bin-dir at them)",
-            missing.join(", "),
-            dir.display()
-        );
-    }
-    Ok(out)
-}
-
-/// The launcher's side of the handshake.
-struct Starter {
-    status: Subscriber<ipc::Service, Status, ()>,
-    commands: Publisher<ipc::Service, Command, ()>,
-    seq: u64,
-    /// The run's nonce, put into every command.
+/// One run's launch, resolved from the options before anything starts.
+struct Plan {
+    /// The configuration flown.
+    cfg: RunConfig,
+    mode: Mode,
+    /// Period, phases of ctrl and mixer, ns.
+    schedule_ns: [u64; 3],
+    /// Priorities of plant, controller and mixer.
+    prio: [Option<u8>; 3],
+    /// The CPUs the processes are pinned to, each once, in order.
+    pinned: Vec<usize>,
+    /// The run's nonce (our own children get a fresh one; hand-started ones share the
+    /// user's).
     nonce: RunNonce,
-    /// Statuses ignored for carrying another run's tag.
-    foreign: u64,
+    /// iceoryx2 service prefix.
+    prefix: String,
+    /// Where the fresh run directory goes.
+    out_root: PathBuf,
+    /// The three binaries (None with --external).
+    bins: Option<[PathBuf; 3]>,
+    /// With --external: where the hand-started processes write.
+    external_dir: Option<PathBuf>,
+    /// Seconds to wait for READY.
+    ready_timeout: f64,
+    /// The host probe's window (None: no probe).
+    probe: Option<ProbeConfig>,
+    /// Keep the rig's CPUs out of idle.
+    keep_awake: bool,
+    /// The live view's address.
+    live: Option<String>,
+    /// Print nothing but the report (no progress, no live address).
+    quiet: bool,
+    /// Hang bound and restarts.
+    supervision: supervise::Policy,
+    /// The processes' command lines (their configuration and run directory set at start).
+    procs: ProcArgs,
+    /// What the run directory keeps.
+    rec: crate::cli::RecordingOptions,
+    /// Draw the plots.
+    plots: bool,
 }
 
-impl Starter {
-    fn send(&mut self, mut c: Command) {
-        self.seq += 1;
-        c.seq = self.seq;
-        c.nonce = self.nonce.wire();
-        let _ = self.commands.send_copy(c);
-    }
-
-    /// What a timeout says about statuses of other runs that were ignored.
-    fn foreign_note(&self) -> String {
-        if self.foreign == 0 {
-            return String::new();
-        }
-        format!(
-            "; ignored {} status message(s) from processes of another run on this prefix (another nonce: export the same {} or {} for the processes and for `rig run --external`, or none on every side)",
-            self.foreign,
-            nonce::ENV,
-            nonce::ENV_FILE
-        )
-    }
-}
-
-/// A process of the run: a child, or (with --external) a hand-started one.
-struct Proc {
-    role: Role,
-    child: Option<Child>,
-    pid: u32,
-    state: u32,
-    status: Option<Status>,
-    exit: Option<std::process::ExitStatus>,
-    /// When the launcher last received a status from it, CLOCK_MONOTONIC ns.
-    last_heard: u64,
-    /// The binary and arguments it was started with (for a restart).
-    cmdline: Option<(PathBuf, Vec<String>)>,
-    /// Restarts so far.
-    restarts: u32,
-    /// Lost for good (died or hung, not restarted): its failsafe holds.
-    lost: bool,
-    /// Restarted and not armed yet: since when, ns.
-    rejoining: Option<u64>,
-    /// Its cycle loop is over and it is writing its outputs (not judged for hangs).
-    writing: bool,
-}
-
-impl Proc {
-    fn label(&self) -> String {
-        if self.pid != 0 {
-            format!("{} (pid {})", self.role.binary(), self.pid)
-        } else {
-            self.role.binary().to_string()
-        }
-    }
-
-    fn new(role: Role) -> Self {
-        Proc {
-            role,
-            child: None,
-            pid: 0,
-            state: 0,
-            status: None,
-            exit: None,
-            last_heard: 0,
-            cmdline: None,
-            restarts: 0,
-            lost: false,
-            rejoining: None,
-            writing: false,
-        }
-    }
-
-    /// Kills a hung process (`SIGKILL`, which a stopped process cannot ignore either) and
-    /// reaps it within a second.
-    fn kill_hung(&mut self) {
-        if self.pid != 0 && self.exit.is_none() {
-            // SAFETY: plain kill(2) on a process of this run.
-            unsafe { libc::kill(self.pid as i32, libc::SIGKILL) };
-        }
-        let until = now_ns() + 1_000_000_000;
-        while !self.gone() && now_ns() < until {
-            sleep_for(2_000_000);
-        }
-    }
-
-    /// Polls for exit; returns true if the process is gone.
-    fn gone(&mut self) -> bool {
-        if self.exit.is_some() {
-            return true;
-        }
-        match &mut self.child {
-            Some(c) => match c.try_wait() {
-                Ok(Some(st)) => {
-                    self.exit = Some(st);
-                    true
-                }
-                _ => false,
-            },
-            // SAFETY: kill with signal 0 only checks that the pid exists.
-            None => self.pid != 0 && unsafe { libc::kill(self.pid as i32, 0) } != 0,
-        }
-    }
-}
-
-fn describe_exit(st: &std::process::ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (st.code(), st.signal()) {
-        (Some(c), _) => format!("exit status {c}"),
-        (_, Some(s)) => format!("signal {s}"),
-        _ => "unknown status".into(),
-    }
-}
-
-fn spawn(bin: &Path, args: &[String], pgid: i32, run_nonce: RunNonce) -> anyhow::Result<Child> {
-    let mut cmd = std::process::Command::new(bin);
-    // The nonce goes in the environment (readable by the same user and root only), never
-    // on the command line (readable by every local user).
-    cmd.args(args)
-        .env(nonce::ENV, run_nonce.to_hex())
-        .env_remove(nonce::ENV_FILE)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .process_group(pgid);
-    // SAFETY: the closure only calls async-signal-safe functions (prctl, getppid, _exit).
-    unsafe {
-        let parent = libc::getpid();
-        cmd.pre_exec(move || {
-            if libc::prctl(
-                libc::PR_SET_PDEATHSIG,
-                libc::SIGKILL as libc::c_ulong,
-                0,
-                0,
-                0,
-            ) != 0
-            {
-                return Err(std::io::Error::last_os_error());
-            }
-            // The launcher may have died between fork and prctl.
-            if libc::getppid() != parent {
-                libc::_exit(1);
-            }
-            Ok(())
-        });
-    }
-    cmd.spawn()
-        .with_context(|| format!("starting {}", bin.display()))
-}
-
-fn signal_all(procs: &[Proc], sig: i32) {
-    for p in procs {
-        if p.child.is_some() && p.exit.is_none() && p.pid != 0 {
-            // SAFETY: plain kill(2) on our own child.
-            unsafe { libc::kill(p.pid as i32, sig) };
-        }
-    }
-}
-
-/// Stops the processes in order: STOP command, grace, SIGTERM, grace, SIGKILL; reaps them.
-fn stop_all(st: &mut Starter, procs: &mut [Proc], kind: u32) {
-    let stop = Command {
-        kind,
-        ..Command::default()
-    };
-    let wait = |procs: &mut [Proc], ms: u64| {
-        let end = now_ns() + ms * 1_000_000;
-        while now_ns() < end {
-            if procs.iter_mut().all(|p| p.gone() || p.child.is_none()) {
-                return true;
-            }
-            sleep_for(5_000_000);
-        }
-        false
-    };
-    // Repeat the command for at least 500 ms (a process that subscribes late only gets the
-    // command service's history on a later send), then until everyone is gone (3 s max).
-    let start = now_ns();
-    let min_ns = if procs.iter().any(|p| p.child.is_none() || p.state == 0) {
-        500_000_000
-    } else {
-        0
-    };
-    loop {
-        st.send(stop);
-        sleep_for(20_000_000);
-        drain_status(st, procs);
-        let elapsed = now_ns() - start;
-        let all_gone = procs
-            .iter_mut()
-            .all(|p| p.gone() || (p.child.is_none() && p.pid == 0));
-        if (all_gone && elapsed >= min_ns) || elapsed > 3_000_000_000 {
-            break;
-        }
-    }
-    if !wait(procs, 0) {
-        signal_all(procs, libc::SIGTERM);
-        if !wait(procs, 2000) {
-            signal_all(procs, libc::SIGKILL);
-            wait(procs, 2000);
-        }
-    }
-    for p in procs.iter_mut() {
-        if let Some(c) = &mut p.child {
-            if p.exit.is_none() {
-                if let Ok(s) = c.wait() {
-                    p.exit = Some(s);
-                }
-            }
-        }
-    }
-}
-
-/// Runs the rig once: the reusable core of `rig run` (and of `rig bench`).
-pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
+/// Resolves the options of one run, and checks them, before anything starts.
+fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
     let cfg = resolve(a)?;
     let mode = a.mode.unwrap_or_default();
     let period_ns = (cfg.sim.period() * 1e9).round() as u64;
@@ -690,7 +398,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let bins = if a.external {
         None
     } else {
-        Some(find_binaries(a)?)
+        Some(spawn::find_binaries(a.bin_dir.as_deref())?)
     };
 
     // Our own children get a fresh nonce; hand-started ones share the user's.
@@ -699,26 +407,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     } else {
         RunNonce::generate()?
     };
-
-    install_termination_handlers()?;
-    svc::quiet_logs();
-    svc::cleanup_dead_nodes();
     let prefix = a
         .prefix
         .clone()
         .unwrap_or_else(|| format!("r{}-{:x}", std::process::id(), now_ns()));
-    // Claim the prefix before anything else runs: the command service takes one publisher,
-    // so a second launcher on a prefix in use stops here, before its probe or processes.
-    let node = svc::node(&format!("quadrig-rig-{}", std::process::id()))?;
-    let commands = svc::publisher::<Command>(&node, &prefix, "command", Qos::Command)
-        .with_context(|| format!("refusing to start on prefix `{prefix}`"))?;
-    let mut st = Starter {
-        status: svc::subscriber::<Status>(&node, &prefix, "status", Qos::Status)?,
-        commands,
-        seq: 0,
-        nonce: run_nonce,
-        foreign: 0,
-    };
     let mut pinned: Vec<usize> = cpus.iter().flatten().copied().collect();
     pinned.sort_unstable();
     pinned.dedup();
@@ -730,27 +422,178 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     if !(0.0..=1.0).contains(&max_miss) {
         bail!("--max-miss-fraction {max_miss} is outside 0..=1");
     }
-    // The host probe: the plant's CPU (else the first pinned one), its policy and priority,
-    // the run's period, late after the shortest slot (T/3 with the default phases).
-    let probe_cfg = (mode != Mode::Lockstep && probe_s > 0.0).then(|| {
-        let mut p = ProbeConfig::for_rig(
-            cfg.sim.rate_hz,
-            probe_s,
-            cpus[0].or(pinned.first().copied()),
-        );
-        p.period_ns = period_ns;
-        p.late_ns = phase_c.min(phase_m - phase_c).min(period_ns - phase_m);
-        p.sched.policy = if fifo {
-            quadrig_runtime::sched::Policy::Fifo
-        } else {
-            quadrig_runtime::sched::Policy::Other
-        };
-        p.sched.priority = prio[0].unwrap_or(80);
-        p
+    let schedule_ns = [period_ns, phase_c, phase_m];
+    // The host probe: the plant's CPU (else the first pinned one), its policy and priority.
+    let probe = (mode != Mode::Lockstep && probe_s > 0.0).then(|| {
+        let cpu = cpus[0].or(pinned.first().copied());
+        let prio = prio[0].unwrap_or(80);
+        host_probe::window(cfg.sim.rate_hz, probe_s, cpu, schedule_ns, fifo, prio)
     });
-    let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
+    let supervision = supervise::Policy {
+        hang_ns: (a.hang_timeout_ms.unwrap_or(if mode == Mode::Lockstep {
+            1000.0
+        } else {
+            100.0
+        }) * 1e6) as u64,
+        restart: a.restart.unwrap_or_default(),
+        max_restarts: a.max_restarts.unwrap_or(3),
+        rejoin_ns: (ready_timeout * 1e9) as u64,
+    };
+    let procs = ProcArgs {
+        prefix: prefix.clone(),
+        config: PathBuf::new(),
+        out_dir: PathBuf::new(),
+        fifo,
+        prio,
+        cpus,
+        backend: a.plant.clone().unwrap_or_else(|| "sim".into()),
+        peer: a.plant_addr.clone(),
+        link_timeout_ms: a.link_timeout_ms,
+        step_timeout_ms: a.step_timeout_ms,
+        inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
+        exit_after,
+    };
+    Ok(Plan {
+        cfg,
+        mode,
+        schedule_ns,
+        prio,
+        pinned,
+        nonce: run_nonce,
+        prefix,
+        out_root: a.out.clone().unwrap_or_else(|| PathBuf::from("runs")),
+        bins,
+        external_dir: a
+            .external
+            .then(|| a.external_dir.clone().unwrap_or_else(|| PathBuf::from("."))),
+        ready_timeout,
+        probe,
+        keep_awake: mode != Mode::Lockstep && !a.no_keep_awake,
+        live: a.live.clone(),
+        quiet: a.json,
+        supervision,
+        procs,
+        rec: a.rec.clone(),
+        plots: !a.no_plots,
+    })
+}
+
+/// Runs the rig once: the reusable core of `rig run` (and of `rig bench`).
+pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
+    let p = plan(a)?;
+    let (cfg, mode, [period_ns, phase_c, _]) = (&p.cfg, p.mode, p.schedule_ns);
+    install_termination_handlers()?;
+    svc::quiet_logs();
+    svc::cleanup_dead_nodes();
+    // Claim the prefix before anything else runs.
+    let mut st = Starter::claim(&p.prefix, p.nonce)?;
+    let (dir, cfg_path) = run_dir(&p.out_root, cfg, mode)?;
+    let hash = cfg.hash();
+    // Keep the rig's CPUs awake from the first probe window to the last: the probe is
+    // measured under the same conditions as the flight.
+    let mut host = HostProbes::before(p.probe, p.keep_awake, &p.pinned);
+
+    // Start, handshake (READY from all three with matching hashes), live view, START.
+    let mut procs = Proc::all();
+    let mut group = Group::new(p.nonce);
+    let mut failure: Option<String> = None;
+    if let Some(bins) = &p.bins {
+        let args = ProcArgs {
+            config: cfg_path,
+            out_dir: dir.clone(),
+            ..p.procs.clone()
+        };
+        attempt(&mut failure, || group.start_all(&mut procs, bins, &args));
+    }
+    attempt(&mut failure, || {
+        handshake::ready(&mut st, &mut procs, hash, p.ready_timeout)
+    });
+    // The live view reads the topics the processes have opened by now.
+    let live = p.live.as_deref().and_then(|addr| {
+        attempt(&mut failure, || {
+            start_live(addr, &p.prefix, &dir, period_ns, &p.pinned, p.quiet)
+        })
+    });
+    let t0 = if failure.is_none() {
+        handshake::start_epoch(period_ns)
+    } else {
+        0
+    };
+    let start = handshake::start_command(mode, hash, p.schedule_ns, t0);
+    attempt(&mut failure, || handshake::arm(&mut st, &mut procs, start));
+
+    // The flight, with the host probe beside it: from t0 to the end, above the rig's
+    // priorities, its grid halfway between the plant's and the controller's phases (so it
+    // seldom preempts either).
+    let mut faults = Vec::new();
+    if failure.is_none() {
+        host.beside(cfg.sim.cycles() as u64 + 1, t0 + phase_c / 2, &p.prio);
+        let respawn = |proc: &mut Proc| group.respawn(proc);
+        let (f, res) = supervise::supervise(
+            &mut st,
+            &mut procs,
+            cfg,
+            mode,
+            start,
+            p.supervision,
+            p.quiet,
+            &p.prefix,
+            respawn,
+        );
+        faults = f;
+        failure = res.err().map(|e| format!("{e:#}"));
+    }
+
+    // Stop: the live view, the probe beside the flight, the processes; then the host
+    // again, just after the flight, under the same keep-awake threads.
+    let live = live.map(crate::live::Live::stop);
+    host.stop_beside();
+    stop::stop_all(&mut st, &mut procs, stop::command_for(failure.is_some()));
+    drop(st);
+    let keep_awake_cpus = host.keep_awake_cpus.clone();
+    let probes = host.after();
+
+    // Gather the outputs into the report.
+    if let Some(from) = &p.external_dir {
+        gather::collect_external(from, &dir);
+    }
+    let flown = gather::Flown {
+        cfg,
+        mode,
+        dir: &dir,
+        prefix: &p.prefix,
+        schedule_ns: p.schedule_ns,
+        t0_ns: t0,
+        pids: Pids::of(|r| procs.iter().find(|p| p.role == r).map_or(0, |p| p.pid)),
+        failure,
+        faults,
+        live,
+        keep_awake_cpus,
+        probes,
+    };
+    let report = gather::gather(flown, &p.rec, p.plots)?;
+    Ok(RunOutcome { dir, report })
+}
+
+/// Runs `step` unless the launch has failed already; its error becomes the failure.
+fn attempt<T>(failure: &mut Option<String>, step: impl FnOnce() -> anyhow::Result<T>) -> Option<T> {
+    if failure.is_some() {
+        return None;
+    }
+    match step() {
+        Ok(v) => Some(v),
+        Err(e) => {
+            *failure = Some(format!("{e:#}"));
+            None
+        }
+    }
+}
+
+/// A fresh run directory under `root`, named after the flight, with the resolved
+/// configuration the processes take (`config.toml`, its path second).
+fn run_dir(root: &Path, cfg: &RunConfig, mode: Mode) -> anyhow::Result<(PathBuf, PathBuf)> {
     let dir = output::fresh_run_dir(
-        &root,
+        root,
         &format!(
             "run-{}-{}-{}",
             cfg.scenario.name,
@@ -760,737 +603,27 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     )?;
     let cfg_path = dir.join("config.toml");
     output::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
-    let hash = cfg.hash();
-
-    // Keep the rig's CPUs awake from the first probe window to the last: the probe is
-    // measured under the same conditions as the flight.
-    let keep_awake = if mode != Mode::Lockstep && !a.no_keep_awake {
-        match quadrig_runtime::sched::KeepAwake::start(&pinned) {
-            Ok(k) => Some(k),
-            Err(e) => {
-                eprintln!("rig run: warning: {e}; CPUs may halt between ticks");
-                None
-            }
-        }
-    } else {
-        None
-    };
-    let keep_awake_cpus = if keep_awake.is_some() {
-        pinned.clone()
-    } else {
-        Vec::new()
-    };
-    // The host, just before the flight (before the processes start, so that nothing of
-    // the rig runs beside it and no process waits for START meanwhile).
-    let before = host_probe(probe_cfg.as_ref(), "before");
-
-    let mut procs: Vec<Proc> = Role::ALL.iter().map(|r| Proc::new(*r)).collect();
-    let mut failure: Option<String> = None;
-    let mut pgid = 0;
-    if let Some(bins) = &bins {
-        for (i, p) in procs.iter_mut().enumerate() {
-            let role = p.role;
-            let mut args: Vec<String> = vec![
-                "--prefix".into(),
-                prefix.clone(),
-                "--config".into(),
-                cfg_path.display().to_string(),
-                "--out-dir".into(),
-                dir.display().to_string(),
-                "--sched".into(),
-                if fifo { "fifo" } else { "other" }.into(),
-                "--input-timeout".into(),
-                "5".into(),
-            ];
-            if let Some(pr) = prio[i] {
-                args.extend(["--prio".into(), pr.to_string()]);
-            }
-            if role == Role::Plant {
-                args.extend([
-                    "--backend".into(),
-                    a.plant.clone().unwrap_or_else(|| "sim".into()),
-                ]);
-                if let Some(p) = &a.plant_addr {
-                    args.extend(["--peer".into(), p.clone()]);
-                }
-                if let Some(t) = a.link_timeout_ms {
-                    args.extend(["--link-timeout-ms".into(), t.to_string()]);
-                }
-                if let Some(t) = a.step_timeout_ms {
-                    args.extend(["--step-timeout-ms".into(), t.to_string()]);
-                }
-            }
-            if let Some(c) = cpus[i] {
-                args.extend(["--cpu".into(), c.to_string()]);
-            }
-            if role == inject_role {
-                if let (Some(d), Some(k)) = (a.inject_delay_us, a.inject_every) {
-                    args.extend([
-                        "--inject-delay-us".into(),
-                        d.to_string(),
-                        "--inject-every".into(),
-                        k.to_string(),
-                    ]);
-                }
-            }
-            if let Some((r, n)) = exit_after {
-                if r == role {
-                    args.extend(["--exit-after".into(), n.to_string()]);
-                }
-            }
-            match spawn(&bins[i], &args, pgid, run_nonce) {
-                Ok(c) => {
-                    p.pid = c.id();
-                    if pgid == 0 {
-                        pgid = c.id() as i32;
-                    }
-                    p.child = Some(c);
-                    p.cmdline = Some((bins[i].clone(), args));
-                }
-                Err(e) => {
-                    failure = Some(format!("{e:#}"));
-                    break;
-                }
-            }
-        }
-    }
-
-    // Handshake: READY from all three with matching hashes.
-    if failure.is_none() {
-        failure = handshake(&mut st, &mut procs, hash, ready_timeout)
-            .err()
-            .map(|e| format!("{e:#}"));
-    }
-    // The live view reads the topics the processes have opened by now.
-    let live = match (&a.live, &failure) {
-        (Some(addr), None) => {
-            match crate::live::Live::start(addr, &prefix, &dir, period_ns, &pinned) {
-                Ok(l) => {
-                    if !a.json {
-                        eprintln!(
-                            "rig run: live on ws://{} (Foxglove: Open connection)",
-                            l.addr()
-                        );
-                    }
-                    Some(l)
-                }
-                Err(e) => {
-                    failure = Some(format!("{e:#}"));
-                    None
-                }
-            }
-        }
-        _ => None,
-    };
-    let lead = (200_000_000u64).max(20 * period_ns);
-    let t0 = if failure.is_none() {
-        now_ns() + lead
-    } else {
-        0
-    };
-    let start = Command {
-        kind: command::START,
-        mode: mode as u32,
-        t0_ns: t0,
-        config_hash: hash,
-        phase_c_ns: phase_c,
-        phase_m_ns: phase_m,
-        seq: 0,
-        nonce: 0,
-    };
-    if failure.is_none() {
-        failure = arm(&mut st, &mut procs, start, t0)
-            .err()
-            .map(|e| format!("{e:#}"));
-    }
-    // The host beside the flight: from t0 to the end, above the rig's priorities (so it
-    // measures the host, not the rig's work), its grid halfway between the plant's and the
-    // controller's phases (so it seldom preempts either).
-    let during = match (&probe_cfg, &failure) {
-        (Some(p), None) => {
-            let mut d = *p;
-            d.cycles = cfg.sim.cycles() as u64 + 1;
-            d.first_deadline_ns = Some(t0 + phase_c / 2);
-            d.sched.priority = prio
-                .iter()
-                .flatten()
-                .copied()
-                .max()
-                .unwrap_or(80)
-                .saturating_add(1)
-                .min(99);
-            probe::spawn(&d)
-                .map_err(|e| {
-                    eprintln!("rig run: warning: the host probe during the flight did not run: {e}")
-                })
-                .ok()
-        }
-        _ => None,
-    };
-    let mut faults = Vec::new();
-    if failure.is_none() {
-        let policy = supervise::Policy {
-            hang_ns: (a.hang_timeout_ms.unwrap_or(if mode == Mode::Lockstep {
-                1000.0
-            } else {
-                100.0
-            }) * 1e6) as u64,
-            restart: a.restart.unwrap_or_default(),
-            max_restarts: a.max_restarts.unwrap_or(3),
-            rejoin_ns: (ready_timeout * 1e9) as u64,
-        };
-        // Progress on a terminal (nothing with --json or off a terminal).
-        let mut progress = supervise::FlightProgress::new(
-            crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.json),
-            &prefix,
-        );
-        let (f, res) = supervise::supervise(
-            &mut st,
-            &mut procs,
-            &cfg,
-            mode,
-            start,
-            policy,
-            &mut progress,
-            |p: &mut Proc| {
-                let (bin, args) = p.cmdline.clone().context("no command line to restart")?;
-                let c = spawn(&bin, &args, pgid, run_nonce)?;
-                p.pid = c.id();
-                p.child = Some(c);
-                p.state = 0;
-                p.writing = false;
-                p.status = None;
-                p.exit = None;
-                p.last_heard = now_ns();
-                Ok(())
-            },
-        );
-        progress.bar.finish();
-        faults = f;
-        failure = res.err().map(|e| format!("{e:#}"));
-    }
-    let live = live.map(crate::live::Live::stop);
-    let during = during.and_then(|d| {
-        d.finish()
-            .map_err(|e| {
-                eprintln!("rig run: warning: the host probe during the flight failed: {e}")
-            })
-            .ok()
-    });
-    stop_all(
-        &mut st,
-        &mut procs,
-        if failure.is_none() {
-            command::STOP
-        } else {
-            command::ABORT
-        },
-    );
-    drop(st);
-    drop(node);
-    // The host again, just after the flight, under the same keep-awake thread.
-    let probes = match before {
-        Some(b) if !termination_requested() => {
-            host_probe(probe_cfg.as_ref(), "after").map(|after| (b, during, after))
-        }
-        _ => None,
-    };
-    drop(keep_awake);
-
-    let src_dir = if a.external {
-        a.external_dir.clone().unwrap_or_else(|| PathBuf::from("."))
-    } else {
-        dir.clone()
-    };
-    if a.external {
-        for r in Role::ALL {
-            for f in proc_files(r) {
-                let from = src_dir.join(&f);
-                if from.exists() {
-                    let _ = std::fs::copy(&from, dir.join(&f));
-                }
-            }
-        }
-    }
-    gather(
-        a,
-        &cfg,
-        mode,
-        &dir,
-        &procs,
-        failure,
-        faults,
-        live,
-        &prefix,
-        [period_ns, phase_c, phase_m],
-        t0,
-        keep_awake_cpus,
-        probes,
-    )
+    Ok((dir, cfg_path))
 }
 
-/// One probe window (None when off or when it could not run, with a warning).
-fn host_probe(cfg: Option<&ProbeConfig>, when: &str) -> Option<ProbeResult> {
-    let cfg = cfg?;
-    match probe::run(cfg) {
-        Ok(r) => Some(r),
-        Err(e) => {
-            eprintln!("rig run: warning: the host probe {when} the flight did not run: {e}");
-            None
-        }
-    }
-}
-
-fn proc_files(r: Role) -> Vec<String> {
-    let n = r.name();
-    let mut v = vec![
-        format!("{n}.csv"),
-        format!("{n}.timing.json"),
-        logs::cycle_file_name(r),
-    ];
-    for h in ["wake", "exec", "input_age", "ipc"] {
-        v.push(format!("{n}.{h}.hgrm"));
-    }
-    v
-}
-
-fn drain_status(st: &mut Starter, procs: &mut [Proc]) {
-    let tag = st.nonce.status_tag();
-    while let Ok(Some(s)) = st.status.receive() {
-        let s = *s.payload();
-        if s.run_tag != tag {
-            st.foreign += 1; // a process of another run (another nonce)
-            continue;
-        }
-        if let Some(p) = Role::from_u32(s.role).and_then(|r| procs.iter_mut().find(|p| p.role == r))
-        {
-            if p.child.is_some() && s.pid != p.pid {
-                continue; // a stranger on our prefix
-            }
-            p.pid = s.pid;
-            p.last_heard = now_ns();
-            // The heartbeat (FLYING) says the process is alive, not where it is in the
-            // handshake; WRITING that its loop is over (no more heartbeats).
-            match s.state {
-                state::FLYING => {}
-                state::WRITING => p.writing = true,
-                st => p.state = p.state.max(st),
-            }
-            p.status = Some(s);
-        }
-    }
-}
-
-fn check_alive(procs: &mut [Proc], until: &str) -> anyhow::Result<()> {
-    for p in procs.iter_mut() {
-        if p.gone() {
-            let how = p.exit.as_ref().map_or_else(
-                || "is gone".to_string(),
-                |s| format!("exited with {}", describe_exit(s)),
-            );
-            bail!("{} {how} {until}", p.label());
-        }
-    }
-    if termination_requested() {
-        bail!("interrupted by a signal {until}");
-    }
-    Ok(())
-}
-
-fn handshake(
-    st: &mut Starter,
-    procs: &mut [Proc],
-    hash: u64,
-    timeout_s: f64,
-) -> anyhow::Result<()> {
-    let end = now_ns() + (timeout_s * 1e9) as u64;
-    loop {
-        drain_status(st, procs);
-        for p in procs.iter() {
-            if let Some(s) = p.status {
-                if s.config_hash != hash {
-                    let abort = Command {
-                        kind: command::ABORT,
-                        ..Command::default()
-                    };
-                    st.send(abort);
-                    bail!(
-                        "{} has configuration hash {:016x}, the launcher has {hash:016x}: refusing to fly (start it with --config from `rig run --print-config` and the same flight flags)",
-                        p.label(),
-                        s.config_hash
-                    );
-                }
-            }
-        }
-        if procs.iter().all(|p| p.state >= state::READY) {
-            return Ok(());
-        }
-        check_alive(procs, "before it was ready")?;
-        if now_ns() > end {
-            let waiting: Vec<String> = procs
-                .iter()
-                .filter(|p| p.state < state::READY)
-                .map(Proc::label)
-                .collect();
-            bail!(
-                "no READY within {timeout_s} s from {}{}",
-                waiting.join(", "),
-                st.foreign_note()
-            );
-        }
-        sleep_for(5_000_000);
-    }
-}
-
-fn arm(st: &mut Starter, procs: &mut [Proc], start: Command, t0: u64) -> anyhow::Result<()> {
-    loop {
-        st.send(start);
-        sleep_for(5_000_000);
-        drain_status(st, procs);
-        if procs.iter().all(|p| p.state >= state::ARMED) {
-            return Ok(());
-        }
-        check_alive(procs, "before the start")?;
-        if now_ns() > t0 + 2_000_000_000 {
-            let waiting: Vec<String> = procs
-                .iter()
-                .filter(|p| p.state < state::ARMED)
-                .map(Proc::label)
-                .collect();
-            bail!(
-                "{} did not accept START{}",
-                waiting.join(", "),
-                st.foreign_note()
-            );
-        }
-    }
-}
-
-fn read_timing(dir: &Path, r: Role) -> Option<ProcTiming> {
-    let text = std::fs::read_to_string(dir.join(format!("{}.timing.json", r.name()))).ok()?;
-    serde_json::from_str(&text).ok()
-}
-
-#[allow(clippy::too_many_arguments)]
-fn gather(
-    a: &RunArgs,
-    cfg: &RunConfig,
-    mode: Mode,
-    dir: &Path,
-    procs: &[Proc],
-    mut failure: Option<String>,
-    faults: Vec<Fault>,
-    live: Option<crate::live::LiveStats>,
+/// The live view on `addr`, reading the run's topics from a thread on none of the rig's
+/// CPUs (`pinned`); says where it listens unless `quiet`.
+fn start_live(
+    addr: &str,
     prefix: &str,
-    schedule_ns: [u64; 3],
-    t0: u64,
-    keep_awake_cpus: Vec<usize>,
-    probes: Option<(ProbeResult, Option<ProbeResult>, ProbeResult)>,
-) -> anyhow::Result<RunOutcome> {
-    let mut missing = Vec::new();
-    // Each log from its CSV, or recovered from its cycle file (a killed process).
-    let flight = (cfg.hash(), quadrig_runtime::cycle_file::run_id(prefix));
-    let plant = logs::load::<PlantState>(dir, Role::Plant, flight, &mut missing)?;
-    let ctrl = logs::load::<ControlCmd>(dir, Role::Ctrl, flight, &mut missing)?;
-    let mixer = logs::load::<MotorCmd>(dir, Role::Mixer, flight, &mut missing)?;
-    let logs = LogsReport {
-        plant: plant.log,
-        ctrl: ctrl.log,
-        mixer: mixer.log,
-    };
-    let (plant, ctrl, mixer) = (plant.records, ctrl.records, mixer.records);
-    let timing = TimingReport {
-        plant: read_timing(dir, Role::Plant),
-        ctrl: read_timing(dir, Role::Ctrl),
-        mixer: read_timing(dir, Role::Mixer),
-        loop_: LoopTiming::default(),
-    };
-    for (r, t) in [
-        (Role::Plant, &timing.plant),
-        (Role::Ctrl, &timing.ctrl),
-        (Role::Mixer, &timing.mixer),
-    ] {
-        if t.is_none() {
-            missing.push(format!("{}: no timing summary", r.binary()));
-        }
-    }
-    let not_run = NotRunReport::of(&timing);
-    output::write_atomic(
-        &dir.join("not_run.csv"),
-        host::not_run_csv(&timing).as_bytes(),
-    )?;
-    let host = probes.and_then(|(b, d, a)| HostReport::new(b, d, a, &timing));
-    let merged = merge::merge(cfg, &plant, &ctrl, &mixer)?;
-    let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
-    output::write_atomic(
-        &dir.join("cycle_timing.csv"),
-        merge::cycle_timing_csv(&merged.rows, &plant, &ctrl, &mixer).as_bytes(),
-    )?;
-    let mut timing = timing;
-    timing.loop_.sensor_to_actuator_ns = merged.sensor_to_actuator.summary();
-    output::write_atomic(
-        &dir.join("loop.sensor_to_actuator.hgrm"),
-        merged
-            .sensor_to_actuator
-            .hgrm("loop sensor-to-actuator latency (plant publish x_k to mixer publish m_k)")
-            .as_bytes(),
-    )?;
-    if failure.is_none() {
-        for (r, t) in [
-            (Role::Plant, &timing.plant),
-            (Role::Ctrl, &timing.ctrl),
-            (Role::Mixer, &timing.mixer),
-        ] {
-            if let Some(t) = t {
-                if t.outcome != quadrig_runtime::shell::Outcome::Done {
-                    failure = Some(format!("{} ended {:?}", r.binary(), t.outcome));
-                }
-            }
-        }
-    }
-    // Complete: the flight ran to its end (every process ran to DONE, which `failure`
-    // covers, and every output is there). Misses and cycles not run are reported beside.
-    let complete = failure.is_none() && missing.is_empty();
-    let pid = |r: Role| procs.iter().find(|p| p.role == r).map_or(0, |p| p.pid);
-    let report = RunReport {
-        schema_version: quadrig::config::SCHEMA_VERSION,
-        metrics,
-        mode: mode.name().into(),
-        complete,
-        failure,
-        missing,
-        live,
-        faults,
-        not_run,
-        logs,
-        failsafe: crate::recording::failsafe_events(cfg, &mixer),
-        host,
-        timing,
-        pids: Pids {
-            plant: pid(Role::Plant),
-            ctrl: pid(Role::Ctrl),
-            mixer: pid(Role::Mixer),
-        },
-        machine: machine::machine(),
-        prefix: prefix.into(),
-        schedule_ns,
-        t0_ns: t0,
-        keep_awake_cpus,
-        run_dir: dir.display().to_string(),
-    };
-    // The recording, after the flight, from the processes' own logs.
-    crate::recording::write(
-        dir,
-        cfg,
-        &merged.rows,
-        Some(&crate::recording::ProcLogs {
-            plant: &plant,
-            ctrl: &ctrl,
-            mixer: &mixer,
-            verdict: report.host.as_ref().map(|h| h.verdict.clone()),
-        }),
-        a.rec.compression,
-    )?;
-    if a.rec.csv {
-        output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
-    }
-    output::write_atomic(
-        &dir.join("metrics.json"),
-        serde_json::to_string_pretty(&report.metrics)?.as_bytes(),
-    )?;
-    output::write_atomic(
-        &dir.join("timing.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
-    if !a.no_plots && !merged.rows.is_empty() {
-        let title = format!(
-            "{} / {} / rig {}",
-            cfg.scenario.name,
-            cfg.airframe.preset,
-            mode.name()
-        );
-        if let Err(e) = crate::plot::flight_plots(
-            dir,
-            &title,
-            &[crate::plot::Series {
-                label: cfg.controller.kind.as_str(),
-                rows: &merged.rows,
-            }],
-        ) {
-            eprintln!("warning: plots failed: {e:#}");
-        }
-    }
-    Ok(RunOutcome {
-        dir: dir.to_path_buf(),
-        report,
-    })
-}
-
-fn fmt_us(ns: u64) -> String {
-    format!("{:.1}", ns as f64 / 1000.0)
-}
-
-/// The human-readable report of a run.
-pub fn render(r: &RunReport) -> String {
-    let mut s = output::metrics_table(&r.metrics);
-    let _ = writeln!(
-        s,
-        "\nrig mode {}, {} flagged cycles; timing in us:",
-        r.mode, r.metrics.flagged_cycles
-    );
-    let _ = writeln!(
-        s,
-        "{:<8}{:<11}{:>9}{:>9}{:>9}{:>9}{:>10}{:>8}",
-        "process", "what", "p50", "p90", "p99", "p99.9", "max", "count"
-    );
-    let line = |s: &mut String, who: &str, what: &str, m: &Summary| {
-        let _ = writeln!(
-            s,
-            "{:<8}{:<11}{:>9}{:>9}{:>9}{:>9}{:>10}{:>8}",
-            who,
-            what,
-            fmt_us(m.p50),
-            fmt_us(m.p90),
-            fmt_us(m.p99),
-            fmt_us(m.p999),
-            fmt_us(m.max),
-            m.count
-        );
-    };
-    let mut counts = String::new();
-    for (name, t) in [
-        ("plant", &r.timing.plant),
-        ("ctrl", &r.timing.ctrl),
-        ("mixer", &r.timing.mixer),
-    ] {
-        let Some(t) = t else {
-            let _ = writeln!(s, "{name:<8}(no timing summary)");
-            continue;
-        };
-        line(&mut s, name, "wake", &t.wake_ns);
-        line(&mut s, name, "exec", &t.exec_ns);
-        line(&mut s, name, "input age", &t.input_age_ns);
-        line(&mut s, name, "ipc", &t.ipc_ns);
-        let sc = &t.scheduler;
-        let _ = writeln!(
-            counts,
-            "{name:<8}cycles {:>6}/{:<6} misses {:>5} overruns {:>5} stale {:>5} lost {:>5}   {} prio {} cpu {} mlock {}",
-            t.cycles,
-            t.cycles_planned,
-            t.deadline_misses,
-            t.overruns,
-            t.stale_inputs,
-            t.lost_samples,
-            sc.policy,
-            sc.priority,
-            sc.cpu.map_or("-".to_string(), |c| c.to_string()),
-            if sc.mlocked { "yes" } else { "no" }
+    dir: &Path,
+    period_ns: u64,
+    pinned: &[usize],
+    quiet: bool,
+) -> anyhow::Result<crate::live::Live> {
+    let l = crate::live::Live::start(addr, prefix, dir, period_ns, pinned)?;
+    if !quiet {
+        eprintln!(
+            "rig run: live on ws://{} (Foxglove: Open connection)",
+            l.addr()
         );
     }
-    line(
-        &mut s,
-        "loop",
-        "sens->act",
-        &r.timing.loop_.sensor_to_actuator_ns,
-    );
-    s.push_str(&counts);
-    let m = &r.machine;
-    let _ = writeln!(
-        s,
-        "machine: {}, {} cores, Linux {} ({}), preemption {}",
-        m.cpu_model, m.cores, m.kernel, m.kernel_version, m.preemption
-    );
-    if !r.keep_awake_cpus.is_empty() {
-        let _ = writeln!(
-            s,
-            "keep-awake: SCHED_IDLE spinner on CPU {:?} during the flight and the probe windows (--no-keep-awake to turn off)",
-            r.keep_awake_cpus
-        );
-    }
-    let _ = writeln!(
-        s,
-        "pids: plant {}, ctrl {}, mixer {}",
-        r.pids.plant, r.pids.ctrl, r.pids.mixer
-    );
-    for (name, l) in r.logs.each() {
-        if let Some(l) = l.as_ref().filter(|l| l.notable()) {
-            let _ = write!(s, "{name} log ends: {}", l.end.line());
-            if l.recovered {
-                let _ = write!(
-                    s,
-                    "; rebuilt by the launcher from {} (the process wrote no log of its own)",
-                    l.file
-                );
-            }
-            s.push('\n');
-        }
-    }
-    for (name, n) in [
-        ("plant-proc", &r.not_run.plant),
-        ("ctrl-proc", &r.not_run.ctrl),
-        ("mixer-proc", &r.not_run.mixer),
-    ] {
-        if let Some(n) = n.as_ref().filter(|n| n.count > 0) {
-            let _ = writeln!(s, "{name}: {}", n.line());
-        }
-    }
-    if let Some(h) = &r.host {
-        let w = |p: &ProbeResult| {
-            format!(
-                "p50 {} p99 {} max {}, {}/{} late",
-                fmt_us(p.wake_ns.p50),
-                fmt_us(p.wake_ns.p99),
-                fmt_us(p.wake_ns.max),
-                p.late,
-                p.wake_ns.count
-            )
-        };
-        let _ = writeln!(
-            s,
-            "host probe (plain {} loop, CPU {}, late = {} us or more), us: before {}; during {}; after {}",
-            h.policy,
-            h.cpu.map_or("-".to_string(), |c| c.to_string()),
-            fmt_us(h.late_ns),
-            w(&h.before),
-            h.during.as_ref().map_or_else(|| "-".to_string(), w),
-            w(&h.after)
-        );
-        let _ = writeln!(s, "host: {}", h.verdict);
-    }
-    for e in &r.failsafe {
-        let _ = writeln!(
-            s,
-            "failsafe: {} at tick {} ({:.3} s): {}, {}",
-            e.kind, e.tick, e.t_s, e.action, e.reason
-        );
-    }
-    if let Some(l) = &r.live {
-        let _ = writeln!(
-            s,
-            "live: {} client(s), {} messages sent, {} samples read",
-            l.clients, l.messages, l.samples
-        );
-    }
-    for f in &r.faults {
-        let _ = writeln!(s, "{}", f.line());
-    }
-    for miss in &r.missing {
-        let _ = writeln!(s, "missing: {miss}");
-    }
-    const COMPLETE: &str =
-        "complete = every process ran to its end and wrote all its outputs; misses and cycles not run are reported above, not folded in";
-    if r.complete {
-        let _ = writeln!(s, "flight complete ({COMPLETE})");
-    } else {
-        let why = match (&r.failure, r.missing.is_empty()) {
-            (Some(f), _) => f.clone(),
-            (None, false) => "outputs missing".into(),
-            (None, true) => "not every process ran to its end".into(),
-        };
-        let _ = writeln!(s, "INCOMPLETE run: {why} ({COMPLETE})");
-    }
-    let _ = writeln!(s, "run directory: {}", r.run_dir);
-    s
+    Ok(l)
 }
 
 /// Entry point of `rig run`.
@@ -1557,3 +690,6 @@ pub fn report(dir: &Path, json: bool, no_plots: bool) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod fixture;

@@ -2,7 +2,7 @@
 //! ([`quadrig_runtime::probe`]), the rig's misses per process of its own cycles, the one
 //! verdict sentence (`rig run` and `rig bench` both print it), and the cycles not run.
 
-use super::TimingReport;
+use super::timing::TimingReport;
 use quadrig_runtime::probe::{fraction, ProbeResult};
 use quadrig_runtime::shell::ProcTiming;
 use serde::{Deserialize, Serialize};

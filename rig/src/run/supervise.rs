@@ -10,7 +10,8 @@
 //! With `--restart on-failure` a lost controller or mixer is started again (up to
 //! `--max-restarts` times per role) and rejoins the running flight at the current slot.
 
-use super::{describe_exit, Proc, Starter};
+use super::handshake::Starter;
+use super::spawn::{describe_exit, Proc};
 use crate::progress::Progress;
 use anyhow::bail;
 use iceoryx2::port::subscriber::Subscriber;
@@ -101,7 +102,8 @@ impl Fault {
 /// Watches the flight until every process is DONE or lost. Returns the faults seen, and
 /// an error when the run must be reported as failed: a process lost and not brought back,
 /// a lost plant, a lost process in lockstep, a signal, or the time budget exceeded.
-/// `respawn` starts a lost process's binary again with its arguments.
+/// `respawn` starts a lost process's binary again with its arguments. The progress of
+/// the flight (run `prefix`) shows on a terminal unless `quiet`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn supervise(
     st: &mut Starter,
@@ -110,9 +112,13 @@ pub(super) fn supervise(
     mode: Mode,
     start: Command,
     policy: Policy,
-    progress: &mut FlightProgress,
+    quiet: bool,
+    prefix: &str,
     mut respawn: impl FnMut(&mut Proc) -> anyhow::Result<()>,
 ) -> (Vec<Fault>, anyhow::Result<()>) {
+    // Progress on a terminal (nothing with --json or off a terminal).
+    let mut progress =
+        FlightProgress::new(Progress::new(cfg.sim.cycles() as u64 + 1, quiet), prefix);
     let mut faults: Vec<Fault> = Vec::new();
     let res = watch(
         st,
@@ -121,10 +127,11 @@ pub(super) fn supervise(
         mode,
         start,
         policy,
-        progress,
+        &mut progress,
         &mut respawn,
         &mut faults,
     );
+    progress.bar.finish();
     (faults, res)
 }
 
@@ -150,7 +157,7 @@ fn watch(
     let end = now_ns() + (budget * 1e9) as u64;
     let since_t0 = |t: u64| t.saturating_sub(t0) as f64 * 1e-9;
     loop {
-        super::drain_status(st, procs);
+        st.drain(procs);
         let now = now_ns();
         for p in procs.iter_mut() {
             if p.lost || p.state == state::DONE {
@@ -290,9 +297,9 @@ fn watch(
 /// The progress line of a flight: the bar, and the launcher's own read of the newest plant
 /// state and reference (one more subscriber on each topic) for the position error, only
 /// when the bar draws.
-pub(super) struct FlightProgress {
+struct FlightProgress {
     /// The bar (silent off a terminal and with --json).
-    pub(super) bar: Progress,
+    bar: Progress,
     view: Option<FlightView>,
 }
 
@@ -306,7 +313,7 @@ struct FlightView {
 
 impl FlightProgress {
     /// The bar for run `prefix`.
-    pub(super) fn new(bar: Progress, prefix: &str) -> Self {
+    fn new(bar: Progress, prefix: &str) -> Self {
         let view = bar.visible().then(|| FlightView::open(prefix)).flatten();
         FlightProgress { bar, view }
     }
