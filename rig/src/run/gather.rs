@@ -122,15 +122,11 @@ fn no_summary(timing: &TimingReport) -> impl Iterator<Item = String> + '_ {
 
 /// A process whose run did not end DONE (`<binary> ended Terminated`; the last of them).
 fn ended_early(timing: &TimingReport) -> Option<String> {
-    timing
-        .each()
-        .into_iter()
-        .filter_map(|(r, t)| {
-            t.as_ref()
-                .filter(|t| t.outcome != Outcome::Done)
-                .map(|t| format!("{} ended {:?}", r.binary(), t.outcome))
-        })
-        .last()
+    timing.each().into_iter().rev().find_map(|(r, t)| {
+        t.as_ref()
+            .filter(|t| t.outcome != Outcome::Done)
+            .map(|t| format!("{} ended {:?}", r.binary(), t.outcome))
+    })
 }
 
 /// Gathers the run directory of a flight into its report, and writes the run's own
@@ -244,4 +240,307 @@ fn write_outputs(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::{self, TempDir};
+    use super::super::host::NotRun;
+    use super::*;
+    use quadrig::sim::MetricsReport;
+    use quadrig_runtime::cycle_file::{run_id, CycleFile, CycleFileSpec};
+    use quadrig_runtime::shell::ProcTiming;
+    use quadrig_runtime::timing::Hist;
+
+    const PREFIX: &str = "r4000-test";
+
+    fn flown<'a>(cfg: &'a RunConfig, dir: &'a Path, failure: Option<String>) -> Flown<'a> {
+        Flown {
+            cfg,
+            mode: Mode::Lockstep,
+            dir,
+            prefix: PREFIX,
+            schedule_ns: [1_000_000, 333_333, 666_667],
+            t0_ns: fixture::T0,
+            pids: Pids {
+                plant: 4001,
+                ctrl: 4002,
+                mixer: 4003,
+            },
+            failure,
+            faults: Vec::new(),
+            live: None,
+            keep_awake_cpus: Vec::new(),
+            probes: None,
+        }
+    }
+
+    fn timings() -> [ProcTiming; 3] {
+        [
+            fixture::timing(Role::Plant, 201, 0, Vec::new()),
+            fixture::timing(Role::Ctrl, 200, 0, Vec::new()),
+            fixture::timing(Role::Mixer, 200, 0, Vec::new()),
+        ]
+    }
+
+    fn read(dir: &Path, name: &str) -> String {
+        std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+    }
+
+    #[test]
+    fn a_complete_flight_is_gathered_into_its_report_and_files() {
+        let d = TempDir::new("gather-complete");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let t = timings();
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), Some(&t[1]), Some(&t[2])],
+            [true; 3],
+        );
+        let rec = RecordingOptions {
+            csv: true,
+            ..RecordingOptions::default()
+        };
+        let r = gather(flown(&cfg, d.path(), None), &rec, false).unwrap();
+
+        assert!(r.complete, "{:?} {:?}", r.failure, r.missing);
+        assert_eq!(r.failure, None);
+        assert!(r.missing.is_empty(), "{:?}", r.missing);
+        assert_eq!(r.mode, "lockstep");
+        let sim = quadrig::sim::simulate(&cfg);
+        assert_eq!(r.metrics, evaluate(&cfg, &sim.rows, &sim.final_state));
+        assert_eq!(r.metrics.cycles, 200);
+        assert_eq!(r.metrics.flagged_cycles, 0);
+        assert_eq!(r.timing.plant.as_ref(), Some(&t[0]));
+        assert_eq!(r.timing.mixer.as_ref(), Some(&t[2]));
+        let mut s2a = Hist::new().unwrap();
+        (0..200).for_each(|k| s2a.record(fixture::s2a(k)));
+        assert_eq!(r.timing.loop_.sensor_to_actuator_ns, s2a.summary());
+        assert_eq!(r.not_run.ctrl, Some(NotRun::default()));
+        assert_eq!(r.logs, LogsReport::default()); // no cycle files
+        assert!(r.failsafe.is_empty());
+        assert_eq!(r.host, None);
+        assert_eq!(r.pids.ctrl, 4002);
+        assert_eq!(r.prefix, PREFIX);
+        assert_eq!(r.t0_ns, fixture::T0);
+        assert_eq!(r.schedule_ns, [1_000_000, 333_333, 666_667]);
+        assert_eq!(r.run_dir, d.path().display().to_string());
+
+        // The files beside the processes' own.
+        let back: RunReport = serde_json::from_str(&read(d.path(), "timing.json")).unwrap();
+        assert_eq!(back, r);
+        let metrics: MetricsReport = serde_json::from_str(&read(d.path(), "metrics.json")).unwrap();
+        assert_eq!(metrics, r.metrics);
+        assert_eq!(read(d.path(), "not_run.csv"), "process,first,last\n");
+        let ct = read(d.path(), "cycle_timing.csv");
+        assert_eq!(ct.lines().count(), 201);
+        assert_eq!(
+            ct.lines().nth(4),
+            Some("3,0,2300,33700,20000,81000,20000,484000")
+        );
+        assert_eq!(read(d.path(), "telemetry.csv").lines().count(), 201);
+        assert!(read(d.path(), "loop.sensor_to_actuator.hgrm")
+            .contains("loop sensor-to-actuator latency"));
+        let mcap = std::fs::metadata(d.path().join("flight.mcap")).unwrap();
+        assert!(mcap.len() > 1000, "{} bytes", mcap.len());
+        assert!(!d.path().join("trajectory_3d.png").exists());
+    }
+
+    #[test]
+    fn missing_outputs_and_processes_that_did_not_end_are_reported() {
+        let d = TempDir::new("gather-missing");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let mut t = timings();
+        t[0].missing_cycles = vec![[5, 7], [20, 20]];
+        t[1].outcome = Outcome::ExitedEarly;
+        t[2].outcome = Outcome::Terminated;
+        // ctrl-proc wrote its timing summary but no log, and has no cycle file.
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), Some(&t[1]), Some(&t[2])],
+            [true, false, true],
+        );
+        let rec = RecordingOptions::default();
+        let r = gather(flown(&cfg, d.path(), None), &rec, false).unwrap();
+
+        assert!(!r.complete);
+        // The last process that did not end DONE.
+        assert_eq!(r.failure.as_deref(), Some("mixer-proc ended Terminated"));
+        assert_eq!(r.missing.len(), 1, "{:?}", r.missing);
+        assert!(
+            r.missing[0].starts_with("ctrl-proc: no log (reading "),
+            "{}",
+            r.missing[0]
+        );
+        assert!(r.missing[0].contains("ctrl.cycles"), "{}", r.missing[0]);
+        // Every row without the controller's command is flagged.
+        assert_eq!(r.metrics.flagged_cycles, 200);
+        assert_eq!(
+            r.not_run.plant,
+            Some(NotRun {
+                count: 4,
+                gaps: 2,
+                longest: 3,
+                first_ranges: vec![[5, 7], [20, 20]],
+            })
+        );
+        assert_eq!(
+            read(d.path(), "not_run.csv"),
+            "process,first,last\nplant,5,7\nplant,20,20\n"
+        );
+        assert!(!d.path().join("telemetry.csv").exists());
+        let flagged = quadrig::msg::flags::MISSED | quadrig::msg::flags::STALE;
+        assert_eq!(
+            read(d.path(), "cycle_timing.csv").lines().nth(1),
+            Some(format!("0,{flagged},2000,34000,,,20000,481000").as_str())
+        );
+    }
+
+    #[test]
+    fn a_failed_launch_keeps_its_own_failure_and_names_absent_summaries() {
+        let d = TempDir::new("gather-failed");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let mut t = timings();
+        t[2].outcome = Outcome::Terminated;
+        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true; 3]);
+        let why = "no READY within 20 s from ctrl-proc (pid 4002)".to_string();
+        let r = gather(
+            flown(&cfg, d.path(), Some(why.clone())),
+            &RecordingOptions::default(),
+            false,
+        )
+        .unwrap();
+        assert_eq!(r.failure, Some(why));
+        assert_eq!(r.missing, vec!["ctrl-proc: no timing summary".to_string()]);
+        assert_eq!(r.timing.ctrl, None);
+        assert_eq!(r.not_run.ctrl, None);
+        assert!(!r.complete);
+    }
+
+    #[test]
+    fn a_killed_process_is_recovered_from_its_cycle_file() {
+        let d = TempDir::new("gather-recovered");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let t = timings();
+        // ctrl-proc killed after 120 cycles: no CSV, no timing summary, its cycle file.
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), None, Some(&t[2])],
+            [true, false, true],
+        );
+        let spec = CycleFileSpec {
+            role: Role::Ctrl,
+            capacity: 200,
+            config_hash: cfg.hash(),
+            period_ns: 1_000_000,
+            run_id: run_id(PREFIX),
+        };
+        let mut f = CycleFile::<ControlCmd>::create(&d.path().join("ctrl.cycles"), &spec).unwrap();
+        f.arm(fixture::T0, Mode::Lockstep);
+        for (k, rec) in logs.ctrl[..120].iter().enumerate() {
+            f.write(k, rec);
+        }
+        drop(f);
+        let r = gather(
+            flown(&cfg, d.path(), None),
+            &RecordingOptions::default(),
+            false,
+        )
+        .unwrap();
+
+        let log = r.logs.ctrl.as_ref().expect("the cycle file was read");
+        assert!(log.recovered);
+        assert_eq!(log.file, "ctrl.cycles");
+        assert_eq!(log.end.completed, 120);
+        assert_eq!(log.end.last_cycle, Some(119));
+        assert_eq!(log.end.unwritten, 80);
+        assert!(r.missing.is_empty(), "{:?}", r.missing);
+        // Its timing summary, rebuilt: the cycles it ran, ended `failed`.
+        let ctrl = r.timing.ctrl.as_ref().expect("rebuilt");
+        assert_eq!(ctrl.cycles, 120);
+        assert_eq!(ctrl.missing_cycles, vec![[120, 199]]);
+        assert_eq!(r.failure.as_deref(), Some("ctrl-proc ended Failed"));
+        assert_eq!(r.metrics.flagged_cycles, 80);
+        // The files the process did not write, written for it.
+        let csv = quadrig_runtime::log::read::<ControlCmd>(&d.path().join("ctrl.csv")).unwrap();
+        assert_eq!(&csv[..120], &logs.ctrl[..120]);
+        assert!(d.path().join("ctrl.timing.json").exists());
+        assert!(d.path().join("ctrl.wake.hgrm").exists());
+    }
+
+    #[test]
+    fn a_cycle_file_of_another_flight_is_refused() {
+        let d = TempDir::new("gather-foreign");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let t = timings();
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), Some(&t[1]), Some(&t[2])],
+            [true, false, true],
+        );
+        let spec = CycleFileSpec {
+            role: Role::Ctrl,
+            capacity: 200,
+            config_hash: cfg.hash(),
+            period_ns: 1_000_000,
+            run_id: run_id("another-run"),
+        };
+        let mut f = CycleFile::<ControlCmd>::create(&d.path().join("ctrl.cycles"), &spec).unwrap();
+        f.write(0, &logs.ctrl[0]);
+        drop(f);
+        let r = gather(
+            flown(&cfg, d.path(), None),
+            &RecordingOptions::default(),
+            false,
+        )
+        .unwrap();
+        assert_eq!(r.logs.ctrl, None);
+        assert_eq!(r.missing.len(), 1, "{:?}", r.missing);
+        assert!(
+            r.missing[0].contains("is of another flight"),
+            "{}",
+            r.missing[0]
+        );
+        assert!(!d.path().join("ctrl.csv").exists());
+    }
+
+    #[test]
+    fn external_outputs_are_copied_into_the_run_directory() {
+        let from = TempDir::new("external-from");
+        let to = TempDir::new("external-to");
+        for f in [
+            "plant.csv",
+            "ctrl.timing.json",
+            "mixer.cycles",
+            "mixer.ipc.hgrm",
+            "other.txt",
+        ] {
+            std::fs::write(from.path().join(f), f).unwrap();
+        }
+        collect_external(from.path(), to.path());
+        let mut got: Vec<String> = std::fs::read_dir(to.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        got.sort();
+        assert_eq!(
+            got,
+            [
+                "ctrl.timing.json",
+                "mixer.cycles",
+                "mixer.ipc.hgrm",
+                "plant.csv"
+            ]
+        );
+        assert_eq!(read(to.path(), "mixer.cycles"), "mixer.cycles");
+    }
 }

@@ -283,26 +283,8 @@ pub fn not_run_csv(t: &TimingReport) -> String {
 
 #[cfg(test)]
 mod tests {
+    use super::super::fixture::{self, probe};
     use super::*;
-    use quadrig_runtime::timing::Summary;
-
-    fn probe(late: u64, count: u64, p99: u64, max: u64) -> ProbeResult {
-        ProbeResult {
-            wake_ns: Summary {
-                p50: 4_000,
-                p99,
-                max,
-                count,
-                ..Summary::default()
-            },
-            late,
-            late_fraction: fraction(late, count),
-            late_ns: 333_333,
-            period_ns: 1_000_000,
-            policy: "SCHED_FIFO".into(),
-            cpu: Some(1),
-        }
-    }
 
     fn worst(misses: u64, cycles: u64) -> ProcMisses {
         ProcMisses {
@@ -366,5 +348,109 @@ mod tests {
         assert_eq!(fmt_pct(0.00033), "0.033 %");
         assert_eq!(fmt_duration(333_333), "333 us");
         assert_eq!(fmt_duration(1_234_000), "1.2 ms");
+    }
+
+    fn timing(misses: [Option<(u64, u64)>; 3]) -> TimingReport {
+        let t = |m: Option<(u64, u64)>| {
+            m.map(|(misses, planned)| {
+                let mut t =
+                    fixture::timing(quadrig_runtime::Role::Ctrl, planned, misses, Vec::new());
+                t.cycles_planned = planned;
+                t
+            })
+        };
+        TimingReport {
+            plant: t(misses[0]),
+            ctrl: t(misses[1]),
+            mixer: t(misses[2]),
+            ..TimingReport::default()
+        }
+    }
+
+    #[test]
+    fn the_worst_process_is_the_largest_fraction_first_on_a_tie() {
+        let t = timing([Some((2, 1001)), Some((5, 1000)), Some((5, 1000))]);
+        let m = proc_misses(&t);
+        assert_eq!(m.len(), 3);
+        assert_eq!(m[0].process, "plant");
+        assert_eq!(m[0].cycles, 1001);
+        let w = worst_misses(&t).unwrap();
+        assert_eq!((w.process, w.misses, w.cycles), ("ctrl", 5, 1000));
+        assert_eq!(w.fraction, 0.005);
+        let t = timing([Some((0, 1001)), None, Some((0, 1000))]);
+        assert_eq!(worst_misses(&t).map(|w| w.process), Some("plant"));
+        assert_eq!(proc_misses(&t).len(), 2);
+        assert_eq!(worst_misses(&timing([None, None, None])), None);
+    }
+
+    #[test]
+    fn the_host_report_pools_its_windows_and_judges_the_worst_process() {
+        let t = timing([Some((1, 1001)), Some((30, 1000)), Some((2, 1000))]);
+        let (before, during, after) = (
+            probe(2, 1000, 20_000, 90_000),
+            probe(12, 1000, 50_000, 700_000),
+            probe(0, 1000, 15_000, 60_000),
+        );
+        let h = HostReport::new(before.clone(), Some(during.clone()), after.clone(), &t).unwrap();
+        // The worst window's p99 and max, the largest late fraction (the one beside the
+        // flight), not the pooled one.
+        assert_eq!((h.p99_ns, h.max_ns), (50_000, 700_000));
+        assert_eq!(h.late_fraction, 0.012);
+        assert_eq!(h.late_ns, 333_333);
+        assert_eq!((h.cpu, h.policy.as_str()), (Some(1), "SCHED_FIFO"));
+        assert_eq!(h.worst_process, "ctrl");
+        assert_eq!(h.worst_miss_fraction, 0.03);
+        // 0.03 > 2 x 0.012 + 0.002.
+        assert!(!h.host_explains_misses);
+        assert!(
+            h.verdict.ends_with("the rig's worst process (ctrl) missed 3.0 % of its deadlines: the rig missed more than the host explains."),
+            "{}",
+            h.verdict
+        );
+        assert!(
+            h.verdict
+                .contains("by up to 700 us (p99 50 us), 1.2 % of its wake-ups"),
+            "{}",
+            h.verdict
+        );
+        assert_eq!(
+            (h.before, h.during, h.after),
+            (before.clone(), Some(during), after.clone())
+        );
+        // Without the window beside the flight, the quiet ones explain fewer misses.
+        let h = HostReport::new(before.clone(), None, after.clone(), &t).unwrap();
+        assert_eq!(h.late_fraction, 0.002);
+        assert_eq!(h.max_ns, 90_000);
+        let small = timing([Some((1, 1001)), Some((5, 1000)), None]);
+        let h = HostReport::new(before.clone(), None, after.clone(), &small).unwrap();
+        assert!(h.host_explains_misses, "{}", h.verdict);
+        assert_eq!(
+            HostReport::new(before, None, after, &timing([None, None, None])),
+            None
+        );
+    }
+
+    #[test]
+    fn the_cycles_not_run_per_process_and_in_the_csv() {
+        let mut t = timing([Some((0, 1001)), Some((0, 1000)), None]);
+        if let Some(c) = &mut t.ctrl {
+            c.missing_cycles = vec![[3, 3], [10, 14], [20, 21], [40, 40]];
+        }
+        let n = NotRunReport::of(&t);
+        assert_eq!(n.plant, Some(NotRun::default()));
+        assert_eq!(n.mixer, None);
+        assert_eq!(
+            n.ctrl,
+            Some(NotRun {
+                count: 9,
+                gaps: 4,
+                longest: 5,
+                first_ranges: vec![[3, 3], [10, 14], [20, 21]],
+            })
+        );
+        assert_eq!(
+            not_run_csv(&t),
+            "process,first,last\nctrl,3,3\nctrl,10,14\nctrl,20,21\nctrl,40,40\n"
+        );
     }
 }

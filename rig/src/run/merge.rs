@@ -123,3 +123,115 @@ pub fn cycle_timing_csv(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::{self, Logs};
+    use super::*;
+
+    fn flight() -> (RunConfig, Logs) {
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        (cfg, logs)
+    }
+
+    fn merged(cfg: &RunConfig, l: &Logs) -> Merged {
+        merge(cfg, &l.plant, &l.ctrl, &l.mixer).expect("merge")
+    }
+
+    #[test]
+    fn three_lockstep_logs_merge_into_the_simulators_flight() {
+        let (cfg, logs) = flight();
+        let m = merged(&cfg, &logs);
+        let sim = quadrig::sim::simulate(&cfg);
+        assert_eq!(m.rows.len(), 200);
+        assert_eq!(m.rows.len(), sim.rows.len());
+        for (a, b) in m.rows.iter().zip(&sim.rows) {
+            assert_eq!(a.tick, b.tick);
+            assert_eq!(a.flags, b.flags, "tick {}", a.tick);
+            assert!(a.compared_bits().eq(b.compared_bits()), "tick {}", a.tick);
+        }
+        // x_N, the plant's last record, with its stamp.
+        assert_eq!(m.final_state, logs.plant[200].msg);
+        assert_eq!(m.final_state.pos, sim.final_state.pos);
+        assert_eq!(m.final_state.header.tick, 200);
+        // One latency per cycle, as stamped.
+        let mut want = Hist::new().unwrap();
+        for k in 0..200 {
+            want.record(fixture::s2a(k));
+        }
+        assert_eq!(m.sensor_to_actuator.summary(), want.summary());
+        assert_eq!(m.sensor_to_actuator.summary().count, 200);
+    }
+
+    #[test]
+    fn a_cycle_without_a_command_holds_the_last_one_and_is_flagged() {
+        let (cfg, mut logs) = flight();
+        logs.ctrl[10].present = 0;
+        logs.mixer[11].present = 0;
+        let m = merged(&cfg, &logs);
+        assert_eq!(m.rows.len(), 200);
+        let held = &logs.ctrl[9].msg;
+        assert_eq!(m.rows[10].pos_ref, held.pos_ref);
+        assert_eq!(m.rows[10].wrench, held.wrench);
+        assert_ne!(m.rows[10].wrench, logs.ctrl[10].msg.wrench);
+        assert_eq!(m.rows[10].flags & flags::MISSED, flags::MISSED);
+        assert_eq!(m.rows[10].flags & flags::STALE, flags::STALE);
+        assert_eq!(m.rows[11].omega_cmd, logs.mixer[10].msg.omega);
+        assert_eq!(m.rows[11].flags & flags::MISSED, flags::MISSED);
+        assert_eq!(m.rows[9].flags & (flags::MISSED | flags::STALE), 0);
+        assert_eq!(m.rows[12].flags & (flags::MISSED | flags::STALE), 0);
+        // No latency for the cycle the mixer did not run.
+        assert_eq!(m.sensor_to_actuator.summary().count, 199);
+    }
+
+    #[test]
+    fn a_stale_or_foreign_motor_command_has_no_latency() {
+        let (cfg, mut logs) = flight();
+        logs.mixer[5].flags |= flags::STALE;
+        logs.mixer[6].input.tick = 5; // mixed from the previous cycle's command
+        logs.plant[7].published = 0;
+        let m = merged(&cfg, &logs);
+        assert_eq!(m.sensor_to_actuator.summary().count, 197);
+        assert_eq!(m.rows[5].flags & flags::STALE, flags::STALE);
+    }
+
+    #[test]
+    fn rows_stop_at_the_first_cycle_without_a_state() {
+        let (cfg, mut logs) = flight();
+        for r in &mut logs.plant[50..] {
+            r.present = 0;
+        }
+        let m = merged(&cfg, &logs);
+        assert_eq!(m.rows.len(), 50);
+        assert_eq!(m.rows.last().map(|r| r.tick), Some(49));
+        // The state the flight stopped at: the plant's last record.
+        assert_eq!(m.final_state, logs.plant[49].msg);
+    }
+
+    #[test]
+    fn rows_stop_at_a_diverged_state() {
+        let (cfg, mut logs) = flight();
+        logs.plant[20].msg.pos[2] = f64::NAN;
+        let m = merged(&cfg, &logs);
+        assert_eq!(m.rows.len(), 20);
+        assert_eq!(m.final_state.header.tick, 20);
+        assert!(m.final_state.pos[2].is_nan());
+    }
+
+    #[test]
+    fn the_cycle_timing_has_each_processs_wake_and_work() {
+        let (cfg, mut logs) = flight();
+        logs.ctrl[4].present = 0;
+        let m = merged(&cfg, &logs);
+        let csv = cycle_timing_csv(&m.rows, &logs.plant, &logs.ctrl, &logs.mixer);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 201);
+        assert_eq!(lines[0], CYCLE_TIMING_HEADER);
+        // Plant: woken 2.3 us late, done 1 us after its publish 35 us into the period;
+        // controller and mixer: woken 20 us after their input, done 1 us after publishing.
+        assert_eq!(lines[4], "3,0,2300,33700,20000,81000,20000,484000");
+        let flagged = flags::MISSED | flags::STALE;
+        assert_eq!(lines[5], format!("4,{flagged},2400,33600,,,20000,485000"));
+    }
+}

@@ -176,3 +176,129 @@ pub fn render(r: &RunReport) -> String {
     let _ = writeln!(s, "run directory: {}", r.run_dir);
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture;
+    use super::super::host::NotRunReport;
+    use super::super::logs::LogsReport;
+    use super::*;
+
+    /// The text of [`fixture::report`] after its metrics table.
+    const FULL: &str = r#"
+rig mode realtime, 0 flagged cycles; timing in us:
+process what             p50      p90      p99    p99.9       max   count
+plant   wake             2.0      4.0      6.0      8.0      10.0     201
+plant   exec            30.0     60.0     90.0    120.0     150.0     201
+plant   input age       10.0     20.0     30.0     40.0      50.0     201
+plant   ipc              1.2      2.4      3.6      4.8       6.0     201
+ctrl    wake             4.0      8.0     12.0     16.0      20.0     190
+ctrl    exec            60.0    120.0    180.0    240.0     300.0     190
+ctrl    input age       20.0     40.0     60.0     80.0     100.0     190
+ctrl    ipc              2.4      4.8      7.2      9.6      12.0     190
+mixer   (no timing summary)
+loop    sens->act      600.0   1200.0   1800.0   2400.0    3000.0     200
+plant   cycles    201/201    misses     4 overruns     0 stale     2 lost     3   SCHED_OTHER prio 0 cpu 1 mlock yes
+ctrl    cycles    190/200    misses     7 overruns     1 stale     4 lost     6   SCHED_OTHER prio 0 cpu 1 mlock no
+machine: Test CPU @ 2.0GHz, 2 cores, Linux 6.8.0-test (#1 SMP PREEMPT_DYNAMIC), preemption PREEMPT_DYNAMIC
+keep-awake: SCHED_IDLE spinner on CPU [1] during the flight and the probe windows (--no-keep-awake to turn off)
+pids: plant 4001, ctrl 4002, mixer 4003
+ctrl-proc log ends: 120 of 200 cycles complete, last cycle 119, 0 torn, 80 unwritten; rebuilt by the launcher from ctrl.cycles (the process wrote no log of its own)
+ctrl-proc: 10 cycles not run in 2 gaps, longest 6 (first: 120..=125, 150..=153)
+host probe (plain SCHED_FIFO loop, CPU 1, late = 333.3 us or more), us: before p50 4.0 p99 12.0 max 40.0, 0/1000 late; during p50 4.0 p99 25.0 max 400.0, 3/200 late; after p50 4.0 p99 14.0 max 350.0, 1/1000 late
+host: the host delayed a plain SCHED_FIFO loop on CPU 1 by up to 400 us (p99 25 us), 1.5 % of its wake-ups later than the 333 us slot; the rig's worst process (ctrl) missed 3.5 % of its deadlines: the rig missed more than the host explains.
+failsafe: enter at tick 125 (0.125 s): hold, stale
+live: 1 client(s), 960 messages sent, 800 samples read
+fault: ctrl-proc (pid 4002) exited early with signal 9 at t = 0.120 s after 120 cycles; not restarted, its failsafe held
+missing: mixer-proc: no timing summary
+INCOMPLETE run: ctrl-proc (pid 4002) was lost during the flight (complete = every process ran to its end and wrote all its outputs; misses and cycles not run are reported above, not folded in)
+run directory: runs/run-fixed-point-fobsmc-realtime
+"#;
+
+    fn after_table(r: &RunReport) -> String {
+        let text = render(r);
+        let table = output::metrics_table(&r.metrics);
+        assert!(text.starts_with(&table), "{text}");
+        text[table.len()..].to_string()
+    }
+
+    #[test]
+    fn every_section_of_a_report() {
+        assert_eq!(after_table(&fixture::report()), FULL);
+    }
+
+    #[test]
+    fn a_complete_flight_says_only_what_it_has() {
+        let mut r = fixture::report();
+        r.complete = true;
+        r.failure = None;
+        r.missing.clear();
+        r.live = None;
+        r.faults.clear();
+        r.not_run = NotRunReport::default();
+        r.logs = LogsReport::default();
+        r.failsafe.clear();
+        r.host = None;
+        r.keep_awake_cpus.clear();
+        let text = after_table(&r);
+        let tail: Vec<&str> = text.lines().rev().take(4).collect();
+        assert_eq!(
+            tail,
+            [
+                "run directory: runs/run-fixed-point-fobsmc-realtime",
+                "flight complete (complete = every process ran to its end and wrote all its outputs; misses and cycles not run are reported above, not folded in)",
+                "pids: plant 4001, ctrl 4002, mixer 4003",
+                "machine: Test CPU @ 2.0GHz, 2 cores, Linux 6.8.0-test (#1 SMP PREEMPT_DYNAMIC), preemption PREEMPT_DYNAMIC",
+            ]
+        );
+        for absent in ["keep-awake", "host", "failsafe", "live", "fault", "missing"] {
+            assert!(
+                !text.lines().any(|l| l.starts_with(absent)),
+                "{absent}: {text}"
+            );
+        }
+        assert!(!text.contains("not run in"), "{text}");
+        assert!(!text.contains("log ends"), "{text}");
+    }
+
+    #[test]
+    fn an_incomplete_run_says_why() {
+        let mut r = fixture::report();
+        r.failure = None;
+        let why = |r: &RunReport| {
+            render(r)
+                .lines()
+                .find(|l| l.starts_with("INCOMPLETE run: "))
+                .map(|l| {
+                    l.split(" (complete = ")
+                        .next()
+                        .unwrap_or_default()
+                        .to_string()
+                })
+        };
+        assert_eq!(why(&r).as_deref(), Some("INCOMPLETE run: outputs missing"));
+        r.missing.clear();
+        assert_eq!(
+            why(&r).as_deref(),
+            Some("INCOMPLETE run: not every process ran to its end")
+        );
+        r.complete = true;
+        assert_eq!(why(&r), None);
+    }
+
+    #[test]
+    fn a_restarted_process_and_a_probe_without_its_middle_window() {
+        let mut r = fixture::report();
+        r.faults[0].restarted_pid = Some(4100);
+        r.faults[0].rejoined_at_s = Some(0.5);
+        if let Some(h) = &mut r.host {
+            h.during = None;
+        }
+        let text = render(&r);
+        assert!(text.contains("\nfault: ctrl-proc (pid 4002) exited early with signal 9 at t = 0.120 s after 120 cycles; restarted as pid 4100, rejoined at t = 0.500 s\n"), "{text}");
+        assert!(
+            text.contains("0/1000 late; during -; after p50 4.0"),
+            "{text}"
+        );
+    }
+}

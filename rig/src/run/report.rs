@@ -87,3 +87,136 @@ pub struct RunReport {
     /// The run directory.
     pub run_dir: String,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture;
+    use super::*;
+
+    /// The keys of a JSON object, sorted.
+    fn keys(v: &serde_json::Value) -> Vec<&str> {
+        let mut k: Vec<&str> = v
+            .as_object()
+            .expect("an object")
+            .keys()
+            .map(String::as_str)
+            .collect();
+        k.sort_unstable();
+        k
+    }
+
+    #[test]
+    fn the_report_json_keeps_its_keys_in_order() {
+        let text = serde_json::to_string_pretty(&fixture::report()).unwrap();
+        let top: Vec<&str> = text
+            .lines()
+            .filter_map(|l| l.strip_prefix("  \""))
+            .filter_map(|l| l.split('"').next())
+            .collect();
+        assert_eq!(
+            top,
+            [
+                "schema_version",
+                "metrics",
+                "mode",
+                "complete",
+                "failure",
+                "missing",
+                "live",
+                "faults",
+                "not_run",
+                "logs",
+                "failsafe",
+                "host",
+                "timing",
+                "pids",
+                "machine",
+                "prefix",
+                "schedule_ns",
+                "t0_ns",
+                "keep_awake_cpus",
+                "run_dir",
+            ]
+        );
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(keys(&v["timing"]), ["ctrl", "loop", "mixer", "plant"]);
+        assert_eq!(keys(&v["timing"]["loop"]), ["sensor_to_actuator_ns"]);
+        assert_eq!(keys(&v["pids"]), ["ctrl", "mixer", "plant"]);
+        assert_eq!(
+            keys(&v["machine"]),
+            [
+                "cores",
+                "cpu_model",
+                "hostname",
+                "kernel",
+                "kernel_version",
+                "preemption"
+            ]
+        );
+        assert_eq!(
+            keys(&v["logs"]["ctrl"]),
+            [
+                "capacity",
+                "completed",
+                "file",
+                "generations",
+                "last_cycle",
+                "recovered",
+                "torn",
+                "torn_cycles",
+                "unwritten",
+                "unwritten_before_end"
+            ]
+        );
+        assert_eq!(
+            keys(&v["not_run"]["ctrl"]),
+            ["count", "first_ranges", "gaps", "longest"]
+        );
+        assert_eq!(
+            keys(&v["faults"][0]),
+            [
+                "at_s",
+                "cycles",
+                "detail",
+                "kind",
+                "pid",
+                "process",
+                "rejoined_at_s",
+                "restarted_pid"
+            ]
+        );
+        assert_eq!(v["timing"]["mixer"], serde_json::Value::Null);
+        assert_eq!(
+            v["schedule_ns"],
+            serde_json::json!([1_000_000, 333_333, 666_667])
+        );
+    }
+
+    #[test]
+    fn a_report_reads_back_and_an_older_one_without_the_later_sections_too() {
+        let r = fixture::report();
+        let text = serde_json::to_string(&r).unwrap();
+        assert_eq!(serde_json::from_str::<RunReport>(&text).unwrap(), r);
+        // timing.json of a run written before faults, logs, not_run, the failsafe, the
+        // host probe, the live view and keep-awake were reported.
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let o = v.as_object_mut().unwrap();
+        for k in [
+            "live",
+            "faults",
+            "not_run",
+            "logs",
+            "failsafe",
+            "host",
+            "keep_awake_cpus",
+        ] {
+            o.remove(k);
+        }
+        let old: RunReport = serde_json::from_value(v).unwrap();
+        assert_eq!(old.faults, Vec::new());
+        assert_eq!(old.host, None);
+        assert_eq!(old.logs, LogsReport::default());
+        assert_eq!(old.metrics, r.metrics);
+        assert_eq!(old.timing, r.timing);
+    }
+}
