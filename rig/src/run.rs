@@ -322,6 +322,7 @@ pub(crate) fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
 struct Plan {
     /// The configuration flown.
     cfg: RunConfig,
+    /// realtime, lockstep or event.
     mode: Mode,
     /// Period, phases of ctrl and mixer, ns.
     schedule_ns: [u64; 3],
@@ -480,38 +481,45 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
 
 /// Runs the rig once: the reusable core of `rig run` (and of `rig bench`).
 pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
-    let p = plan(a)?;
-    let (cfg, mode, [period_ns, phase_c, _]) = (&p.cfg, p.mode, p.schedule_ns);
+    let launch = plan(a)?;
+    let (cfg, mode, [period_ns, phase_c, _]) = (&launch.cfg, launch.mode, launch.schedule_ns);
     install_termination_handlers()?;
     svc::quiet_logs();
     svc::cleanup_dead_nodes();
     // Claim the prefix before anything else runs.
-    let mut st = Starter::claim(&p.prefix, p.nonce)?;
-    let (dir, cfg_path) = run_dir(&p.out_root, cfg, mode)?;
+    let mut st = Starter::claim(&launch.prefix, launch.nonce)?;
+    let (dir, cfg_path) = run_dir(&launch.out_root, cfg, mode)?;
     let hash = cfg.hash();
     // Keep the rig's CPUs awake from the first probe window to the last: the probe is
     // measured under the same conditions as the flight.
-    let mut host = HostProbes::before(p.probe, p.keep_awake, &p.pinned);
+    let mut host = HostProbes::before(launch.probe, launch.keep_awake, &launch.pinned);
 
     // Start, handshake (READY from all three with matching hashes), live view, START.
     let mut procs = Proc::all();
-    let mut group = Group::new(p.nonce);
+    let mut group = Group::new(launch.nonce);
     let mut failure: Option<String> = None;
-    if let Some(bins) = &p.bins {
+    if let Some(bins) = &launch.bins {
         let args = ProcArgs {
             config: cfg_path,
             out_dir: dir.clone(),
-            ..p.procs.clone()
+            ..launch.procs.clone()
         };
         attempt(&mut failure, || group.start_all(&mut procs, bins, &args));
     }
     attempt(&mut failure, || {
-        handshake::ready(&mut st, &mut procs, hash, p.ready_timeout)
+        handshake::ready(&mut st, &mut procs, hash, launch.ready_timeout)
     });
     // The live view reads the topics the processes have opened by now.
-    let live = p.live.as_deref().and_then(|addr| {
+    let live = launch.live.as_deref().and_then(|addr| {
         attempt(&mut failure, || {
-            start_live(addr, &p.prefix, &dir, period_ns, &p.pinned, p.quiet)
+            start_live(
+                addr,
+                &launch.prefix,
+                &dir,
+                period_ns,
+                &launch.pinned,
+                launch.quiet,
+            )
         })
     });
     let t0 = if failure.is_none() {
@@ -519,7 +527,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     } else {
         0
     };
-    let start = handshake::start_command(mode, hash, p.schedule_ns, t0);
+    let start = handshake::start_command(mode, hash, launch.schedule_ns, t0);
     attempt(&mut failure, || handshake::arm(&mut st, &mut procs, start));
 
     // The flight, with the host probe beside it: from t0 to the end, above the rig's
@@ -527,7 +535,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     // seldom preempts either).
     let mut faults = Vec::new();
     if failure.is_none() {
-        host.beside(cfg.sim.cycles() as u64 + 1, t0 + phase_c / 2, &p.prio);
+        host.beside(cfg.sim.cycles() as u64 + 1, t0 + phase_c / 2, &launch.prio);
         let respawn = |proc: &mut Proc| group.respawn(proc);
         let (f, res) = supervise::supervise(
             &mut st,
@@ -535,9 +543,9 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             cfg,
             mode,
             start,
-            p.supervision,
-            p.quiet,
-            &p.prefix,
+            launch.supervision,
+            launch.quiet,
+            &launch.prefix,
             respawn,
         );
         faults = f;
@@ -554,15 +562,15 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let probes = host.after();
 
     // Gather the outputs into the report.
-    if let Some(from) = &p.external_dir {
+    if let Some(from) = &launch.external_dir {
         gather::collect_external(from, &dir);
     }
     let flown = gather::Flown {
         cfg,
         mode,
         dir: &dir,
-        prefix: &p.prefix,
-        schedule_ns: p.schedule_ns,
+        prefix: &launch.prefix,
+        schedule_ns: launch.schedule_ns,
         t0_ns: t0,
         pids: Pids::of(|r| procs.iter().find(|p| p.role == r).map_or(0, |p| p.pid)),
         failure,
@@ -571,7 +579,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         keep_awake_cpus,
         probes,
     };
-    let report = gather::gather(flown, &p.rec, p.plots)?;
+    let report = gather::gather(flown, &launch.rec, launch.plots)?;
     Ok(RunOutcome { dir, report })
 }
 

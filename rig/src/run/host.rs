@@ -94,11 +94,11 @@ pub struct ProcMisses {
 
 /// The misses of each process that wrote a timing summary, in plant, ctrl, mixer order.
 pub fn proc_misses(t: &TimingReport) -> Vec<ProcMisses> {
-    [("plant", &t.plant), ("ctrl", &t.ctrl), ("mixer", &t.mixer)]
+    t.each()
         .into_iter()
-        .filter_map(|(process, t)| {
+        .filter_map(|(role, t)| {
             t.as_ref().map(|t| ProcMisses {
-                process,
+                process: role.name(),
                 misses: t.deadline_misses,
                 cycles: t.cycles_planned,
                 fraction: fraction(t.deadline_misses, t.cycles_planned),
@@ -273,9 +273,9 @@ impl NotRunReport {
 /// `not_run.csv`: every gap, `process,first,last`.
 pub fn not_run_csv(t: &TimingReport) -> String {
     let mut s = String::from("process,first,last\n");
-    for (name, t) in [("plant", &t.plant), ("ctrl", &t.ctrl), ("mixer", &t.mixer)] {
+    for (role, t) in t.each() {
         for [lo, hi] in t.iter().flat_map(|t| t.missing_cycles.iter()) {
-            s.push_str(&format!("{name},{lo},{hi}\n"));
+            s.push_str(&format!("{},{lo},{hi}\n", role.name()));
         }
     }
     s

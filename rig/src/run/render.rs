@@ -42,11 +42,8 @@ pub fn render(r: &RunReport) -> String {
         );
     };
     let mut counts = String::new();
-    for (name, t) in [
-        ("plant", &r.timing.plant),
-        ("ctrl", &r.timing.ctrl),
-        ("mixer", &r.timing.mixer),
-    ] {
+    for (role, t) in r.timing.each() {
+        let name = role.name();
         let Some(t) = t else {
             let _ = writeln!(s, "{name:<8}(no timing summary)");
             continue;
