@@ -26,9 +26,9 @@ mod bridges;
 mod cyclictest;
 mod stress;
 
-use crate::cli::FlightOptions;
+use crate::cli::{choice, named_choice, ControllerChoice, FlightOptions, OutputOptions};
 use crate::progress::Progress;
-use crate::run::{self, ProcMisses, RunArgs, RunOutcome};
+use crate::run::{self, ProcMisses, RunArgs, RunOutcome, Scheduling};
 use crate::{output, plot};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
@@ -100,22 +100,6 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
     crate::cli::seconds_arg("--seconds", s, 0.0, 3600.0)
 }
 
-fn parse_sched(s: &str) -> Result<Sched, String> {
-    match s.trim() {
-        "other" => Ok(Sched::Other),
-        "fifo" => Ok(Sched::Fifo),
-        _ => Err(format!("unknown scheduler `{s}` (allowed: other, fifo)")),
-    }
-}
-
-fn parse_load(s: &str) -> Result<Load, String> {
-    match s.trim() {
-        "idle" => Ok(Load::Idle),
-        "stress" => Ok(Load::Stress),
-        _ => Err(format!("unknown load `{s}` (allowed: idle, stress)")),
-    }
-}
-
 fn parse_prio(s: &str) -> Result<u8, String> {
     match s.trim().parse::<u8>() {
         Ok(p) if (3..=99).contains(&p) => Ok(p),
@@ -165,12 +149,14 @@ pub struct BenchArgs {
     pub seconds: Option<f64>,
     /// Scheduling policies, comma-separated: other (SCHED_OTHER, 1 ns timer slack), fifo
     /// (SCHED_FIFO at --prio) [default: other,fifo].
-    #[arg(long, value_name = "POLICY,...", value_delimiter = ',', value_parser = parse_sched)]
+    #[arg(long, value_name = "POLICY,...", value_delimiter = ',',
+          value_parser = choice(&[Sched::Other, Sched::Fifo], Sched::name))]
     pub schedulers: Option<Vec<Sched>>,
     /// Background load, comma-separated: idle, stress (`stress-ng --cpu N --cpu-load L`
     /// around each point; skipped with a note when stress-ng is not installed)
     /// [default: idle,stress].
-    #[arg(long, value_name = "LOAD,...", value_delimiter = ',', value_parser = parse_load)]
+    #[arg(long, value_name = "LOAD,...", value_delimiter = ',',
+          value_parser = choice(&[Load::Idle, Load::Stress], Load::name))]
     pub load: Option<Vec<Load>>,
     /// SCHED_FIFO priority P in 3..=99: plant P, controller P-1, mixer P-2, cyclictest P
     /// [default: 80].
@@ -190,15 +176,9 @@ pub struct BenchArgs {
     /// with the same keep-awake thread, so that both are measured alike.
     #[arg(long)]
     pub no_keep_awake: bool,
-    /// Root folder for the fresh bench directory [default: runs].
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
-    /// Print only the bench JSON on stdout (progress still goes to stderr).
-    #[arg(long)]
-    pub json: bool,
-    /// Skip the latency plots.
-    #[arg(long)]
-    pub no_plots: bool,
+    #[command(flatten)]
+    /// The bench directory's root, `--json`, `--no-plots` (the latency plots).
+    pub output: OutputOptions,
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
@@ -206,7 +186,8 @@ pub struct BenchArgs {
     /// native (against plant-native-sim), px4-mavlink and ardupilot-json (against RotorPy,
     /// which needs --peer-python). One lockstep fixed-point flight of
     /// rotorpy-hummingbird each, at 250 Hz for --seconds.
-    #[arg(long, value_name = "BRIDGE,...", value_delimiter = ',', value_parser = parse_bridge)]
+    #[arg(long, value_name = "BRIDGE,...", value_delimiter = ',',
+          value_parser = named_choice(BRIDGES, BackendKind::parse))]
     pub bridges: Option<Vec<BackendKind>>,
     /// Only the bridge rows (--bridges): no rate points.
     #[arg(long, requires = "bridges")]
@@ -220,14 +201,8 @@ pub struct BenchArgs {
     pub peer_scripts: Option<PathBuf>,
 }
 
-fn parse_bridge(s: &str) -> Result<BackendKind, String> {
-    match BackendKind::parse(s) {
-        Some(BackendKind::Sim) | None => Err(format!(
-            "unknown bridge `{s}` (allowed: native, px4-mavlink, ardupilot-json)"
-        )),
-        Some(k) => Ok(k),
-    }
-}
+/// The bridges `--bridges` takes (every plant backend but the simulator).
+const BRIDGES: &[&str] = &["native", "px4-mavlink", "ardupilot-json"];
 
 const AFTER_HELP: &str = "\
 Each point (rate x scheduler x load) runs the rig once (realtime mode, fixed-point FOBSMC, for
@@ -425,18 +400,23 @@ fn rig_args(a: &BenchArgs, plan: &Plan, dir: &Path, rate: f64, sched: Sched) -> 
             duration: Some(plan.seconds),
             ..FlightOptions::default()
         },
-        controller: Some(ControllerKind::Fobsmc),
+        controller: ControllerChoice::closed_loop(ControllerKind::Fobsmc),
         mode: Some(Mode::Realtime),
-        sched: Some(sched.name().into()),
-        prio: Some(format!("{},{},{}", plan.prio, plan.prio - 1, plan.prio - 2)),
-        out: Some(dir.to_path_buf()),
-        no_plots: true,
+        sched: Some(match sched {
+            Sched::Other => Scheduling::Other,
+            Sched::Fifo => Scheduling::Fifo,
+        }),
+        prio: Some([Some(plan.prio), Some(plan.prio - 1), Some(plan.prio - 2)]),
+        // The bench draws its own progress; the runs it makes stay quiet.
+        output: OutputOptions {
+            out: dir.to_path_buf(),
+            json: true,
+            no_plots: true,
+        },
         bin_dir: a.bin_dir.clone(),
         no_keep_awake: a.no_keep_awake,
         // The bench probes the host itself, beside cyclictest, for as long as the rig flew.
         probe_seconds: Some(0.0),
-        // The bench draws its own progress; the runs it makes stay quiet.
-        json: true,
         ..RunArgs::default()
     }
 }
@@ -832,7 +812,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
 pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     let plan = Plan::new(&a)?;
     install_termination_handlers()?;
-    let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
+    let root = a.output.out.clone();
     let dir = output::fresh_run_dir(&root, "bench")?;
     let mut notes = Vec::new();
 
@@ -870,7 +850,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         loads.len() * plan.schedulers.len() * plan.rates.len()
     };
     let mut done = 0;
-    let progress = Progress::new(total as u64, a.json);
+    let progress = Progress::new(total as u64, a.output.json);
     'points: for &load in loads.iter().filter(|_| !a.only_bridges) {
         for &sched in &plan.schedulers {
             for &rate in &plan.rates {
@@ -1039,11 +1019,11 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         }
         _ => Vec::new(),
     };
-    if !a.no_plots {
+    if a.output.plots() {
         progress.set_message("plots");
     }
 
-    if !a.no_plots {
+    if a.output.plots() {
         for c in &curves {
             if let Err(e) = plot::latency_plot(&dir, &c.name, &c.title, &c.series) {
                 notes.push(format!("plot {} failed: {e:#}", c.name));
@@ -1073,7 +1053,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         serde_json::to_string_pretty(&rep)?.as_bytes(),
     )?;
     progress.finish();
-    if a.json {
+    if a.output.json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
         print!("{}", render(&rep));
@@ -1098,9 +1078,6 @@ mod tests {
         assert!(parse_rate("nan").is_err());
         assert!(parse_rate("abc").is_err());
         assert_eq!(parse_rate("1000"), Ok(1000.0));
-        assert!(parse_sched("rr").unwrap_err().contains("other, fifo"));
-        assert_eq!(parse_sched("fifo"), Ok(Sched::Fifo));
-        assert!(parse_load("busy").unwrap_err().contains("idle, stress"));
         assert!(parse_seconds("0").is_err());
         assert!(parse_prio("2").is_err());
         assert_eq!(parse_prio("80"), Ok(80));

@@ -196,6 +196,7 @@ where
 
 /// `rig merge`: combine shard files.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("out", crate::cli::campaign_out))]
 pub struct MergeArgs {
     /// Shard files (`*.shard-I-of-N.json`) of one campaign, or directories holding them.
     #[arg(required = true)]
@@ -243,37 +244,10 @@ pub fn merge_main(a: MergeArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Where and how a finished campaign is written (`--out`, `--json`, `--no-plots`).
-#[derive(clap::Args, Debug, Clone)]
-pub struct Finish {
-    /// Output directory (created if missing; files in it are overwritten).
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
-    /// Print only the result JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
-    /// Skip the plots.
-    #[arg(long)]
-    pub no_plots: bool,
-}
-
-impl Finish {
-    /// Whether to draw plots.
-    pub fn plots(&self) -> bool {
-        !self.no_plots
-    }
-
-    /// Prints the result: only `json` with `--json`, else the `text` table and one line
-    /// naming `what` at `path`.
-    pub fn print(&self, json: &str, text: &str, what: &str, path: &Path) {
-        if self.json {
-            println!("{json}");
-        } else {
-            print!("{text}");
-            println!("{what}: {}", path.display());
-        }
-    }
-}
+/// Where and how a finished campaign is written (`--out`, `--json`, `--no-plots`): the
+/// rig's output options, with `--out` the directory itself (required: the `Args` of a
+/// campaign apply [`crate::cli::campaign_out`] to it).
+pub type Finish = crate::cli::OutputOptions;
 
 /// Formats a float for tables: 4 significant-ish decimals.
 pub fn f4(v: f64) -> String {

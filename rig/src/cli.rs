@@ -1,22 +1,30 @@
-//! Command-line options shared by `rig sim`, `rig compare`, `rig sweep-alpha` and `rig run`.
+//! The command-line option groups of `rig`, each declared once and flattened where it is
+//! used: the flight ([`FlightOptions`]), the controller ([`ControllerChoice`]), where the
+//! results go and what is printed ([`OutputOptions`]), the recording
+//! ([`RecordingOptions`]); and the value parsers that check a choice or a list at parse
+//! time ([`choice`], [`named_choice`], [`per_process`]), so that `--help` lists the allowed
+//! values and a wrong value is refused naming the flag, before anything starts.
 
 use anyhow::{bail, Context};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::Args;
 use quadrig::config::{scenario_from_toml, Overrides, RunConfig};
 use quadrig::control::ControllerKind;
 use quadrig::fractional::FoMethod;
+use quadrig::model::Airframe;
 use quadrig::scenario::Scenario;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Options that pick and shape a flight.
 #[derive(Args, Debug, Clone, Default)]
 pub struct FlightOptions {
     /// Scenario: fixed-point, spiral, spiral-feasible, or a TOML file (steps or waypoints).
-    #[arg(long, value_name = "NAME|FILE.toml")]
+    #[arg(long, value_name = "NAME|FILE.toml", value_parser = scenario_arg)]
     pub scenario: Option<String>,
     /// Airframe preset: paper (Table 1, ideal actuator), hummingbird (realistic, limits),
     /// rotorpy-hummingbird or rotorpy-crazyflie (RotorPy 3.0's vehicles, its rotor order).
-    #[arg(long, value_name = "PRESET")]
+    #[arg(long, value_name = "PRESET",
+          value_parser = PossibleValuesParser::new(Airframe::PRESETS))]
     pub airframe: Option<String>,
     /// Loop rate in Hz [default: 1000].
     #[arg(long, value_name = "HZ")]
@@ -29,7 +37,8 @@ pub struct FlightOptions {
     pub alpha: Option<f64>,
     /// Fractional operator: oustaloup (default; band [1e-3, 1e3] rad/s, N = 5, Tustin),
     /// gl (short-memory Grunwald-Letnikov) or gl-full (full memory).
-    #[arg(long, value_name = "METHOD", value_parser = parse_fo_method)]
+    #[arg(long, value_name = "METHOD",
+          value_parser = choice(&[FoMethod::Oustaloup, FoMethod::Gl, FoMethod::GlFull], FoMethod::as_str))]
     pub fo_method: Option<FoMethod>,
     /// GL window in samples [default: 1000, i.e. 1 s at 1 kHz].
     #[arg(long, value_name = "SAMPLES")]
@@ -37,6 +46,110 @@ pub struct FlightOptions {
     /// TOML configuration file (any field of the resolved config; see README).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+}
+
+/// Which controller flies one flight (`rig sim`, `rig run`): a closed-loop law, or open
+/// loop at constant motor speeds.
+#[derive(Args, Debug, Clone, Copy, Default, PartialEq)]
+pub struct ControllerChoice {
+    /// Controller: bc, smc, bsmc, fobsmc, pid, or open-loop (with --motor-speeds) [default:
+    /// fobsmc].
+    #[arg(long = "controller", id = "controller", value_name = "CONTROLLER",
+          value_parser = controller_parser())]
+    pub kind: Option<ControllerKind>,
+    /// Constant motor speeds W1,W2,W3,W4 in rad/s for --controller open-loop (implies it).
+    #[arg(long, value_name = "W1,W2,W3,W4", value_parser = parse_motor_speeds)]
+    pub motor_speeds: Option<[f64; 4]>,
+}
+
+impl ControllerChoice {
+    /// A closed-loop controller, no motor speeds.
+    pub fn closed_loop(kind: ControllerKind) -> Self {
+        ControllerChoice {
+            kind: Some(kind),
+            motor_speeds: None,
+        }
+    }
+
+    /// The controller the flags ask for (`None`: the configuration's): `--motor-speeds`
+    /// alone means open loop; open loop needs motor speeds and nothing else takes them.
+    pub fn checked(&self) -> anyhow::Result<Option<ControllerKind>> {
+        match (self.kind, self.motor_speeds) {
+            (None, Some(_)) => Ok(Some(ControllerKind::OpenLoop)),
+            (Some(k), Some(_)) if k != ControllerKind::OpenLoop => bail!(
+                "--motor-speeds is only for --controller open-loop (got {})",
+                k.as_str()
+            ),
+            (Some(ControllerKind::OpenLoop), None) => {
+                bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
+            }
+            (k, _) => Ok(k),
+        }
+    }
+
+    /// Resolves the run configuration of `flight` flown by this controller.
+    pub fn resolve(&self, flight: &FlightOptions) -> anyhow::Result<RunConfig> {
+        flight.resolve(self.checked()?, self.motor_speeds)
+    }
+}
+
+/// The root folder of fresh run directories when `--out` is not given.
+pub const DEFAULT_OUT: &str = "runs";
+
+/// Where a command's results go and what it prints: `--out`, `--json`, `--no-plots`.
+///
+/// `sim`, `compare`, `sweep-alpha`, `run` and `bench` make a fresh run directory under
+/// `--out` (default `runs`); the campaigns (`tune`, `montecarlo`, `merge`, `sweep-alpha
+/// --tuned`) write into `--out` itself and require it (their `Args` apply
+/// [`campaign_out`] to it).
+#[derive(Args, Debug, Clone, PartialEq, Eq)]
+pub struct OutputOptions {
+    /// Where the results go: a fresh run directory is made in DIR; a campaign (tune,
+    /// montecarlo, merge, sweep-alpha --tuned) writes into DIR itself (created if missing,
+    /// its files overwritten) and needs it.
+    #[arg(long, value_name = "DIR", default_value = DEFAULT_OUT)]
+    pub out: PathBuf,
+    /// Print only the result as JSON on stdout (progress, where shown, goes to stderr).
+    #[arg(long)]
+    pub json: bool,
+    /// Skip the plots.
+    #[arg(long)]
+    pub no_plots: bool,
+}
+
+impl Default for OutputOptions {
+    /// What the flags give when none is passed.
+    fn default() -> Self {
+        OutputOptions {
+            out: PathBuf::from(DEFAULT_OUT),
+            json: false,
+            no_plots: false,
+        }
+    }
+}
+
+impl OutputOptions {
+    /// Whether to draw plots.
+    pub fn plots(&self) -> bool {
+        !self.no_plots
+    }
+
+    /// Prints a finished result: only `json` with `--json`, else the `text` table and one
+    /// line naming `what` at `path`.
+    pub fn print(&self, json: &str, text: &str, what: &str, path: &Path) {
+        if self.json {
+            println!("{json}");
+        } else {
+            print!("{text}");
+            println!("{what}: {}", path.display());
+        }
+    }
+}
+
+/// `--out` of a campaign (`#[command(mut_arg("out", campaign_out))]`): required, no
+/// default, since the campaign writes into the directory itself.
+pub fn campaign_out(a: clap::Arg) -> clap::Arg {
+    a.required(true).default_value(None::<&'static str>)
 }
 
 /// What a flight's run directory keeps besides its metrics and config.
@@ -53,6 +166,81 @@ pub struct RecordingOptions {
     pub compression: crate::recording::Compression,
 }
 
+/// A value parser for a choice among `values`, each named by `name`: clap checks the
+/// name at parse time (so `--help` lists the values, and a wrong one is refused naming
+/// the flag and the allowed values) and hands over the value.
+pub fn choice<T>(
+    values: &'static [T],
+    name: fn(T) -> &'static str,
+) -> impl TypedValueParser<Value = T>
+where
+    T: Copy + Send + Sync + 'static,
+{
+    PossibleValuesParser::new(values.iter().map(move |v| name(*v))).try_map(move |s: String| {
+        values
+            .iter()
+            .copied()
+            .find(|v| name(*v) == s)
+            .ok_or_else(|| format!("`{s}` names no value"))
+    })
+}
+
+/// A value parser for a choice among `names`, each mapped to its value by `parse` (for a
+/// domain type that has a parser and a list of names, not a list of values).
+pub fn named_choice<T>(
+    names: &'static [&'static str],
+    parse: fn(&str) -> Option<T>,
+) -> impl TypedValueParser<Value = T>
+where
+    T: Clone + Send + Sync + 'static,
+{
+    PossibleValuesParser::new(names.iter().copied())
+        .try_map(move |s: String| parse(&s).ok_or_else(|| format!("`{s}` names no value")))
+}
+
+/// Every controller `--controller` takes.
+pub const CONTROLLERS: [ControllerKind; 6] = [
+    ControllerKind::Bc,
+    ControllerKind::Smc,
+    ControllerKind::Bsmc,
+    ControllerKind::Fobsmc,
+    ControllerKind::Pid,
+    ControllerKind::OpenLoop,
+];
+
+/// The value parser of `--controller`: any controller, open loop included.
+pub fn controller_parser() -> impl TypedValueParser<Value = ControllerKind> {
+    choice(&CONTROLLERS, ControllerKind::as_str)
+}
+
+/// The value parser of `--controllers` (campaigns): the closed-loop controllers, whose
+/// gains a campaign tunes or draws flights for.
+pub fn closed_loop_parser() -> impl TypedValueParser<Value = ControllerKind> {
+    choice(&ControllerKind::COMPARED, ControllerKind::as_str)
+}
+
+/// Parses a list of one value per process, `P,C,M` (plant, controller, mixer), each
+/// either `-` (none: that process keeps its default) or a value `one` accepts; `what`
+/// says what each value is and its allowed range, for the error.
+pub fn per_process<T>(
+    s: &str,
+    what: &str,
+    one: impl Fn(&str) -> Option<T>,
+) -> Result<[Option<T>; 3], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let bad = || format!("expected P,C,M: three comma-separated values, each {what} or -");
+    if parts.len() != 3 {
+        return Err(bad());
+    }
+    let mut out = [None, None, None];
+    for (slot, p) in out.iter_mut().zip(parts) {
+        if p != "-" {
+            *slot = Some(one(p).ok_or_else(|| format!("`{p}` is not allowed ({})", bad()))?);
+        }
+    }
+    Ok(out)
+}
+
 /// A clap value parser for a flag in seconds, `lo < S <= hi`: the one check
 /// ([`quadrig::config::parse_seconds_in`]) behind every duration flag of `rig`.
 pub fn seconds_arg(flag: &str, s: &str, lo: f64, hi: f64) -> Result<f64, String> {
@@ -66,30 +254,6 @@ pub fn finite_arg(flag: &str, v: f64, lo: f64) -> anyhow::Result<f64> {
     } else {
         bail!("invalid value for `{flag}`: {v} (allowed: [{lo}, inf), finite)")
     }
-}
-
-/// Parses a controller name.
-pub fn parse_controller(s: &str) -> Result<ControllerKind, String> {
-    [
-        ControllerKind::Bc,
-        ControllerKind::Smc,
-        ControllerKind::Bsmc,
-        ControllerKind::Fobsmc,
-        ControllerKind::Pid,
-        ControllerKind::OpenLoop,
-    ]
-    .into_iter()
-    .find(|k| k.as_str() == s)
-    .ok_or_else(|| {
-        format!("unknown controller `{s}` (allowed: bc, smc, bsmc, fobsmc, pid, open-loop)")
-    })
-}
-
-fn parse_fo_method(s: &str) -> Result<FoMethod, String> {
-    [FoMethod::Gl, FoMethod::GlFull, FoMethod::Oustaloup]
-        .into_iter()
-        .find(|m| m.as_str() == s)
-        .ok_or_else(|| format!("unknown fo-method `{s}` (allowed: gl, gl-full, oustaloup)"))
 }
 
 /// Parses `--motor-speeds W1,W2,W3,W4`.
@@ -116,21 +280,39 @@ pub fn parse_motor_speeds(s: &str) -> Result<[f64; 4], String> {
     Ok(w)
 }
 
+/// Whether a scenario argument names a TOML file (rather than a built-in scenario).
+fn is_toml(s: &str) -> bool {
+    Path::new(s).extension().is_some_and(|e| e == "toml")
+}
+
+/// The error for a scenario that is neither built in nor a TOML file.
+fn unknown_scenario(s: &str) -> String {
+    format!(
+        "unknown scenario `{s}` (allowed: {}, or a FILE.toml)",
+        Scenario::BUILTIN.join(", ")
+    )
+}
+
+/// Checks `--scenario` at parse time: a built-in name or a `.toml` file (read later).
+fn scenario_arg(s: &str) -> Result<String, String> {
+    if Scenario::BUILTIN.contains(&s) || is_toml(s) {
+        Ok(s.to_string())
+    } else {
+        Err(unknown_scenario(s))
+    }
+}
+
 /// Loads a scenario by built-in name or from a TOML file.
 pub fn load_scenario(s: &str) -> anyhow::Result<Scenario> {
     if let Some(sc) = Scenario::builtin(s) {
         return Ok(sc);
     }
-    let path = PathBuf::from(s);
-    if path.extension().is_some_and(|e| e == "toml") {
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading scenario file {}", path.display()))?;
+    if is_toml(s) {
+        let text =
+            std::fs::read_to_string(s).with_context(|| format!("reading scenario file {s}"))?;
         return Ok(scenario_from_toml(s, &text)?);
     }
-    bail!(
-        "unknown scenario `{s}` (allowed: {}, or a FILE.toml)",
-        Scenario::BUILTIN.join(", ")
-    )
+    bail!("{}", unknown_scenario(s))
 }
 
 impl FlightOptions {

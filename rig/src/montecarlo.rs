@@ -24,12 +24,13 @@ pub const MAX_FLIGHTS: u64 = 1_000_000;
 
 /// `rig montecarlo` options.
 #[derive(clap::Args, Debug, Clone)]
+#[command(mut_arg("out", crate::cli::campaign_out))]
 pub struct MonteCarloArgs {
     #[command(flatten)]
     pub flight: FlightOptions,
     /// Controllers, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
-          value_parser = crate::cli::parse_controller)]
+          value_parser = crate::cli::closed_loop_parser())]
     pub controllers: Vec<ControllerKind>,
     /// Flights per controller, 1..=1000000.
     #[arg(short = 'n', long, default_value_t = 200)]

@@ -37,7 +37,8 @@ pub struct ProbeArgs {
     pub priority: u8,
     /// Scheduling policy: fifo (SCHED_FIFO at --priority; falls back to SCHED_OTHER with a
     /// warning where refused) or other (SCHED_OTHER, 1 ns timer slack).
-    #[arg(long, value_name = "POLICY", default_value = "fifo", value_parser = parse_policy)]
+    #[arg(long, value_name = "POLICY", default_value = "fifo",
+          value_parser = crate::cli::named_choice(&["fifo", "other"], Policy::parse))]
     pub policy: Policy,
     /// Keep the probe's CPU awake for the measurement with a SCHED_IDLE spinning thread, as
     /// `rig run` does for its CPU [default].
@@ -84,10 +85,6 @@ pub fn parse_priority(s: &str) -> Result<u8, String> {
         Ok(p) if (1..=99).contains(&p) => Ok(p),
         _ => Err(format!("`{s}` is not a valid priority (allowed: 1..=99)")),
     }
-}
-
-fn parse_policy(s: &str) -> Result<Policy, String> {
-    Policy::parse(s.trim()).ok_or_else(|| format!("unknown policy `{s}` (allowed: fifo, other)"))
 }
 
 /// Parses a CPU number this process is allowed to run on.

@@ -15,7 +15,7 @@ pub use host::{host_verdict, worst_misses, HostReport, NotRunReport, ProcMisses}
 pub use logs::LogsReport;
 pub use supervise::{Fault, Restart};
 
-use crate::cli::{parse_controller, parse_motor_speeds, FlightOptions};
+use crate::cli::{choice, named_choice, ControllerChoice, FlightOptions, OutputOptions};
 use crate::output;
 use anyhow::{bail, Context};
 use iceoryx2::port::publisher::Publisher;
@@ -23,9 +23,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use machine::Machine;
 use quadrig::config::RunConfig;
-use quadrig::control::ControllerKind;
 use quadrig::msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig::sim::{evaluate, MetricsReport};
+use quadrig_runtime::bridge::BackendKind;
 use quadrig_runtime::clock::{now_ns, sleep_for};
 use quadrig_runtime::handshake::{command, state, Command, Status};
 use quadrig_runtime::ipc::{self as svc, Qos};
@@ -47,21 +47,19 @@ pub struct RunArgs {
     #[command(flatten)]
     /// The flight (same flags as `rig sim`).
     pub flight: FlightOptions,
-    /// Controller: bc, smc, bsmc, fobsmc, pid, or open-loop (with --motor-speeds) [default: fobsmc].
-    #[arg(long, value_parser = parse_controller)]
-    pub controller: Option<ControllerKind>,
-    /// Constant motor speeds W1,W2,W3,W4 in rad/s for --controller open-loop (implies it).
-    #[arg(long, value_name = "W1,W2,W3,W4", value_parser = parse_motor_speeds)]
-    pub motor_speeds: Option<[f64; 4]>,
+    #[command(flatten)]
+    /// The controller (same flags as `rig sim`).
+    pub controller: ControllerChoice,
     /// realtime (time-triggered phases on the wall clock), lockstep (each process waits for
     /// its input; deterministic, bit-identical to `rig sim`) or event (plant on its timer,
     /// controller and mixer woken by events) [default: realtime].
-    #[arg(long, value_name = "MODE", value_parser = parse_mode)]
+    #[arg(long, value_name = "MODE", value_parser = choice(&MODES, Mode::name))]
     pub mode: Option<Mode>,
-    /// Phases of the controller and the mixer inside the period, as fractions of T
-    /// (`0.333,0.667`) or in microseconds (`300us,600us`) [default: T/3, 2T/3].
-    #[arg(long, value_name = "C,M")]
-    pub phases: Option<String>,
+    /// Phases of the controller and the mixer inside the period, as fractions of T in
+    /// (0, 1) (`0.333,0.667`) or in microseconds (`300us,600us`), 0 < C < M < T [default:
+    /// T/3, 2T/3].
+    #[arg(long, value_name = "C,M", value_parser = parse_phases)]
+    pub phases: Option<Phases>,
     /// Pin plant, controller and mixer to these CPUs (`0,1,1`; `-` leaves one unpinned,
     /// `-,-,-` all). Default in every mode: all three on the last CPU the
     /// launcher may use, since their phases never overlap; one CPU kept busy at 3x the rate
@@ -70,8 +68,8 @@ pub struct RunArgs {
     /// In lockstep the same pinning makes each hand-over a same-CPU wake-up (measured:
     /// 50,000 closed-loop steps/s pinned, 23,500 unpinned) [default: N,N,N with N the last
     /// allowed CPU].
-    #[arg(long, value_name = "P,C,M", allow_hyphen_values = true)]
-    pub cpus: Option<String>,
+    #[arg(long, value_name = "P,C,M", allow_hyphen_values = true, value_parser = parse_cpus)]
+    pub cpus: Option<[Option<usize>; 3]>,
     /// Do not keep the rig's CPUs awake. By default, in realtime and event mode with the
     /// processes pinned, the launcher runs one SCHED_IDLE spinning thread on each of their
     /// CPUs for the flight: it yields to everything, but stops the CPU from halting between
@@ -79,22 +77,16 @@ pub struct RunArgs {
     /// 1 kHz: wake-up p50 32 us -> 4 us, p99 150 us -> 10 us). It uses those CPUs' idle time.
     #[arg(long)]
     pub no_keep_awake: bool,
-    /// SCHED_FIFO priorities of plant, controller and mixer [default: 80,79,78].
-    #[arg(long, value_name = "P,C,M")]
-    pub prio: Option<String>,
-    /// Scheduling: auto (SCHED_FIFO in realtime and event mode, SCHED_OTHER in lockstep),
-    /// fifo or other [default: auto].
-    #[arg(long, value_name = "POLICY")]
-    pub sched: Option<String>,
-    /// Root folder for the fresh run directory [default: runs].
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
-    /// Print only the report JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
-    /// Skip the plots.
-    #[arg(long)]
-    pub no_plots: bool,
+    /// SCHED_FIFO priorities of plant, controller and mixer, each in 1..=99 (`-` leaves
+    /// a process at its own default) [default: 80,79,78].
+    #[arg(long, value_name = "P,C,M", allow_hyphen_values = true, value_parser = parse_prio)]
+    pub prio: Option<[Option<u8>; 3]>,
+    /// Scheduling policy of the three processes [default: auto].
+    #[arg(long, value_name = "POLICY", value_enum)]
+    pub sched: Option<Scheduling>,
+    #[command(flatten)]
+    /// The run directory's root, `--json`, `--no-plots` (same flags as `rig sim`).
+    pub output: OutputOptions,
     #[command(flatten)]
     pub rec: crate::cli::RecordingOptions,
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
@@ -122,8 +114,8 @@ pub struct RunArgs {
     /// JSON physics interface) or `native` (the rig's own protocol; docs/bridges.md). The
     /// controller and the mixer are the same processes whichever it is [default: sim].
     #[arg(long, value_name = "PLANT",
-          value_parser = clap::builder::PossibleValuesParser::new(quadrig_runtime::bridge::BackendKind::NAMES))]
-    pub plant: Option<String>,
+          value_parser = named_choice(BackendKind::NAMES, BackendKind::parse))]
+    pub plant: Option<BackendKind>,
     /// The bridge's far end: px4-mavlink `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or
     /// `udp:HOST:PORT`; ardupilot-json HOST:PORT (default 127.0.0.1:9002); native
     /// HOST:PORT (default 127.0.0.1:9100).
@@ -189,15 +181,133 @@ pub struct RunArgs {
     #[arg(long, value_name = "K", hide = true)]
     pub inject_every: Option<u64>,
     /// Diagnostic: the process that gets the injected delay [default: ctrl].
-    #[arg(long, value_name = "ROLE", hide = true)]
-    pub inject_into: Option<String>,
+    #[arg(long, value_name = "ROLE", hide = true, value_parser = choice(&Role::ALL, Role::name))]
+    pub inject_into: Option<Role>,
     /// Diagnostic: ROLE:N makes that process exit (status 3) after N cycles.
-    #[arg(long, value_name = "ROLE:N", hide = true)]
-    pub exit_after: Option<String>,
+    #[arg(long, value_name = "ROLE:N", hide = true, value_parser = parse_exit_after)]
+    pub exit_after: Option<(Role, u64)>,
 }
 
-fn parse_mode(s: &str) -> Result<Mode, String> {
-    Mode::parse(s).ok_or_else(|| format!("unknown mode `{s}` (allowed: realtime, lockstep, event)"))
+/// The modes `--mode` takes.
+const MODES: [Mode; 3] = [Mode::Realtime, Mode::Lockstep, Mode::Event];
+
+/// `--sched`: the scheduling policy of the three processes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Scheduling {
+    /// SCHED_FIFO in realtime and event mode, SCHED_OTHER in lockstep.
+    #[default]
+    Auto,
+    /// SCHED_FIFO at --prio (SCHED_OTHER, with a warning, where it is refused).
+    Fifo,
+    /// SCHED_OTHER with a 1 ns timer slack.
+    Other,
+}
+
+impl Scheduling {
+    /// Whether the processes ask for SCHED_FIFO in `mode`.
+    pub fn fifo(self, mode: Mode) -> bool {
+        match self {
+            Scheduling::Auto => mode != Mode::Lockstep,
+            Scheduling::Fifo => true,
+            Scheduling::Other => false,
+        }
+    }
+}
+
+/// The priorities of plant, controller and mixer without `--prio`.
+const DEFAULT_PRIO: [Option<u8>; 3] = [Some(80), Some(79), Some(78)];
+
+/// `--prio P,C,M`: SCHED_FIFO priorities in 1..=99, or `-`.
+fn parse_prio(s: &str) -> Result<[Option<u8>; 3], String> {
+    crate::cli::per_process(s, "a priority in 1..=99", |p| {
+        p.parse::<u8>().ok().filter(|p| (1..=99).contains(p))
+    })
+}
+
+/// `--cpus P,C,M`: CPUs this process may use (the children inherit its affinity), or `-`.
+fn parse_cpus(s: &str) -> Result<[Option<usize>; 3], String> {
+    let allowed = crate::probe_cmd::allowed_cpus();
+    let what = if allowed.is_empty() {
+        "a CPU number".to_string()
+    } else {
+        format!(
+            "a CPU this process may use ({})",
+            crate::doctor::format_cpu_list(&allowed)
+        )
+    };
+    crate::cli::per_process(s, &what, |p| {
+        p.parse::<usize>()
+            .ok()
+            .filter(|c| allowed.is_empty() || allowed.contains(c))
+    })
+}
+
+/// One phase of `--phases`: a fraction of the period or a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Phase {
+    /// A fraction of the period T, in (0, 1).
+    Fraction(f64),
+    /// Microseconds after the period's start, > 0.
+    Micros(f64),
+}
+
+impl Phase {
+    /// Nanoseconds after the period's start, for a period of `period_ns`.
+    fn ns(self, period_ns: u64) -> u64 {
+        match self {
+            Phase::Fraction(f) => (f * period_ns as f64).round() as u64,
+            Phase::Micros(us) => (us * 1000.0).round() as u64,
+        }
+    }
+}
+
+/// `--phases C,M`: where the controller's and the mixer's slots start in the period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Phases {
+    /// The controller's.
+    pub c: Phase,
+    /// The mixer's.
+    pub m: Phase,
+}
+
+/// Parses `--phases C,M`, each a fraction of T in (0, 1) or microseconds (`300us`); that
+/// they fit the period (0 < C < M < T) is checked once the rate is known ([`phases`]).
+fn parse_phases(s: &str) -> Result<Phases, String> {
+    let bad = || {
+        format!(
+            "expected C,M: fractions of T in (0, 1) (`0.333,0.667`) or microseconds > 0 \
+             (`300us,600us`), got `{s}`"
+        )
+    };
+    let one = |p: &str| -> Result<Phase, String> {
+        let (v, us) = match p.strip_suffix("us") {
+            Some(us) => (us.trim().parse::<f64>(), true),
+            None => (p.parse::<f64>(), false),
+        };
+        match v {
+            Ok(v) if us && v.is_finite() && v > 0.0 => Ok(Phase::Micros(v)),
+            Ok(v) if !us && v > 0.0 && v < 1.0 => Ok(Phase::Fraction(v)),
+            _ => Err(bad()),
+        }
+    };
+    match s.split(',').map(str::trim).collect::<Vec<_>>()[..] {
+        [c, m] => Ok(Phases {
+            c: one(c)?,
+            m: one(m)?,
+        }),
+        _ => Err(bad()),
+    }
+}
+
+/// Parses `--exit-after ROLE:N`.
+fn parse_exit_after(s: &str) -> Result<(Role, u64), String> {
+    let (r, n) = s
+        .split_once(':')
+        .ok_or_else(|| format!("expected ROLE:N, got `{s}`"))?;
+    let n = n
+        .parse::<u64>()
+        .map_err(|_| format!("`{n}`: N is not a number of cycles"))?;
+    Ok((parse_role(r)?, n))
 }
 
 fn parse_probe_seconds(s: &str) -> Result<f64, String> {
@@ -238,11 +348,11 @@ fn parse_miss_fraction(s: &str) -> Result<f64, String> {
     }
 }
 
-fn parse_role(s: &str) -> anyhow::Result<Role> {
+fn parse_role(s: &str) -> Result<Role, String> {
     Role::ALL
         .into_iter()
         .find(|r| r.name() == s)
-        .with_context(|| format!("unknown process `{s}` (allowed: plant, ctrl, mixer)"))
+        .ok_or_else(|| format!("unknown process `{s}` (allowed: plant, ctrl, mixer)"))
 }
 
 /// The timing section of the report.
@@ -342,45 +452,13 @@ pub struct RunOutcome {
     pub report: RunReport,
 }
 
-fn triple<T: std::str::FromStr>(s: &str, what: &str) -> anyhow::Result<[Option<T>; 3]> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != 3 {
-        bail!("--{what}: expected three comma-separated values P,C,M, got `{s}`");
-    }
-    let mut out = [None, None, None];
-    for (i, p) in parts.iter().enumerate() {
-        if *p != "-" {
-            out[i] = Some(
-                p.parse()
-                    .map_err(|_| anyhow::anyhow!("--{what}: `{p}` is not valid"))?,
-            );
-        }
-    }
-    Ok(out)
-}
-
-fn phases(s: Option<&str>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
-    let Some(s) = s else {
+/// The controller's and the mixer's phases in ns for a period of `period_ns` (`--phases`,
+/// default T/3 and 2T/3), checked to fit: 0 < C < M < T.
+fn phases(p: Option<Phases>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
+    let Some(p) = p else {
         return Ok((period_ns / 3, 2 * period_ns / 3));
     };
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != 2 {
-        bail!("--phases: expected C,M (fractions of T, or microseconds with `us`), got `{s}`");
-    }
-    let one = |p: &str| -> anyhow::Result<u64> {
-        if let Some(us) = p.strip_suffix("us") {
-            let v: f64 = us
-                .parse()
-                .with_context(|| format!("--phases: `{p}` is not a number"))?;
-            Ok((v * 1000.0).round() as u64)
-        } else {
-            let v: f64 = p
-                .parse()
-                .with_context(|| format!("--phases: `{p}` is not a number"))?;
-            Ok((v * period_ns as f64).round() as u64)
-        }
-    };
-    let (c, m) = (one(parts[0])?, one(parts[1])?);
+    let (c, m) = (p.c.ns(period_ns), p.m.ns(period_ns));
     if !(0 < c && c < m && m < period_ns) {
         bail!("--phases: need 0 < C < M < T (T = {period_ns} ns), got C = {c} ns, M = {m} ns");
     }
@@ -388,20 +466,7 @@ fn phases(s: Option<&str>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
 }
 
 pub(crate) fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
-    let controller = match (a.controller, a.motor_speeds) {
-        (None, Some(_)) => Some(ControllerKind::OpenLoop),
-        (Some(k), Some(_)) if k != ControllerKind::OpenLoop => {
-            bail!(
-                "--motor-speeds is only for --controller open-loop (got {})",
-                k.as_str()
-            )
-        }
-        (Some(ControllerKind::OpenLoop), None) => {
-            bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
-        }
-        (k, _) => k,
-    };
-    a.flight.resolve(controller, a.motor_speeds)
+    a.controller.resolve(&a.flight)
 }
 
 fn find_binaries(a: &RunArgs) -> anyhow::Result<[PathBuf; 3]> {
@@ -657,35 +722,14 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let cfg = resolve(a)?;
     let mode = a.mode.unwrap_or_default();
     let period_ns = (cfg.sim.period() * 1e9).round() as u64;
-    let (phase_c, phase_m) = phases(a.phases.as_deref(), period_ns)?;
-    let fifo = match a.sched.as_deref().unwrap_or("auto") {
-        "auto" => mode != Mode::Lockstep,
-        "fifo" => true,
-        "other" => false,
-        s => bail!("--sched: unknown policy `{s}` (allowed: auto, fifo, other)"),
-    };
-    let prio = triple::<u8>(a.prio.as_deref().unwrap_or("80,79,78"), "prio")?;
-    for p in prio.iter().flatten() {
-        if !(1..=99).contains(p) {
-            bail!("--prio: {p} is outside 1..=99");
-        }
-    }
-    let cpus = match &a.cpus {
-        Some(s) => triple::<usize>(s, "cpus")?,
-        None => [quadrig_runtime::sched::last_allowed_cpu(); 3],
-    };
-    let exit_after = match &a.exit_after {
-        Some(s) => {
-            let (r, n) = s.split_once(':').context("--exit-after: expected ROLE:N")?;
-            Some((
-                parse_role(r)?,
-                n.parse::<u64>()
-                    .context("--exit-after: N is not a number")?,
-            ))
-        }
-        None => None,
-    };
-    let inject_role = parse_role(a.inject_into.as_deref().unwrap_or("ctrl"))?;
+    let (phase_c, phase_m) = phases(a.phases, period_ns)?;
+    let fifo = a.sched.unwrap_or_default().fifo(mode);
+    let prio = a.prio.unwrap_or(DEFAULT_PRIO);
+    let cpus = a
+        .cpus
+        .unwrap_or([quadrig_runtime::sched::last_allowed_cpu(); 3]);
+    let exit_after = a.exit_after;
+    let inject_role = a.inject_into.unwrap_or(Role::Ctrl);
     let ready_timeout = a.ready_timeout.unwrap_or(20.0);
     let bins = if a.external {
         None
@@ -748,9 +792,8 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         p.sched.priority = prio[0].unwrap_or(80);
         p
     });
-    let root = a.out.clone().unwrap_or_else(|| PathBuf::from("runs"));
     let dir = output::fresh_run_dir(
-        &root,
+        &a.output.out,
         &format!(
             "run-{}-{}-{}",
             cfg.scenario.name,
@@ -808,7 +851,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
             if role == Role::Plant {
                 args.extend([
                     "--backend".into(),
-                    a.plant.clone().unwrap_or_else(|| "sim".into()),
+                    a.plant.unwrap_or(BackendKind::Sim).as_str().into(),
                 ]);
                 if let Some(p) = &a.plant_addr {
                     args.extend(["--peer".into(), p.clone()]);
@@ -866,7 +909,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         (Some(addr), None) => {
             match crate::live::Live::start(addr, &prefix, &dir, period_ns, &pinned) {
                 Ok(l) => {
-                    if !a.json {
+                    if !a.output.json {
                         eprintln!(
                             "rig run: live on ws://{} (Foxglove: Open connection)",
                             l.addr()
@@ -941,7 +984,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         };
         // Progress on a terminal (nothing with --json or off a terminal).
         let mut progress = supervise::FlightProgress::new(
-            crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.json),
+            crate::progress::Progress::new(cfg.sim.cycles() as u64 + 1, a.output.json),
             &prefix,
         );
         let (f, res) = supervise::supervise(
@@ -1302,7 +1345,7 @@ fn gather(
         &dir.join("timing.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
-    if !a.no_plots && !merged.rows.is_empty() {
+    if a.output.plots() && !merged.rows.is_empty() {
         let title = format!(
             "{} / {} / rig {}",
             cfg.scenario.name,
@@ -1500,7 +1543,7 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let out = execute(&a)?;
-    if a.json {
+    if a.output.json {
         println!("{}", serde_json::to_string_pretty(&out.report)?);
     } else {
         print!("{}", render(&out.report));

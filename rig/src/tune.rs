@@ -30,6 +30,7 @@ pub const SWEEP_KIND: &str = "sweep-alpha-tuned";
 
 /// `rig tune` options.
 #[derive(clap::Args, Debug, Clone)]
+#[command(mut_arg("out", crate::cli::campaign_out))]
 pub struct TuneArgs {
     #[command(flatten)]
     pub flight: FlightOptions,
@@ -44,7 +45,7 @@ pub struct TuneArgs {
 pub struct TuneOptions {
     /// Controllers to tune, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
-          value_parser = crate::cli::parse_controller)]
+          value_parser = crate::cli::closed_loop_parser())]
     pub controllers: Vec<ControllerKind>,
     /// Scenarios of the training set, comma-separated (built-in names) [default: --scenario,
     /// else fixed-point].

@@ -334,6 +334,92 @@ fn bad_input_is_refused_with_field_and_range() {
     );
 }
 
+/// A bare `rig` prints the short usage (the subcommands, one line each, and the command
+/// of a first flight) on stderr and exits 2, like any usage error: it starts no flight and
+/// writes nothing.
+#[test]
+fn a_bare_rig_prints_its_usage_and_starts_nothing() {
+    let d = tmp("bare");
+    std::fs::create_dir_all(&d).expect("tmp");
+    let start = std::time::Instant::now();
+    let o = Command::new(bin_dir().join("rig"))
+        .current_dir(&d)
+        .output()
+        .expect("run rig");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        o.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    for s in [
+        "Usage: rig <COMMAND>",
+        "\n  sim ",
+        "\n  run ",
+        "\n  bench ",
+        "First flight: `rig run`",
+        "`rig sim`",
+    ] {
+        assert!(err.contains(s), "usage lacks `{s}`:\n{err}");
+    }
+    assert!(
+        start.elapsed() < std::time::Duration::from_secs(5),
+        "a bare rig took {:?}: did it fly?",
+        start.elapsed()
+    );
+    let left: Vec<_> = std::fs::read_dir(&d).expect("tmp").collect();
+    assert!(left.is_empty(), "a bare rig wrote {left:?}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A choice or list flag with a wrong value is refused by the parser (exit 2), naming
+/// the flag and the allowed values, before anything is resolved or written.
+#[test]
+fn choice_and_list_flags_are_refused_at_parse_time() {
+    for (args, must_say) in [
+        (
+            &["run", "--sched", "rr"][..],
+            &["--sched", "auto, fifo, other"][..],
+        ),
+        (
+            &["run", "--mode", "fast"],
+            &["--mode", "realtime, lockstep, event"],
+        ),
+        (&["run", "--prio", "0,79,78"], &["--prio", "1..=99"]),
+        (&["run", "--cpus", "-,100000,-"], &["--cpus", "`100000`"]),
+        (&["run", "--phases", "0.3"], &["--phases", "C,M"]),
+        (&["run", "--plant", "gazebo"], &["--plant", "px4-mavlink"]),
+        (
+            &["sim", "--controller", "lqr"],
+            &["--controller", "open-loop"],
+        ),
+        (
+            &["sim", "--fo-method", "caputo"],
+            &["--fo-method", "gl-full"],
+        ),
+    ] {
+        let out = tmp("parse-refused");
+        let out_s = out.display().to_string();
+        // --print-config: were the value let through, nothing would fly.
+        let mut argv = args.to_vec();
+        argv.extend(["--out", &out_s]);
+        if args[0] == "run" {
+            argv.push("--print-config");
+        }
+        let o = rig(&argv);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        for s in must_say {
+            assert!(
+                err.contains(s),
+                "{args:?}: error does not say `{s}`:\n{err}"
+            );
+        }
+        assert!(!out.exists(), "{args:?}: {} was written", out.display());
+    }
+}
+
 /// `rig run` flags out of range are refused, naming the flag and its range, before any
 /// process starts or anything is written.
 #[test]

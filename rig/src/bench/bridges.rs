@@ -8,7 +8,7 @@
 //! state answers this command), so it includes the peer's step: microseconds for the
 //! Rust simulator, about a millisecond for RotorPy's integrator.
 
-use crate::cli::FlightOptions;
+use crate::cli::{ControllerChoice, FlightOptions, OutputOptions};
 use crate::run::{self, RunArgs};
 use anyhow::Context;
 use quadrig::control::ControllerKind;
@@ -187,14 +187,16 @@ fn measure(
             duration: Some(seconds),
             ..FlightOptions::default()
         },
-        controller: Some(ControllerKind::Fobsmc),
+        controller: ControllerChoice::closed_loop(ControllerKind::Fobsmc),
         mode: Some(Mode::Lockstep),
-        plant: Some(kind.as_str().into()),
-        out: Some(dir.to_path_buf()),
-        no_plots: true,
+        plant: Some(kind),
+        output: OutputOptions {
+            out: dir.to_path_buf(),
+            json: true,
+            no_plots: true,
+        },
         bin_dir: Some(peers.bin_dir.clone()),
         probe_seconds: Some(0.0),
-        json: true,
         ..RunArgs::default()
     };
     let cfg = run::resolve(&args)?;
