@@ -220,22 +220,23 @@ pub fn closed_loop_parser() -> impl TypedValueParser<Value = ControllerKind> {
 }
 
 /// Parses a list of one value per process, `P,C,M` (plant, controller, mixer), each
-/// either `-` (none: that process keeps its default) or a value `one` accepts; `what`
-/// says what each value is and its allowed range, for the error.
+/// either `-` (none: that process keeps its default) or a value `one` accepts (its error
+/// says why not); `what` says what each value is, for the error.
 pub fn per_process<T>(
     s: &str,
     what: &str,
-    one: impl Fn(&str) -> Option<T>,
+    one: impl Fn(&str) -> Result<T, String>,
 ) -> Result<[Option<T>; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let bad = || format!("expected P,C,M: three comma-separated values, each {what} or -");
     if parts.len() != 3 {
-        return Err(bad());
+        return Err(format!(
+            "expected P,C,M: three comma-separated values, each {what} or -"
+        ));
     }
     let mut out = [None, None, None];
     for (slot, p) in out.iter_mut().zip(parts) {
         if p != "-" {
-            *slot = Some(one(p).ok_or_else(|| format!("`{p}` is not allowed ({})", bad()))?);
+            *slot = Some(one(p).map_err(|e| format!("{e} (P,C,M: each {what} or -)"))?);
         }
     }
     Ok(out)

@@ -220,26 +220,16 @@ const DEFAULT_PRIO: [Option<u8>; 3] = [Some(80), Some(79), Some(78)];
 /// `--prio P,C,M`: SCHED_FIFO priorities in 1..=99, or `-`.
 fn parse_prio(s: &str) -> Result<[Option<u8>; 3], String> {
     crate::cli::per_process(s, "a priority in 1..=99", |p| {
-        p.parse::<u8>().ok().filter(|p| (1..=99).contains(p))
+        p.parse::<u8>()
+            .ok()
+            .filter(|p| (1..=99).contains(p))
+            .ok_or_else(|| format!("`{p}` is not a priority in 1..=99"))
     })
 }
 
 /// `--cpus P,C,M`: CPUs this process may use (the children inherit its affinity), or `-`.
 fn parse_cpus(s: &str) -> Result<[Option<usize>; 3], String> {
-    let allowed = crate::probe_cmd::allowed_cpus();
-    let what = if allowed.is_empty() {
-        "a CPU number".to_string()
-    } else {
-        format!(
-            "a CPU this process may use ({})",
-            crate::doctor::format_cpu_list(&allowed)
-        )
-    };
-    crate::cli::per_process(s, &what, |p| {
-        p.parse::<usize>()
-            .ok()
-            .filter(|c| allowed.is_empty() || allowed.contains(c))
-    })
+    crate::cli::per_process(s, "a CPU this process may use", crate::probe_cmd::parse_cpu)
 }
 
 /// One phase of `--phases`: a fraction of the period or a time.
