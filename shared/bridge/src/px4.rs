@@ -14,7 +14,7 @@
 //! and resets) and [`to_plant_state`] (a sample to the rig's [`PlantState`]).
 
 use super::{
-    check_config, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    check_config, poll, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
@@ -38,6 +38,11 @@ use std::time::{Duration, Instant};
 pub const HIL_STATE_QUATERNION_ID: u32 = 115;
 /// Largest buffered input before the framer gives up on it (a peer sending garbage).
 const MAX_BUFFER: usize = 1 << 16;
+/// Bytes one read from the link takes at most.
+const READ_CHUNK: usize = 4096;
+/// Reads from the link one step makes at most (datagrams, or chunks of at most
+/// [`READ_CHUNK`] bytes over TCP: 64 KiB a step).
+pub const DRAIN_READS: u32 = 16;
 /// A state whose time goes back by more than this is a simulator reset, us; less is a
 /// reordered state and is dropped.
 pub const RESET_BACKWARDS_US: u64 = 1_000_000;
@@ -56,13 +61,26 @@ pub fn crc_x25(mut crc: u16, bytes: &[u8]) -> u16 {
 /// MAVLink 1 and 2 frames out of a byte stream. Whatever cannot be a valid frame (junk
 /// between frames, a bad checksum, an unknown message or a payload that does not parse)
 /// is dropped and counted in [`Framer::bad`].
+///
+/// The work is linear in the bytes pushed: the bytes consumed are passed over with an
+/// offset and moved out once per [`Framer::push`] (counted in [`Framer::shifted`]), a
+/// scan never passes a byte twice, and a failed candidate costs at most one frame's
+/// checksum.
 #[derive(Debug, Default)]
 pub struct Framer {
     buf: Vec<u8>,
+    /// Where the bytes not yet consumed start in `buf`.
+    head: usize,
+    /// A run of junk bytes (no frame marker) has been dropped and counted, and has not
+    /// ended yet: the junk before the next marker belongs to it.
+    in_junk: bool,
     /// Frames (or runs of junk bytes) dropped as malformed.
     pub bad: u64,
     /// Frames decoded.
     pub good: u64,
+    /// Bytes moved to the front of the buffer, once per push, to make room: the framer's
+    /// copying work, at most the bytes waiting at each push.
+    pub shifted: u64,
 }
 
 impl Framer {
@@ -77,6 +95,13 @@ impl Framer {
     /// Appends received bytes. A buffer that grows past 64 KiB without a frame is dropped
     /// (counted bad).
     pub fn push(&mut self, bytes: &[u8]) {
+        if self.head > 0 {
+            let rest = self.buf.len() - self.head;
+            self.buf.copy_within(self.head.., 0);
+            self.buf.truncate(rest);
+            self.shifted += rest as u64;
+            self.head = 0;
+        }
         if self.buf.len() + bytes.len() > MAX_BUFFER {
             self.buf.clear();
             self.bad += 1;
@@ -89,23 +114,35 @@ impl Framer {
 
     /// Bytes waiting for the rest of a frame.
     pub fn pending(&self) -> usize {
-        self.buf.len()
+        self.buf.len() - self.head
     }
 
     /// The next complete, valid message, `None` when more bytes are needed.
     pub fn next_message(&mut self) -> Option<MavMessage> {
         loop {
-            let start = self
-                .buf
+            let rest = self.buf.get(self.head..)?;
+            let Some(start) = rest
                 .iter()
-                .position(|b| *b == mavlink::MAV_STX_V2 || *b == mavlink::MAV_STX)?;
-            if start > 0 {
-                self.buf.drain(..start);
+                .position(|b| *b == mavlink::MAV_STX_V2 || *b == mavlink::MAV_STX)
+            else {
+                // Junk to the end: dropped now (counted once per run), so that no byte is
+                // scanned twice.
+                if !rest.is_empty() && !self.in_junk {
+                    self.bad += 1;
+                    self.in_junk = true;
+                }
+                self.head = self.buf.len();
+                return None;
+            };
+            if start > 0 && !self.in_junk {
                 self.bad += 1;
             }
-            let (hdr, id, version) = match *self.buf.first()? {
+            self.in_junk = false;
+            self.head += start;
+            let frame = &self.buf[self.head..];
+            let (hdr, id, version) = match *frame.first()? {
                 mavlink::MAV_STX_V2 => {
-                    let h = self.buf.get(..10)?;
+                    let h = frame.get(..10)?;
                     (
                         10,
                         u32::from_le_bytes([h[7], h[8], h[9], 0]),
@@ -113,14 +150,14 @@ impl Framer {
                     )
                 }
                 _ => {
-                    let h = self.buf.get(..6)?;
+                    let h = frame.get(..6)?;
                     (6, u32::from(h[5]), MavlinkVersion::V1)
                 }
             };
-            let len = usize::from(self.buf[1]);
-            let signed = version == MavlinkVersion::V2 && self.buf[2] & 1 != 0;
+            let len = usize::from(frame[1]);
+            let signed = version == MavlinkVersion::V2 && frame[2] & 1 != 0;
             let total = hdr + len + 2 + if signed { 13 } else { 0 };
-            let frame = self.buf.get(..total)?;
+            let frame = frame.get(..total)?;
             let crc = crc_x25(
                 crc_x25(0xffff, &frame[1..hdr + len]),
                 &[MavMessage::extra_crc(id)],
@@ -133,13 +170,13 @@ impl Framer {
             };
             match msg {
                 Some(m) => {
-                    self.buf.drain(..total);
+                    self.head += total;
                     self.good += 1;
                     return Some(m);
                 }
                 None => {
                     // Not a frame after all: resynchronise on the next marker.
-                    self.buf.drain(..1);
+                    self.head += 1;
                     self.bad += 1;
                 }
             }
@@ -174,6 +211,9 @@ pub struct Px4Counts {
     pub off_period: u64,
     /// Samples completed without the HIL_SENSOR of their time (the newest gyro held).
     pub gyro_held: u64,
+    /// Steps that used up their reads ([`DRAIN_READS`]) before a sample came: the
+    /// simulator sent faster than the rig reads; the rest was read the step after.
+    pub read_capped: u64,
 }
 
 /// Messages to samples: keeps the newest state and gyro, drops repeated and reordered
@@ -438,6 +478,8 @@ pub struct Px4Bridge {
     seq: u8,
     out: Vec<u8>,
     last_heartbeat: Option<Instant>,
+    /// Reads left in this step's budget ([`DRAIN_READS`]).
+    reads_left: u32,
 }
 
 impl Px4Bridge {
@@ -457,9 +499,7 @@ impl Px4Bridge {
         let remote = resolve(addr, hostport)?;
         let sock_err = socket_error(addr);
         let link = if udp {
-            let s = udp_to(addr, remote)?;
-            s.set_nonblocking(true).map_err(&sock_err)?;
-            Link::Udp(s)
+            Link::Udp(udp_to(addr, remote)?)
         } else {
             let start = Instant::now();
             let stream = loop {
@@ -501,6 +541,7 @@ impl Px4Bridge {
             seq: 0,
             out: Vec::with_capacity(512),
             last_heartbeat: None,
+            reads_left: DRAIN_READS,
         })
     }
 
@@ -590,18 +631,23 @@ impl Px4Bridge {
         }))
     }
 
-    /// Reads whatever the socket holds into the framer and the assembler, without
-    /// blocking.
+    /// Reads what the socket holds into the framer and the assembler, without blocking,
+    /// at most the reads left in this step's budget (`reads_left`): what a flooding peer
+    /// sends beyond it stays in the socket for the next step.
     fn drain(&mut self) -> Result<(), BackendError> {
-        let mut buf = [0u8; 4096];
-        while !self.closed {
+        let mut buf = [0u8; READ_CHUNK];
+        while !self.closed && self.reads_left > 0 {
             let r = match &mut self.link {
                 Link::Tcp(s) => s.read(&mut buf),
                 Link::Udp(s) => s.recv(&mut buf),
             };
             match r {
                 Ok(0) if matches!(self.link, Link::Tcp(_)) => self.close(),
-                Ok(n) => self.framer.push(&buf[..n]),
+                Ok(n) => {
+                    self.reads_left -= 1;
+                    self.framer.push(&buf[..n]);
+                    self.frames_in();
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e)
@@ -615,44 +661,47 @@ impl Px4Bridge {
                 Err(e) => return Err(BackendError::Link(format!("{}: {e}", self.addr))),
             }
         }
+        Ok(())
+    }
+
+    /// Every complete message in the framer, into the assembler.
+    fn frames_in(&mut self) {
         while let Some(m) = self.framer.next_message() {
             self.watch.stats.received += 1;
             self.asm.push(&m);
         }
-        Ok(())
     }
 
-    /// Waits until the socket is readable or `ns` pass.
-    fn wait_readable(&self, ns: u64) {
-        let mut p = libc::pollfd {
-            fd: self.link.fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: (ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: one valid pollfd and a valid timespec, both on the stack for the call.
-        unsafe {
-            libc::ppoll(&mut p, 1, &ts, std::ptr::null());
-        }
-    }
-
-    /// The next sample newer than the one answered, waiting at most `timeout`.
-    fn await_sample(&mut self, timeout: Duration) -> Result<Option<Sample>, BackendError> {
+    /// The next sample newer than the one answered, waiting at most `timeout`. A step
+    /// reads at most [`DRAIN_READS`] times: a peer that floods the link ends the wait
+    /// early, the step takes what it has and the next one reads on (counted in
+    /// `read_capped`). The wait for the first state (`first`, up to the connect timeout)
+    /// reads on in batches of [`DRAIN_READS`], checking its deadline between them.
+    fn await_sample(
+        &mut self,
+        timeout: Duration,
+        first: bool,
+    ) -> Result<Option<Sample>, BackendError> {
         let start = now_ns();
         let end = start.saturating_add(timeout.as_nanos() as u64);
+        self.reads_left = DRAIN_READS;
         loop {
             self.drain()?;
             if let Some(s) = self.asm.take(false) {
                 return Ok(Some(s));
             }
-            let now = now_ns();
-            if now >= end || self.closed || termination_requested() {
+            if self.reads_left == 0 && !first {
+                self.asm.counts.read_capped += 1;
                 return Ok(self.asm.take(true));
             }
-            self.wait_readable((end - now).min(5_000_000));
+            if now_ns() >= end || self.closed || termination_requested() {
+                return Ok(self.asm.take(true));
+            }
+            if self.reads_left == 0 {
+                self.reads_left = DRAIN_READS;
+            } else {
+                poll::wait_readable(self.link.fd(), end);
+            }
         }
     }
 }
@@ -683,7 +732,7 @@ impl PlantBackend for Px4Bridge {
             let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
             self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
         }
-        let sample = self.await_sample(timeout)?;
+        let sample = self.await_sample(timeout, cmd.is_none())?;
         let now = now_ns();
         let got = sample.and_then(|s| {
             let origin = *self
