@@ -835,6 +835,71 @@ mod tests {
         assert_eq!(fr.pending(), 0);
     }
 
+    /// 64 KiB of garbage that is all frame markers (each byte a candidate whose header
+    /// claims a signed 253-byte payload), read in 4 KiB chunks as the bridge reads, then
+    /// a frame: the frame is found, and the bytes moved are at most one longest frame per
+    /// push, not the square of what waits (`drain(..1)` moved about 4096^2 / 2 bytes per
+    /// push here, and 2^31 for 64 KiB pushed at once).
+    #[test]
+    fn framer_resynchronises_in_linear_work() {
+        let f = frame(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
+        for garbage in [vec![mavlink::MAV_STX_V2; 1 << 16], {
+            // Markers of both versions between bytes of every value.
+            (0..1u32 << 16)
+                .map(|i| match i % 3 {
+                    0 => mavlink::MAV_STX_V2,
+                    1 => mavlink::MAV_STX,
+                    _ => (i.wrapping_mul(2_654_435_761) >> 24) as u8,
+                })
+                .collect()
+        }] {
+            let mut fr = Framer::new();
+            let mut pushes = 0u64;
+            for c in garbage.chunks(4096) {
+                fr.push(c);
+                pushes += 1;
+                assert!(fr.next_message().is_none());
+            }
+            // A candidate near the end waits for the bytes its header claims: the stream
+            // goes on (zeros here), and then each is checked and dropped.
+            fr.push(&f);
+            assert!(fr.next_message().is_none());
+            fr.push(&[0; 300]);
+            pushes += 2;
+            let m = fr.next_message().expect("the frame after the garbage");
+            assert!(matches!(m, MavMessage::HIL_STATE_QUATERNION(s) if s.time_usec == 4000));
+            assert_eq!(fr.good, 1);
+            assert!(fr.bad > 1000, "every failed candidate is counted: {}", fr.bad);
+            // At most one longest frame (280 bytes) waits at each push.
+            assert!(
+                fr.shifted <= pushes * 280,
+                "{} bytes moved in {pushes} pushes",
+                fr.shifted
+            );
+            assert!(fr.next_message().is_none());
+            assert_eq!(fr.pending(), 0, "the zeros are junk, dropped");
+        }
+    }
+
+    #[test]
+    fn a_run_of_junk_is_counted_once_across_pushes() {
+        let f = frame(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
+        let mut fr = Framer::new();
+        fr.push(b"ab");
+        assert!(fr.next_message().is_none());
+        assert_eq!((fr.bad, fr.pending()), (1, 0), "junk is dropped at once");
+        fr.push(b"cd");
+        assert!(fr.next_message().is_none());
+        fr.push(b"ef");
+        fr.push(&f);
+        assert!(fr.next_message().is_some());
+        assert_eq!((fr.bad, fr.good), (1, 1), "one run of junk, one frame");
+        fr.push(b"gh");
+        fr.push(&f);
+        assert!(fr.next_message().is_some());
+        assert_eq!((fr.bad, fr.good), (2, 2));
+    }
+
     #[test]
     fn assembler_pairs_state_and_gyro_and_counts_time() {
         let mut a = Assembler::new(RatesFrom::HilSensor, 0.004);
