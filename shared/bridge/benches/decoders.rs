@@ -77,10 +77,11 @@ fn hil_sensor(t: u64) -> MavMessage {
 fn px4_hil_state_frame(b: Bencher) {
     let bytes = frames(&[hil_state(4000)]);
     let mut framer = Framer::new();
-    b.counter(BytesCount::of_slice(&bytes)).bench_local(move || {
-        framer.push(black_box(&bytes));
-        framer.next_message()
-    });
+    b.counter(BytesCount::of_slice(&bytes))
+        .bench_local(move || {
+            framer.push(black_box(&bytes));
+            framer.next_message()
+        });
 }
 
 /// PX4: one period's HIL_SENSOR and HIL_STATE_QUATERNION (two MAVLink 2 frames):
@@ -101,7 +102,7 @@ fn px4_period_to_state(b: Bencher) {
     b.counter(BytesCount::of_slice(&periods[0]))
         .bench_local(move || {
             // Time runs on (a new assembler each lap of the 64 periods).
-            if k % periods.len() == 0 {
+            if k.is_multiple_of(periods.len()) {
                 asm = Assembler::new(RatesFrom::HilSensor, 0.004);
             }
             framer.push(black_box(&periods[k % periods.len()]));
@@ -155,7 +156,7 @@ fn native_state_through_receiver(b: Bencher) {
     let mut k = 0usize;
     b.counter(BytesCount::of_slice(&stream[0]))
         .bench_local(move || {
-            if k % stream.len() == 0 {
+            if k.is_multiple_of(stream.len()) {
                 rx = Receiver::new(77);
             }
             let v = rx.offer(black_box(&stream[k % stream.len()]));

@@ -7,17 +7,13 @@
 //! A counting global allocator counts, per thread, only while that thread's flag is set:
 //! the harness's threads and the far ends' threads cannot disturb a count.
 
-use mavlink::dialects::common::{
-    MavMessage, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
-};
+use mavlink::dialects::common::{MavMessage, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA};
 use quadrig::bridge::RatesFrom;
 use quadrig::config::{Overrides, RunConfig};
 use quadrig::frames::Geodetic;
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig_bridge::ardupilot::{decode_servo, decode_state, to_plant_state, ArdupilotBridge};
-use quadrig_bridge::native::wire::{
-    self, Command, Frame, Header, Receiver, State, MAX_FRAME,
-};
+use quadrig_bridge::native::wire::{self, Command, Frame, Header, Receiver, State, MAX_FRAME};
 use quadrig_bridge::native::{serve, NativeBridge, StateMerge};
 use quadrig_bridge::px4::{self, Assembler, Framer, Px4Bridge};
 use quadrig_bridge::BridgeOptions;
@@ -97,7 +93,8 @@ fn python_reply(t: f64) -> String {
 #[test]
 fn ardupilot_replies_decode_without_allocating() {
     let good = python_reply(2.504);
-    let head = r#""imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,0],"velocity":[0,0,0]"#;
+    let head =
+        r#""imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,0],"velocity":[0,0,0]"#;
     let replies: Vec<(String, bool)> = vec![
         (good.clone(), true),
         (
@@ -132,7 +129,12 @@ fn ardupilot_replies_decode_without_allocating() {
     run();
     let (ok, n) = count(|| (0..200).map(|_| run()).sum::<usize>());
     assert_eq!(ok, 200 * 3);
-    assert_eq!(n, 0, "{n} allocations decoding {} replies", 200 * (replies.len() + 1));
+    assert_eq!(
+        n,
+        0,
+        "{n} allocations decoding {} replies",
+        200 * (replies.len() + 1)
+    );
 }
 
 fn frame_bytes(msgs: &[MavMessage]) -> Vec<u8> {
@@ -200,7 +202,11 @@ fn px4_frames_assemble_without_allocating() {
     let ((), n) = count(|| rest.iter().for_each(|c| feed(c)));
     assert_eq!(n, 0, "{n} allocations framing {} bytes", stream.len());
     assert!(states > 1900, "{states} states");
-    assert!(framer.bad >= 20, "the corrupted frames are counted: {}", framer.bad);
+    assert!(
+        framer.bad >= 20,
+        "the corrupted frames are counted: {}",
+        framer.bad
+    );
 }
 
 fn to_plant_px4(s: &px4::Sample, home: &Geodetic) -> bool {

@@ -26,13 +26,17 @@
 //! (`out_of_order`, dropped); further behind, the physics was reset: counted in `resets`,
 //! the reply is used, and with `origin = "first-fix"` its position is the new origin.
 //! Anything that is not such a JSON object (not JSON, wrong types, a required field
-//! missing, a non-finite number) is counted `bad` and dropped.
+//! missing, a non-finite number) is counted `bad` and dropped. The reply is decoded
+//! without allocating ([`decode_state`], a strict JSON scanner in `reply.rs`), and every
+//! receive waits in one `ppoll` on the non-blocking socket.
 //!
 //! In lockstep each step waits for its reply, re-sending the same packet (same frame
 //! count, counted in `resent`) after each step timeout without one, and hands over to
 //! [`LinkWatch`] (STALE, LINK_LOST) once the link timeout has passed. In realtime a step
 //! takes the newest fresh reply that arrives within [`BridgeOptions::step_wait`] (the
-//! step timeout, at most half a period), and the next step's packet is the next attempt. At setup the bridge sends a disarmed packet (frame 1,
+//! step timeout, at most half a period; past the first fresh one it reads the replies
+//! already queued, at most [`DRAIN_MAX`]), and the next step's packet is the next
+//! attempt. At setup the bridge sends a disarmed packet (frame 1,
 //! re-sent every 100 ms, not counted in `resent`) until the physics answers, for at most
 //! the connect timeout: that answer is the initial state.
 //!

@@ -396,12 +396,10 @@ impl Scan<'_> {
     fn hex4(&mut self) -> Syn<u32> {
         let mut n = 0;
         for _ in 0..4 {
-            let d = char::from(self.next()?)
-                .to_digit(16)
-                .ok_or(Syntax {
-                    what: "invalid hex escape",
-                    at: self.at - 1,
-                })?;
+            let d = char::from(self.next()?).to_digit(16).ok_or(Syntax {
+                what: "invalid hex escape",
+                at: self.at - 1,
+            })?;
             n = n * 16 + d;
         }
         Ok(n)
@@ -611,7 +609,8 @@ impl Scan<'_> {
 mod tests {
     use super::*;
 
-    const HEAD: &str = r#""imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,0],"velocity":[0,0,0]"#;
+    const HEAD: &str =
+        r#""imu":{"gyro":[0,0,0],"accel_body":[0,0,0]},"position":[0,0,0],"velocity":[0,0,0]"#;
 
     fn with(rest: &str) -> String {
         format!("{{{HEAD},{rest}}}")
@@ -652,18 +651,29 @@ mod tests {
             Err(DecodeError::NonFinite("timestamp"))
         );
         assert_eq!(
-            d(&with(r#""timestamp":1,"quaternion":[0,0,0,0],"attitude":[0,0,0]"#)),
+            d(&with(
+                r#""timestamp":1,"quaternion":[0,0,0,0],"attitude":[0,0,0]"#
+            )),
             Err(DecodeError::Quaternion)
         );
         assert!(matches!(
             d(&with(r#""timestamp":NaN,"attitude":[0,0,0]"#)),
             Err(DecodeError::Json { .. })
         ));
-        assert!(matches!(d("[1,2]"), Err(DecodeError::Json { what: "not an object", .. })));
+        assert!(matches!(
+            d("[1,2]"),
+            Err(DecodeError::Json {
+                what: "not an object",
+                ..
+            })
+        ));
         assert!(matches!(d(""), Err(DecodeError::Json { .. })));
         assert!(matches!(
             decode_state(b"{\xff}"),
-            Err(DecodeError::Json { what: "not UTF-8", at: 1 })
+            Err(DecodeError::Json {
+                what: "not UTF-8",
+                at: 1
+            })
         ));
     }
 
@@ -695,7 +705,10 @@ mod tests {
         let t = with(&format!(r#""timestamp":1,"attitude":[0,0,0],"x":{deep}"#));
         assert!(matches!(
             decode_state(t.as_bytes()),
-            Err(DecodeError::Json { what: "nested too deep", .. })
+            Err(DecodeError::Json {
+                what: "nested too deep",
+                ..
+            })
         ));
         let deep = format!("{}{}", "[".repeat(126), "]".repeat(126));
         let t = with(&format!(r#""timestamp":1,"attitude":[0,0,0],"x":{deep}"#));
