@@ -7,22 +7,22 @@
 //! A counting global allocator counts, per thread, only while that thread's flag is set:
 //! the harness's threads and the far ends' threads cannot disturb a count.
 
-use mavlink::dialects::common::{MavMessage, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA};
+mod common;
+
+use common::{
+    ardupilot_physics, command, config, frame_bytes, hil_sensor, hil_state, options, px4_simulator,
+    python_reply,
+};
 use quadrig::bridge::RatesFrom;
-use quadrig::config::{Overrides, RunConfig};
 use quadrig::frames::Geodetic;
 use quadrig::node::{PlantBackend, PlantNode};
-use quadrig_bridge::ardupilot::{decode_servo, decode_state, to_plant_state, ArdupilotBridge};
+use quadrig_bridge::ardupilot::{decode_state, to_plant_state, ArdupilotBridge};
 use quadrig_bridge::native::wire::{self, Command, Frame, Header, Receiver, State, MAX_FRAME};
 use quadrig_bridge::native::{serve, NativeBridge, StateMerge};
 use quadrig_bridge::px4::{self, Assembler, Framer, Px4Bridge};
-use quadrig_bridge::BridgeOptions;
-use quadrig_msg::MotorCmd;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::net::UdpSocket;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 struct Counting;
@@ -80,16 +80,6 @@ fn the_counter_counts() {
     assert!(n >= 1, "counting allocator does not count");
 }
 
-/// A reply as `tests/python/rotorpy_json.py` writes it (Python's `json.dumps`).
-fn python_reply(t: f64) -> String {
-    format!(
-        "\n{{\"timestamp\": {t:?}, \"imu\": {{\"gyro\": [0.0012345678901234567, -0.0, 1.2e-05], \
-         \"accel_body\": [0.01, -0.02, -9.80665]}}, \"position\": [1.5, -2.25, -3.0], \
-         \"velocity\": [0.1, 0.2, -0.30000000000000004], \
-         \"quaternion\": [0.9999, 0.01, -0.002, 0.0141]}}\n"
-    )
-}
-
 #[test]
 fn ardupilot_replies_decode_without_allocating() {
     let good = python_reply(2.504);
@@ -135,33 +125,6 @@ fn ardupilot_replies_decode_without_allocating() {
         "{n} allocations decoding {} replies",
         200 * (replies.len() + 1)
     );
-}
-
-fn frame_bytes(msgs: &[MavMessage]) -> Vec<u8> {
-    let mut v = Vec::new();
-    for (i, m) in msgs.iter().enumerate() {
-        px4::encode(&mut v, i as u8, m);
-    }
-    v
-}
-
-fn hil_state(t: u64) -> MavMessage {
-    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
-        time_usec: t,
-        attitude_quaternion: [1.0, 0.0, 0.0, 0.0],
-        lat: 400_000_000,
-        lon: -743_000_000,
-        vx: 10,
-        ..Default::default()
-    })
-}
-
-fn hil_sensor(t: u64) -> MavMessage {
-    MavMessage::HIL_SENSOR(HIL_SENSOR_DATA {
-        time_usec: t,
-        xgyro: 0.1,
-        ..Default::default()
-    })
 }
 
 #[test]
@@ -269,28 +232,8 @@ fn native_frames_decode_without_allocating() {
 
 // ---- the bridges' steps over loopback ----
 
-fn config() -> RunConfig {
-    let ov = Overrides {
-        airframe: Some("hummingbird".into()),
-        ..Default::default()
-    };
-    RunConfig::resolve(None, &ov).expect("valid configuration")
-}
-
-fn options() -> BridgeOptions {
-    BridgeOptions {
-        step_timeout: Duration::from_millis(20),
-        link_timeout: Duration::from_millis(500),
-        connect_timeout: Duration::from_secs(10),
-    }
-}
-
-fn command(k: u64) -> MotorCmd {
-    MotorCmd {
-        omega: [400.0 + (k % 10) as f64; 4],
-        ..Default::default()
-    }
-}
+/// The step timeout of the loopback flights.
+const STEP: Duration = Duration::from_millis(20);
 
 /// Steps `bridge` `warm` times, then counts the allocations of `steps` more; cycle 0
 /// (no command) first, as the plant loop does.
@@ -316,120 +259,24 @@ fn steps_allocate(bridge: &mut dyn PlantBackend, lockstep: bool, warm: u64, step
     n
 }
 
-/// A far end on its own thread, stopped and joined on drop.
-struct Peer {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Peer {
-    fn spawn(sock: UdpSocket, mut serve: impl FnMut(&UdpSocket) + Send + 'static) -> Peer {
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        sock.set_read_timeout(Some(Duration::from_millis(50)))
-            .expect("peer timeout");
-        let thread = std::thread::spawn(move || {
-            while !flag.load(Ordering::Relaxed) {
-                serve(&sock);
-            }
-        });
-        Peer {
-            stop,
-            thread: Some(thread),
-        }
-    }
-}
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// A SIM_JSON physics: each new frame count steps its time by 4 ms and is answered (a
-/// re-sent one with the same reply); in `extra` mode every reply is followed by a
-/// duplicate of it, so the realtime drain has something queued to read.
-fn ardupilot_physics(extra: bool) -> (Peer, u16) {
-    let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
-    let port = sock.local_addr().expect("addr").port();
-    let mut buf = [0u8; 256];
-    let mut last: Option<u32> = None;
-    let mut t = 0.0f64;
-    let peer = Peer::spawn(sock, move |s| {
-        let Ok((n, from)) = s.recv_from(&mut buf) else {
-            return;
-        };
-        let Some(p) = decode_servo(&buf[..n]) else {
-            return;
-        };
-        if last.is_some_and(|l| l != p.frame_count) {
-            t += 0.004;
-        }
-        last = Some(p.frame_count);
-        let r = python_reply(t);
-        let _ = s.send_to(r.as_bytes(), from);
-        if extra {
-            let _ = s.send_to(r.as_bytes(), from);
-        }
-    });
-    (peer, port)
-}
-
 #[test]
 fn ardupilot_steps_do_not_allocate() {
     let cfg = config();
     for (lockstep, extra) in [(true, false), (false, false), (false, true)] {
-        let (_peer, port) = ardupilot_physics(extra);
-        let mut b = ArdupilotBridge::connect(&format!("127.0.0.1:{port}"), &cfg, &options())
+        let (_peer, port) = ardupilot_physics(if extra { 2 } else { 1 });
+        let mut b = ArdupilotBridge::connect(&format!("127.0.0.1:{port}"), &cfg, &options(STEP))
             .expect("the physics answers");
         let n = steps_allocate(&mut b, lockstep, 20, 500);
         assert_eq!(n, 0, "lockstep {lockstep}, extra {extra}: {n} allocations");
     }
 }
 
-/// A PX4 simulator over UDP: the first state once it has seen the rig's HEARTBEAT, then
-/// HIL_SENSOR + HIL_STATE_QUATERNION 4 ms on for each HIL_ACTUATOR_CONTROLS.
-fn px4_simulator() -> (Peer, u16) {
-    let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
-    let port = sock.local_addr().expect("addr").port();
-    let mut buf = [0u8; 4096];
-    let mut framer = Framer::new();
-    let mut started = false;
-    let mut t = 0u64;
-    let peer = Peer::spawn(sock, move |s| {
-        let Ok((n, from)) = s.recv_from(&mut buf) else {
-            return;
-        };
-        framer.push(&buf[..n]);
-        while let Some(m) = framer.next_message() {
-            let answer = match m {
-                MavMessage::HEARTBEAT(_) if !started => {
-                    started = true;
-                    true
-                }
-                MavMessage::HIL_ACTUATOR_CONTROLS(_) => {
-                    t += 4000;
-                    true
-                }
-                _ => false,
-            };
-            if answer {
-                let _ = s.send_to(&frame_bytes(&[hil_sensor(t), hil_state(t)]), from);
-            }
-        }
-    });
-    (peer, port)
-}
-
 #[test]
 fn px4_steps_do_not_allocate() {
     let cfg = config();
     for lockstep in [true, false] {
-        let (_peer, port) = px4_simulator();
-        let mut b = Px4Bridge::connect(&format!("udp:127.0.0.1:{port}"), &cfg, &options())
+        let (_peer, port) = px4_simulator(0);
+        let mut b = Px4Bridge::connect(&format!("udp:127.0.0.1:{port}"), &cfg, &options(STEP))
             .expect("connect");
         let n = steps_allocate(&mut b, lockstep, 20, 500);
         assert_eq!(n, 0, "lockstep {lockstep}: {n} allocations");
@@ -447,7 +294,7 @@ fn native_steps_do_not_allocate() {
             serve(&sock, || PlantNode::new(&sim_cfg), Duration::from_secs(2))
         });
         {
-            let mut b = NativeBridge::connect(&format!("127.0.0.1:{port}"), &cfg, &options())
+            let mut b = NativeBridge::connect(&format!("127.0.0.1:{port}"), &cfg, &options(STEP))
                 .expect("the vehicle answers");
             let n = steps_allocate(&mut b, lockstep, 20, 500);
             assert_eq!(n, 0, "lockstep {lockstep}: {n} allocations");
