@@ -43,7 +43,7 @@ pub struct FlightOptions {
     /// GL window in samples [default: 1000, i.e. 1 s at 1 kHz].
     #[arg(long, value_name = "SAMPLES")]
     pub fo_window: Option<usize>,
-    /// TOML configuration file (any field of the resolved config; see README).
+    /// TOML configuration file (any field of the resolved config; see docs/running.md).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
 }

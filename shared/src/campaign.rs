@@ -45,7 +45,7 @@ pub mod stream {
     pub const BOOTSTRAP: u64 = 5;
 }
 
-/// The one cost every controller is tuned on (README, "rig tune"):
+/// The one cost every controller is tuned on (docs/campaigns.md, "The cost, the draws and the optimizer"):
 /// `J = IAE_x + IAE_y + IAE_z + IAE_psi + lambda E`, with the IAE of eq. 45
 /// (docs/equations.md section 6) and the normalised effort
 /// `E = rms(U1) / (m g) + sum_i rms(U_{i+1}) / (m g l)` (plant mass, gravity and arm).
@@ -166,7 +166,7 @@ pub fn fly(cfg: &RunConfig, cost: &Cost) -> Outcome {
 pub type Range = [f64; 2];
 
 /// The distributions a Monte Carlo (and a tuning) flight is drawn from. Every draw is
-/// independent and uniform in its range unless stated; see the README for the defaults.
+/// independent and uniform in its range unless stated; see docs/campaigns.md for the defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Distributions {
