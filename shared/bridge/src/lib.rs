@@ -12,7 +12,6 @@
 
 pub mod ardupilot;
 pub mod native;
-mod poll;
 pub mod px4;
 
 use quadrig::config::RunConfig;
@@ -174,8 +173,7 @@ pub(crate) fn recv_timed_out(e: &std::io::Error) -> bool {
     )
 }
 
-/// A UDP socket on any local port of `remote`'s family, connected to it, non-blocking
-/// (every receive waits in [`poll`]).
+/// A UDP socket on any local port of `remote`'s family, connected to it.
 pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, BridgeSetupError> {
     let local = if remote.is_ipv4() {
         "0.0.0.0:0"
@@ -184,7 +182,6 @@ pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, Bridge
     };
     let sock = UdpSocket::bind(local).map_err(socket_error(addr))?;
     sock.connect(remote).map_err(socket_error(addr))?;
-    sock.set_nonblocking(true).map_err(socket_error(addr))?;
     Ok(sock)
 }
 
