@@ -92,7 +92,7 @@ fn fly(
     what: &str,
     scenario: &str,
     aero: bool,
-) -> Option<(serde_json::Value, serde_json::Value)> {
+) -> Option<(serde_json::Value, serde_json::Value, serde_json::Value)> {
     let py = ci_python(what)?;
     let _g = serial();
     let dir = scratch(what);
@@ -119,7 +119,7 @@ fn fly(
     );
     let d = driver_report(drv, Duration::from_secs(30));
     eprintln!("{what}: driver {d}");
-    Some((run, sim))
+    Some((run, sim, d))
 }
 
 /// The metrics object of a report (`rig run` nests it; `rig sim` may not).
@@ -133,7 +133,7 @@ fn metrics(v: &serde_json::Value) -> &serde_json::Value {
 
 #[test]
 fn lockstep_fixed_point_against_rotorpy() {
-    let Some((run, sim)) = fly("lockstep", "px4_lockstep", "fixed-point", true) else {
+    let Some((run, sim, _)) = fly("lockstep", "px4_lockstep", "fixed-point", true) else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
@@ -162,7 +162,7 @@ fn lockstep_fixed_point_against_rotorpy() {
 
 #[test]
 fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
-    let Some((run, sim)) = fly("realtime", "px4_realtime", "fixed-point", true) else {
+    let Some((run, sim, driver)) = fly("realtime", "px4_realtime", "fixed-point", true) else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
@@ -172,12 +172,28 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
     eprintln!(
         "realtime: final error {err:.3} m, IAE {iae:.2} vs rig sim {iae_sim:.2}, link {link}"
     );
+    let (fresh, missing) = (u(&link["fresh"]), u(&link["missing"]));
+    assert_eq!(fresh + missing, 2501, "every cycle counted once: {link}");
+    assert_eq!(u(&link["bad"]), 0, "{link}");
+    // The far end is judged in the same run, as the host probe judges the host: RotorPy's
+    // own compute per step (its wait for commands left out). When that alone takes more
+    // than half the period (the most a realtime step waits for a state), the far end
+    // cannot keep 250 Hz on this host, its states come late by its own doing, and the
+    // tracking says nothing about the rig: only the counting above is held then.
+    let period_us = 4000.0;
+    let peer_p50 = driver["step_us_p50"].as_f64().expect("driver step_us_p50");
+    if peer_p50 > 0.5 * period_us {
+        eprintln!(
+            "realtime: RotorPy's own step p50 {peer_p50:.0} us > T/2 = {:.0} us here: \
+             tracking not judged on this host",
+            0.5 * period_us
+        );
+        return;
+    }
     // Realtime on a loaded machine: the far end paces itself on the rig's commands, a
     // late state is a STALE cycle. It must still track, looser than lockstep.
     assert!(err < 0.3, "final position error {err} m");
     assert!(iae < 2.0 * iae_sim, "IAE {iae} against rig sim {iae_sim}");
-    let (fresh, missing) = (u(&link["fresh"]), u(&link["missing"]));
-    assert_eq!(fresh + missing, 2501, "every cycle counted once: {link}");
     assert!(fresh > 2000, "{link}");
 }
 
@@ -192,7 +208,8 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
 /// 3.45; the fixed point, flown mostly at rest, differs by 18 %): bounded at 2.5x.
 #[test]
 fn lockstep_feasible_spiral_against_rotorpy() {
-    let Some((run, sim)) = fly("lockstep", "px4_spiral_no_aero", "spiral-feasible", false) else {
+    let Some((run, sim, _)) = fly("lockstep", "px4_spiral_no_aero", "spiral-feasible", false)
+    else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
@@ -208,7 +225,7 @@ fn lockstep_feasible_spiral_against_rotorpy() {
             "IAE {c}: {a} against rig sim {b}"
         );
     }
-    let Some((run, sim)) = fly("lockstep", "px4_spiral", "spiral-feasible", true) else {
+    let Some((run, sim, _)) = fly("lockstep", "px4_spiral", "spiral-feasible", true) else {
         return;
     };
     let (m, s) = (metrics(&run), metrics(&sim));
