@@ -216,17 +216,21 @@ fn a_bare_rig_run_is_the_default_run() {
 
 #[test]
 fn every_fresh_run_directory_has_the_same_root_by_default() {
+    // Read from the declared argument, not from the rendered help, whose wrapping
+    // depends on the terminal's width.
+    let cli = Cli::command();
     for cmd in ["sim", "compare", "sweep-alpha", "run", "bench"] {
-        let text = Cli::command()
-            .find_subcommand_mut(cmd)
-            .expect(cmd)
-            .render_help()
-            .to_string();
-        let line = text
-            .lines()
-            .find(|l| l.trim_start().starts_with("--out <DIR>"))
-            .unwrap_or_else(|| panic!("{cmd} has no --out:\n{text}"));
-        assert!(line.ends_with("[default: runs]"), "{cmd}: {line}");
+        let sub = cli.find_subcommand(cmd).expect(cmd);
+        let out = sub
+            .get_arguments()
+            .find(|a| a.get_long() == Some("out"))
+            .unwrap_or_else(|| panic!("{cmd} has no --out"));
+        let defaults: Vec<String> = out
+            .get_default_values()
+            .iter()
+            .map(|v| v.to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(defaults, ["runs"], "{cmd}");
     }
     assert_eq!(OutputOptions::default().out, PathBuf::from("runs"));
 }
