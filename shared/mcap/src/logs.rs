@@ -121,6 +121,15 @@ impl StateMsg {
 pub(crate) mod fixture {
     use super::*;
 
+    /// The default flight, `duration_s` long.
+    pub(crate) fn config(duration_s: f64) -> RunConfig {
+        let ov = quadrig::config::Overrides {
+            duration_s: Some(duration_s),
+            ..Default::default()
+        };
+        RunConfig::resolve(None, &ov).expect("the default flight resolves")
+    }
+
     /// The record of cycle `i` holding `msg`: the process skips cycle 5 (and every 997th
     /// after), is STALE for 3 cycles in 700, MISSED and LOST in one in 1300, and overruns
     /// now and then.

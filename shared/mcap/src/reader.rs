@@ -316,16 +316,7 @@ mod tests {
     use super::*;
     use crate::logs::{fixture, ProcLogs};
     use crate::writer::{lz4_header, to_bytes, Compression};
-    use quadrig::config::RunConfig;
     use std::error::Error;
-
-    fn cfg(duration_s: f64) -> RunConfig {
-        let ov = quadrig::config::Overrides {
-            duration_s: Some(duration_s),
-            ..Default::default()
-        };
-        RunConfig::resolve(None, &ov).unwrap()
-    }
 
     /// A small recording's bytes in each codec, written once.
     fn small_recordings() -> &'static [Vec<u8>; 2] {
@@ -334,7 +325,7 @@ mod tests {
     }
 
     fn small_recording(codec: Compression) -> Vec<u8> {
-        let cfg = cfg(0.5);
+        let cfg = crate::logs::fixture::config(0.5);
         let b = to_bytes(&cfg, &quadrig::sim::simulate(&cfg).rows, None, codec);
         assert_eq!(rows_from_bytes(&b, Path::new("ok")).unwrap().len(), 500);
         b
@@ -373,7 +364,7 @@ mod tests {
     #[test]
     fn the_rows_read_back_bit_exact_from_a_file_written_in_memory() {
         // Two full chunks and a tail.
-        let cfg = cfg(9.0);
+        let cfg = crate::logs::fixture::config(9.0);
         let rows = quadrig::sim::simulate(&cfg).rows;
         for codec in [Compression::Lz4, Compression::Zstd(3)] {
             let bytes = to_bytes(&cfg, &rows, None, codec);
@@ -384,7 +375,7 @@ mod tests {
 
     #[test]
     fn a_rig_run_recording_reads_back_with_each_process_timing_and_events() {
-        let cfg = cfg(5.0);
+        let cfg = crate::logs::fixture::config(5.0);
         let rows = quadrig::sim::simulate(&cfg).rows;
         let n = rows.len();
         let (plant, ctrl, mixer) = fixture::logs(n);

@@ -3,8 +3,8 @@
 
 use super::data::Finite;
 use super::draw::save;
-use super::figure::{color, Body, Figure, LegendEntry, Line, Panel};
-use super::flight::{plain_panel, Series};
+use super::figure::{Body, Figure, Line, Panel};
+use super::flight::{legend, plain_panel, Series};
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
@@ -14,15 +14,7 @@ pub fn alpha_sweep_plot(
     title: &str,
     flights: &[Series],
 ) -> anyhow::Result<Vec<PathBuf>> {
-    let legend: Vec<LegendEntry> = flights
-        .iter()
-        .enumerate()
-        .map(|(i, f)| LegendEntry {
-            label: f.label.to_string(),
-            color: color(i),
-            dashed: false,
-        })
-        .collect();
+    let legend = legend(flights);
     let panel = plain_panel("yaw error ψ − ψ_ref (rad)", flights, |r| {
         wrap_angle(r.euler[2] - r.euler_ref[2])
     });

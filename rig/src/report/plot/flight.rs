@@ -21,15 +21,7 @@ const OWN_REF_LABEL: &str = "own reference (dashed, series colour)";
 /// Position, attitude, control inputs, motor speeds and the 3D path.
 pub fn flight_plots(dir: &Path, title: &str, flights: &[Series]) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
-    let legend_base: Vec<LegendEntry> = flights
-        .iter()
-        .enumerate()
-        .map(|(i, f)| LegendEntry {
-            label: f.label.to_string(),
-            color: color(i),
-            dashed: false,
-        })
-        .collect();
+    let legend_base = legend(flights);
 
     let pos_labels = ["x (m)", "y (m)", "z (m)"];
     let pos = (0..3)
@@ -85,6 +77,19 @@ pub fn flight_plots(dir: &Path, title: &str, flights: &[Series]) -> anyhow::Resu
 
 fn series_points(rows: &[TelemetryRow], f: impl Fn(&TelemetryRow) -> f64) -> Vec<(f64, f64)> {
     rows.iter().map(|r| (r.t, f(r))).collect()
+}
+
+/// One legend entry per flight, in the flights' colours (solid lines).
+pub(super) fn legend(flights: &[Series]) -> Vec<LegendEntry> {
+    flights
+        .iter()
+        .enumerate()
+        .map(|(i, f)| LegendEntry {
+            label: f.label.to_string(),
+            color: color(i),
+            dashed: false,
+        })
+        .collect()
 }
 
 fn time_figure(title: &str, legend_base: &[LegendEntry], panels: Vec<Panel>) -> Figure {

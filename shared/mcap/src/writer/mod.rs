@@ -63,14 +63,6 @@ mod tests {
     use crate::records::{op, records, FILE};
     use std::io::Read;
 
-    fn cfg(duration_s: f64) -> RunConfig {
-        let ov = quadrig::config::Overrides {
-            duration_s: Some(duration_s),
-            ..Default::default()
-        };
-        RunConfig::resolve(None, &ov).unwrap()
-    }
-
     #[test]
     fn streamed_whole_and_in_memory_writes_give_the_same_file() {
         // Two full blocks and a tail; exactly two blocks (the last row's pose in the last
@@ -83,7 +75,7 @@ mod tests {
             .into_iter()
             .flat_map(|d| codecs.map(|c| (d, c)))
         {
-            let cfg = cfg(duration);
+            let cfg = crate::logs::fixture::config(duration);
             let base = std::env::temp_dir().join(format!(
                 "quadrig-mcap-writer-test-{}-{duration}-{codec}",
                 std::process::id()
@@ -114,7 +106,7 @@ mod tests {
 
     #[test]
     fn a_run_directory_that_is_not_there_is_an_error_naming_the_file() {
-        let cfg = cfg(0.01);
+        let cfg = crate::logs::fixture::config(0.01);
         let dir = std::env::temp_dir().join(format!("quadrig-mcap-nowhere-{}", std::process::id()));
         let rows = quadrig::sim::simulate(&cfg).rows;
         let e = write(&dir, &cfg, &rows, None, Compression::Lz4).unwrap_err();
