@@ -48,15 +48,50 @@ pub struct FlightOptions {
     pub config: Option<PathBuf>,
 }
 
-/// Which controller flies one flight (`rig sim`, `rig run`): a closed-loop law, or open
-/// loop at constant motor speeds.
-#[derive(Args, Debug, Clone, Copy, Default, PartialEq)]
+/// A controller named on the command line: a built-in family, or a plug-in law by the
+/// name it is registered under ([`quadrig::control::law::register`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LawChoice {
+    /// bc, smc, bsmc, fobsmc, pid, open-loop.
+    Builtin(ControllerKind),
+    /// A plug-in law's name.
+    Plugin(String),
+}
+
+impl LawChoice {
+    /// Parses a controller name: a built-in family, else a well-formed plug-in name (whether
+    /// such a law is registered is checked when it is built).
+    pub fn parse(s: &str) -> Result<LawChoice, String> {
+        if let Some(k) = ControllerKind::parse(s) {
+            return Ok(LawChoice::Builtin(k));
+        }
+        if s != "plugin" && quadrig::control::law::valid_name(s) {
+            return Ok(LawChoice::Plugin(s.to_string()));
+        }
+        Err(format!(
+            "`{s}` is not a controller (built-in: {}; or the name of a registered plug-in law:              1 to 32 of a-z, 0-9, `-`, `_`)",
+            CONTROLLERS.map(ControllerKind::as_str).join(", ")
+        ))
+    }
+
+    /// The name it was given by.
+    pub fn as_str(&self) -> &str {
+        match self {
+            LawChoice::Builtin(k) => k.as_str(),
+            LawChoice::Plugin(n) => n,
+        }
+    }
+}
+
+/// Which controller flies one flight (`rig sim`, `rig run`): a closed-loop law (built in
+/// or a plug-in), or open loop at constant motor speeds.
+#[derive(Args, Debug, Clone, Default, PartialEq)]
 pub struct ControllerChoice {
-    /// Controller: bc, smc, bsmc, fobsmc, pid, or open-loop (with --motor-speeds) [default:
-    /// fobsmc].
+    /// Controller: bc, smc, bsmc, fobsmc, pid, open-loop (with --motor-speeds), or the name
+    /// of a plug-in law this program registered (docs/controllers.md) [default: fobsmc].
     #[arg(long = "controller", id = "controller", value_name = "CONTROLLER",
-          value_parser = controller_parser())]
-    pub kind: Option<ControllerKind>,
+          value_parser = LawChoice::parse)]
+    pub kind: Option<LawChoice>,
     /// Constant motor speeds W1,W2,W3,W4 in rad/s for --controller open-loop (implies it).
     #[arg(long, value_name = "W1,W2,W3,W4", value_parser = parse_motor_speeds)]
     pub motor_speeds: Option<[f64; 4]>,
@@ -66,31 +101,39 @@ impl ControllerChoice {
     /// A closed-loop controller, no motor speeds.
     pub fn closed_loop(kind: ControllerKind) -> Self {
         ControllerChoice {
-            kind: Some(kind),
+            kind: Some(LawChoice::Builtin(kind)),
             motor_speeds: None,
         }
     }
 
     /// The controller the flags ask for (`None`: the configuration's): `--motor-speeds`
     /// alone means open loop; open loop needs motor speeds and nothing else takes them.
-    pub fn checked(&self) -> anyhow::Result<Option<ControllerKind>> {
-        match (self.kind, self.motor_speeds) {
-            (None, Some(_)) => Ok(Some(ControllerKind::OpenLoop)),
-            (Some(k), Some(_)) if k != ControllerKind::OpenLoop => bail!(
+    pub fn checked(&self) -> anyhow::Result<Option<LawChoice>> {
+        let open = LawChoice::Builtin(ControllerKind::OpenLoop);
+        match (&self.kind, self.motor_speeds) {
+            (None, Some(_)) => Ok(Some(open)),
+            (Some(k), Some(_)) if *k != open => bail!(
                 "--motor-speeds is only for --controller open-loop (got {})",
                 k.as_str()
             ),
-            (Some(ControllerKind::OpenLoop), None) => {
+            (Some(k), None) if *k == open => {
                 bail!("--controller open-loop needs --motor-speeds W1,W2,W3,W4 (rad/s)")
             }
-            (k, _) => Ok(k),
+            (k, _) => Ok(k.clone()),
         }
     }
 
     /// Resolves the run configuration of `flight` flown by this controller.
     pub fn resolve(&self, flight: &FlightOptions) -> anyhow::Result<RunConfig> {
-        flight.resolve(self.checked()?, self.motor_speeds)
+        flight.resolve(self.checked()?.as_ref(), self.motor_speeds)
     }
+}
+
+/// Refuses a configuration whose law this program cannot build in process (a plug-in not
+/// registered here, or its parameters out of range), naming why; before anything flies.
+pub fn check_in_process(cfg: &RunConfig) -> anyhow::Result<()> {
+    quadrig::control::check_law(&cfg.controller)?;
+    Ok(())
 }
 
 /// The root folder of fresh run directories when `--out` is not given.
@@ -208,11 +251,6 @@ pub const CONTROLLERS: [ControllerKind; 6] = [
     ControllerKind::OpenLoop,
 ];
 
-/// The value parser of `--controller`: any controller, open loop included.
-pub fn controller_parser() -> impl TypedValueParser<Value = ControllerKind> {
-    choice(&CONTROLLERS, ControllerKind::as_str)
-}
-
 /// The value parser of `--controllers` (campaigns): the closed-loop controllers, whose
 /// gains a campaign tunes or draws flights for.
 pub fn closed_loop_parser() -> impl TypedValueParser<Value = ControllerKind> {
@@ -321,7 +359,7 @@ impl FlightOptions {
     /// motor speeds) on top of the config file and the airframe preset.
     pub fn resolve(
         &self,
-        controller: Option<ControllerKind>,
+        controller: Option<&LawChoice>,
         motor_speeds: Option<[f64; 4]>,
     ) -> anyhow::Result<RunConfig> {
         let text = match &self.config {
@@ -334,7 +372,14 @@ impl FlightOptions {
         };
         let ov = Overrides {
             airframe: self.airframe.clone(),
-            controller,
+            controller: controller.map(|c| match c {
+                LawChoice::Builtin(k) => *k,
+                LawChoice::Plugin(_) => ControllerKind::Plugin,
+            }),
+            plugin: match controller {
+                Some(LawChoice::Plugin(n)) => Some(n.clone()),
+                _ => None,
+            },
             scenario: self.scenario.as_deref().map(load_scenario).transpose()?,
             rate_hz: self.rate,
             duration_s: self.duration,

@@ -5,6 +5,7 @@
 
 use crate::campaign::{f4, write_shard, CampaignOptions, Finish};
 use crate::cli::FlightOptions;
+use crate::cli::LawChoice;
 use crate::progress::Progress;
 use anyhow::Context;
 use quadrig::campaign::{
@@ -133,7 +134,7 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     let bases = a
         .controllers
         .iter()
-        .map(|&k| a.flight.resolve(Some(k), None))
+        .map(|&k| a.flight.resolve(Some(&LawChoice::Builtin(k)), None))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let first = bases.first().context("no controller")?;
     let all: String = bases.iter().map(|c| c.to_toml()).collect();

@@ -23,9 +23,10 @@ pub struct SimArgs {
 /// Entry point of `rig sim`.
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
     let cfg = a.controller.resolve(&a.flight)?;
+    crate::cli::check_in_process(&cfg)?;
     let dir = output::fresh_run_dir(
         &a.output.out,
-        &format!("{}-{}", cfg.scenario.name, cfg.controller.kind.as_str()),
+        &format!("{}-{}", cfg.scenario.name, cfg.controller.label()),
     )?;
     let (flight, rec) = fly_recorded(&dir, &cfg, a.rec.compression)?;
     let m = evaluate(&cfg, &flight.rows, &flight.final_state);
@@ -35,7 +36,7 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
             &dir,
             &format!("{} / {}", cfg.scenario.name, cfg.airframe.preset),
             &[plot::Series {
-                label: cfg.controller.kind.as_str(),
+                label: cfg.controller.label(),
                 rows: &flight.rows,
             }],
         )?;

@@ -3,6 +3,7 @@
 //! campaign ([`crate::tune::sweep_main`]).
 
 use crate::campaign::CampaignOptions;
+use crate::cli::LawChoice;
 use crate::cli::{FlightOptions, RecordingOptions};
 use crate::fly::{batch, BatchPlot};
 use crate::report::paper;
@@ -45,7 +46,7 @@ pub fn main(a: SweepArgs) -> anyhow::Result<()> {
             f.alpha = Some(alpha);
             Ok((
                 format!("alpha-{alpha}"),
-                f.resolve(Some(ControllerKind::Fobsmc), None)?,
+                f.resolve(Some(&LawChoice::Builtin(ControllerKind::Fobsmc)), None)?,
             ))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;

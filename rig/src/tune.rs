@@ -9,6 +9,7 @@
 
 use crate::campaign::{f4, write_shard, CampaignOptions, Finish};
 use crate::cli::FlightOptions;
+use crate::cli::LawChoice;
 use crate::progress::Progress;
 use anyhow::Context;
 use quadrig::campaign::{
@@ -166,7 +167,7 @@ fn bases(
         for (i, s) in scenarios.iter().enumerate() {
             let mut f = flight.clone();
             f.scenario = Some(s.clone());
-            m.insert((k, i), f.resolve(Some(k), None)?);
+            m.insert((k, i), f.resolve(Some(&LawChoice::Builtin(k)), None)?);
         }
     }
     Ok(m)

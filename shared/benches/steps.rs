@@ -92,7 +92,7 @@ fn closed_loop_fobsmc_oustaloup(bencher: Bencher) {
         .counter(ItemsCount::new(1usize))
         .bench_local(move || {
             let s = plant.step(last.as_ref());
-            let c = ctrl.step(&s);
+            let c = ctrl.step(&s).unwrap();
             let m = mixer.step(s.header.tick, Some(&c), Some(&s));
             last = Some(m);
             black_box(m)

@@ -13,7 +13,7 @@ use crate::metrics::MetricsAccumulator;
 use crate::node::{CtrlNode, MixerNode, PlantNode};
 use crate::sim::{divergence, Status};
 use crate::telemetry::TelemetryRow;
-use quadrig_msg::{flags, MotorCmd};
+use quadrig_msg::{flags, ControlCmd, MotorCmd};
 use serde::{Deserialize, Serialize};
 
 /// SplitMix64 finaliser of `(seed, stream, index)`: the seed of item `index` of a stream.
@@ -98,6 +98,8 @@ pub fn fly(cfg: &RunConfig, cost: &Cost) -> Outcome {
     let mut ctrl = CtrlNode::new(cfg);
     let mut mixer = MixerNode::new(cfg);
     let mut last: Option<MotorCmd> = None;
+    // The command in effect (a law that gave no answer leaves the previous one).
+    let mut held = ControlCmd::default();
     let mut acc: Option<MetricsAccumulator> = None;
     let mut crashed = false;
     let mut flown = 0u64;
@@ -109,8 +111,9 @@ pub fn fly(cfg: &RunConfig, cost: &Cost) -> Outcome {
             break;
         }
         let c = ctrl.step(&s);
-        let m = mixer.step(s.header.tick, Some(&c), Some(&s));
-        let row = TelemetryRow::from_msgs(&s, &c, &m, h);
+        let m = mixer.step(s.header.tick, c.as_ref(), Some(&s));
+        held = c.unwrap_or(held);
+        let row = TelemetryRow::from_msgs(&s, &held, &m, h);
         crashed |= row.flags & flags::CRASHED != 0;
         let a = acc.get_or_insert_with(|| {
             let start = [row.pos[0], row.pos[1], row.pos[2], row.euler[2]];
@@ -347,7 +350,7 @@ pub fn param_names(kind: ControllerKind, free_alpha: bool) -> Vec<String> {
             .map(String::from)
             .to_vec()
         }
-        ControllerKind::OpenLoop => &[],
+        ControllerKind::OpenLoop | ControllerKind::Plugin => &[],
     };
     let mut v: Vec<String> = GROUPS
         .iter()
@@ -401,7 +404,7 @@ pub fn to_params(c: &ControllerConfig, free_alpha: bool) -> Vec<f64> {
                 ln(p.rate.kd),
             ]);
         }
-        ControllerKind::OpenLoop => {}
+        ControllerKind::OpenLoop | ControllerKind::Plugin => {}
     }
     v
 }
@@ -470,7 +473,7 @@ pub fn from_params(c: &ControllerConfig, p: &[f64], free_alpha: bool) -> TunedGa
                 },
             })
         }
-        ControllerKind::OpenLoop => {}
+        ControllerKind::OpenLoop | ControllerKind::Plugin => {}
     }
     t
 }

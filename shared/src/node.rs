@@ -4,7 +4,8 @@
 //! trajectories bit-identical.
 
 use crate::config::RunConfig;
-use crate::control::{ControlModel, Controller, ControllerKind, Measured, Reference};
+use crate::control::law::{ControlLaw, LawError};
+use crate::control::{build_law, ControlModel, ControllerKind, Measured, Reference, MAX_GAP_S};
 use crate::disturbance::{Gaussian, SignalGen, WindGen};
 use crate::failsafe::SafetyLayer;
 use crate::mixer::Mixer;
@@ -208,6 +209,8 @@ pub struct CtrlStats {
     pub repeated_ticks: u64,
     /// Re-initialisations: time backwards, sequence restart, or a gap over the bound.
     pub resets: u64,
+    /// States the law gave no answer for (an outside law that missed its time).
+    pub unanswered: u64,
 }
 
 /// The controller node: reference, sensor model, controller.
@@ -217,7 +220,11 @@ pub struct CtrlStats {
 /// last accepted state, so a skipped, stale or lost cycle advances every memory by the
 /// time that really passed (docs/equations.md, time-true memory).
 pub struct CtrlNode {
-    ctrl: Controller,
+    law: Box<dyn ControlLaw>,
+    /// Whether the law has stepped since it was built or reset.
+    law_started: bool,
+    /// Gaps longer than this many periods reset the law ([`MAX_GAP_S`], at least one).
+    max_gap: u64,
     scenario: Scenario,
     h: f64,
     seq: u64,
@@ -246,25 +253,58 @@ fn state_is_finite(s: &PlantState) -> bool {
 
 impl CtrlNode {
     /// The controller of a run.
+    ///
+    /// # Panics
+    ///
+    /// If the configuration names a plug-in law this program has not registered, or gives
+    /// it bad parameters: check with [`CtrlNode::try_new`] where that can happen.
     pub fn new(cfg: &RunConfig) -> Self {
+        Self::try_new(cfg).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The controller of a run, or why its law cannot be built ([`build_law`]).
+    pub fn try_new(cfg: &RunConfig) -> Result<Self, LawError> {
+        let law = build_law(
+            &cfg.controller,
+            Self::model(cfg),
+            cfg.sim.period(),
+            cfg.sim.cycles(),
+            Self::open_loop_wrench(cfg),
+        )?;
+        Ok(Self::with_law(cfg, law))
+    }
+
+    /// The controller's model of the vehicle: the airframe's, with the configured mismatch.
+    pub fn model(cfg: &RunConfig) -> ControlModel {
         let af = &cfg.airframe;
         let mm = cfg.disturbance.mismatch;
-        let model = ControlModel {
+        ControlModel {
             mass: af.mass * mm.mass_scale,
             inertia: af.inertia.map(|i| i * mm.inertia_scale),
             jr: af.jr,
             g: af.g,
-        };
-        let open_loop = if cfg.controller.kind == ControllerKind::OpenLoop {
+        }
+    }
+
+    fn open_loop_wrench(cfg: &RunConfig) -> [f64; 4] {
+        if cfg.controller.kind == ControllerKind::OpenLoop {
             let w = cfg.controller.motor_speeds;
-            let u = af.allocation() * nalgebra::Vector4::from(w.map(signed_sq));
+            let u = cfg.airframe.allocation() * nalgebra::Vector4::from(w.map(signed_sq));
             [u[0], u[1], u[2], u[3]]
         } else {
             [0.0; 4]
-        };
+        }
+    }
+
+    /// The controller of a run flying `law` (built by the caller; the configuration's
+    /// controller section is not read).
+    pub fn with_law(cfg: &RunConfig, law: Box<dyn ControlLaw>) -> Self {
+        let model = Self::model(cfg);
         let h = cfg.sim.period();
         CtrlNode {
-            ctrl: Controller::new(&cfg.controller, model, h, cfg.sim.cycles(), open_loop),
+            law,
+            law_started: false,
+            max_gap: ((MAX_GAP_S / h).round() as u64).max(1),
             scenario: cfg.scenario.clone(),
             h,
             seq: 0,
@@ -292,25 +332,27 @@ impl CtrlNode {
     ///   re-initialises and steps as new, flagged RESET;
     /// - `tick = tick'`: the same instant again; the memories stay where they are and the
     ///   previous command is repeated (`steps = 0`);
-    /// - `tick = tick' + g`: the memories advance `g` periods ([`Controller::step`]); beyond
-    ///   [`Controller::max_gap`] the controller resets instead, flagged RESET. A sequence
-    ///   gap is counted ([`CtrlStats::lost_samples`]); the time is taken from the tick.
+    /// - `tick = tick' + g`: the law's memories advance `g` periods ([`ControlLaw::step`]);
+    ///   beyond [`MAX_GAP_S`] the law resets instead, flagged RESET. A sequence gap is
+    ///   counted ([`CtrlStats::lost_samples`]); the time is taken from the tick.
     ///
-    /// The output is never non-finite: a wrench that is not finite resets the controller
-    /// and the last valid command (hover thrust `m g`, zero torques, if none) goes out
-    /// flagged REJECTED and RESET.
-    pub fn step(&mut self, s: &PlantState) -> ControlCmd {
+    /// The output is never non-finite: a wrench that is not finite resets the law and the
+    /// last valid command (hover thrust `m g`, zero torques, if none) goes out flagged
+    /// REJECTED and RESET. `None`: the law gave no answer (an outside law that missed its
+    /// time, [`CtrlStats::unanswered`]); nothing goes out, so the mixer's stale-command
+    /// failsafe takes over. The built-in laws always answer.
+    pub fn step(&mut self, s: &PlantState) -> Option<ControlCmd> {
         let tick = s.header.tick;
         let r = self.scenario.reference(tick as f64 * self.h);
         if !state_is_finite(s) {
             self.stats.rejected_states += 1;
-            return self.held(tick, &r, flags::REJECTED);
+            return Some(self.held(tick, &r, flags::REJECTED));
         }
         let mut f = 0;
         let steps = match self.last_in {
             None => 1,
             Some((lt, ls)) if tick < lt || s.header.seq < ls => {
-                self.ctrl.reset();
+                self.reset_law();
                 self.stats.resets += 1;
                 f |= flags::RESET;
                 1
@@ -323,7 +365,8 @@ impl CtrlNode {
                 } else if g > 1 {
                     self.stats.tick_gaps += 1;
                 }
-                if g > self.ctrl.max_gap() && self.ctrl.started() {
+                if g > self.max_gap && self.law_started {
+                    self.reset_law();
                     self.stats.resets += 1;
                     f |= flags::RESET;
                 }
@@ -331,6 +374,11 @@ impl CtrlNode {
             }
         };
         self.last_in = Some((tick, s.header.seq));
+        if steps == 0 && self.law_started {
+            // The same instant again: the previous command, every memory untouched.
+            return Some(self.held(tick, &r, f));
+        }
+        let steps = if self.law_started { steps } else { 1 };
         let mut m = Measured {
             pos: s.pos,
             vel: s.vel,
@@ -340,7 +388,7 @@ impl CtrlNode {
             motor_speeds: s.motor_speeds,
         };
         let n = self.noise;
-        if steps > 0 && (n.pos > 0.0 || n.vel > 0.0 || n.angle > 0.0 || n.rate > 0.0) {
+        if n.pos > 0.0 || n.vel > 0.0 || n.angle > 0.0 || n.rate > 0.0 {
             for i in 0..3 {
                 m.pos[i] += n.pos * self.rng.sample();
                 m.vel[i] += n.vel * self.rng.sample();
@@ -350,20 +398,29 @@ impl CtrlNode {
                 m.body_rates[i] += dr;
             }
         }
-        let out = self.ctrl.step(&m, &r, steps);
+        self.law_started = true;
+        let Some(out) = self.law.step(&m, &r, steps) else {
+            self.stats.unanswered += 1;
+            return None;
+        };
         if !out
             .wrench
             .iter()
             .chain(&out.euler_ref)
             .all(|v| v.is_finite())
         {
-            self.ctrl.reset();
+            self.reset_law();
             self.stats.rejected_outputs += 1;
             self.stats.resets += 1;
-            return self.held(tick, &r, f | flags::REJECTED | flags::RESET);
+            return Some(self.held(tick, &r, f | flags::REJECTED | flags::RESET));
         }
         self.last_valid = Some((out.wrench, out.euler_ref));
-        self.msg(tick, out.wrench, out.euler_ref, &r, f)
+        Some(self.msg(tick, out.wrench, out.euler_ref, &r, f))
+    }
+
+    fn reset_law(&mut self) {
+        self.law.reset();
+        self.law_started = false;
     }
 
     /// The last valid command (hover if none) for `tick`, flagged `f`.

@@ -6,7 +6,7 @@ use crate::control::CHANNELS;
 use crate::metrics::{ChannelMetrics, ClampDepth, Effort, MetricsAccumulator};
 use crate::node::{CtrlNode, MixerNode, PlantNode};
 use crate::telemetry::TelemetryRow;
-use quadrig_msg::{flags, MotorCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 use serde::{Deserialize, Serialize};
 
 /// Position beyond which a flight counts as diverged, m.
@@ -89,6 +89,8 @@ pub fn simulate_blocks(
     let mut mixer = MixerNode::new(cfg);
     let mut rows = Vec::with_capacity(n);
     let mut last: Option<MotorCmd> = None;
+    // The command in effect (a law that gave no answer leaves the previous one).
+    let mut held = ControlCmd::default();
     for _ in 0..n {
         let s = plant.step(last.as_ref());
         if divergence(&s).is_some() {
@@ -99,8 +101,9 @@ pub fn simulate_blocks(
         }
         let c = ctrl.step(&s);
         // As the mixer process: once per period, with this period's command and state.
-        let m = mixer.step(s.header.tick, Some(&c), Some(&s));
-        rows.push(TelemetryRow::from_msgs(&s, &c, &m, h));
+        let m = mixer.step(s.header.tick, c.as_ref(), Some(&s));
+        held = c.unwrap_or(held);
+        rows.push(TelemetryRow::from_msgs(&s, &held, &m, h));
         if rows.len().is_multiple_of(block) {
             sink(&rows[rows.len() - block..]);
         }
@@ -259,7 +262,7 @@ pub fn evaluate(cfg: &RunConfig, rows: &[TelemetryRow], final_state: &PlantState
         status,
         status_reason: reason,
         scenario: cfg.scenario.name.clone(),
-        controller: cfg.controller.kind.as_str().into(),
+        controller: cfg.controller.label().into(),
         airframe: cfg.airframe.preset.clone(),
         rate_hz: cfg.sim.rate_hz,
         duration_s: cfg.sim.duration_s,

@@ -126,7 +126,7 @@ fn node_steps_do_not_allocate() {
                     let ((), n) = count(|| {
                         for _ in 0..steps {
                             let s = plant.step(last.as_ref());
-                            let c = ctrl.step(&s);
+                            let c = ctrl.step(&s).unwrap();
                             let m = mixer.step(s.header.tick, Some(&c), Some(&s));
                             last = Some(m);
                         }

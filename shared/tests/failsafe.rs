@@ -327,7 +327,7 @@ fn normal_flight_is_the_plain_mix_bit_for_bit() {
             let mut last = None;
             for _ in 0..cfg.sim.cycles() {
                 let s = plant.step(last.as_ref());
-                let c = ctrl.step(&s);
+                let c = ctrl.step(&s).unwrap();
                 let m = node.step(s.header.tick, Some(&c), Some(&s));
                 let plain = mixer.mix(&c.wrench);
                 assert_eq!(m.omega.map(f64::to_bits), plain.omega.map(f64::to_bits));
@@ -382,7 +382,7 @@ fn fly_scenario_then_lose_the_controller(af: Airframe, action: Action, sc: Scena
     for k in 0..cfg.sim.cycles() as u64 {
         let s = plant.step(last.as_ref());
         if (k as f64) < cut {
-            let c = ctrl.step(&s);
+            let c = ctrl.step(&s).unwrap();
             last = Some(mixer.step(k, Some(&c), Some(&s)));
         } else {
             last = Some(mixer.step(k, None, Some(&s)));

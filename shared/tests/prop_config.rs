@@ -131,7 +131,7 @@ fn check_accepted(cfg: &RunConfig) -> Result<(), TestCaseError> {
         let mut last: Option<MotorCmd> = None;
         for _ in 0..cfg.sim.cycles().min(5) {
             let s = plant.step(last.as_ref());
-            let c = ctrl.step(&s);
+            let c = ctrl.step(&s).unwrap();
             prop_assert!(c.wrench.iter().all(|v| v.is_finite()), "{:?}", c);
             last = Some(mixer.step(s.header.tick, Some(&c), Some(&s)));
         }

@@ -52,7 +52,7 @@ fn flight_states(cfg: &RunConfig, n: usize) -> Vec<PlantState> {
     (0..n)
         .map(|_| {
             let s = plant.step(last.as_ref());
-            let c = ctrl.step(&s);
+            let c = ctrl.step(&s).unwrap();
             last = Some(mixer.step(s.header.tick, Some(&c), Some(&s)));
             s
         })
@@ -255,7 +255,7 @@ fn node_gap_is_a_controller_step_over_the_ticks_elapsed() {
         for (i, gap) in [1u64, 1, 1, 3, 1, 2, 5, 1, 1, 9, 1].iter().enumerate() {
             tick += gap;
             let s = at(&states[tick as usize], tick, i as u64);
-            let out = node.step(&s);
+            let out = node.step(&s).unwrap();
             let want = ctrl.step(&measured(&s), &r(tick), if i == 0 { 1 } else { *gap });
             assert_eq!(
                 out.wrench, want.wrench,
@@ -276,13 +276,13 @@ fn sequence_gap_is_counted_and_time_comes_from_the_tick() {
     let states = flight_states(&c, 50);
     let (mut a, mut b) = (CtrlNode::new(&c), CtrlNode::new(&c));
     for k in 0..10u64 {
-        a.step(&at(&states[k as usize], k, k));
-        b.step(&at(&states[k as usize], k, k));
+        a.step(&at(&states[k as usize], k, k)).unwrap();
+        b.step(&at(&states[k as usize], k, k)).unwrap();
     }
     // Five samples lost on the way to a (sequence 10..14 and ticks 10..14 never seen).
-    let oa = a.step(&at(&states[15], 15, 15));
+    let oa = a.step(&at(&states[15], 15, 15)).unwrap();
     // b saw the same tick gap with no sequence gap.
-    let ob = b.step(&at(&states[15], 15, 10));
+    let ob = b.step(&at(&states[15], 15, 10)).unwrap();
     assert_same(&oa, &ob, "same elapsed time, same command");
     assert_eq!(a.stats().lost_samples, 5);
     assert_eq!(b.stats().lost_samples, 0);
@@ -300,7 +300,7 @@ fn non_finite_state_is_rejected_and_memory_untouched() {
         let mut first = CtrlNode::new(&c);
         let mut bad = states[0];
         bad.vel[1] = f64::NAN;
-        let o = first.step(&bad);
+        let o = first.step(&bad).unwrap();
         let mg = c.airframe.mass * c.airframe.g;
         assert_eq!(o.wrench, [mg, 0.0, 0.0, 0.0]);
         assert_ne!(o.flags & flags::REJECTED, 0);
@@ -309,8 +309,8 @@ fn non_finite_state_is_rejected_and_memory_untouched() {
         let mut last = ControlCmd::default();
         for k in 0..20u64 {
             let s = at(&states[k as usize], k, k);
-            last = a.step(&s);
-            assert_same(&last, &b.step(&s), "before");
+            last = a.step(&s).unwrap();
+            assert_same(&last, &b.step(&s).unwrap(), "before");
         }
         for field in 0..6 {
             let mut s = at(&states[20], 20, 20);
@@ -323,7 +323,7 @@ fn non_finite_state_is_rejected_and_memory_untouched() {
                 4 => s.motor_speeds[3] = v,
                 _ => s.vel[2] = v,
             }
-            let o = a.step(&s);
+            let o = a.step(&s).unwrap();
             assert_ne!(o.flags & flags::REJECTED, 0, "field {field}");
             assert_eq!(o.wrench, last.wrench, "the last valid command is held");
             assert_eq!(o.euler_ref, last.euler_ref);
@@ -332,7 +332,7 @@ fn non_finite_state_is_rejected_and_memory_untouched() {
         // a never took the rejected samples in: it agrees with b, which never saw them.
         for k in 21..30u64 {
             let s = at(&states[k as usize], k, k);
-            let (oa, ob) = (a.step(&s), b.step(&s));
+            let (oa, ob) = (a.step(&s).unwrap(), b.step(&s).unwrap());
             assert_same(&oa, &ob, &format!("{:?} after", c.controller.kind));
             assert_eq!(oa.flags, 0);
         }
@@ -347,28 +347,28 @@ fn time_backwards_and_sequence_reset_reinitialise_like_a_fresh_controller() {
         // Time backwards: tick 40 after tick 99, sequence still rising.
         let mut a = CtrlNode::new(&c);
         for k in 0..100u64 {
-            a.step(&at(&states[k as usize], k, k));
+            a.step(&at(&states[k as usize], k, k)).unwrap();
         }
         let back = at(&states[40], 40, 100);
-        let o = a.step(&back);
+        let o = a.step(&back).unwrap();
         let mut fresh = CtrlNode::new(&c);
-        assert_same(&o, &fresh.step(&back), &format!("{kind:?} backwards"));
+        assert_same(&o, &fresh.step(&back).unwrap(), &format!("{kind:?} backwards"));
         assert_ne!(o.flags & flags::RESET, 0);
         // Both go on as one.
         for k in 41..60u64 {
             let s = at(&states[k as usize], k, 60 + k);
-            assert_same(&a.step(&s), &fresh.step(&s), "after the reset");
+            assert_same(&a.step(&s).unwrap(), &fresh.step(&s).unwrap(), "after the reset");
         }
 
         // A plant restart: its sequence starts again at 0, at a later tick.
         let mut b = CtrlNode::new(&c);
         for k in 0..100u64 {
-            b.step(&at(&states[k as usize], k, k));
+            b.step(&at(&states[k as usize], k, k)).unwrap();
         }
         let restart = at(&states[5], 105, 0);
-        let o = b.step(&restart);
+        let o = b.step(&restart).unwrap();
         let mut fresh = CtrlNode::new(&c);
-        assert_same(&o, &fresh.step(&restart), &format!("{kind:?} restart"));
+        assert_same(&o, &fresh.step(&restart).unwrap(), &format!("{kind:?} restart"));
         assert_ne!(o.flags & flags::RESET, 0);
         assert_eq!(b.stats().resets, 1);
     }
@@ -382,18 +382,18 @@ fn same_tick_twice_repeats_the_command_and_advances_nothing() {
         let mut prev = ControlCmd::default();
         for k in 0..20u64 {
             let s = at(&states[k as usize], k, k);
-            prev = a.step(&s);
-            b.step(&s);
+            prev = a.step(&s).unwrap();
+            b.step(&s).unwrap();
         }
         // Tick 19 again, with other values and a new sequence number.
         let again = at(&states[30], 19, 20);
-        let o = a.step(&again);
+        let o = a.step(&again).unwrap();
         assert_eq!(o.wrench, prev.wrench, "{:?}", c.controller.kind);
         assert_eq!(o.flags, 0);
         assert_eq!(a.stats().repeated_ticks, 1);
         for k in 20..30u64 {
             let s = at(&states[k as usize], k, k + 1);
-            assert_same(&a.step(&s), &b.step(&s), "memories not advanced");
+            assert_same(&a.step(&s).unwrap(), &b.step(&s).unwrap(), "memories not advanced");
         }
     }
 }
@@ -405,18 +405,18 @@ fn gap_beyond_the_bound_resets_and_one_at_the_bound_does_not() {
         let bound = (quadrig::control::MAX_GAP_S * c.sim.rate_hz).round() as u64;
         let mut a = CtrlNode::new(&c);
         for k in 0..10u64 {
-            a.step(&at(&states[k as usize], k, k));
+            a.step(&at(&states[k as usize], k, k)).unwrap();
         }
         let far = at(&states[12], 9 + bound + 1, 10);
-        let o = a.step(&far);
+        let o = a.step(&far).unwrap();
         assert_ne!(o.flags & flags::RESET, 0);
-        assert_same(&o, &CtrlNode::new(&c).step(&far), "reset like fresh");
+        assert_same(&o, &CtrlNode::new(&c).step(&far).unwrap(), "reset like fresh");
 
         let mut b = CtrlNode::new(&c);
         for k in 0..10u64 {
-            b.step(&at(&states[k as usize], k, k));
+            b.step(&at(&states[k as usize], k, k)).unwrap();
         }
-        let o = b.step(&at(&states[12], 9 + bound, 10));
+        let o = b.step(&at(&states[12], 9 + bound, 10)).unwrap();
         assert_eq!(o.flags & flags::RESET, 0, "{:?}", c.controller.kind);
         assert!(o.wrench.iter().all(|v| v.is_finite()));
     }
@@ -434,7 +434,7 @@ fn joining_a_running_flight_at_a_late_tick() {
         for k in 0..20u64 {
             let tick = base + k;
             let s = at(&states[k as usize], tick, 1_000 + k);
-            let o = late.step(&s);
+            let o = late.step(&s).unwrap();
             let r: Reference = c.scenario.reference(tick as f64 * h);
             assert_eq!(o.pos_ref, r.pos, "the reference comes from the tick");
             assert_eq!(o.header.tick, tick);
@@ -454,14 +454,14 @@ fn non_finite_output_resets_and_holds_the_last_valid_command() {
         let mut a = CtrlNode::new(&c);
         let mut last = ControlCmd::default();
         for k in 0..10u64 {
-            last = a.step(&at(&states[k as usize], k, k));
+            last = a.step(&at(&states[k as usize], k, k)).unwrap();
         }
         let mut huge = at(&states[10], 10, 10);
         huge.pos = [1e308, -1e308, 1e308];
         huge.vel = [1e308; 3];
         huge.euler_rates = [1e300; 3];
         huge.motor_speeds = [1e200; 4];
-        let o = a.step(&huge);
+        let o = a.step(&huge).unwrap();
         assert!(bits(&o).iter().all(|b| f64::from_bits(*b).is_finite()));
         if o.flags & flags::REJECTED != 0 {
             rejected += 1;
@@ -469,7 +469,7 @@ fn non_finite_output_resets_and_holds_the_last_valid_command() {
             assert_ne!(o.flags & flags::RESET, 0);
             // The next state starts a fresh controller.
             let s = at(&states[11], 11, 11);
-            assert_same(&a.step(&s), &CtrlNode::new(&c).step(&s), "fresh after");
+            assert_same(&a.step(&s).unwrap(), &CtrlNode::new(&c).step(&s).unwrap(), "fresh after");
         }
     }
     assert!(rejected >= 4, "only {rejected} controllers overflowed");
@@ -514,7 +514,7 @@ proptest! {
         let c = &all_cfgs("spiral")[which];
         let mut node = CtrlNode::new(c);
         for s in &seq {
-            let o = node.step(s);
+            let o = node.step(s).unwrap();
             for v in o.wrench.iter().chain(&o.euler_ref).chain(&o.pos_ref) {
                 prop_assert!(v.is_finite(), "{:?} gave {:?} for {:?}", c.controller.kind, o, s);
             }

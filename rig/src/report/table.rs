@@ -87,7 +87,7 @@ pub(super) mod tests {
             duration: Some(0.5),
             ..Default::default()
         }
-        .resolve(Some(kind), None)
+        .resolve(Some(&crate::cli::LawChoice::Builtin(kind)), None)
         .unwrap();
         let f = quadrig::sim::simulate(&cfg);
         quadrig::sim::evaluate(&cfg, &f.rows, &f.final_state)

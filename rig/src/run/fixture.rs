@@ -107,7 +107,7 @@ pub fn logs(cfg: &RunConfig) -> Logs {
         if k == n {
             break;
         }
-        let mut c = cn.step(&s);
+        let mut c = cn.step(&s).unwrap();
         c.header.t_ns = s.header.t_ns + CTRL_PUBLISH;
         logs.ctrl.push(record(
             s.header.t_ns,
@@ -360,6 +360,7 @@ pub fn report() -> RunReport {
         }],
         host,
         timing,
+        foreign: None,
         pids: Pids {
             plant: 4001,
             ctrl: 4002,

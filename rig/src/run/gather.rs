@@ -177,6 +177,7 @@ pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::R
         failsafe: quadrig_mcap::failsafe_events(cfg, &logs.mixer),
         host,
         timing,
+        foreign: read_foreign(dir),
         pids: f.pids,
         machine: machine::machine(),
         prefix: f.prefix.into(),
@@ -187,6 +188,12 @@ pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::R
     };
     write_outputs(dir, cfg, &report, &merged, &logs, rec, plots)?;
     Ok(report)
+}
+
+/// The relay's timing of an outside controller, if ctrl-proc flew one and wrote it.
+fn read_foreign(dir: &Path) -> Option<quadrig_runtime::foreign::ForeignTiming> {
+    let text = std::fs::read_to_string(dir.join("foreign.timing.json")).ok()?;
+    serde_json::from_str(&text).ok()
 }
 
 /// The recording (after the flight, from the processes' own logs), telemetry.csv with
@@ -232,7 +239,7 @@ fn write_outputs(
             dir,
             &title,
             &[crate::report::plot::Series {
-                label: cfg.controller.kind.as_str(),
+                label: cfg.controller.label(),
                 rows: &merged.rows,
             }],
         ) {

@@ -67,6 +67,11 @@ pub fn render(r: &RunReport) -> String {
             if sc.mlocked { "yes" } else { "no" }
         );
     }
+    if let Some(f) = &r.foreign {
+        line(&mut s, "outside", "wake", &f.wake_ns);
+        line(&mut s, "outside", "exec", &f.exec_ns);
+        line(&mut s, "outside", "round trip", &f.round_trip_ns);
+    }
     line(
         &mut s,
         "loop",
@@ -74,6 +79,13 @@ pub fn render(r: &RunReport) -> String {
         &r.timing.loop_.sensor_to_actuator_ns,
     );
     s.push_str(&counts);
+    if let Some(f) = &r.foreign {
+        let _ = writeln!(
+            s,
+            "outside controller `{}` (ABI v{}), timed from its own stamps: {} requests, {} answered in time, {} unanswered (nothing published those cycles), {} late replies dropped",
+            f.command, f.abi, f.requests, f.answered, f.unanswered, f.late
+        );
+    }
     let m = &r.machine;
     let _ = writeln!(
         s,

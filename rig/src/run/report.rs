@@ -71,6 +71,10 @@ pub struct RunReport {
     pub host: Option<HostReport>,
     /// Per-process and loop timing.
     pub timing: TimingReport,
+    /// An outside controller (`--ctrl-cmd`), timed from its own stamps by the relay in
+    /// ctrl-proc (`foreign.timing.json`); null for every other controller.
+    #[serde(default)]
+    pub foreign: Option<quadrig_runtime::foreign::ForeignTiming>,
     /// Process ids.
     pub pids: Pids,
     /// The machine.
@@ -129,6 +133,7 @@ mod tests {
                 "failsafe",
                 "host",
                 "timing",
+                "foreign",
                 "pids",
                 "machine",
                 "prefix",

@@ -154,11 +154,18 @@ impl Proc {
         Role::ALL.iter().map(|r| Proc::new(*r)).collect()
     }
 
+    /// The process's program name (its binary's file name: the role's own, or a
+    /// controller of the user's own started with --ctrl-bin), with its pid once it has one.
     pub fn label(&self) -> String {
+        let name = self
+            .cmdline
+            .as_ref()
+            .and_then(|(bin, _)| bin.file_name())
+            .map_or_else(|| self.role.binary().into(), |n| n.to_string_lossy());
         if self.pid != 0 {
-            format!("{} (pid {})", self.role.binary(), self.pid)
+            format!("{name} (pid {})", self.pid)
         } else {
-            self.role.binary().to_string()
+            name.into_owned()
         }
     }
 

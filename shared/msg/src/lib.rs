@@ -14,8 +14,15 @@
 
 pub mod digest;
 pub mod flags;
+pub mod foreign;
 pub mod record;
 pub mod topic;
+
+/// The version of the rig's shared-memory ABI: the layouts of the topic types, of
+/// [`foreign`]'s relay types, and the meaning of their fields and flags. A process announces
+/// it at the handshake (the status `abi` field, or [`foreign::ForeignHello::abi`]), and the
+/// starter refuses one of another version, naming both. Bumped with every layout change.
+pub const ABI_VERSION: u32 = 1;
 
 pub use digest::{fnv, Digest};
 pub use record::CycleRecord;

@@ -16,6 +16,7 @@
 //! - [`cycle`]: the per-cycle bookkeeping, pure: STALE/LOST/MISSED, overruns, skipped
 //!   slots, loss counts, the lockstep wait decision;
 //! - [`shell`]: the cycle loops of the three processes in the three modes;
+//! - [`foreign`]: the relay to an outside controller in any language;
 //! - [`args`]: the command-line flags every rig process takes, and the shell options they
 //!   resolve to.
 //!
@@ -26,6 +27,7 @@ pub mod args;
 pub mod clock;
 pub mod cycle;
 pub mod cycle_file;
+pub mod foreign;
 pub mod handshake;
 pub mod ipc;
 pub mod log;

@@ -145,6 +145,14 @@ pub enum ConfigError {
         /// The parts, in words.
         detail: String,
     },
+    /// A field is missing or malformed in a way no range describes.
+    #[error("invalid `{field}`: {reason}")]
+    Invalid {
+        /// Dotted field path.
+        field: String,
+        /// What is wrong, and what is allowed.
+        reason: String,
+    },
     /// The TOML text did not parse or did not match the schema (unknown field, wrong type).
     #[error("{source_name}: {message}")]
     Parse {
@@ -160,8 +168,11 @@ pub enum ConfigError {
 pub struct Overrides {
     /// `--airframe`.
     pub airframe: Option<String>,
-    /// `--controller`.
+    /// `--controller`: a built-in family.
     pub controller: Option<ControllerKind>,
+    /// `--controller NAME` of a plug-in law (`controller` is then `Plugin`): the
+    /// configuration's `[controller.plugin]` keeps its parameters if it names the same law.
+    pub plugin: Option<String>,
     /// `--scenario` resolved to a scenario (built-in or loaded from a file by the caller).
     pub scenario: Option<Scenario>,
     /// `--rate`.
@@ -213,6 +224,7 @@ impl RunConfig {
                 gains: Default::default(),
                 tuned: Default::default(),
                 motor_speeds: [0.0; 4],
+                plugin: None,
             },
             sim: SimConfig {
                 rate_hz: 1000.0,

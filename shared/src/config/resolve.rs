@@ -2,6 +2,7 @@
 //! command-line overrides; then validation.
 
 use super::{ConfigError, Overrides, RunConfig};
+use crate::control::ControllerKind;
 use crate::model::Airframe;
 use crate::scenario::Scenario;
 
@@ -90,6 +91,23 @@ impl RunConfig {
         cfg.airframe.preset = preset;
         if let Some(k) = ov.controller {
             cfg.controller.kind = k;
+        }
+        if let Some(name) = &ov.plugin {
+            cfg.controller.kind = ControllerKind::Plugin;
+            if cfg
+                .controller
+                .plugin
+                .as_ref()
+                .is_none_or(|p| &p.name != name)
+            {
+                cfg.controller.plugin = Some(crate::control::PluginConfig {
+                    name: name.clone(),
+                    ..Default::default()
+                });
+            }
+        }
+        if cfg.controller.kind != ControllerKind::Plugin {
+            cfg.controller.plugin = None;
         }
         if let Some(s) = &ov.scenario {
             cfg.scenario = s.clone();

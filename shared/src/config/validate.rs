@@ -214,6 +214,37 @@ impl RunConfig {
                 range(&format!("{prefix}.alpha"), a, Lo::Open(0.0), Hi::Open(1.0))?;
             }
         }
+        if c.kind == ControllerKind::Plugin {
+            let Some(p) = &c.plugin else {
+                return Err(ConfigError::Invalid {
+                    field: "controller.plugin".into(),
+                    reason: "controller.kind = \"plugin\" needs [controller.plugin] with the law's `name`".into(),
+                });
+            };
+            if !crate::control::law::valid_name(&p.name) {
+                return Err(ConfigError::Invalid {
+                    field: "controller.plugin.name".into(),
+                    reason: format!(
+                        "`{}` is not a controller name: 1 to 32 of a-z, 0-9, `-` and `_`, starting with a letter",
+                        p.name
+                    ),
+                });
+            }
+            for (k, v) in &p.params {
+                range(
+                    &format!("controller.plugin.params.{k}"),
+                    *v,
+                    Lo::Finite,
+                    Hi::Finite,
+                )?;
+            }
+            if p.command.first().is_some_and(|c| c.is_empty()) {
+                return Err(ConfigError::Invalid {
+                    field: "controller.plugin.command".into(),
+                    reason: "the program to start is empty".into(),
+                });
+            }
+        }
         for (i, w) in c.motor_speeds.iter().enumerate() {
             let lo = if a.motor.ideal {
                 Lo::Finite

@@ -4,11 +4,13 @@
 
 pub mod channel;
 pub mod filter;
+pub mod law;
 pub mod pid;
 
 use crate::fractional::{FoMethod, FractionalOperator};
 use channel::{ChannelGains, ChannelLaw, LawKind};
 use filter::CommandFilter;
+use law::{ControlLaw, LawError, LawSetup};
 use pid::{CascadeGains, Pid, PidGains};
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +30,9 @@ pub enum ControllerKind {
     Pid,
     /// Constant motor speeds, no feedback (model validation).
     OpenLoop,
+    /// A law registered by the program under the name in `[controller.plugin]`
+    /// ([`law::register`]).
+    Plugin,
 }
 
 impl ControllerKind {
@@ -49,8 +54,41 @@ impl ControllerKind {
             ControllerKind::Fobsmc => "fobsmc",
             ControllerKind::Pid => "pid",
             ControllerKind::OpenLoop => "open-loop",
+            ControllerKind::Plugin => "plugin",
         }
     }
+
+    /// The built-in family of command-line name `s` (not `plugin`: a plug-in is flown by
+    /// its own name).
+    pub fn parse(s: &str) -> Option<ControllerKind> {
+        [
+            ControllerKind::Bc,
+            ControllerKind::Smc,
+            ControllerKind::Bsmc,
+            ControllerKind::Fobsmc,
+            ControllerKind::Pid,
+            ControllerKind::OpenLoop,
+        ]
+        .into_iter()
+        .find(|k| k.as_str() == s)
+    }
+}
+
+/// A plug-in law and its parameters (`[controller.plugin]`, used when `kind = "plugin"`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PluginConfig {
+    /// The name it is registered under ([`law::register`]), or the label of an outside
+    /// controller (`command`).
+    pub name: String,
+    /// Parameter values by name; a parameter not given takes the law's default.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub params: std::collections::BTreeMap<String, f64>,
+    /// An outside controller: the program and its arguments, started by the controller
+    /// process, which relays each state to it over iceoryx2 and its answer back
+    /// (docs/abi.md, foreign controllers). Empty: a law registered in the process.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub command: Vec<String>,
 }
 
 /// Fractional-operator settings of FOBSMC.
@@ -179,6 +217,9 @@ pub struct ControllerConfig {
     /// Constant motor speeds for `open-loop`, rad/s.
     #[serde(default)]
     pub motor_speeds: [f64; 4],
+    /// The plug-in law, for `kind = "plugin"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plugin: Option<PluginConfig>,
 }
 
 /// All resolved gains of a controller, as reported with every result.
@@ -292,6 +333,23 @@ impl ControllerConfig {
         let [x, y, z, phi, theta, psi] = g.channels.map(Some);
         let entry = match self.kind {
             ControllerKind::OpenLoop => return c,
+            ControllerKind::Plugin => {
+                // A registered law's parameters, defaults included (a law this program
+                // does not know, flown by an outside process, is written as given).
+                if let Some(p) = c.plugin.as_mut() {
+                    if let Ok(spec) = law::lookup(&p.name) {
+                        if let Ok(v) = law::resolve_params(&spec, &p.params) {
+                            p.params = spec
+                                .params
+                                .iter()
+                                .map(|q| q.name.to_string())
+                                .zip(v)
+                                .collect();
+                        }
+                    }
+                }
+                return c;
+            }
             ControllerKind::Pid => TunedGains {
                 pid: Some(g.pid),
                 ..TunedGains::default()
@@ -396,10 +454,6 @@ pub struct Controller {
     tilt_limit: f64,
     filters: [CommandFilter; 2],
     started: bool,
-    /// Gaps longer than this many periods reset instead ([`MAX_GAP_S`]).
-    max_gap: u64,
-    /// The newest command, repeated for a step of zero periods.
-    last: Command,
 }
 
 /// Wraps an angle error to (-pi, pi].
@@ -432,6 +486,11 @@ impl Controller {
                 rate: [Pid::default(); 3],
             },
             ControllerKind::OpenLoop => Loops::OpenLoop(open_loop_wrench),
+            ControllerKind::Plugin => {
+                panic!(
+                    "Controller::new builds the built-in families; a plug-in comes from build_law"
+                )
+            }
             kind => {
                 let fo = &cfg.fo;
                 let window = if fo.method == FoMethod::GlFull {
@@ -464,20 +523,7 @@ impl Controller {
                 CommandFilter::new(wf, h, 0.0),
             ],
             started: false,
-            max_gap: ((MAX_GAP_S / h).round() as u64).max(1),
-            last: Command::default(),
         }
-    }
-
-    /// The longest gap, in periods, that [`Controller::step`] advances the memories over
-    /// ([`MAX_GAP_S`], at least one period); a longer one resets.
-    pub fn max_gap(&self) -> u64 {
-        self.max_gap
-    }
-
-    /// Whether the controller has stepped since it was built or reset.
-    pub fn started(&self) -> bool {
-        self.started
     }
 
     /// Forgets every memory: the controller is then exactly as freshly built (its next
@@ -493,7 +539,6 @@ impl Controller {
             Loops::OpenLoop(_) => {}
         }
         self.started = false;
-        self.last = Command::default();
     }
 
     /// One control step (eqs. 3-4 consistent form, 19, 37, 43, 44), `steps` periods after
@@ -503,23 +548,12 @@ impl Controller {
     ///   held (zero-order hold): each fractional operator repeats its newest input, each
     ///   command filter advances `Phi((g - 1) h)` with its previous raw reference, and the
     ///   PID integrators add `e g h`;
-    /// - `steps = 0`, the same instant again: the previous command, memories untouched;
-    /// - `steps >` [`Controller::max_gap`]: the controller resets and steps as new.
     ///
     /// The first step after construction or [`Controller::reset`] counts as one period
-    /// whatever `steps` says (the memories start at zero).
+    /// whatever `steps` says (the memories start at zero). The node never passes 0, nor a
+    /// gap over [`MAX_GAP_S`] ([`crate::node::CtrlNode::step`] resets the law instead).
     pub fn step(&mut self, m: &Measured, r: &Reference, steps: u64) -> Command {
-        let steps = if !self.started {
-            1
-        } else if steps > self.max_gap {
-            self.reset();
-            1
-        } else {
-            steps
-        };
-        if steps == 0 {
-            return self.last;
-        }
+        let steps = if self.started { steps.max(1) } else { 1 };
         if !self.started {
             self.filters[0].reset(m.euler[0]);
             self.filters[1].reset(m.euler[1]);
@@ -612,10 +646,71 @@ impl Controller {
             ],
             _ => [ix * alpha[0], iy * alpha[1], iz * alpha[2]],
         };
-        self.last = Command {
+        Command {
             wrench: [u1, torque[0], torque[1], torque[2]],
             euler_ref: [fphi.x, fth.x, r.psi],
-        };
-        self.last
+        }
+    }
+}
+
+impl ControlLaw for Controller {
+    fn step(&mut self, m: &Measured, r: &Reference, steps: u64) -> Option<Command> {
+        Some(Controller::step(self, m, r, steps))
+    }
+    fn reset(&mut self) {
+        Controller::reset(self);
+    }
+}
+
+/// The law `cfg` asks for: a built-in family ([`Controller`]) or the plug-in registered
+/// under `[controller.plugin] name` ([`law::register`]), with its parameters checked.
+/// `open_loop_wrench` is the wrench of the constant motor speeds (open loop only).
+pub fn build_law(
+    cfg: &ControllerConfig,
+    model: ControlModel,
+    h: f64,
+    cycles: usize,
+    open_loop_wrench: [f64; 4],
+) -> Result<Box<dyn ControlLaw>, LawError> {
+    if cfg.kind != ControllerKind::Plugin {
+        return Ok(Box::new(Controller::new(
+            cfg,
+            model,
+            h,
+            cycles,
+            open_loop_wrench,
+        )));
+    }
+    let p = cfg.plugin.clone().unwrap_or_default();
+    let spec = law::lookup(&p.name)?;
+    let params = law::resolve_params(&spec, &p.params)?;
+    Ok((spec.build)(&LawSetup {
+        declared: spec.params,
+        model,
+        h,
+        cycles,
+        params,
+    }))
+}
+
+impl ControllerConfig {
+    /// The name this controller is shown by: the family, or the plug-in's own name.
+    pub fn label(&self) -> &str {
+        match (&self.kind, &self.plugin) {
+            (ControllerKind::Plugin, Some(p)) => &p.name,
+            (k, _) => k.as_str(),
+        }
+    }
+}
+
+/// Checks that [`build_law`] can build `cfg`'s law in this process: a built-in always; a
+/// plug-in if it is registered and its parameters are in range. An outside controller
+/// (`[controller.plugin] command`) is built by the controller process, not here.
+pub fn check_law(cfg: &ControllerConfig) -> Result<(), LawError> {
+    match (&cfg.kind, &cfg.plugin) {
+        (ControllerKind::Plugin, Some(p)) if p.command.is_empty() => {
+            law::resolve_params(&law::lookup(&p.name)?, &p.params).map(|_| ())
+        }
+        _ => Ok(()),
     }
 }

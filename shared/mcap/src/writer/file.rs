@@ -64,10 +64,7 @@ impl<W: Write> FileWriter<W> {
         meta.insert("rate_hz".to_string(), format!("{:?}", cfg.sim.rate_hz));
         meta.insert("period_s".to_string(), format!("{:?}", cfg.sim.period()));
         meta.insert("scenario".to_string(), cfg.scenario.name.clone());
-        meta.insert(
-            "controller".to_string(),
-            cfg.controller.kind.as_str().into(),
-        );
+        meta.insert("controller".to_string(), cfg.controller.label().into());
         meta.insert("airframe".to_string(), cfg.airframe.preset.clone());
         meta.insert("config.toml".to_string(), cfg.to_toml());
         let meta_at = b.len();

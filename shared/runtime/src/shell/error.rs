@@ -76,6 +76,12 @@ pub enum ShellError {
         /// The cycle the run ended at.
         cycle: u64,
     },
+    /// The outside controller exited, hung, or its relay failed.
+    #[error(transparent)]
+    Foreign(#[from] crate::foreign::ForeignError),
+    /// The configured law cannot be built in this process.
+    #[error(transparent)]
+    Law(#[from] quadrig::control::law::LawError),
     /// Writing the outputs failed.
     #[error("writing {path}: {source}")]
     Write {

@@ -304,6 +304,16 @@ pub trait Stage {
         input: Option<&Self::In>,
         aux: Option<&Self::Aux>,
     ) -> Option<Self::Out>;
+    /// Called once after START, before cycle 0, with the flight's mode and this role's
+    /// schedule (a stage that waits on something outside sizes its waits from them).
+    fn armed(&mut self, mode: Mode, schedule: &cycle::Schedule) {
+        let _ = (mode, schedule);
+    }
+    /// Called after every step: an error ends the flight (the outputs are still written),
+    /// for a stage whose outside part died or hung.
+    fn check(&mut self) -> Result<(), ShellError> {
+        Ok(())
+    }
 }
 
 impl Stage for CtrlNode {
@@ -320,7 +330,7 @@ impl Stage for CtrlNode {
         input: Option<&PlantState>,
         _aux: Option<&PlantState>,
     ) -> Option<ControlCmd> {
-        input.map(|s| CtrlNode::step(self, s))
+        input.and_then(|s| CtrlNode::step(self, s))
     }
 }
 
@@ -348,6 +358,104 @@ pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome
         S::ROLE,
         opts.config.sim.cycles(),
         S::READS_AUX,
-        |hs, io, run| stage_loop(opts, hs, io, run, stage),
+        |hs, io, run| {
+            stage.armed(run.mode(), &run.sched);
+            stage_loop(opts, hs, io, run, stage)
+        },
     )
+}
+
+/// A controller node whose law is the relay to an outside program
+/// ([`crate::foreign::ForeignLaw`]).
+pub struct Relayed {
+    /// The node around the relay (time-true stepping and the safety rules).
+    pub node: CtrlNode,
+    /// The relay's shared state.
+    pub relay: std::sync::Arc<crate::foreign::RelayHandle>,
+}
+
+impl Stage for Relayed {
+    const ROLE: Role = Role::Ctrl;
+    type In = PlantState;
+    type Out = ControlCmd;
+    type Aux = PlantState;
+    const READS_AUX: bool = false;
+    const EVERY_PERIOD: bool = false;
+    fn step(
+        &mut self,
+        tick: u64,
+        input: Option<&PlantState>,
+        aux: Option<&PlantState>,
+    ) -> Option<ControlCmd> {
+        Stage::step(&mut self.node, tick, input, aux)
+    }
+    fn armed(&mut self, mode: Mode, s: &cycle::Schedule) {
+        self.relay.arm(mode, s.period, s.phase_c, s.phase_m);
+    }
+    fn check(&mut self) -> Result<(), ShellError> {
+        match self.relay.failure() {
+            Some(e) => Err(e.into()),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The whole of a controller process (`ctrl-proc`, or a controller of the user's own that
+/// registered its laws first, [`quadrig::control::law::register`]): parses the process
+/// flags ([`crate::args::ShellArgs`]; `name` is the program's name in `--help` and in
+/// errors), builds the configured law (a built-in, a registered plug-in, or the relay to an
+/// outside program), flies it, and exits with the outcome's status.
+pub fn controller_main(name: &'static str, about: &'static str) -> ! {
+    use clap::{CommandFactory, FromArgMatches};
+    #[derive(clap::Parser, Debug)]
+    struct Args {
+        #[command(flatten)]
+        shell: crate::args::ShellArgs,
+    }
+    let cmd = Args::command().name(name).bin_name(name).about(about);
+    let args = match Args::from_arg_matches(&cmd.get_matches()) {
+        Ok(a) => a,
+        Err(e) => e.exit(),
+    };
+    type BoxError = Box<dyn std::error::Error>;
+    let result = args
+        .shell
+        .options()
+        .map_err(BoxError::from)
+        .and_then(|o| fly_controller(&o).map_err(BoxError::from));
+    crate::args::exit(name, result);
+}
+
+/// Flies the configured controller in this process (see [`controller_main`]).
+pub fn fly_controller(o: &ShellOptions) -> Result<Outcome, ShellError> {
+    let cfg = &o.config;
+    match cfg
+        .controller
+        .plugin
+        .as_ref()
+        .filter(|p| !p.command.is_empty())
+    {
+        Some(p) => {
+            let (law, relay) = crate::foreign::ForeignLaw::start(
+                &o.prefix,
+                &p.command,
+                CtrlNode::model(cfg),
+                cfg.sim.period(),
+            )?;
+            let mut stage = Relayed {
+                node: CtrlNode::with_law(cfg, Box::new(law)),
+                relay: relay.clone(),
+            };
+            let res = run_stage(o, &mut stage);
+            relay.stop();
+            let path = o.out_dir.join("foreign.timing.json");
+            let text = serde_json::to_string_pretty(&relay.timing()).unwrap_or_default();
+            std::fs::write(&path, text).map_err(|source| ShellError::Write {
+                path: path.display().to_string(),
+                source,
+            })?;
+            res
+        }
+        None => run_stage(o, &mut CtrlNode::try_new(cfg)?),
+    }
 }

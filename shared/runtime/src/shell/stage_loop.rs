@@ -194,6 +194,7 @@ pub(super) fn stage_loop<S: Stage>(
             }
             held = out;
         }
+        stage.check()?;
         rec.msg = held;
         rec.end_ns = now_ns();
         run.record(k as usize, rec);
