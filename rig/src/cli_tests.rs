@@ -75,7 +75,7 @@ fn a_wrong_choice_is_refused_naming_the_flag_and_the_values() {
             "realtime, lockstep, event",
         ),
         (
-            &["run", "--controller", "lqr"],
+            &["run", "--controller", "Not A Law"],
             "--controller",
             "bc, smc, bsmc, fobsmc, pid, open-loop",
         ),
@@ -295,4 +295,20 @@ fn shared_flags_have_one_help_text() {
         }
     }
     assert_eq!(seen.len(), 6, "{seen:?}");
+}
+
+/// A well-formed name that no law is registered under parses (a `--ctrl-bin` program may
+/// know it), and is refused where the rig would fly it in process, naming it and the
+/// built-in controllers.
+#[test]
+fn an_unregistered_plugin_is_refused_where_it_would_fly() {
+    let cli = crate::Cli::try_parse_from(["rig", "sim", "--controller", "lqr"]).expect("parses");
+    let crate::Cmd::Sim(a) = cli.cmd else {
+        panic!("not sim")
+    };
+    let e = crate::sim::main(a).unwrap_err().to_string();
+    assert!(
+        e.contains("no controller `lqr`") && e.contains("bc, smc, bsmc, fobsmc, pid, open-loop"),
+        "{e}"
+    );
 }

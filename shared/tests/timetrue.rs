@@ -352,12 +352,20 @@ fn time_backwards_and_sequence_reset_reinitialise_like_a_fresh_controller() {
         let back = at(&states[40], 40, 100);
         let o = a.step(&back).unwrap();
         let mut fresh = CtrlNode::new(&c);
-        assert_same(&o, &fresh.step(&back).unwrap(), &format!("{kind:?} backwards"));
+        assert_same(
+            &o,
+            &fresh.step(&back).unwrap(),
+            &format!("{kind:?} backwards"),
+        );
         assert_ne!(o.flags & flags::RESET, 0);
         // Both go on as one.
         for k in 41..60u64 {
             let s = at(&states[k as usize], k, 60 + k);
-            assert_same(&a.step(&s).unwrap(), &fresh.step(&s).unwrap(), "after the reset");
+            assert_same(
+                &a.step(&s).unwrap(),
+                &fresh.step(&s).unwrap(),
+                "after the reset",
+            );
         }
 
         // A plant restart: its sequence starts again at 0, at a later tick.
@@ -368,7 +376,11 @@ fn time_backwards_and_sequence_reset_reinitialise_like_a_fresh_controller() {
         let restart = at(&states[5], 105, 0);
         let o = b.step(&restart).unwrap();
         let mut fresh = CtrlNode::new(&c);
-        assert_same(&o, &fresh.step(&restart).unwrap(), &format!("{kind:?} restart"));
+        assert_same(
+            &o,
+            &fresh.step(&restart).unwrap(),
+            &format!("{kind:?} restart"),
+        );
         assert_ne!(o.flags & flags::RESET, 0);
         assert_eq!(b.stats().resets, 1);
     }
@@ -393,7 +405,11 @@ fn same_tick_twice_repeats_the_command_and_advances_nothing() {
         assert_eq!(a.stats().repeated_ticks, 1);
         for k in 20..30u64 {
             let s = at(&states[k as usize], k, k + 1);
-            assert_same(&a.step(&s).unwrap(), &b.step(&s).unwrap(), "memories not advanced");
+            assert_same(
+                &a.step(&s).unwrap(),
+                &b.step(&s).unwrap(),
+                "memories not advanced",
+            );
         }
     }
 }
@@ -410,7 +426,11 @@ fn gap_beyond_the_bound_resets_and_one_at_the_bound_does_not() {
         let far = at(&states[12], 9 + bound + 1, 10);
         let o = a.step(&far).unwrap();
         assert_ne!(o.flags & flags::RESET, 0);
-        assert_same(&o, &CtrlNode::new(&c).step(&far).unwrap(), "reset like fresh");
+        assert_same(
+            &o,
+            &CtrlNode::new(&c).step(&far).unwrap(),
+            "reset like fresh",
+        );
 
         let mut b = CtrlNode::new(&c);
         for k in 0..10u64 {
@@ -469,7 +489,11 @@ fn non_finite_output_resets_and_holds_the_last_valid_command() {
             assert_ne!(o.flags & flags::RESET, 0);
             // The next state starts a fresh controller.
             let s = at(&states[11], 11, 11);
-            assert_same(&a.step(&s).unwrap(), &CtrlNode::new(&c).step(&s).unwrap(), "fresh after");
+            assert_same(
+                &a.step(&s).unwrap(),
+                &CtrlNode::new(&c).step(&s).unwrap(),
+                "fresh after",
+            );
         }
     }
     assert!(rejected >= 4, "only {rejected} controllers overflowed");

@@ -49,6 +49,8 @@ pub const HANG_NS: u64 = 100_000_000;
 const POLL_BELOW_NS: u64 = 20_000_000;
 /// Step of that poll, ns.
 const POLL_NS: u64 = 20_000;
+/// Requests whose send time is kept to time a late reply.
+const SENT_RING: usize = 16;
 /// How long to wait for the program's hello, s.
 pub const HELLO_TIMEOUT_S: u64 = 20;
 
@@ -137,6 +139,9 @@ pub struct ForeignTiming {
     pub exec_ns: Summary,
     /// Request sent to reply received, ns.
     pub round_trip_ns: Summary,
+    /// Late replies: their request sent to their arrival, ns (how long the program really
+    /// took when it missed its wait).
+    pub late_round_trip_ns: Summary,
 }
 
 /// What the relay shares with the shell around the node: the wait the mode allows, and how
@@ -154,6 +159,7 @@ struct RelayState {
     wake: Hist,
     exec: Hist,
     rtt: Hist,
+    late_rtt: Hist,
 }
 
 impl RelayHandle {
@@ -182,6 +188,7 @@ impl RelayHandle {
         t.wake_ns = s.wake.summary();
         t.exec_ns = s.exec.summary();
         t.round_trip_ns = s.rtt.summary();
+        t.late_round_trip_ns = s.late_rtt.summary();
         t
     }
 
@@ -218,6 +225,8 @@ pub struct ForeignLaw {
     model: ControlModel,
     h: f64,
     seq: u64,
+    /// Send times of the newest requests, by `seq % SENT_RING` (to time late replies).
+    sent: [u64; SENT_RING],
     /// Control periods since the first request.
     periods: u64,
     reset: bool,
@@ -322,6 +331,7 @@ impl ForeignLaw {
             wake_ns: Summary::default(),
             exec_ns: Summary::default(),
             round_trip_ns: Summary::default(),
+            late_round_trip_ns: Summary::default(),
         };
         let hist = || Hist::new().map_err(|e| io("histogram", &label, e));
         let shared = Arc::new(RelayHandle {
@@ -334,6 +344,7 @@ impl ForeignLaw {
                 wake: hist()?,
                 exec: hist()?,
                 rtt: hist()?,
+                late_rtt: hist()?,
             }),
         });
         let law = ForeignLaw {
@@ -347,6 +358,7 @@ impl ForeignLaw {
             model,
             h,
             seq: 0,
+            sent: [0; SENT_RING],
             periods: 0,
             reset: false,
             last_answer_ns: 0,
@@ -388,9 +400,9 @@ impl ForeignLaw {
         self.request_event
             .notify()
             .map_err(|e| io("notify", &self.command, e))?;
+        self.sent[req.seq as usize % SENT_RING] = req.t_ns;
         let wait = self.shared.wait_ns.load(Ordering::Relaxed);
         let end = req.t_ns + wait;
-        let mut late = 0;
         let got = loop {
             let mut found = None;
             while let Some(s) = self
@@ -402,7 +414,12 @@ impl ForeignLaw {
                 if rep.seq == req.seq {
                     found = Some(rep);
                 } else {
-                    late += 1;
+                    let mut st = self.shared.lock();
+                    st.timing.late += 1;
+                    if req.seq - rep.seq < SENT_RING as u64 {
+                        let sent = self.sent[rep.seq as usize % SENT_RING];
+                        st.late_rtt.record(now_ns().saturating_sub(sent));
+                    }
                 }
             }
             if found.is_some() {
@@ -428,7 +445,6 @@ impl ForeignLaw {
         let received = now_ns();
         let mut s = self.shared.lock();
         s.timing.requests += 1;
-        s.timing.late += late;
         match got {
             Some(rep) => {
                 s.timing.answered += 1;
