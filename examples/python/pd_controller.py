@@ -120,7 +120,9 @@ def control(r: ForeignRequest):
     return [u1, tau[0], tau[1], tau[2]], ref
 
 
-def main() -> int:
+def main(law=control) -> int:
+    """Serves requests with `law` (a function of one request: wrench and attitude reference)
+    until ctrl-proc goes away."""
     prefix = os.environ.get("QUADRIG_FOREIGN_PREFIX")
     if not prefix:
         print("pd_controller: QUADRIG_FOREIGN_PREFIX is not set (ctrl-proc sets it; run this "
@@ -133,20 +135,24 @@ def main() -> int:
     def service(leaf: str) -> "iox.ServiceName":
         return iox.ServiceName.new(f"quadrig/{prefix}/{leaf}")
 
-    data = f"foreign/v{ABI_VERSION}"
+    # The hello first: its layout never changes, so the rig can always read the version
+    # (and ends this program if it is not the rig's own). The publisher is kept for the
+    # whole flight: a dropped publisher takes its samples with it.
     hello = node.service_builder(service("foreign/hello")).publish_subscribe(ForeignHello).open()
-    requests = node.service_builder(service(f"{data}/request")).publish_subscribe(
-        ForeignRequest).open().subscriber_builder().create()
-    request_event = node.service_builder(service(f"{data}/request")).event().open()
-    listener = request_event.listener_builder().create()
-    replies = node.service_builder(service(f"{data}/reply")).publish_subscribe(
-        ForeignReply).open().publisher_builder().create()
-    reply_event = node.service_builder(service(f"{data}/reply")).event().open()
-    notifier = reply_event.notifier_builder().create()
-
-    # Kept for the whole flight: a dropped publisher takes its samples with it.
     hello_publisher = hello.publisher_builder().create()
     hello_publisher.send_copy(ForeignHello(abi=ABI_VERSION, pid=os.getpid()))
+
+    # The data services carry the version in their names: open_or_create, so that a
+    # program of another version makes its own and never meets a layout it does not know.
+    data = f"foreign/v{ABI_VERSION}"
+    requests = node.service_builder(service(f"{data}/request")).publish_subscribe(
+        ForeignRequest).open_or_create().subscriber_builder().create()
+    request_event = node.service_builder(service(f"{data}/request")).event().open_or_create()
+    listener = request_event.listener_builder().create()
+    replies = node.service_builder(service(f"{data}/reply")).publish_subscribe(
+        ForeignReply).open_or_create().publisher_builder().create()
+    reply_event = node.service_builder(service(f"{data}/reply")).event().open_or_create()
+    notifier = reply_event.notifier_builder().create()
 
     parent = os.getppid()
     wait = iox.Duration.from_millis(100)
@@ -158,7 +164,7 @@ def main() -> int:
                 break
             wake = now_ns()
             req = sample.payload().contents
-            wrench, ref = control(req)
+            wrench, ref = law(req)
             seq = req.seq
             sample.delete()
             reply = ForeignReply(seq=seq, wake_ns=wake, wrench=D4(*wrench), euler_ref=D3(*ref))

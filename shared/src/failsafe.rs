@@ -9,7 +9,8 @@
 //! - **Engaged** `{action, since_tick, reason}`: entered when no command with a new
 //!   sequence number arrived for [`FailsafeConfig::stale_periods`] consecutive periods
 //!   ([`Reason::Stale`]), or at once when a command is invalid: not finite, outside the
-//!   [`Envelope`], or mixing to non-finite speeds ([`Reason::Invalid`]), or when the
+//!   [`Envelope`], mixing to non-finite speeds, or flagged REJECTED by its controller
+//!   (whose law gave a non-finite output) ([`Reason::Invalid`]), or when the
 //!   newest plant state says the plant's bridge lost its link ([`Reason::Link`]). Left
 //!   only after [`FailsafeConfig::recover_periods`] consecutive periods with fresh valid
 //!   commands and the link up.
@@ -371,7 +372,13 @@ impl SafetyLayer {
         let fresh = cmd.map(|c| {
             self.last_seq = Some(c.header.seq);
             self.last_fresh = Some(tick);
-            self.admit(mixer, &c.wrench)
+            // A command its controller already refused (its law's output was not finite,
+            // or the state it answers was) is as invalid as one refused here.
+            if c.flags & flags::REJECTED != 0 {
+                None
+            } else {
+                self.admit(mixer, &c.wrench)
+            }
         });
         match fresh {
             None => {

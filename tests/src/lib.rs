@@ -303,8 +303,8 @@ pub fn u(v: &serde_json::Value) -> u64 {
         .unwrap_or_else(|| panic!("not an unsigned integer: {v}"))
 }
 
-/// The Python of `.venv-ci` (made by `.ci/run`: the official MCAP reader, RotorPy and
-/// pymavlink, binary wheels only), for tests that fly against or read with tools nobody
+/// The Python of `.venv-ci` (made by `.ci/run`: the official MCAP reader, RotorPy,
+/// pymavlink and iceoryx2, binary wheels only), for tests that fly against or read with tools nobody
 /// here wrote. Absent: the test is skipped with a note naming how to make it, unless
 /// QUADRIG_REQUIRE_PEERS is set (`.ci/run` sets it), when a missing venv fails the test.
 pub fn ci_python(what: &str) -> Option<PathBuf> {
@@ -316,7 +316,7 @@ pub fn ci_python(what: &str) -> Option<PathBuf> {
         what,
         &py.display().to_string(),
         "create it with `python3 -m venv .venv-ci && .venv-ci/bin/pip install \
-         --only-binary=:all: mcap mcap-ros2-support jsonschema rotorpy pymavlink`",
+         --only-binary=:all: mcap mcap-ros2-support jsonschema rotorpy pymavlink iceoryx2==0.10.0`",
     )
 }
 

@@ -15,17 +15,55 @@
 //!
 //! It keeps no memory, so a gap or a reset changes nothing.
 
-use quadrig::control::law::{register as register_law, ControlLaw, LawError, LawSetup, LawSpec, Param};
+use quadrig::control::law::{
+    register as register_law, ControlLaw, LawError, LawSetup, LawSpec, Param,
+};
 use quadrig::control::{Command, Measured, Reference};
 
 /// The law's parameters, in vector order (what `tune` searches).
 pub const PARAMS: [Param; 6] = [
-    Param { name: "kp_xy", about: "horizontal position gain, 1/s^2", default: 6.5, min: 0.1, max: 100.0 },
-    Param { name: "kp_z", about: "vertical position gain, 1/s^2", default: 15.0, min: 0.1, max: 200.0 },
-    Param { name: "kd_xy", about: "horizontal velocity gain, 1/s", default: 4.0, min: 0.1, max: 50.0 },
-    Param { name: "kd_z", about: "vertical velocity gain, 1/s", default: 9.0, min: 0.1, max: 50.0 },
-    Param { name: "k_att", about: "attitude gain kR, 1/s^2", default: 544.0, min: 1.0, max: 5000.0 },
-    Param { name: "k_rate", about: "body-rate gain kW, 1/s", default: 46.64, min: 0.1, max: 500.0 },
+    Param {
+        name: "kp_xy",
+        about: "horizontal position gain, 1/s^2",
+        default: 6.5,
+        min: 0.1,
+        max: 100.0,
+    },
+    Param {
+        name: "kp_z",
+        about: "vertical position gain, 1/s^2",
+        default: 15.0,
+        min: 0.1,
+        max: 200.0,
+    },
+    Param {
+        name: "kd_xy",
+        about: "horizontal velocity gain, 1/s",
+        default: 4.0,
+        min: 0.1,
+        max: 50.0,
+    },
+    Param {
+        name: "kd_z",
+        about: "vertical velocity gain, 1/s",
+        default: 9.0,
+        min: 0.1,
+        max: 50.0,
+    },
+    Param {
+        name: "k_att",
+        about: "attitude gain kR, 1/s^2",
+        default: 544.0,
+        min: 1.0,
+        max: 5000.0,
+    },
+    Param {
+        name: "k_rate",
+        about: "body-rate gain kW, 1/s",
+        default: 46.64,
+        min: 0.1,
+        max: 500.0,
+    },
 ];
 
 /// The law as the registry knows it.
@@ -68,7 +106,11 @@ fn build(s: &LawSetup) -> Box<dyn ControlLaw> {
 type M3 = [[f64; 3]; 3];
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -112,8 +154,8 @@ impl ControlLaw for Lee {
     fn step(&mut self, m: &Measured, r: &Reference, _steps: u64) -> Option<Command> {
         let mut f = [0.0; 3];
         for i in 0..3 {
-            let acc = -self.kp[i] * (m.pos[i] - r.pos[i]) - self.kd[i] * (m.vel[i] - r.vel[i])
-                + r.acc[i];
+            let acc =
+                -self.kp[i] * (m.pos[i] - r.pos[i]) - self.kd[i] * (m.vel[i] - r.vel[i]) + r.acc[i];
             f[i] = self.mass * (acc + if i == 2 { self.g } else { 0.0 });
         }
         let rot = rotation(m.euler);
@@ -145,7 +187,11 @@ impl ControlLaw for Lee {
         let moment: [f64; 3] =
             std::array::from_fn(|i| j[i] * (-self.k_att * e_r[i] - self.k_rate * e_w[i]) + gyro[i]);
         // ZYX angles of R_d, for the telemetry.
-        let euler_ref = [rd[2][1].atan2(rd[2][2]), (-rd[2][0]).clamp(-1.0, 1.0).asin(), rd[1][0].atan2(rd[0][0])];
+        let euler_ref = [
+            rd[2][1].atan2(rd[2][2]),
+            (-rd[2][0]).clamp(-1.0, 1.0).asin(),
+            rd[1][0].atan2(rd[0][0]),
+        ];
         Some(Command {
             wrench: [thrust, moment[0], moment[1], moment[2]],
             euler_ref,

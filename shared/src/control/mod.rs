@@ -326,30 +326,18 @@ impl ControllerConfig {
     /// written into its `tuned` entry: a file of it shows the gains the flight uses, and
     /// resolving it again gives the same gains ([`ControllerConfig::resolved_gains`] is
     /// unchanged). Only the flying family's entry is written, so the same file flown with
-    /// another `--controller` gets that family's own rule. Open loop has no gains.
+    /// another `--controller` gets that family's own rule. Open loop has no gains; a
+    /// plug-in's parameters stay as given (its defaults are the program's, not the file's).
     pub fn with_gains_pinned(&self) -> ControllerConfig {
         let mut c = self.clone();
         let g = self.resolved_gains();
         let [x, y, z, phi, theta, psi] = g.channels.map(Some);
         let entry = match self.kind {
             ControllerKind::OpenLoop => return c,
-            ControllerKind::Plugin => {
-                // A registered law's parameters, defaults included (a law this program
-                // does not know, flown by an outside process, is written as given).
-                if let Some(p) = c.plugin.as_mut() {
-                    if let Ok(spec) = law::lookup(&p.name) {
-                        if let Ok(v) = law::resolve_params(&spec, &p.params) {
-                            p.params = spec
-                                .params
-                                .iter()
-                                .map(|q| q.name.to_string())
-                                .zip(v)
-                                .collect();
-                        }
-                    }
-                }
-                return c;
-            }
+            // A plug-in's parameters are written as given: whether its defaults are known
+            // depends on the program (the launcher may not have the law), and the file's
+            // hash must be the same in every process.
+            ControllerKind::Plugin => return c,
             ControllerKind::Pid => TunedGains {
                 pid: Some(g.pid),
                 ..TunedGains::default()

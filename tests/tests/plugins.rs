@@ -1,0 +1,386 @@
+//! Controllers of one's own, flown as a user flies them (docs/controllers.md): the Lee SE(3)
+//! example crate in process (`lee-rig sim`) and as a controller process (`rig run
+//! --ctrl-bin lee-ctrl`), and the Python example over the relay (`rig run --ctrl-cmd`),
+//! including when it misbehaves or speaks another ABI version.
+//!
+//! Every test takes the global lock, bounds every wait and checks that no process outlives it.
+
+use quadrig_e2e::*;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(120);
+
+/// A binary of the example crate, built by the README's build step into the same target
+/// directory.
+fn example_bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.is_file(),
+        "{} missing: build the example with `cargo build --release --manifest-path \
+         examples/lee-controller/Cargo.toml --target-dir target` (the README's build step does)",
+        p.display()
+    );
+    p
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run_prog(prog: &Path, args: &[&str]) -> Output {
+    let child = std::process::Command::new(prog)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start");
+    wait_output(child, T)
+}
+
+fn out(dir: &Path) -> Vec<String> {
+    vec![
+        "--no-plots".into(),
+        "--json".into(),
+        "--out".into(),
+        dir.display().to_string(),
+    ]
+}
+
+fn with(args: &[&str], extra: &[String]) -> Vec<String> {
+    args.iter()
+        .map(|s| s.to_string())
+        .chain(extra.iter().cloned())
+        .collect()
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+fn final_error(r: &serde_json::Value, target: [f64; 3]) -> f64 {
+    let p = &r["metrics"]["final_state"]["pos"];
+    let p = if p.is_array() {
+        p
+    } else {
+        &r["final_state"]["pos"]
+    };
+    (0..3)
+        .map(|i| (p[i].as_f64().expect("pos") - target[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn lee_in_process_equals_lee_as_a_process(scenario: &str) {
+    let _g = serial();
+    let dir = scratch(&format!("lee-{scenario}"));
+    let flight = [
+        "--controller",
+        "lee",
+        "--airframe",
+        "hummingbird",
+        "--scenario",
+        scenario,
+    ];
+    let sim = run_prog(
+        &example_bin("lee-rig"),
+        &strs(&with(
+            &["sim"],
+            &[flight.map(String::from).to_vec(), out(&dir)].concat(),
+        )),
+    )
+    .ok_json("lee-rig sim");
+    let ctrl = example_bin("lee-ctrl");
+    let run_args = with(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--ctrl-bin",
+            ctrl.to_str().unwrap(),
+        ],
+        &[flight.map(String::from).to_vec(), out(&dir)].concat(),
+    );
+    let run = rig_json(&strs(&run_args), T);
+    assert_gone(&pids_of(&run), Duration::from_secs(2));
+    assert_eq!(run["complete"], true, "{run}");
+    assert_eq!(run["metrics"]["controller"], "lee");
+    let (a, b) = (telemetry_of(&run), telemetry_of(&sim));
+    assert_eq!(a.len(), b.len(), "row count");
+    assert_bit_identical(
+        &a,
+        &b,
+        a.len(),
+        &format!("lee as a process vs in process, {scenario}"),
+    );
+    // It tracks: the fixed point's target reached, the feasible spiral followed closely.
+    match scenario {
+        "fixed-point" => {
+            let e = final_error(&run, [10.0, 5.0, 3.0]);
+            assert!(e < 0.05, "lee ends {e} m from the target");
+        }
+        _ => {
+            let iae = run["metrics"]["channels"]["x"]["iae"].as_f64().unwrap();
+            assert!(iae < 3.0, "lee spiral IAE x = {iae}");
+        }
+    }
+    // The process that flew it is named in the report by its own binary.
+    assert!(run["pids"]["ctrl"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn lee_flies_the_fixed_point_bit_identical_in_process_and_as_a_process() {
+    lee_in_process_equals_lee_as_a_process("fixed-point");
+}
+
+#[test]
+fn lee_flies_the_feasible_spiral_bit_identical_in_process_and_as_a_process() {
+    lee_in_process_equals_lee_as_a_process("spiral-feasible");
+}
+
+#[test]
+fn a_plugin_law_stands_beside_the_built_in_ones_in_compare() {
+    let _g = serial();
+    let dir = scratch("lee-compare");
+    let args = with(
+        &[
+            "compare",
+            "--controllers",
+            "fobsmc,bsmc,lee",
+            "--airframe",
+            "hummingbird",
+            "--duration",
+            "4",
+        ],
+        &out(&dir),
+    );
+    let v = run_prog(&example_bin("lee-rig"), &strs(&args)).ok_json("lee-rig compare");
+    let names: Vec<&str> = v
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|m| m["controller"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["fobsmc", "bsmc", "lee"]);
+    let run_dir = Path::new(v[0]["run_dir"].as_str().unwrap());
+    let table = std::fs::read_to_string(run_dir.join("compare.txt")).expect("compare.txt");
+    assert!(table.contains("lee"), "{table}");
+    // The stock rig does not know it, and says where it would fly.
+    let o = rig(&strs(&with(&["sim", "--controller", "lee"], &out(&dir))), T);
+    assert_eq!(o.code, Some(2));
+    assert!(o.stderr.contains("no controller `lee`"), "{}", o.stderr);
+    let o = rig(&strs(&with(&["run", "--controller", "lee"], &out(&dir))), T);
+    assert_eq!(o.code, Some(2));
+    assert!(o.stderr.contains("--ctrl-bin"), "{}", o.stderr);
+}
+
+/// The Python of `.venv-ci` with the `iceoryx2` package.
+fn python(what: &str) -> Option<PathBuf> {
+    ci_python(what)
+}
+
+fn py_cmd(py: &Path, script: &Path, args: &[&str]) -> String {
+    let mut parts = vec![py.display().to_string(), script.display().to_string()];
+    parts.extend(args.iter().map(|s| s.to_string()));
+    parts.join(" ")
+}
+
+fn pd_script() -> PathBuf {
+    repo().join("examples/python/pd_controller.py")
+}
+
+fn fly_python(cmd: &str, mode: &str, dir: &Path, extra: &[&str]) -> (Output, serde_json::Value) {
+    let mut args = with(
+        &[
+            "run",
+            "--mode",
+            mode,
+            "--airframe",
+            "hummingbird",
+            "--ctrl-cmd",
+            cmd,
+        ],
+        &out(dir),
+    );
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let o = rig(&strs(&args), T);
+    let v = o.json();
+    assert_gone(&pids_of(&v), Duration::from_secs(3));
+    (o, v)
+}
+
+fn foreign(r: &serde_json::Value) -> &serde_json::Value {
+    let f = &r["foreign"];
+    assert!(
+        f.is_object(),
+        "no outside-controller timing in the report: {r}"
+    );
+    f
+}
+
+#[test]
+fn the_python_controller_flies_the_fixed_point_in_lockstep_and_realtime() {
+    let Some(py) = python("the Python controller example") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch("python-pd");
+    let cmd = py_cmd(&py, &pd_script(), &[]);
+    // Lockstep: every request answered, the target reached.
+    let (o, r) = fly_python(&cmd, "lockstep", &dir, &[]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert_eq!(r["complete"], true);
+    let f = foreign(&r);
+    assert_eq!(u(&f["requests"]), 10_000);
+    assert_eq!(u(&f["answered"]), 10_000, "{f}");
+    assert_eq!(u(&f["exec_ns"]["count"]), 10_000);
+    let e = final_error(&r, [10.0, 5.0, 3.0]);
+    assert!(e < 0.05, "ends {e} m from the target");
+    assert!(
+        r["metrics"]["channels"]["x"]["settling_s"]
+            .as_f64()
+            .unwrap()
+            < 6.0
+    );
+    // Realtime: it is timed from its stamps; what it missed is counted, never flown late.
+    let (o, r) = fly_python(&cmd, "realtime", &dir, &[]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert_eq!(r["complete"], true);
+    let f = foreign(&r);
+    let (req, ans, unans) = (u(&f["requests"]), u(&f["answered"]), u(&f["unanswered"]));
+    assert_eq!(req, ans + unans, "{f}");
+    // One request per state the controller took (a realtime cycle without a fresh state
+    // asks nothing).
+    assert!(
+        req <= u(&r["timing"]["ctrl"]["cycles"]) && req > 9_000,
+        "{f}"
+    );
+    assert_eq!(u(&f["round_trip_ns"]["count"]), ans);
+    assert!(u(&f["round_trip_ns"]["p50"]) > 0);
+    let text = rig(&["report", r["run_dir"].as_str().unwrap()], T);
+    assert!(
+        text.stdout.contains("outside controller"),
+        "{}",
+        text.stdout
+    );
+    // The tracking bound holds when the program kept up: judged against its own record in
+    // the same run (a host too slow for Python in 250 us is reported, not judged).
+    if (unans as f64) < 0.05 * req as f64 {
+        let e = final_error(&r, [10.0, 5.0, 3.0]);
+        assert!(
+            e < 0.1,
+            "ends {e} m from the target ({unans} of {req} unanswered)"
+        );
+    } else {
+        eprintln!("NOTE: the Python controller missed {unans} of {req} requests on this host; tracking not judged");
+    }
+}
+
+fn faulty(py: &Path, fault: &str, from: u64) -> String {
+    py_cmd(
+        py,
+        &repo().join("tests/python/faulty_controller.py"),
+        &[fault, &from.to_string()],
+    )
+}
+
+/// The mixer's log of a run: every motor speed finite; the failsafe entered.
+fn no_nan_reached_a_motor(r: &serde_json::Value) {
+    let rows = telemetry_of(r);
+    assert!(!rows.is_empty());
+    for row in &rows {
+        assert!(
+            row.omega_cmd.iter().all(|w| w.is_finite()),
+            "tick {}: {:?}",
+            row.tick,
+            row.omega_cmd
+        );
+    }
+}
+
+#[test]
+fn a_python_controller_that_answers_nan_engages_the_failsafe_and_no_nan_reaches_a_motor() {
+    let Some(py) = python("the Python controller example") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch("python-nan");
+    let (_o, r) = fly_python(&faulty(&py, "nan", 2000), "lockstep", &dir, &[]);
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    let enter = fs
+        .iter()
+        .find(|e| e["kind"] == "enter")
+        .expect("the failsafe engaged");
+    assert_eq!(enter["reason"], "invalid", "{enter}");
+    let tick = u(&enter["tick"]);
+    assert!((2000..=2003).contains(&tick), "engaged at tick {tick}");
+    no_nan_reached_a_motor(&r);
+}
+
+fn dies_or_hangs(fault: &str, mode: &str, name: &str) {
+    let Some(py) = python("the Python controller example") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch(&format!("python-{fault}-{mode}"));
+    let (o, r) = fly_python(&faulty(&py, fault, 2000), mode, &dir, &[]);
+    assert_ne!(o.code, Some(0), "a lost controller fails the run");
+    assert_eq!(r["complete"], false);
+    assert!(
+        o.stderr.contains(name),
+        "the outside controller is named: {}",
+        o.stderr
+    );
+    assert!(o.stderr.contains("faulty_controller.py"), "{}", o.stderr);
+    // The failsafe's last entry is for good: once it stopped answering request 2000 (at
+    // tick 2000 or a little later: a realtime cycle without a fresh state asks nothing),
+    // after the mixer's 3 stale periods. (In realtime a Python program may miss a few
+    // periods on the way, each seen by the mixer like this and recovered from.)
+    let fs = r["failsafe"].as_array().expect("failsafe events");
+    let last = fs.last().expect("the failsafe engaged");
+    assert_eq!(last["kind"], "enter", "{last}");
+    assert_eq!(last["reason"], "stale", "{last}");
+    let tick = u(&last["tick"]);
+    assert!(
+        (2000..=2100).contains(&tick),
+        "engaged for good at tick {tick}"
+    );
+    no_nan_reached_a_motor(&r);
+}
+
+#[test]
+fn a_python_controller_that_exits_is_named_and_the_failsafe_holds() {
+    dies_or_hangs("exit", "lockstep", "exited");
+}
+
+#[test]
+fn a_python_controller_that_stops_answering_is_named_hung_and_the_failsafe_holds() {
+    dies_or_hangs("silent", "realtime", "hung");
+}
+
+#[test]
+fn a_controller_of_another_abi_version_is_refused_at_the_handshake() {
+    let Some(py) = python("the Python controller example") else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch("python-abi");
+    let script = dir.join("pd_controller_v2.py");
+    let text = std::fs::read_to_string(pd_script()).unwrap();
+    assert!(text.contains("\nABI_VERSION = 1\n"));
+    std::fs::write(
+        &script,
+        text.replace("\nABI_VERSION = 1\n", "\nABI_VERSION = 2\n"),
+    )
+    .unwrap();
+    let (o, r) = fly_python(&py_cmd(&py, &script, &[]), "lockstep", &dir, &[]);
+    assert_eq!(o.code, Some(2));
+    assert!(
+        o.stderr
+            .contains("speaks quadrig ABI v2; this rig speaks v1"),
+        "{}",
+        o.stderr
+    );
+    assert_eq!(r["metrics"]["cycles"], 0, "nothing flew");
+}
