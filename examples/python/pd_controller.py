@@ -144,7 +144,7 @@ def main(law=control) -> int:
 
     # The data services carry the version in their names: open_or_create, so that a
     # program of another version makes its own and never meets a layout it does not know.
-    data = f"foreign/v{ABI_VERSION}"
+    data = f"v{ABI_VERSION}/foreign"
     requests = node.service_builder(service(f"{data}/request")).publish_subscribe(
         ForeignRequest).open_or_create().subscriber_builder().create()
     request_event = node.service_builder(service(f"{data}/request")).event().open_or_create()

@@ -384,3 +384,59 @@ fn a_controller_of_another_abi_version_is_refused_at_the_handshake() {
     );
     assert_eq!(r["metrics"]["cycles"], 0, "nothing flew");
 }
+
+/// A rig process built against another ABI version announces it in its READY, and the
+/// launcher refuses it there, naming both versions. (A status stands in for the process:
+/// no binary of another version exists to start; the status's own layout is frozen, so
+/// this is exactly what such a process sends.)
+#[test]
+fn a_rig_process_of_another_abi_version_is_refused_at_ready() {
+    use quadrig_runtime::handshake::{state, Status};
+    use quadrig_runtime::ipc::{self as svc, Qos};
+    let _g = serial();
+    let dir = scratch("abi-ready");
+    let prefix = format!("abi-{}", std::process::id());
+    let child = std::process::Command::new(bin("rig"))
+        .args([
+            "run",
+            "--external",
+            "--prefix",
+            &prefix,
+            "--ready-timeout",
+            "20",
+            "--json",
+        ])
+        .args(["--no-plots", "--out", dir.to_str().unwrap()])
+        .env_remove(quadrig_runtime::nonce::ENV)
+        .env_remove(quadrig_runtime::nonce::ENV_FILE)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start rig");
+    svc::quiet_logs();
+    let node = svc::node(&format!("quadrig-test-abi-{}", std::process::id())).expect("node");
+    let status = svc::publisher::<Status>(&node, &prefix, "status", Qos::Status).expect("status");
+    let waiter = std::thread::spawn(move || wait_output(child, T));
+    let mut seq = 0;
+    while !waiter.is_finished() {
+        seq += 1;
+        let _ = status.send_copy(Status {
+            role: quadrig_runtime::Role::Ctrl as u32,
+            state: state::READY,
+            pid: 999_999,
+            seq,
+            abi: quadrig_msg::ABI_VERSION + 1,
+            ..Status::default()
+        });
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = waiter.join().expect("waiter");
+    assert_eq!(o.code, Some(2), "{}", o.stderr);
+    let want = format!(
+        "speaks quadrig ABI v{}; this rig speaks v{}",
+        quadrig_msg::ABI_VERSION + 1,
+        quadrig_msg::ABI_VERSION
+    );
+    assert!(o.stderr.contains(&want), "{}", o.stderr);
+}

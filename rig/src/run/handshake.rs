@@ -130,6 +130,18 @@ pub(super) fn ready(
         st.drain(procs);
         for p in procs.iter() {
             if let Some(s) = p.status {
+                if s.abi != quadrig_msg::ABI_VERSION {
+                    st.send(Command {
+                        kind: command::ABORT,
+                        ..Command::default()
+                    });
+                    bail!(
+                        "{} speaks quadrig ABI v{}; this rig speaks v{}: refusing to fly (rebuild it against this rig's crates)",
+                        p.label(),
+                        s.abi,
+                        quadrig_msg::ABI_VERSION
+                    );
+                }
                 if s.config_hash != hash {
                     let abort = Command {
                         kind: command::ABORT,

@@ -10,8 +10,8 @@
 //! | service | pattern | writer | reader |
 //! |---|---|---|---|
 //! | `quadrig/P/foreign/hello` | pub-sub, history 1 | the program | ctrl-proc |
-//! | `quadrig/P/foreign/v<ABI>/request` | pub-sub + event | ctrl-proc | the program |
-//! | `quadrig/P/foreign/v<ABI>/reply` | pub-sub + event | the program | ctrl-proc |
+//! | `quadrig/P/v<ABI>/foreign/request` | pub-sub + event | ctrl-proc | the program |
+//! | `quadrig/P/v<ABI>/foreign/reply` | pub-sub + event | the program | ctrl-proc |
 //!
 //! The hello's layout never changes, so a program of another ABI version still reaches the
 //! check and is refused naming both versions; the data services carry the version in their

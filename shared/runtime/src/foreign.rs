@@ -51,8 +51,9 @@ const POLL_BELOW_NS: u64 = 20_000_000;
 const POLL_NS: u64 = 20_000;
 /// Requests whose send time is kept to time a late reply.
 const SENT_RING: usize = 16;
-/// How long to wait for the program's hello, s.
-pub const HELLO_TIMEOUT_S: u64 = 20;
+/// How long to wait for the program's hello, s (under the launcher's 20 s default for
+/// READY, so that a program that never says hello is named as such).
+pub const HELLO_TIMEOUT_S: u64 = 15;
 
 /// Why the relay could not start, or stopped.
 #[derive(Debug, thiserror::Error)]
@@ -255,13 +256,13 @@ impl ForeignLaw {
         let label = command.join(" ");
         let node = svc::node(&format!("quadrig-relay-{}", std::process::id()))?;
         let hello_leaf = "foreign/hello";
-        let request_leaf = format!("foreign/v{ABI_VERSION}/request");
-        let reply_leaf = format!("foreign/v{ABI_VERSION}/reply");
+        let request_leaf = "foreign/request";
+        let reply_leaf = "foreign/reply";
         let hello = svc::subscriber::<ForeignHello>(&node, prefix, hello_leaf, Qos::Command)?;
-        let request = svc::publisher::<ForeignRequest>(&node, prefix, &request_leaf, Qos::Data)?;
-        let request_event = svc::notifier(&node, prefix, &request_leaf)?;
-        let reply = svc::subscriber::<ForeignReply>(&node, prefix, &reply_leaf, Qos::Data)?;
-        let reply_event = svc::listener(&node, prefix, &reply_leaf)?;
+        let request = svc::publisher::<ForeignRequest>(&node, prefix, request_leaf, Qos::Data)?;
+        let request_event = svc::notifier(&node, prefix, request_leaf)?;
+        let reply = svc::subscriber::<ForeignReply>(&node, prefix, reply_leaf, Qos::Data)?;
+        let reply_event = svc::listener(&node, prefix, reply_leaf)?;
         let mut cmd = std::process::Command::new(&command[0]);
         cmd.args(&command[1..])
             .env(ENV_PREFIX, prefix)
@@ -416,7 +417,11 @@ impl ForeignLaw {
                 } else {
                     let mut st = self.shared.lock();
                     st.timing.late += 1;
-                    if req.seq - rep.seq < SENT_RING as u64 {
+                    if req
+                        .seq
+                        .checked_sub(rep.seq)
+                        .is_some_and(|d| d < SENT_RING as u64)
+                    {
                         let sent = self.sent[rep.seq as usize % SENT_RING];
                         st.late_rtt.record(now_ns().saturating_sub(sent));
                     }

@@ -22,7 +22,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// A process's status on the `status` service.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quadrig::Status/v3")]
+#[type_name("quadrig::Status/v4")]
 #[repr(C)]
 pub struct Status {
     /// [`super::Role`] as u32.
@@ -47,6 +47,12 @@ pub struct Status {
     pub run_tag: u64,
     /// Deadline misses so far (its timing summary's count), in the heartbeat.
     pub misses: u64,
+    /// The [`quadrig_msg::ABI_VERSION`] the process was built with: the starter refuses a
+    /// process of another version at READY, naming both. (This type's layout is frozen
+    /// from v4 on, so that the check always reaches the starter.)
+    pub abi: u32,
+    /// Always 0.
+    pub _pad: u32,
 }
 
 /// A command of the starter on the `command` service.
@@ -104,5 +110,5 @@ pub mod command {
     pub const ABORT: u32 = 3;
 }
 
-const _: () = assert!(core::mem::size_of::<Status>() == 64);
+const _: () = assert!(core::mem::size_of::<Status>() == 72);
 const _: () = assert!(core::mem::size_of::<Command>() == 56);

@@ -1,6 +1,7 @@
 //! iceoryx2 services of a rig run: names and the one place their QoS is set.
 //!
-//! A run with prefix `P` uses, all under `quadrig/P/`:
+//! A run with prefix `P` uses, all under `quadrig/P/` (the data topics under `quadrig/P/v<ABI>/`,
+//! [`data_service_name`]):
 //!
 //! | service       | pattern             | writers (at most)       | readers (at most) |
 //! |---------------|---------------------|-------------------------|-------------------|
@@ -90,9 +91,26 @@ fn taken(service: &str, kind: &str, max: usize) -> String {
     }
 }
 
-/// The full service name of `leaf` in run `prefix`.
+/// The full service name of `leaf` in run `prefix`: the handshake's services (`status`,
+/// `command`, and the relay's `foreign/hello`), whose layouts never change.
 pub fn service_name(prefix: &str, leaf: &str) -> String {
     format!("quadrig/{prefix}/{leaf}")
+}
+
+/// The full service name of the data service `leaf` (a topic, or the relay's request and
+/// reply) in run `prefix`: under the ABI version ([`quadrig_msg::ABI_VERSION`]), so that a
+/// process of another version opens services of its own, never a layout it does not know,
+/// and reaches the handshake, which refuses it naming both versions.
+pub fn data_service_name(prefix: &str, leaf: &str) -> String {
+    format!("quadrig/{prefix}/v{}/{leaf}", quadrig_msg::ABI_VERSION)
+}
+
+/// The full name of `leaf` under `qos`: data services versioned, the others not.
+fn full_name(prefix: &str, leaf: &str, qos: Qos) -> String {
+    match qos {
+        Qos::Data => data_service_name(prefix, leaf),
+        Qos::Status | Qos::Command => service_name(prefix, leaf),
+    }
 }
 
 /// Creates a node with iceoryx2's own signal handling disabled (see [`super::signals`]).
@@ -175,7 +193,7 @@ pub fn pubsub<T: core::fmt::Debug + ZeroCopySend + 'static>(
     leaf: &str,
     qos: Qos,
 ) -> Result<PubSub<T>, IpcSetupError> {
-    let full = service_name(prefix, leaf);
+    let full = full_name(prefix, leaf, qos);
     let l = qos.limits();
     node.service_builder(&sname(&full)?)
         .publish_subscribe::<T>()
@@ -198,7 +216,7 @@ pub fn event(
     prefix: &str,
     leaf: &str,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcSetupError> {
-    let full = service_name(prefix, leaf);
+    let full = data_service_name(prefix, leaf);
     node.service_builder(&sname(&full)?)
         .event()
         .max_notifiers(MAX_NOTIFIERS)
@@ -210,19 +228,15 @@ pub fn event(
         })
 }
 
-fn port_err(prefix: &str, leaf: &str, e: impl core::fmt::Debug) -> IpcSetupError {
+fn port_err(service: String, e: impl core::fmt::Debug) -> IpcSetupError {
     IpcSetupError::Port {
-        service: service_name(prefix, leaf),
+        service,
         reason: format!("{e:?}"),
     }
 }
 
-fn taken_err(prefix: &str, leaf: &str, kind: &'static str, max: usize) -> IpcSetupError {
-    IpcSetupError::Taken {
-        service: service_name(prefix, leaf),
-        kind,
-        max,
-    }
+fn taken_err(service: String, kind: &'static str, max: usize) -> IpcSetupError {
+    IpcSetupError::Taken { service, kind, max }
 }
 
 /// A publisher on `leaf`; [`IpcSetupError::Taken`] when the service has all the publishers
@@ -237,10 +251,12 @@ pub fn publisher<T: core::fmt::Debug + ZeroCopySend + 'static>(
         .publisher_builder()
         .create()
         .map_err(|e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => {
-                taken_err(prefix, leaf, "publisher", qos.limits().max_publishers)
-            }
-            e => port_err(prefix, leaf, e),
+            PublisherCreateError::ExceedsMaxSupportedPublishers => taken_err(
+                full_name(prefix, leaf, qos),
+                "publisher",
+                qos.limits().max_publishers,
+            ),
+            e => port_err(full_name(prefix, leaf, qos), e),
         })
 }
 
@@ -256,10 +272,12 @@ pub fn subscriber<T: core::fmt::Debug + ZeroCopySend + 'static>(
         .subscriber_builder()
         .create()
         .map_err(|e| match e {
-            SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
-                taken_err(prefix, leaf, "subscriber", qos.limits().max_subscribers)
-            }
-            e => port_err(prefix, leaf, e),
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => taken_err(
+                full_name(prefix, leaf, qos),
+                "subscriber",
+                qos.limits().max_subscribers,
+            ),
+            e => port_err(full_name(prefix, leaf, qos), e),
         })
 }
 
@@ -274,9 +292,9 @@ pub fn notifier(
         .create()
         .map_err(|e| match e {
             NotifierCreateError::ExceedsMaxSupportedNotifiers => {
-                taken_err(prefix, leaf, "notifier", MAX_NOTIFIERS)
+                taken_err(data_service_name(prefix, leaf), "notifier", MAX_NOTIFIERS)
             }
-            e => port_err(prefix, leaf, e),
+            e => port_err(data_service_name(prefix, leaf), e),
         })
 }
 
@@ -289,7 +307,7 @@ pub fn listener(
     event(node, prefix, leaf)?
         .listener_builder()
         .create()
-        .map_err(|e| port_err(prefix, leaf, e))
+        .map_err(|e| port_err(data_service_name(prefix, leaf), e))
 }
 
 /// An iceoryx2 node as [`cleanup`] found it.

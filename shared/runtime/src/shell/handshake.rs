@@ -48,6 +48,7 @@ impl Handshake {
                 cpu: -1,
                 config_hash: cfg_hash,
                 run_tag: nonce.status_tag(),
+                abi: quadrig_msg::ABI_VERSION,
                 ..Status::default()
             },
             next_beat: 0,
