@@ -251,12 +251,6 @@ pub const CONTROLLERS: [ControllerKind; 6] = [
     ControllerKind::OpenLoop,
 ];
 
-/// The value parser of `--controllers` (campaigns): the closed-loop controllers, whose
-/// gains a campaign tunes or draws flights for.
-pub fn closed_loop_parser() -> impl TypedValueParser<Value = ControllerKind> {
-    choice(&ControllerKind::COMPARED, ControllerKind::as_str)
-}
-
 /// Parses a list of one value per process, `P,C,M` (plant, controller, mixer), each
 /// either `-` (none: that process keeps its default) or a value `one` accepts (its error
 /// says why not); `what` says what each value is, for the error.

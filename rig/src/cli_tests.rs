@@ -112,9 +112,9 @@ fn a_wrong_choice_is_refused_naming_the_flag_and_the_values() {
         ),
         (&["probe", "--policy", "rr"], "--policy", "fifo, other"),
         (
-            &["tune", "--out", "d", "--controllers", "pid,open-loop"],
+            &["tune", "--out", "d", "--controllers", "pid,Open Loop"],
             "--controllers",
-            "bc, smc, bsmc, fobsmc, pid",
+            "bc, smc, bsmc, fobsmc, pid, open-loop",
         ),
     ] {
         let (kind, text) = refused(args);

@@ -29,10 +29,11 @@ pub const MAX_FLIGHTS: u64 = 1_000_000;
 pub struct MonteCarloArgs {
     #[command(flatten)]
     pub flight: FlightOptions,
-    /// Controllers, comma-separated.
+    /// Controllers, comma-separated: built-in families and the names of plug-in laws this
+    /// program registered (docs/controllers.md); each flies the same draws.
     #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
-          value_parser = crate::cli::closed_loop_parser())]
-    pub controllers: Vec<ControllerKind>,
+          value_parser = LawChoice::parse)]
+    pub controllers: Vec<LawChoice>,
     /// Flights per controller, 1..=1000000.
     #[arg(short = 'n', long, default_value_t = 200)]
     pub flights: usize,
@@ -57,8 +58,8 @@ pub struct MonteCarloSpec {
     pub rate_hz: f64,
     /// Duration, s.
     pub duration_s: f64,
-    /// Controllers.
-    pub controllers: Vec<ControllerKind>,
+    /// Controllers, by name (a built-in family or a plug-in law).
+    pub controllers: Vec<String>,
     /// Flights per controller.
     pub flights: usize,
     /// Seed.
@@ -84,7 +85,7 @@ pub struct Metric {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ControllerStats {
     /// Controller.
-    pub controller: ControllerKind,
+    pub controller: String,
     /// Flights.
     pub flights: usize,
     /// Flights that flew the whole duration.
@@ -101,7 +102,7 @@ pub struct ControllerStats {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Paired {
     /// The other controller.
-    pub other: ControllerKind,
+    pub other: String,
     /// Flights both flew `ok`.
     pub n: usize,
     /// cost(fobsmc) - cost(other) per flight: statistics with the bootstrap CI of the mean.
@@ -128,13 +129,19 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     crate::campaign::init_threads(a.campaign.threads)?;
     quadrig::config::count_in("--flights", a.flights as u64, 1, MAX_FLIGHTS)?;
     crate::cli::finite_arg("--lambda", a.lambda, 0.0)?;
-    if a.controllers.contains(&ControllerKind::OpenLoop) {
+    if a.controllers
+        .contains(&LawChoice::Builtin(ControllerKind::OpenLoop))
+    {
         anyhow::bail!("open-loop is not a Monte Carlo controller");
     }
     let bases = a
         .controllers
         .iter()
-        .map(|&k| a.flight.resolve(Some(&LawChoice::Builtin(k)), None))
+        .map(|k| {
+            let cfg = a.flight.resolve(Some(k), None)?;
+            crate::cli::check_in_process(&cfg)?;
+            Ok(cfg)
+        })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let first = bases.first().context("no controller")?;
     let all: String = bases.iter().map(|c| c.to_toml()).collect();
@@ -143,7 +150,11 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
         scenario: first.scenario.name.clone(),
         rate_hz: first.sim.rate_hz,
         duration_s: first.sim.duration_s,
-        controllers: a.controllers.clone(),
+        controllers: a
+            .controllers
+            .iter()
+            .map(|c| c.as_str().to_string())
+            .collect(),
         flights: a.flights,
         seed: a.campaign.seed,
         cost: Cost {
@@ -176,7 +187,7 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
             progress.inc(1);
             progress.set_message(format!(
                 "{} flight {} · {}/{n} done",
-                spec.controllers[c].as_str(),
+                spec.controllers[c],
                 i + 1,
                 progress.position()
             ));
@@ -215,7 +226,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
     let n = spec.flights;
     let bs = |c: usize, m: usize| derive_seed(spec.seed, stream::BOOTSTRAP, (c * 100 + m) as u64);
     let mut stats = Vec::new();
-    for (c, &kind) in spec.controllers.iter().enumerate() {
+    for (c, kind) in spec.controllers.iter().enumerate() {
         let fl = &flights[c * n..(c + 1) * n];
         let ok: Vec<&Outcome> = fl.iter().filter(|f| f.status == Status::Ok).collect();
         let count = |s: Status| fl.iter().filter(|f| f.status == s).count();
@@ -231,7 +242,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
             })
             .collect();
         stats.push(ControllerStats {
-            controller: kind,
+            controller: kind.clone(),
             flights: n,
             ok: ok.len(),
             crashed: count(Status::Crashed),
@@ -243,9 +254,9 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
     if let Some(fi) = spec
         .controllers
         .iter()
-        .position(|&k| k == ControllerKind::Fobsmc)
+        .position(|k| k == ControllerKind::Fobsmc.as_str())
     {
-        for (c, &kind) in spec.controllers.iter().enumerate() {
+        for (c, kind) in spec.controllers.iter().enumerate() {
             if c == fi {
                 continue;
             }
@@ -264,7 +275,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
                 "no-significant-difference"
             };
             paired.push(Paired {
-                other: kind,
+                other: kind.clone(),
                 n: d.len(),
                 cost_diff: s,
                 verdict: verdict.into(),
@@ -294,11 +305,7 @@ pub fn finish(spec: &MonteCarloSpec, flights: Vec<Outcome>, o: &Finish) -> anyho
                 .filter_map(|c| {
                     let s = c.metrics.iter().find(|x| x.name == m)?.stats;
                     Some((
-                        format!(
-                            "{} ({} fail)",
-                            c.controller.as_str(),
-                            c.crashed + c.diverged
-                        ),
+                        format!("{} ({} fail)", c.controller, c.crashed + c.diverged),
                         s,
                     ))
                 })

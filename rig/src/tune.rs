@@ -14,10 +14,11 @@ use crate::progress::Progress;
 use anyhow::Context;
 use quadrig::campaign::{
     derive_seed, fly, from_params, param_names, stream, summarize, to_params, with_tuned, Cost,
-    Distributions, Summary,
+    Distributions, Summary, Tuned,
 };
 use quadrig::config::RunConfig;
 use quadrig::control::{ControllerKind, TunedGains};
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -44,10 +45,11 @@ pub struct TuneArgs {
 /// What tuning a controller takes.
 #[derive(clap::Args, Debug, Clone)]
 pub struct TuneOptions {
-    /// Controllers to tune, comma-separated.
+    /// Controllers to tune, comma-separated: built-in families and the names of plug-in
+    /// laws this program registered (their declared parameters are searched).
     #[arg(long, value_delimiter = ',', default_value = "bc,smc,bsmc,fobsmc,pid",
-          value_parser = crate::cli::closed_loop_parser())]
-    pub controllers: Vec<ControllerKind>,
+          value_parser = LawChoice::parse)]
+    pub controllers: Vec<LawChoice>,
     /// Scenarios of the training set, comma-separated (built-in names) [default: --scenario,
     /// else fixed-point].
     #[arg(long, value_delimiter = ',')]
@@ -86,8 +88,8 @@ pub struct TuneSpec {
     pub rate_hz: f64,
     /// Flight duration, s.
     pub duration_s: f64,
-    /// Controllers (the units of `rig tune`).
-    pub controllers: Vec<ControllerKind>,
+    /// Controllers, by name (the units of `rig tune`).
+    pub controllers: Vec<String>,
     /// Alphas (the units of `sweep-alpha --tuned`, FOBSMC only; empty for `rig tune`).
     pub alphas: Vec<f64>,
     /// Evaluations per controller.
@@ -114,10 +116,10 @@ pub struct TuneSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TuneUnit {
     /// Controller.
-    pub controller: ControllerKind,
+    pub controller: String,
     /// Fixed alpha (sweep), if any.
     pub alpha_fixed: Option<f64>,
-    /// Parameter names (log gains; logit alpha).
+    /// Parameter names (log gains; logit alpha; a plug-in's as declared).
     pub params: Vec<String>,
     /// The tuning rule's parameters (the optimizer's start).
     pub start: Vec<f64>,
@@ -140,12 +142,12 @@ pub struct TuneUnit {
     pub holdout_failed_rule: usize,
     /// Held-out failed flights with the tuned gains.
     pub holdout_failed_tuned: usize,
-    /// The tuned gains.
-    pub gains: TunedGains,
+    /// The tuned gains (a plug-in's parameters).
+    pub gains: Tuned,
 }
 
 /// Base configuration per (controller, scenario index).
-type Bases = BTreeMap<(ControllerKind, usize), RunConfig>;
+type Bases = BTreeMap<(String, usize), RunConfig>;
 
 fn fnv(s: &str) -> String {
     format!(
@@ -160,14 +162,16 @@ fn fnv(s: &str) -> String {
 fn bases(
     flight: &FlightOptions,
     scenarios: &[String],
-    kinds: &[ControllerKind],
+    kinds: &[LawChoice],
 ) -> anyhow::Result<Bases> {
     let mut m = BTreeMap::new();
-    for &k in kinds {
+    for k in kinds {
         for (i, s) in scenarios.iter().enumerate() {
             let mut f = flight.clone();
             f.scenario = Some(s.clone());
-            m.insert((k, i), f.resolve(Some(&LawChoice::Builtin(k)), None)?);
+            let cfg = f.resolve(Some(k), None)?;
+            crate::cli::check_in_process(&cfg)?;
+            m.insert((k.as_str().to_string(), i), cfg);
         }
     }
     Ok(m)
@@ -177,7 +181,7 @@ fn make_spec(
     flight: &FlightOptions,
     t: &TuneOptions,
     seed: u64,
-    kinds: &[ControllerKind],
+    kinds: &[LawChoice],
     alphas: &[f64],
 ) -> anyhow::Result<(TuneSpec, Bases)> {
     use quadrig::config::count_in;
@@ -213,7 +217,7 @@ fn make_spec(
         scenarios,
         rate_hz: first.sim.rate_hz,
         duration_s: first.sim.duration_s,
-        controllers: kinds.to_vec(),
+        controllers: kinds.iter().map(|k| k.as_str().to_string()).collect(),
         alphas: alphas.to_vec(),
         budget: t.budget,
         population: t.population,
@@ -236,25 +240,19 @@ fn make_spec(
 }
 
 /// The flights of one stream for one controller: every scenario x `count` seeds.
-fn flights(
-    spec: &TuneSpec,
-    b: &Bases,
-    kind: ControllerKind,
-    which: u64,
-    count: usize,
-) -> Vec<RunConfig> {
+fn flights(spec: &TuneSpec, b: &Bases, kind: &str, which: u64, count: usize) -> Vec<RunConfig> {
     let ns = spec.scenarios.len();
     (0..count)
         .flat_map(|j| (0..ns).map(move |s| (j, s)))
         .map(|(j, s)| {
             let seed = derive_seed(spec.seed, which, (j * ns + s) as u64);
-            spec.distributions.sample(&b[&(kind, s)], seed)
+            spec.distributions.sample(&b[&(kind.to_string(), s)], seed)
         })
         .collect()
 }
 
 /// Mean cost of `tuned` over `set`, flights in order.
-fn cost_on(set: &[RunConfig], tuned: Option<&TunedGains>, cost: &Cost) -> Vec<f64> {
+fn cost_on(set: &[RunConfig], tuned: Option<&Tuned>, cost: &Cost) -> Vec<f64> {
     set.iter()
         .map(|c| match tuned {
             Some(t) => fly(&with_tuned(c, t), cost).cost,
@@ -268,7 +266,7 @@ fn cost_on(set: &[RunConfig], tuned: Option<&TunedGains>, cost: &Cost) -> Vec<f6
 fn tune_unit(
     spec: &TuneSpec,
     b: &Bases,
-    kind: ControllerKind,
+    kind: &str,
     alpha_fixed: Option<f64>,
     progress: &Progress,
 ) -> anyhow::Result<TuneUnit> {
@@ -322,11 +320,16 @@ fn tune_unit(
         .unzip();
     let failed = |v: &[f64]| v.iter().filter(|&&c| c >= cost.failure_penalty).count();
     let diff: Vec<f64> = tuned_h.iter().zip(&rule_h).map(|(t, r)| t - r).collect();
-    let bs = derive_seed(spec.seed, stream::BOOTSTRAP, kind as u64);
+    // The built-in families keep the bootstrap streams they always had.
+    let stream_of = ControllerKind::parse(kind).map_or_else(
+        || 100 + spec.controllers.iter().position(|c| c == kind).unwrap_or(0) as u64,
+        |k| k as u64,
+    );
+    let bs = derive_seed(spec.seed, stream::BOOTSTRAP, stream_of);
     Ok(TuneUnit {
-        controller: kind,
+        controller: kind.to_string(),
         alpha_fixed,
-        params: param_names(kind, free_alpha),
+        params: param_names(&base_ctrl, free_alpha),
         start,
         best,
         evaluations,
@@ -354,7 +357,7 @@ pub struct TuneResult {
 pub fn main(a: TuneArgs) -> anyhow::Result<()> {
     crate::campaign::init_threads(a.campaign.threads)?;
     let kinds = a.tune.controllers.clone();
-    if kinds.contains(&ControllerKind::OpenLoop) {
+    if kinds.contains(&LawChoice::Builtin(ControllerKind::OpenLoop)) {
         anyhow::bail!("open-loop has no gains to tune");
     }
     let (spec, b) = make_spec(&a.flight, &a.tune, a.campaign.seed, &kinds, &[])?;
@@ -372,7 +375,7 @@ pub fn main(a: TuneArgs) -> anyhow::Result<()> {
             spec.budget
         ));
         progress.set_message(format!("tuning {} ({}/{n})", kinds[i].as_str(), j + 1));
-        units.push((i, tune_unit(&spec, &b, kinds[i], None, &progress)?));
+        units.push((i, tune_unit(&spec, &b, kinds[i].as_str(), None, &progress)?));
         progress.set_position(((j + 1) * spec.budget) as u64);
     }
     progress.finish();
@@ -395,20 +398,40 @@ pub fn tuned_toml(spec: &TuneSpec, units: &[TuneUnit]) -> anyhow::Result<String>
         preset: &'a str,
     }
     #[derive(Serialize)]
-    struct Controller {
+    struct Plugin<'a> {
+        name: &'a str,
+        params: &'a BTreeMap<String, f64>,
+    }
+    #[derive(Serialize)]
+    struct Controller<'a> {
         tuned: BTreeMap<ControllerKind, TunedGains>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        plugin: Option<Plugin<'a>>,
     }
     #[derive(Serialize)]
     struct File<'a> {
         airframe: Airframe<'a>,
-        controller: Controller,
+        controller: Controller<'a>,
     }
     let f = File {
         airframe: Airframe {
             preset: &spec.airframe,
         },
         controller: Controller {
-            tuned: units.iter().map(|u| (u.controller, u.gains)).collect(),
+            tuned: units
+                .iter()
+                .filter_map(|u| match (ControllerKind::parse(&u.controller), &u.gains) {
+                    (Some(k), Tuned::Gains(g)) => Some((k, *g)),
+                    _ => None,
+                })
+                .collect(),
+            plugin: units.iter().find_map(|u| match &u.gains {
+                Tuned::Params(p) => Some(Plugin {
+                    name: &u.controller,
+                    params: p,
+                }),
+                Tuned::Gains(_) => None,
+            }),
         },
     };
     let mut s = String::new();
@@ -465,8 +488,16 @@ fn table(units: &[TuneUnit]) -> String {
             ci(&u.holdout_diff),
             format!("{}/{}", u.holdout_failed_rule, u.holdout_failed_tuned)
         );
-        if let Some(a) = u.gains.alpha {
-            let _ = writeln!(s, "{:<8}tuned alpha = {a:.4}", "");
+        match &u.gains {
+            Tuned::Gains(g) => {
+                if let Some(a) = g.alpha {
+                    let _ = writeln!(s, "{:<8}tuned alpha = {a:.4}", "");
+                }
+            }
+            Tuned::Params(p) => {
+                let list: Vec<String> = p.iter().map(|(k, v)| format!("{k} = {v:.4}")).collect();
+                let _ = writeln!(s, "{:<8}tuned {}", "", list.join(", "));
+            }
         }
     }
     s
@@ -507,7 +538,7 @@ pub fn sweep_main(
             anyhow::bail!("alpha {a} is outside (0, 1)");
         }
     }
-    let kinds = [ControllerKind::Fobsmc];
+    let kinds = [LawChoice::Builtin(ControllerKind::Fobsmc)];
     let (spec, b) = make_spec(flight, t, c.seed, &kinds, alphas)?;
     let range = c.shard.map_or(0..alphas.len(), |s| s.range(alphas.len()));
     let mut units = Vec::new();
@@ -519,7 +550,7 @@ pub fn sweep_main(
         let fixed = Some(alphas[i]);
         units.push((
             i,
-            tune_unit(&spec, &b, ControllerKind::Fobsmc, fixed, &progress)?,
+            tune_unit(&spec, &b, ControllerKind::Fobsmc.as_str(), fixed, &progress)?,
         ));
         progress.set_position(((j + 1) * spec.budget) as u64);
     }

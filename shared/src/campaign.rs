@@ -6,6 +6,7 @@
 
 use crate::config::RunConfig;
 use crate::control::channel::ChannelGains;
+use crate::control::law::{self, LawSpec, Param};
 use crate::control::pid::{CascadeGains, PidGains};
 use crate::control::{ControllerConfig, ControllerKind, TunedGains};
 use crate::disturbance::Gaussian;
@@ -331,9 +332,57 @@ impl Distributions {
 /// share one, yaw has its own (the airframes are symmetric in x/y and roll/pitch).
 pub const GROUPS: [&str; 4] = ["xy", "z", "rp", "yaw"];
 
-/// The names of the parameters searched for `kind` (in [`to_params`] order). Every gain is
-/// searched as its natural logarithm; alpha as its logit.
-pub fn param_names(kind: ControllerKind, free_alpha: bool) -> Vec<String> {
+/// What a search vector stands for: a built-in family's gains, or a plug-in law's
+/// parameters by name.
+// One per tuned controller (the search itself works on vectors): the size does not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Tuned {
+    /// Gains of a built-in family (`[controller.tuned.<kind>]`).
+    Gains(TunedGains),
+    /// Parameters of a plug-in law (`[controller.plugin.params]`).
+    Params(std::collections::BTreeMap<String, f64>),
+}
+
+/// The plug-in law `c` flies, if it is one this program registered.
+fn plugin_spec(c: &ControllerConfig) -> Option<(LawSpec, Vec<f64>)> {
+    let p = c
+        .plugin
+        .as_ref()
+        .filter(|_| c.kind == ControllerKind::Plugin)?;
+    let spec = law::lookup(&p.name).ok()?;
+    let v = law::resolve_params(&spec, &p.params).ok()?;
+    Some((spec, v))
+}
+
+/// A plug-in parameter as searched: its logarithm when its range is positive, else itself.
+fn encode(p: &Param, v: f64) -> f64 {
+    if p.min > 0.0 {
+        v.ln()
+    } else {
+        v
+    }
+}
+
+/// The inverse of [`encode`], kept inside the parameter's range.
+fn decode(p: &Param, x: f64) -> f64 {
+    let v = if p.min > 0.0 { x.exp() } else { x };
+    if v.is_finite() {
+        v.clamp(p.min, p.max)
+    } else {
+        p.default
+    }
+}
+
+/// The names of the parameters searched for controller `c` (in [`to_params`] order). Every
+/// gain is searched as its natural logarithm; alpha as its logit; a plug-in's parameters
+/// as declared ([`Param`]: the logarithm when the range is positive).
+pub fn param_names(c: &ControllerConfig, free_alpha: bool) -> Vec<String> {
+    if let Some((spec, _)) = plugin_spec(c) {
+        return spec.params.iter().map(|p| p.name.to_string()).collect();
+    }
+    let kind = c.kind;
     let per: &[&str] = match kind {
         ControllerKind::Bc => &["k1", "c"],
         ControllerKind::Smc | ControllerKind::Bsmc => &["k1", "c", "eta"],
@@ -376,6 +425,14 @@ fn ex(v: f64) -> f64 {
 /// The search vector of a controller's current gains (tuning rule, then tuned entry,
 /// then overrides). Channel groups read x, z, phi and psi.
 pub fn to_params(c: &ControllerConfig, free_alpha: bool) -> Vec<f64> {
+    if let Some((spec, v)) = plugin_spec(c) {
+        return spec
+            .params
+            .iter()
+            .zip(v)
+            .map(|(p, v)| encode(p, v))
+            .collect();
+    }
     let g = c.resolved_gains();
     let ch = |i: usize| g.channels[i];
     let reps = [ch(0), ch(2), ch(3), ch(5)];
@@ -409,9 +466,23 @@ pub fn to_params(c: &ControllerConfig, free_alpha: bool) -> Vec<f64> {
     v
 }
 
-/// The explicit gains a search vector stands for (inverse of [`to_params`]). The PID's
-/// integral limits and rate integrator keep the tuning rule's values.
-pub fn from_params(c: &ControllerConfig, p: &[f64], free_alpha: bool) -> TunedGains {
+/// What a search vector stands for (inverse of [`to_params`]): a plug-in's parameters, or
+/// a family's explicit gains (the PID's integral limits and rate integrator keep the
+/// tuning rule's values).
+pub fn from_params(c: &ControllerConfig, p: &[f64], free_alpha: bool) -> Tuned {
+    if let Some((spec, _)) = plugin_spec(c) {
+        return Tuned::Params(
+            spec.params
+                .iter()
+                .zip(p)
+                .map(|(q, x)| (q.name.to_string(), decode(q, *x)))
+                .collect(),
+        );
+    }
+    Tuned::Gains(gains_from_params(c, p, free_alpha))
+}
+
+fn gains_from_params(c: &ControllerConfig, p: &[f64], free_alpha: bool) -> TunedGains {
     let rule = c.tuning.gains(c.kind);
     let mut t = TunedGains::default();
     let groups = |n: usize| -> [ChannelGains; 4] {
@@ -478,12 +549,22 @@ pub fn from_params(c: &ControllerConfig, p: &[f64], free_alpha: bool) -> TunedGa
     t
 }
 
-/// `cfg` with `tuned` as the flying controller's explicit gains (and its alpha, if any).
-pub fn with_tuned(cfg: &RunConfig, tuned: &TunedGains) -> RunConfig {
+/// `cfg` with `tuned` as the flying controller's explicit gains (and its alpha, if any),
+/// or as its plug-in's parameters.
+pub fn with_tuned(cfg: &RunConfig, tuned: &Tuned) -> RunConfig {
     let mut c = cfg.clone();
-    c.controller.tuned.insert(c.controller.kind, *tuned);
-    if let Some(a) = tuned.alpha {
-        c.controller.fo.alpha = a;
+    match tuned {
+        Tuned::Gains(g) => {
+            c.controller.tuned.insert(c.controller.kind, *g);
+            if let Some(a) = g.alpha {
+                c.controller.fo.alpha = a;
+            }
+        }
+        Tuned::Params(p) => {
+            if let Some(pl) = c.controller.plugin.as_mut() {
+                pl.params = p.clone();
+            }
+        }
     }
     c
 }

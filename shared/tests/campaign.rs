@@ -48,7 +48,7 @@ fn gain_vectors_round_trip_and_the_tuned_file_resolves() {
         let mut c = base.clone();
         c.controller.kind = kind;
         let p = to_params(&c.controller, true);
-        assert_eq!(p.len(), param_names(kind, true).len());
+        assert_eq!(p.len(), param_names(&c.controller, true).len());
         let t = from_params(&c.controller, &p, true);
         let tuned = with_tuned(&c, &t);
         let (a, b) = (

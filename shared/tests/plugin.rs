@@ -25,11 +25,11 @@ impl ControlLaw for Scripted {
     fn step(&mut self, m: &Measured, _r: &Reference, steps: u64) -> Option<Command> {
         STEPS.set(steps);
         match m.pos[0] {
-            x if x == 13.0 => Some(Command {
+            13.0 => Some(Command {
                 wrench: [f64::NAN; 4],
                 euler_ref: [0.0; 3],
             }),
-            x if x == 17.0 => None,
+            17.0 => None,
             _ => Some(Command {
                 wrench: [self.thrust, 0.0, 0.0, 0.0],
                 euler_ref: [0.0; 3],

@@ -440,3 +440,107 @@ fn a_rig_process_of_another_abi_version_is_refused_at_ready() {
     );
     assert!(o.stderr.contains(&want), "{}", o.stderr);
 }
+
+/// `tune` and `montecarlo` take a plug-in law beside a built-in one: the same budget and
+/// the same draws for both, and the tuned file flies it.
+#[test]
+fn a_plugin_law_is_tuned_and_drawn_like_the_built_in_ones() {
+    let _g = serial();
+    let dir = scratch("lee-campaigns");
+    let lee_rig = example_bin("lee-rig");
+    let tune_dir = dir.join("tune");
+    let o = run_prog(
+        &lee_rig,
+        &[
+            "tune",
+            "--controllers",
+            "fobsmc,lee",
+            "--airframe",
+            "hummingbird",
+            "--duration",
+            "2",
+            "--budget",
+            "24",
+            "--population",
+            "12",
+            "--train",
+            "1",
+            "--holdout",
+            "4",
+            "--json",
+            "--no-plots",
+            "--out",
+            tune_dir.to_str().unwrap(),
+        ],
+    );
+    let v = o.ok_json("lee-rig tune");
+    let units = v["controllers"].as_array().expect("units");
+    assert_eq!(units.len(), 2);
+    let (fobsmc, lee) = (&units[0], &units[1]);
+    assert_eq!(
+        (fobsmc["controller"].as_str(), lee["controller"].as_str()),
+        (Some("fobsmc"), Some("lee"))
+    );
+    assert_eq!(fobsmc["evaluations"], lee["evaluations"], "the same budget");
+    let names: Vec<&str> = lee["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["kp_xy", "kp_z", "kd_xy", "kd_z", "k_att", "k_rate"]);
+    assert!(lee["gains"]["k_att"].as_f64().unwrap() > 0.0, "{lee}");
+    assert!(lee["train_tuned"].as_f64() <= lee["train_rule"].as_f64());
+    let tuned = std::fs::read_to_string(tune_dir.join("tuned.toml")).unwrap();
+    assert!(
+        tuned.contains("[controller.plugin]") && tuned.contains("name = \"lee\""),
+        "{tuned}"
+    );
+    // The tuned file flies it.
+    let sim = run_prog(
+        &lee_rig,
+        &strs(&with(
+            &[
+                "sim",
+                "--controller",
+                "lee",
+                "--airframe",
+                "hummingbird",
+                "--duration",
+                "2",
+                "--config",
+                tune_dir.join("tuned.toml").to_str().unwrap(),
+            ],
+            &out(&dir),
+        )),
+    )
+    .ok_json("lee-rig sim --config tuned.toml");
+    assert_eq!(sim["controller"], "lee");
+    // Monte Carlo: both fly the same N draws, and FOBSMC is paired against it.
+    let mc_dir = dir.join("mc");
+    let v = run_prog(
+        &lee_rig,
+        &[
+            "montecarlo",
+            "--controllers",
+            "fobsmc,lee",
+            "--airframe",
+            "hummingbird",
+            "--duration",
+            "2",
+            "-n",
+            "6",
+            "--json",
+            "--no-plots",
+            "--out",
+            mc_dir.to_str().unwrap(),
+        ],
+    )
+    .ok_json("lee-rig montecarlo");
+    let c = v["controllers"].as_array().unwrap();
+    assert_eq!(c[1]["controller"], "lee");
+    assert_eq!((u(&c[0]["flights"]), u(&c[1]["flights"])), (6, 6));
+    assert_eq!(v["paired"][0]["other"], "lee");
+    let fl = v["flights"].as_array().unwrap();
+    assert_eq!(fl.len(), 12);
+}
