@@ -129,6 +129,75 @@ impl ControllerChoice {
     }
 }
 
+/// A controller that runs as a process of its own: `--ctrl-bin` (a rig controller process
+/// of the user's, built on quadrig-runtime) or `--ctrl-cmd` (a program in any language
+/// behind ctrl-proc's relay). `rig run` and `rig montecarlo` take them.
+#[derive(Args, Debug, Clone, Default, PartialEq)]
+pub struct OutsideController {
+    /// Fly this program as the controller process instead of ctrl-proc: a controller of
+    /// your own, built on quadrig-runtime (it takes ctrl-proc's flags; docs/controllers.md).
+    /// With it, --controller may name a plug-in law that program registers.
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["external", "ctrl_cmd"])]
+    pub ctrl_bin: Option<PathBuf>,
+    /// Fly an outside controller in any language: ctrl-proc starts COMMAND (split on
+    /// whitespace, no shell) and relays each plant state to it over iceoryx2 and its answer
+    /// back, timing it and guarding it like any law (docs/abi.md). --controller NAME names
+    /// it in the report [default name: foreign].
+    #[arg(long, value_name = "COMMAND", conflicts_with = "external")]
+    pub ctrl_cmd: Option<String>,
+}
+
+impl OutsideController {
+    /// Whether a controller process of its own flies.
+    pub fn any(&self) -> bool {
+        self.ctrl_bin.is_some() || self.ctrl_cmd.is_some()
+    }
+
+    /// Applies the choice to a resolved configuration: `--ctrl-cmd` makes the controller
+    /// that outside program (`named`: `--controller` was given, and names it); without
+    /// either flag (and without `--external`, whose processes are the user's), a plug-in
+    /// law is refused, since the stock ctrl-proc cannot fly it.
+    pub fn apply(&self, cfg: &mut RunConfig, named: bool, external: bool) -> anyhow::Result<()> {
+        if let Some(cmd) = &self.ctrl_cmd {
+            let command: Vec<String> = cmd.split_whitespace().map(String::from).collect();
+            if command.is_empty() {
+                bail!("--ctrl-cmd: the command is empty (give the program and its arguments)");
+            }
+            let name = match &cfg.controller.plugin {
+                Some(p) => p.name.clone(),
+                None if !named => "foreign".into(),
+                None => bail!(
+                    "--ctrl-cmd flies an outside controller: --controller names it, so it \
+                     cannot be the built-in {}",
+                    cfg.controller.kind.as_str()
+                ),
+            };
+            cfg.controller.kind = ControllerKind::Plugin;
+            cfg.controller.plugin = Some(quadrig::control::PluginConfig {
+                name,
+                params: Default::default(),
+                command,
+            });
+            cfg.validate()?;
+        } else if self.ctrl_bin.is_none() && !external {
+            if let Some(p) = cfg
+                .controller
+                .plugin
+                .as_ref()
+                .filter(|p| p.command.is_empty())
+            {
+                bail!(
+                    "`{}` is a plug-in law: it flies as a process in a controller program \
+                     that registers it; give that program with --ctrl-bin PATH \
+                     (docs/controllers.md)",
+                    p.name
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Refuses a configuration whose law this program cannot build in process (a plug-in not
 /// registered here, or its parameters out of range), naming why; before anything flies.
 pub fn check_in_process(cfg: &RunConfig) -> anyhow::Result<()> {

@@ -43,6 +43,19 @@ pub struct MonteCarloArgs {
     /// No randomness (every flight nominal; a determinism check).
     #[arg(long)]
     pub nominal: bool,
+    /// A controller that runs as a process of its own (--ctrl-bin or --ctrl-cmd): each
+    /// flight is then one lockstep `rig run` of its draw, one after another (the same draws
+    /// and the same cost as in process; lockstep is bit-identical to it), sharded as usual.
+    #[command(flatten)]
+    pub outside: crate::cli::OutsideController,
+    /// With --ctrl-bin or --ctrl-cmd: keep each flight's run directory under OUT/runs
+    /// (by default only its outcome is kept).
+    #[arg(long)]
+    pub keep_runs: bool,
+    /// With --ctrl-bin or --ctrl-cmd: where plant-proc and mixer-proc are [default: next to
+    /// this executable].
+    #[arg(long, value_name = "DIR")]
+    pub bin_dir: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub campaign: CampaignOptions,
 }
@@ -134,12 +147,24 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     {
         anyhow::bail!("open-loop is not a Monte Carlo controller");
     }
+    if a.outside.ctrl_cmd.is_some()
+        && (a.controllers.len() != 1 || matches!(a.controllers[0], LawChoice::Builtin(_)))
+    {
+        anyhow::bail!(
+            "--ctrl-cmd flies one outside controller: give --controllers NAME, its name in \
+             the tables (not a built-in one)"
+        );
+    }
     let bases = a
         .controllers
         .iter()
         .map(|k| {
-            let cfg = a.flight.resolve(Some(k), None)?;
-            crate::cli::check_in_process(&cfg)?;
+            let mut cfg = a.flight.resolve(Some(k), None)?;
+            if a.outside.any() {
+                a.outside.apply(&mut cfg, true, false)?;
+            } else {
+                crate::cli::check_in_process(&cfg)?;
+            }
             Ok(cfg)
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
@@ -177,23 +202,42 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
     let range = a.campaign.shard.map_or(0..total, |s| s.range(total));
     let n = range.len();
     let progress = Progress::new(n as u64, a.campaign.output.json);
-    let units: Vec<(usize, Outcome)> = range
-        .into_par_iter()
-        .map(|u| {
-            let (c, i) = (u / spec.flights, u % spec.flights);
-            let seed = derive_seed(spec.seed, stream::MONTECARLO, i as u64);
-            let cfg = spec.distributions.sample(&bases[c], seed);
-            let out = fly(&cfg, &spec.cost);
-            progress.inc(1);
-            progress.set_message(format!(
-                "{} flight {} · {}/{n} done",
-                spec.controllers[c],
-                i + 1,
-                progress.position()
-            ));
-            (u, out)
-        })
-        .collect();
+    let draw = |u: usize| {
+        let (c, i) = (u / spec.flights, u % spec.flights);
+        let seed = derive_seed(spec.seed, stream::MONTECARLO, i as u64);
+        (c, i, spec.distributions.sample(&bases[c], seed))
+    };
+    let done = |c: usize, i: usize| {
+        progress.inc(1);
+        progress.set_message(format!(
+            "{} flight {} · {}/{n} done",
+            spec.controllers[c],
+            i + 1,
+            progress.position()
+        ));
+    };
+    let units: Vec<(usize, Outcome)> = if a.outside.any() {
+        // One rig at a time: its processes take the CPUs and shared memory of a run.
+        range
+            .map(|u| {
+                let (c, i, cfg) = draw(u);
+                let out =
+                    fly_as_processes(&a, &cfg, &spec, &format!("{}-{i}", spec.controllers[c]))?;
+                done(c, i);
+                Ok((u, out))
+            })
+            .collect::<anyhow::Result<_>>()?
+    } else {
+        range
+            .into_par_iter()
+            .map(|u| {
+                let (c, i, cfg) = draw(u);
+                let out = fly(&cfg, &spec.cost);
+                done(c, i);
+                (u, out)
+            })
+            .collect()
+    };
     progress.finish();
     if let Some(s) = a.campaign.shard {
         let p = write_shard(&a.campaign.output.out, KIND, &spec, s, total, units)?;
@@ -205,6 +249,50 @@ pub fn main(a: MonteCarloArgs) -> anyhow::Result<()> {
         units.into_iter().map(|u| u.1).collect(),
         &a.campaign.output,
     )
+}
+
+/// One drawn flight as a lockstep `rig run` of the outside controller: its configuration
+/// written to `OUT/flights/<label>.toml`, flown, and scored from its recording like an
+/// in-process flight ([`quadrig::campaign::Scorer`]). A run that failed (its controller
+/// died or hung) is scored as diverged; its run directory is kept only with --keep-runs.
+fn fly_as_processes(
+    a: &MonteCarloArgs,
+    cfg: &quadrig::config::RunConfig,
+    spec: &MonteCarloSpec,
+    label: &str,
+) -> anyhow::Result<Outcome> {
+    let out = &a.campaign.output.out;
+    let flights = out.join("flights");
+    std::fs::create_dir_all(&flights).with_context(|| format!("creating {}", flights.display()))?;
+    let path = flights.join(format!("{label}.toml"));
+    crate::output::write_atomic(&path, cfg.to_toml().as_bytes())?;
+    let args = crate::run::RunArgs {
+        flight: FlightOptions {
+            config: Some(path),
+            ..Default::default()
+        },
+        mode: Some(quadrig_runtime::Mode::Lockstep),
+        output: crate::cli::OutputOptions {
+            out: out.join("runs"),
+            json: true,
+            no_plots: true,
+        },
+        outside: a.outside.clone(),
+        bin_dir: a.bin_dir.clone(),
+        ..Default::default()
+    };
+    let run = crate::run::execute(&args)?;
+    let rows = quadrig_mcap::read_rows(&run.dir)?;
+    let mut score = quadrig::campaign::Scorer::new(cfg);
+    rows.iter().for_each(|r| score.push(r));
+    let diverged = run.report.failure.is_some() || run.report.metrics.status == Status::Diverged;
+    // The final state's crash (the rows do not hold it), as in process.
+    score.crashed |= run.report.metrics.status == Status::Crashed;
+    if !a.keep_runs {
+        std::fs::remove_dir_all(&run.dir)
+            .with_context(|| format!("removing {}", run.dir.display()))?;
+    }
+    Ok(score.finish(diverged, &spec.cost))
 }
 
 /// The metrics reported, with how each is read from an outcome.

@@ -95,17 +95,8 @@ pub struct RunArgs {
     /// Where plant-proc, ctrl-proc and mixer-proc are [default: next to this executable].
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
-    /// Fly this program as the controller process instead of ctrl-proc: a controller of
-    /// your own, built on quadrig-runtime (it takes ctrl-proc's flags; docs/controllers.md).
-    /// With it, --controller may name a plug-in law that program registers.
-    #[arg(long, value_name = "PATH", conflicts_with_all = ["external", "ctrl_cmd"])]
-    pub ctrl_bin: Option<PathBuf>,
-    /// Fly an outside controller in any language: ctrl-proc starts COMMAND (split on
-    /// whitespace, no shell) and relays each plant state to it over iceoryx2 and its answer
-    /// back, timing it and guarding it like any law (docs/abi.md). --controller NAME names
-    /// it in the report [default name: foreign].
-    #[arg(long, value_name = "COMMAND", conflicts_with = "external")]
-    pub ctrl_cmd: Option<String>,
+    #[command(flatten)]
+    pub outside: crate::cli::OutsideController,
     /// iceoryx2 service prefix of the run [default: unique per run, from pid and time].
     #[arg(long, value_name = "PREFIX")]
     pub prefix: Option<String>,
@@ -382,41 +373,8 @@ fn phases(p: Option<Phases>, period_ns: u64) -> anyhow::Result<(u64, u64)> {
 
 pub(crate) fn resolve(a: &RunArgs) -> anyhow::Result<RunConfig> {
     let mut cfg = a.controller.resolve(&a.flight)?;
-    if let Some(cmd) = &a.ctrl_cmd {
-        let command: Vec<String> = cmd.split_whitespace().map(String::from).collect();
-        if command.is_empty() {
-            bail!("--ctrl-cmd: the command is empty (give the program and its arguments)");
-        }
-        let name = match &cfg.controller.plugin {
-            Some(p) => p.name.clone(),
-            None if a.controller.kind.is_none() => "foreign".into(),
-            None => bail!(
-                "--ctrl-cmd flies an outside controller: --controller names it, so it cannot \
-                 be the built-in {}",
-                cfg.controller.kind.as_str()
-            ),
-        };
-        cfg.controller.kind = quadrig::control::ControllerKind::Plugin;
-        cfg.controller.plugin = Some(quadrig::control::PluginConfig {
-            name,
-            params: Default::default(),
-            command,
-        });
-        cfg.validate()?;
-    } else if a.ctrl_bin.is_none() && !a.external {
-        if let Some(p) = cfg
-            .controller
-            .plugin
-            .as_ref()
-            .filter(|p| p.command.is_empty())
-        {
-            bail!(
-                "`{}` is a plug-in law: `rig run` flies it in a controller process that \
-                 registers it; give that program with --ctrl-bin PATH (docs/controllers.md)",
-                p.name
-            );
-        }
-    }
+    a.outside
+        .apply(&mut cfg, a.controller.kind.is_some(), a.external)?;
     Ok(cfg)
 }
 
@@ -481,7 +439,7 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         None
     } else {
         let mut b = spawn::find_binaries(a.bin_dir.as_deref())?;
-        if let Some(c) = &a.ctrl_bin {
+        if let Some(c) = &a.outside.ctrl_bin {
             if !c.is_file() {
                 bail!("--ctrl-bin {}: no such program", c.display());
             }

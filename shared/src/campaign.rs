@@ -101,68 +101,99 @@ pub fn fly(cfg: &RunConfig, cost: &Cost) -> Outcome {
     let mut last: Option<MotorCmd> = None;
     // The command in effect (a law that gave no answer leaves the previous one).
     let mut held = ControlCmd::default();
-    let mut acc: Option<MetricsAccumulator> = None;
-    let mut crashed = false;
-    let mut flown = 0u64;
-    let mut diverged = false;
+    let mut score = Scorer::new(cfg);
     for _ in 0..n {
         let s = plant.step(last.as_ref());
         if divergence(&s).is_some() {
-            diverged = true;
-            break;
+            return score.finish(true, cost);
         }
         let c = ctrl.step(&s);
         let m = mixer.step(s.header.tick, c.as_ref(), Some(&s));
         held = c.unwrap_or(held);
-        let row = TelemetryRow::from_msgs(&s, &held, &m, h);
-        crashed |= row.flags & flags::CRASHED != 0;
-        let a = acc.get_or_insert_with(|| {
-            let start = [row.pos[0], row.pos[1], row.pos[2], row.euler[2]];
-            MetricsAccumulator::new(h, cfg.scenario.bands(&start).map(|b| b.0))
-        });
-        a.push(&row);
-        flown += 1;
+        score.push(&TelemetryRow::from_msgs(&s, &held, &m, h));
         last = Some(m);
     }
-    if !diverged {
-        let f = plant.step(last.as_ref());
-        diverged = divergence(&f).is_some();
-        crashed |= f.flags & flags::CRASHED != 0;
+    let f = plant.step(last.as_ref());
+    score.crashed |= f.flags & flags::CRASHED != 0;
+    score.finish(divergence(&f).is_some(), cost)
+}
+
+/// Scores a flight row by row: the [`Outcome`] of [`fly`], from the rows of any flight of
+/// `cfg` (in process, or a recording of the rig's processes).
+pub struct Scorer<'a> {
+    cfg: &'a RunConfig,
+    acc: Option<MetricsAccumulator>,
+    /// Whether a row (or the final state) was flagged CRASHED.
+    pub crashed: bool,
+    flown: u64,
+}
+
+impl<'a> Scorer<'a> {
+    /// Nothing scored yet.
+    pub fn new(cfg: &'a RunConfig) -> Self {
+        Scorer {
+            cfg,
+            acc: None,
+            crashed: false,
+            flown: 0,
+        }
     }
-    let acc = acc.unwrap_or_else(|| MetricsAccumulator::new(h, [0.0; 4]));
-    let refs: [String; 4] = Default::default();
-    let ch = acc.channels(&refs);
-    let e = acc.effort();
-    let af = &cfg.airframe;
-    let w = af.mass * af.g.max(1e-9);
-    let effort = e.u1_rms / w + e.torque_rms.iter().sum::<f64>() / (w * af.arm);
-    let iae = std::array::from_fn(|i| ch[i].iae);
-    let status = if diverged || (flown as usize) < n {
-        Status::Diverged
-    } else if crashed {
-        Status::Crashed
-    } else {
-        Status::Ok
-    };
-    let j = iae.iter().sum::<f64>() + cost.lambda * effort;
-    let cost_v = if status == Status::Ok && j.is_finite() {
-        j
-    } else {
-        cost.failure_penalty * (2.0 - flown as f64 / n.max(1) as f64)
-    };
-    Outcome {
-        status: if j.is_finite() {
-            status
-        } else {
+
+    /// One cycle's row.
+    pub fn push(&mut self, row: &TelemetryRow) {
+        let (cfg, h) = (self.cfg, self.cfg.sim.period());
+        self.crashed |= row.flags & flags::CRASHED != 0;
+        self.acc
+            .get_or_insert_with(|| {
+                let start = [row.pos[0], row.pos[1], row.pos[2], row.euler[2]];
+                MetricsAccumulator::new(h, cfg.scenario.bands(&start).map(|b| b.0))
+            })
+            .push(row);
+        self.flown += 1;
+    }
+
+    /// The outcome: `diverged` if the flight ended on a diverged state; a flight of fewer
+    /// rows than its cycles counts as diverged too.
+    pub fn finish(self, diverged: bool, cost: &Cost) -> Outcome {
+        let (cfg, h) = (self.cfg, self.cfg.sim.period());
+        let n = cfg.sim.cycles();
+        let acc = self
+            .acc
+            .unwrap_or_else(|| MetricsAccumulator::new(h, [0.0; 4]));
+        let refs: [String; 4] = Default::default();
+        let ch = acc.channels(&refs);
+        let e = acc.effort();
+        let af = &cfg.airframe;
+        let w = af.mass * af.g.max(1e-9);
+        let effort = e.u1_rms / w + e.torque_rms.iter().sum::<f64>() / (w * af.arm);
+        let iae = std::array::from_fn(|i| ch[i].iae);
+        let status = if diverged || (self.flown as usize) < n {
             Status::Diverged
-        },
-        cycles: flown,
-        iae,
-        ise: std::array::from_fn(|i| ch[i].ise),
-        effort,
-        chattering: e.chattering_tv.iter().sum(),
-        saturation: acc.saturation_fraction(),
-        cost: cost_v,
+        } else if self.crashed {
+            Status::Crashed
+        } else {
+            Status::Ok
+        };
+        let j = iae.iter().sum::<f64>() + cost.lambda * effort;
+        let cost_v = if status == Status::Ok && j.is_finite() {
+            j
+        } else {
+            cost.failure_penalty * (2.0 - self.flown as f64 / n.max(1) as f64)
+        };
+        Outcome {
+            status: if j.is_finite() {
+                status
+            } else {
+                Status::Diverged
+            },
+            cycles: self.flown,
+            iae,
+            ise: std::array::from_fn(|i| ch[i].ise),
+            effort,
+            chattering: e.chattering_tv.iter().sum(),
+            saturation: acc.saturation_fraction(),
+            cost: cost_v,
+        }
     }
 }
 

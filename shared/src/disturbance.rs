@@ -5,6 +5,43 @@
 
 use serde::{Deserialize, Serialize};
 
+/// A seed in TOML, whose integers are signed 64-bit: written as an integer up to
+/// `i64::MAX`, as a hex string (`"0x..."`) above it; read from either (a drawn seed uses
+/// all 64 bits).
+mod seed {
+    use serde::{de, Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &u64, s: S) -> Result<S::Ok, S::Error> {
+        if i64::try_from(*v).is_ok() {
+            s.serialize_u64(*v)
+        } else {
+            s.serialize_str(&format!("{v:#018x}"))
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Either {
+        Int(u64),
+        Text(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        match Either::deserialize(d)? {
+            Either::Int(v) => Ok(v),
+            Either::Text(t) => {
+                let hex = t.strip_prefix("0x").or_else(|| t.strip_prefix("0X"));
+                hex.map_or_else(|| t.parse(), |h| u64::from_str_radix(h, 16))
+                    .map_err(|_| {
+                        de::Error::custom(format!(
+                            "`{t}` is not a seed (an integer, or 0x and 1 to 16 hex digits)"
+                        ))
+                    })
+            }
+        }
+    }
+}
+
 /// The time shape of a disturbance signal.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -31,6 +68,7 @@ pub struct Signal {
     /// Frequency for `sine`, Hz.
     pub frequency_hz: f64,
     /// Seed for `random`.
+    #[serde(with = "seed")]
     pub seed: u64,
 }
 
@@ -66,6 +104,7 @@ pub struct SensorNoise {
     /// Rates, rad/s.
     pub rate: f64,
     /// Seed.
+    #[serde(with = "seed")]
     pub seed: u64,
 }
 
@@ -92,6 +131,7 @@ pub struct Wind {
     /// Turbulence correlation time, s.
     pub turbulence_tau_s: f64,
     /// Seed of the turbulence.
+    #[serde(with = "seed")]
     pub seed: u64,
 }
 

@@ -311,3 +311,22 @@ fn config_toml_holds_the_gains_the_flight_uses_and_only_for_its_family() {
         );
     }
 }
+
+/// A drawn flight's seeds use all 64 bits; its configuration file still reads back to the
+/// same configuration (TOML integers are signed: the large ones are written as hex).
+#[test]
+fn a_drawn_configuration_round_trips_through_its_file() {
+    let base = RunConfig::defaults(quadrig::model::Airframe::hummingbird());
+    let d = quadrig::campaign::Distributions::default();
+    for seed in 0..20 {
+        let c = d.sample(&base, seed);
+        let text = c.to_toml();
+        assert!(
+            !text.is_empty(),
+            "seed {seed}: the file could not be written"
+        );
+        let back = RunConfig::from_toml("drawn", &text).expect("reads back");
+        assert_eq!(back.disturbance, c.disturbance, "seed {seed}");
+        assert_eq!(back.to_toml(), text, "seed {seed}");
+    }
+}

@@ -544,3 +544,88 @@ fn a_plugin_law_is_tuned_and_drawn_like_the_built_in_ones() {
     let fl = v["flights"].as_array().unwrap();
     assert_eq!(fl.len(), 12);
 }
+
+/// Monte Carlo over lockstep `rig run`s of a controller process gives the outcomes of the
+/// same law in process, draw for draw, and shards and merges like any campaign.
+#[test]
+fn montecarlo_over_rig_runs_equals_in_process_and_shards() {
+    let _g = serial();
+    let dir = scratch("lee-mc-runs");
+    let lee_rig = example_bin("lee-rig");
+    let ctrl = example_bin("lee-ctrl");
+    let common = [
+        "montecarlo",
+        "--controllers",
+        "lee",
+        "--airframe",
+        "hummingbird",
+        "--duration",
+        "2",
+        "-n",
+        "4",
+        "--json",
+        "--no-plots",
+    ];
+    let inproc = dir.join("in-process");
+    let v = run_prog(
+        &lee_rig,
+        &strs(&with(
+            &common,
+            &["--out".into(), inproc.display().to_string()],
+        )),
+    )
+    .ok_json("in process");
+    let shards = dir.join("runs");
+    for s in ["1/2", "2/2"] {
+        let o = run_prog(
+            &lee_rig,
+            &strs(&with(
+                &common,
+                &[
+                    "--ctrl-bin".into(),
+                    ctrl.display().to_string(),
+                    "--shard".into(),
+                    s.into(),
+                    "--out".into(),
+                    shards.display().to_string(),
+                ],
+            )),
+        );
+        assert_eq!(o.code, Some(0), "shard {s}: {}", o.stderr);
+    }
+    let files: Vec<String> = std::fs::read_dir(&shards)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.to_string_lossy().contains(".shard-"))
+        .map(|p| p.display().to_string())
+        .collect();
+    assert_eq!(files.len(), 2, "{files:?}");
+    let merged_dir = dir.join("merged");
+    let mut args = vec![
+        "merge".to_string(),
+        "--json".into(),
+        "--no-plots".into(),
+        "--out".into(),
+        merged_dir.display().to_string(),
+    ];
+    args.extend(files);
+    let m = rig_json(&strs(&args), T);
+    assert_eq!(
+        m["flights"], v["flights"],
+        "the same outcomes, draw for draw"
+    );
+    assert_eq!(u(&m["controllers"][0]["ok"]), 4);
+    // Only the outcomes are kept, and each draw's configuration.
+    assert!(
+        !shards.join("runs").exists()
+            || std::fs::read_dir(shards.join("runs"))
+                .unwrap()
+                .next()
+                .is_none()
+    );
+    assert_eq!(
+        std::fs::read_dir(shards.join("flights")).unwrap().count(),
+        4
+    );
+}

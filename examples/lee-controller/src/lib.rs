@@ -152,12 +152,12 @@ fn rotation(e: [f64; 3]) -> M3 {
 
 impl ControlLaw for Lee {
     fn step(&mut self, m: &Measured, r: &Reference, _steps: u64) -> Option<Command> {
-        let mut f = [0.0; 3];
-        for i in 0..3 {
+        // F = m (-Kp e_x - Kd e_v + a_ref + g e3).
+        let f: [f64; 3] = std::array::from_fn(|i| {
             let acc =
                 -self.kp[i] * (m.pos[i] - r.pos[i]) - self.kd[i] * (m.vel[i] - r.vel[i]) + r.acc[i];
-            f[i] = self.mass * (acc + if i == 2 { self.g } else { 0.0 });
-        }
+            self.mass * (acc + if i == 2 { self.g } else { 0.0 })
+        });
         let rot = rotation(m.euler);
         let b3 = [rot[0][2], rot[1][2], rot[2][2]];
         let thrust = dot(f, b3).max(0.0);
