@@ -69,7 +69,7 @@ impl LawChoice {
             return Ok(LawChoice::Plugin(s.to_string()));
         }
         Err(format!(
-            "`{s}` is not a controller (built-in: {}; or the name of a registered plug-in law:              1 to 32 of a-z, 0-9, `-`, `_`)",
+            "`{s}` is not a controller (built-in: {}; or the name of a registered plug-in law: 1 to 32 of a-z, 0-9, `-`, `_`)",
             CONTROLLERS.map(ControllerKind::as_str).join(", ")
         ))
     }
@@ -137,13 +137,13 @@ pub struct OutsideController {
     /// Fly this program as the controller process instead of ctrl-proc: a controller of
     /// your own, built on quadrig-runtime (it takes ctrl-proc's flags; docs/controllers.md).
     /// With it, --controller may name a plug-in law that program registers.
-    #[arg(long, value_name = "PATH", conflicts_with_all = ["external", "ctrl_cmd"])]
+    #[arg(long, value_name = "PATH", conflicts_with = "ctrl_cmd")]
     pub ctrl_bin: Option<PathBuf>,
     /// Fly an outside controller in any language: ctrl-proc starts COMMAND (split on
     /// whitespace, no shell) and relays each plant state to it over iceoryx2 and its answer
     /// back, timing it and guarding it like any law (docs/abi.md). --controller NAME names
     /// it in the report [default name: foreign].
-    #[arg(long, value_name = "COMMAND", conflicts_with = "external")]
+    #[arg(long, value_name = "COMMAND")]
     pub ctrl_cmd: Option<String>,
 }
 

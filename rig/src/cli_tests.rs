@@ -118,7 +118,12 @@ fn a_wrong_choice_is_refused_naming_the_flag_and_the_values() {
         ),
     ] {
         let (kind, text) = refused(args);
-        assert_eq!(kind, ErrorKind::InvalidValue, "{args:?}: {text}");
+        // A list of possible values refuses as InvalidValue; a controller name (built-in
+        // or any well-formed plug-in name) as ValueValidation.
+        assert!(
+            matches!(kind, ErrorKind::InvalidValue | ErrorKind::ValueValidation),
+            "{args:?}: {kind:?} {text}"
+        );
         assert!(
             text.contains(flag) && text.contains(values),
             "{args:?}: the error does not name {flag} and {values}:\n{text}"

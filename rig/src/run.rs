@@ -108,7 +108,7 @@ pub struct RunArgs {
     /// this one; with neither set on any side there is no nonce (every same-user process on
     /// the prefix is trusted). Without --external the launcher makes a fresh nonce per run
     /// and hands it to its children in their environment.
-    #[arg(long, requires = "prefix")]
+    #[arg(long, requires = "prefix", conflicts_with_all = ["ctrl_bin", "ctrl_cmd"])]
     pub external: bool,
     /// With --external: the --out-dir the hand-started processes write to [default: .].
     #[arg(long, value_name = "DIR")]
