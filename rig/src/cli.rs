@@ -70,7 +70,7 @@ impl LawChoice {
         }
         Err(format!(
             "`{s}` is not a controller (built-in: {}; or the name of a registered plug-in law: 1 to 32 of a-z, 0-9, `-`, `_`)",
-            CONTROLLERS.map(ControllerKind::as_str).join(", ")
+            ControllerKind::BUILTIN.map(ControllerKind::as_str).join(", ")
         ))
     }
 
@@ -309,16 +309,6 @@ where
     PossibleValuesParser::new(names.iter().copied())
         .try_map(move |s: String| parse(&s).ok_or_else(|| format!("`{s}` names no value")))
 }
-
-/// Every controller `--controller` takes.
-pub const CONTROLLERS: [ControllerKind; 6] = [
-    ControllerKind::Bc,
-    ControllerKind::Smc,
-    ControllerKind::Bsmc,
-    ControllerKind::Fobsmc,
-    ControllerKind::Pid,
-    ControllerKind::OpenLoop,
-];
 
 /// Parses a list of one value per process, `P,C,M` (plant, controller, mixer), each
 /// either `-` (none: that process keeps its default) or a value `one` accepts (its error

@@ -107,15 +107,7 @@ fn law_direct_fobsmc(bencher: Bencher) {
     let mut k = 0u64;
     bencher.bench_local(move || {
         k += 1;
-        let s = state(k);
-        let m = Measured {
-            pos: s.pos,
-            vel: s.vel,
-            euler: s.euler,
-            euler_rates: s.euler_rates,
-            body_rates: s.body_rates,
-            motor_speeds: s.motor_speeds,
-        };
+        let m = Measured::of(&state(k));
         ctrl.step(black_box(&m), black_box(&r), 1)
     });
 }

@@ -379,14 +379,7 @@ impl CtrlNode {
             return Some(self.held(tick, &r, f));
         }
         let steps = if self.law_started { steps } else { 1 };
-        let mut m = Measured {
-            pos: s.pos,
-            vel: s.vel,
-            euler: s.euler,
-            euler_rates: s.euler_rates,
-            body_rates: s.body_rates,
-            motor_speeds: s.motor_speeds,
-        };
+        let mut m = Measured::of(s);
         let n = self.noise;
         if n.pos > 0.0 || n.vel > 0.0 || n.angle > 0.0 || n.rate > 0.0 {
             for i in 0..3 {

@@ -140,7 +140,7 @@ fn the_registry_refuses_bad_names_parameters_and_twins() {
 }
 
 #[test]
-fn parameters_are_checked_by_name_and_range_and_pinned_in_the_written_config() {
+fn parameters_are_checked_by_name_and_range_and_written_as_given() {
     let c = cfg(&[("gain", 3.0)]);
     let e = quadrig::control::check_law(&c.controller)
         .unwrap_err()
@@ -154,11 +154,12 @@ fn parameters_are_checked_by_name_and_range_and_pinned_in_the_written_config() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("gian") && e.contains("it has: gain"), "{e}");
-    // The written config pins the defaults, and reads back to the same hash.
-    let c = cfg(&[]);
+    // The written config carries the parameters as given (a program that does not know
+    // the law writes and hashes the same file), and reads back to the same hash.
+    let c = cfg(&[("gain", 1.25)]);
     let text = c.to_toml();
     assert!(
-        text.contains("[controller.plugin.params]") && text.contains("gain = 1.0"),
+        text.contains("[controller.plugin.params]") && text.contains("gain = 1.25"),
         "{text}"
     );
     let back = RunConfig::from_toml("written", &text).expect("reads back");

@@ -190,14 +190,7 @@ fn controller(kind: ControllerKind) -> Controller {
 }
 
 fn measured(s: &PlantState) -> Measured {
-    Measured {
-        pos: s.pos,
-        vel: s.vel,
-        euler: s.euler,
-        euler_rates: s.euler_rates,
-        body_rates: s.body_rates,
-        motor_speeds: s.motor_speeds,
-    }
+    Measured::of(s)
 }
 
 /// The integer-order laws keep no memory but the command filter, and their raw attitude

@@ -139,7 +139,9 @@ pub enum LawError {
 }
 
 fn unknown(name: &str, known: &[String]) -> String {
-    let builtin = "bc, smc, bsmc, fobsmc, pid, open-loop";
+    let builtin = super::ControllerKind::BUILTIN
+        .map(super::ControllerKind::as_str)
+        .join(", ");
     if known.is_empty() {
         format!(
             "no controller `{name}` in this program (built-in: {builtin}; no plug-in is \

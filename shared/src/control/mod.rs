@@ -45,6 +45,16 @@ impl ControllerKind {
         ControllerKind::Pid,
     ];
 
+    /// Every built-in family, in the order `--help` lists them (not `Plugin`).
+    pub const BUILTIN: [ControllerKind; 6] = [
+        ControllerKind::Bc,
+        ControllerKind::Smc,
+        ControllerKind::Bsmc,
+        ControllerKind::Fobsmc,
+        ControllerKind::Pid,
+        ControllerKind::OpenLoop,
+    ];
+
     /// The command-line name.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -61,16 +71,7 @@ impl ControllerKind {
     /// The built-in family of command-line name `s` (not `plugin`: a plug-in is flown by
     /// its own name).
     pub fn parse(s: &str) -> Option<ControllerKind> {
-        [
-            ControllerKind::Bc,
-            ControllerKind::Smc,
-            ControllerKind::Bsmc,
-            ControllerKind::Fobsmc,
-            ControllerKind::Pid,
-            ControllerKind::OpenLoop,
-        ]
-        .into_iter()
-        .find(|k| k.as_str() == s)
+        Self::BUILTIN.into_iter().find(|k| k.as_str() == s)
     }
 }
 
@@ -387,6 +388,20 @@ pub struct Measured {
     pub body_rates: [f64; 3],
     /// Motor speeds, rad/s.
     pub motor_speeds: [f64; 4],
+}
+
+impl Measured {
+    /// The state as measured, before any sensor noise.
+    pub fn of(s: &quadrig_msg::PlantState) -> Self {
+        Measured {
+            pos: s.pos,
+            vel: s.vel,
+            euler: s.euler,
+            euler_rates: s.euler_rates,
+            body_rates: s.body_rates,
+            motor_speeds: s.motor_speeds,
+        }
+    }
 }
 
 /// The reference at one instant: position and its derivatives, yaw and its derivatives.

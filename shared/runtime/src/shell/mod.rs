@@ -316,24 +316,6 @@ pub trait Stage {
     }
 }
 
-impl Stage for CtrlNode {
-    const ROLE: Role = Role::Ctrl;
-    type In = PlantState;
-    type Out = ControlCmd;
-    /// Never read (`READS_AUX` is false).
-    type Aux = PlantState;
-    const READS_AUX: bool = false;
-    const EVERY_PERIOD: bool = false;
-    fn step(
-        &mut self,
-        _tick: u64,
-        input: Option<&PlantState>,
-        _aux: Option<&PlantState>,
-    ) -> Option<ControlCmd> {
-        input.and_then(|s| CtrlNode::step(self, s))
-    }
-}
-
 impl Stage for MixerNode {
     const ROLE: Role = Role::Mixer;
     type In = ControlCmd;
@@ -365,35 +347,38 @@ pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome
     )
 }
 
-/// A controller node whose law is the relay to an outside program
-/// ([`crate::foreign::ForeignLaw`]).
-pub struct Relayed {
-    /// The node around the relay (time-true stepping and the safety rules).
+/// The controller stage: the node, and the relay's shared state when its law is an
+/// outside program ([`crate::foreign::ForeignLaw`]).
+pub struct CtrlStage {
+    /// The node around the law (time-true stepping and the safety rules).
     pub node: CtrlNode,
-    /// The relay's shared state.
-    pub relay: std::sync::Arc<crate::foreign::RelayHandle>,
+    /// The relay, if the law is one.
+    pub relay: Option<std::sync::Arc<crate::foreign::RelayHandle>>,
 }
 
-impl Stage for Relayed {
+impl Stage for CtrlStage {
     const ROLE: Role = Role::Ctrl;
     type In = PlantState;
     type Out = ControlCmd;
+    /// Never read (`READS_AUX` is false).
     type Aux = PlantState;
     const READS_AUX: bool = false;
     const EVERY_PERIOD: bool = false;
     fn step(
         &mut self,
-        tick: u64,
+        _tick: u64,
         input: Option<&PlantState>,
-        aux: Option<&PlantState>,
+        _aux: Option<&PlantState>,
     ) -> Option<ControlCmd> {
-        Stage::step(&mut self.node, tick, input, aux)
+        input.and_then(|s| self.node.step(s))
     }
     fn armed(&mut self, mode: Mode, s: &cycle::Schedule) {
-        self.relay.arm(mode, s.period, s.phase_c, s.phase_m);
+        if let Some(r) = &self.relay {
+            r.arm(mode, s.period, s.phase_c, s.phase_m);
+        }
     }
     fn check(&mut self) -> Result<(), ShellError> {
-        match self.relay.failure() {
+        match self.relay.as_ref().and_then(|r| r.failure()) {
             Some(e) => Err(e.into()),
             None => Ok(()),
         }
@@ -442,9 +427,9 @@ pub fn fly_controller(o: &ShellOptions) -> Result<Outcome, ShellError> {
                 CtrlNode::model(cfg),
                 cfg.sim.period(),
             )?;
-            let mut stage = Relayed {
+            let mut stage = CtrlStage {
                 node: CtrlNode::with_law(cfg, Box::new(law)),
-                relay: relay.clone(),
+                relay: Some(relay.clone()),
             };
             let res = run_stage(o, &mut stage);
             relay.stop();
@@ -456,6 +441,12 @@ pub fn fly_controller(o: &ShellOptions) -> Result<Outcome, ShellError> {
             })?;
             res
         }
-        None => run_stage(o, &mut CtrlNode::try_new(cfg)?),
+        None => run_stage(
+            o,
+            &mut CtrlStage {
+                node: CtrlNode::try_new(cfg)?,
+                relay: None,
+            },
+        ),
     }
 }
