@@ -201,8 +201,8 @@ impl OutsideController {
 /// Refuses a configuration whose law this program cannot build in process (a plug-in not
 /// registered here, or its parameters out of range), naming why; before anything flies.
 pub fn check_in_process(cfg: &RunConfig) -> anyhow::Result<()> {
-    quadrig::control::check_law(&cfg.controller)?;
-    Ok(())
+    quadrig::control::check_law(&cfg.controller)
+        .map_err(|e| anyhow::anyhow!("--controller {}: {e}", cfg.controller.label()))
 }
 
 /// The root folder of fresh run directories when `--out` is not given.

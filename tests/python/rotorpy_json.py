@@ -114,6 +114,7 @@ def main():
     garbage = 0
     replies = 0
     steps = 0
+    step_us = []  # RotorPy's own compute per step (its wait for packets left out)
     reset_done = False
     last_packet = time.monotonic()
     while t < a.seconds:
@@ -155,7 +156,9 @@ def main():
             u = (np.array(pwm[:4], dtype=float) - PWM_MIN) / (PWM_MAX - PWM_MIN)
             omega = np.clip(u, 0.0, 1.0) * wmax
             v0 = state["v"].copy()
+            c0 = time.perf_counter()
             state = vehicle.step(state, {"cmd_motor_speeds": omega}, dt)
+            step_us.append((time.perf_counter() - c0) * 1e6)
             t += dt
             steps += 1
             accel = (state["v"] - v0) / dt
@@ -171,8 +174,9 @@ def main():
             garbage += 1
             sock.sendto(last_reply[: len(last_reply) // 2], peer)
         sock.sendto(last_reply, peer)
+    p50 = float(np.percentile(step_us, 50)) if step_us else 0.0
     print(f"rotorpy_json: {received} packets, {dropped} dropped, {garbage} garbage, "
-          f"{steps} steps, t = {t:.3f} s",
+          f"{steps} steps, t = {t:.3f} s, {p50:.0f} step_us_p50",
           file=sys.stderr, flush=True)
 
 

@@ -338,14 +338,30 @@ fn realtime_flight_tracks() {
     };
     let dir = scratch("ardupilot-realtime");
     let port = free_udp_port();
-    let _physics = Physics::start(&py, port, &[]);
+    let physics = Physics::start(&py, port, &[]);
     let out = fly(port, &dir, "realtime", &["--step-timeout-ms", "3"]);
     let report = out.ok_json("rig run over ardupilot-json, realtime");
+    let log = physics.finish(Duration::from_secs(10));
     let err = pos_error(&report["metrics"]);
-    assert!(err < 0.2, "final position error {err} m");
     let link = link_stats(&report);
+    eprintln!("ardupilot realtime: final error {err:.3} m, link {link}; physics: {log}");
     assert_eq!(link["lost"], 0, "{link}");
     assert_eq!(link["resent"], 0, "realtime never re-sends: {link}");
+    // The far end is judged in the same run, as over the PX4 bridge: RotorPy's own compute
+    // per step. When that alone takes more than half the period, it cannot keep 250 Hz on
+    // this host, its replies come late by its own doing, and the tracking says nothing
+    // about the rig: only the counting above is held then.
+    let period_us = 4000.0;
+    let peer_p50 = count_in(&log, "step_us_p50") as f64;
+    if peer_p50 > 0.5 * period_us {
+        eprintln!(
+            "ardupilot realtime: RotorPy's own step p50 {peer_p50:.0} us > T/2 = {:.0} us \
+             here: tracking not judged on this host",
+            0.5 * period_us
+        );
+        return;
+    }
+    assert!(err < 0.2, "final position error {err} m");
     let fresh = link["fresh"].as_u64().expect("fresh");
     assert!(
         fresh >= 1400,

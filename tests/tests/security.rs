@@ -264,7 +264,10 @@ fn a_second_run_on_a_busy_prefix_cannot_publish_into_it() {
     for (b, topic, c) in intruders {
         let (code, err) = wait_proc(c, Duration::from_secs(10));
         assert_eq!(code, Some(2), "{b} of the second run: {err}");
-        let want = format!("another process already publishes `quadrig/{prefix}/{topic}`");
+        let want = format!(
+            "another process already publishes `{}`",
+            quadrig_runtime::ipc::data_service_name(&prefix, topic)
+        );
         assert!(err.contains(&want), "{b}: stderr: {err}");
     }
     // A second launcher on the prefix refuses before it starts anything.

@@ -43,8 +43,11 @@ pub const ENV_ABI: &str = "QUADRIG_ABI";
 /// Longest wait for one reply in lockstep, ns (half the launcher's lockstep hang bound).
 pub const LOCKSTEP_WAIT_NS: u64 = 500_000_000;
 /// Realtime and event mode: no answer for this long and the program is declared hung, ns
-/// (the launcher's hang bound for its own processes).
-pub const HANG_NS: u64 = 100_000_000;
+/// (1 s). The vehicle does not wait for it: the mixer's failsafe has engaged after its
+/// stale periods. This only names the program and ends its part; it is longer than the
+/// launcher's 100 ms for its own processes because an outside program is usually not
+/// real-time scheduled, and a loaded host can hold it off the CPU for tens of ms.
+pub const HANG_NS: u64 = 1_000_000_000;
 /// A reply wait shorter than this polls on the clock in [`POLL_NS`] steps, ns.
 const POLL_BELOW_NS: u64 = 20_000_000;
 /// Step of that poll, ns.
