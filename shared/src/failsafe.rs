@@ -9,8 +9,8 @@
 //! - **Engaged** `{action, since_tick, reason}`: entered when no command with a new
 //!   sequence number arrived for [`FailsafeConfig::stale_periods`] consecutive periods
 //!   ([`Reason::Stale`]), or at once when a command is invalid: not finite, outside the
-//!   [`Envelope`], mixing to non-finite speeds, or flagged REJECTED by its controller
-//!   (whose law gave a non-finite output) ([`Reason::Invalid`]), or when the
+//!   [`Envelope`], mixing to non-finite speeds, or flagged REJECTED and RESET by its
+//!   controller (whose law gave a non-finite output) ([`Reason::Invalid`]), or when the
 //!   newest plant state says the plant's bridge lost its link ([`Reason::Link`]). Left
 //!   only after [`FailsafeConfig::recover_periods`] consecutive periods with fresh valid
 //!   commands and the link up.
@@ -28,6 +28,10 @@
 use crate::mixer::{Mix, Mixer};
 use crate::model::Airframe;
 use quadrig_msg::{flags, ControlCmd, PlantState};
+
+/// The flags of a command whose law's output its controller refused (not finite): the last
+/// valid command, flagged REJECTED and RESET ([`crate::node::CtrlNode::step`]).
+const OUTPUT_REFUSED: u32 = flags::REJECTED | flags::RESET;
 use serde::{Deserialize, Serialize};
 
 /// What the failsafe does once engaged.
@@ -372,9 +376,11 @@ impl SafetyLayer {
         let fresh = cmd.map(|c| {
             self.last_seq = Some(c.header.seq);
             self.last_fresh = Some(tick);
-            // A command its controller already refused (its law's output was not finite,
-            // or the state it answers was) is as invalid as one refused here.
-            if c.flags & flags::REJECTED != 0 {
+            // A command its controller flagged as a refused output (REJECTED and RESET:
+            // its law's output was not finite) is as invalid as one refused here. A
+            // state the controller refused (REJECTED alone: one bad sample) keeps the last
+            // valid command, as before: cutting the motors for one glitch would be worse.
+            if c.flags & OUTPUT_REFUSED == OUTPUT_REFUSED {
                 None
             } else {
                 self.admit(mixer, &c.wrench)

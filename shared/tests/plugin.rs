@@ -230,4 +230,19 @@ fn a_plugin_flies_in_the_simulator_and_its_nan_engages_the_failsafe() {
     let m1 = mixer.step(1, node.step(&s1).as_ref(), Some(&s1));
     assert_ne!(m1.flags & flags::FAILSAFE, 0, "{:#x}", m1.flags);
     assert!(m1.omega.iter().all(|w| w.is_finite()));
+    // A state the controller refused (one bad sample) does not: the last valid command
+    // flies on, flagged REJECTED.
+    let mut mixer = quadrig::node::MixerNode::new(&c);
+    let mut node = CtrlNode::try_new(&c).unwrap();
+    let m0 = mixer.step(0, node.step(&s0).as_ref(), Some(&s0));
+    assert_eq!(m0.flags & flags::FAILSAFE, 0);
+    let mut bad = state(1, 0.0);
+    bad.vel[1] = f64::NAN;
+    let held = node.step(&bad).unwrap();
+    assert_eq!(
+        held.flags & (flags::REJECTED | flags::RESET),
+        flags::REJECTED
+    );
+    let m1 = mixer.step(1, Some(&held), Some(&s0));
+    assert_eq!(m1.flags & flags::FAILSAFE, 0, "{:#x}", m1.flags);
 }
