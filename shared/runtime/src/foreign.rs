@@ -236,7 +236,7 @@ pub struct ForeignLaw {
     reset: bool,
     /// When the program last answered in time (or the flight started), ns.
     last_answer_ns: u64,
-    last_answer_tick: u64,
+    last_answer_periods: u64,
 }
 
 fn io(op: &'static str, command: &str, e: impl core::fmt::Debug) -> ForeignError {
@@ -366,7 +366,7 @@ impl ForeignLaw {
             periods: 0,
             reset: false,
             last_answer_ns: 0,
-            last_answer_tick: 0,
+            last_answer_periods: 0,
         };
         Ok((law, shared))
     }
@@ -407,6 +407,11 @@ impl ForeignLaw {
         self.sent[req.seq as usize % SENT_RING] = req.t_ns;
         let wait = self.shared.wait_ns.load(Ordering::Relaxed);
         let end = req.t_ns + wait;
+        // Late replies seen in this step: counted, and those of the newest requests timed,
+        // all recorded under one lock after the wait (none is taken in it).
+        let mut late = 0u64;
+        let mut late_rtt = [0u64; SENT_RING];
+        let mut timed = 0;
         let got = loop {
             let mut found = None;
             while let Some(s) = self
@@ -418,15 +423,15 @@ impl ForeignLaw {
                 if rep.seq == req.seq {
                     found = Some(rep);
                 } else {
-                    let mut st = self.shared.lock();
-                    st.timing.late += 1;
-                    if req
+                    late += 1;
+                    let recent = req
                         .seq
                         .checked_sub(rep.seq)
-                        .is_some_and(|d| d < SENT_RING as u64)
-                    {
+                        .is_some_and(|d| d < SENT_RING as u64);
+                    if recent && timed < SENT_RING {
                         let sent = self.sent[rep.seq as usize % SENT_RING];
-                        st.late_rtt.record(now_ns().saturating_sub(sent));
+                        late_rtt[timed] = now_ns().saturating_sub(sent);
+                        timed += 1;
                     }
                 }
             }
@@ -453,6 +458,10 @@ impl ForeignLaw {
         let received = now_ns();
         let mut s = self.shared.lock();
         s.timing.requests += 1;
+        s.timing.late += late;
+        late_rtt[..timed]
+            .iter()
+            .for_each(|&ns| s.late_rtt.record(ns));
         match got {
             Some(rep) => {
                 s.timing.answered += 1;
@@ -494,7 +503,7 @@ impl ControlLaw for ForeignLaw {
         };
         if let Some(rep) = got {
             self.last_answer_ns = now_ns();
-            self.last_answer_tick = tick;
+            self.last_answer_periods = tick;
             return Some(Command {
                 wrench: rep.wrench,
                 euler_ref: rep.euler_ref,
@@ -510,7 +519,7 @@ impl ControlLaw for ForeignLaw {
                 status: st.to_string(),
                 when: format!(
                     "in flight (its last answer {} periods in)",
-                    self.last_answer_tick
+                    self.last_answer_periods
                 ),
             });
         } else {
@@ -519,7 +528,7 @@ impl ControlLaw for ForeignLaw {
                 self.fail(ForeignError::Hung {
                     command: self.command.clone(),
                     ms: silent / 1_000_000,
-                    last_tick: self.last_answer_tick,
+                    last_tick: self.last_answer_periods,
                 });
             }
         }
