@@ -4,6 +4,9 @@
 //! `rig run`; see `--help` to start it by hand. A controller process of your own is this
 //! same `main` after registering its laws (docs/controllers.md).
 
+// Counts the loop's heap allocations for its timing summary (quadrig_runtime::hygiene).
+quadrig_runtime::count_allocations!();
+
 fn main() {
     quadrig_runtime::shell::controller_main(
         "ctrl-proc",

@@ -2,6 +2,9 @@
 //! mixer, limiter and saturation policy (`quadrig::node::MixerNode`), publishes `MotorCmd`, all over
 //! iceoryx2. Normally started by `rig run`; see `--help` to start it by hand.
 
+// Counts the loop's heap allocations for its timing summary (quadrig_runtime::hygiene).
+quadrig_runtime::count_allocations!();
+
 use clap::Parser;
 use quadrig::node::MixerNode;
 use quadrig_runtime::args::{exit, ShellArgs};

@@ -3,6 +3,9 @@
 //! publishes `PlantState`, over iceoryx2. Normally started by `rig run`; see `--help` to
 //! start it by hand.
 
+// Counts the loop's heap allocations for its timing summary (quadrig_runtime::hygiene).
+quadrig_runtime::count_allocations!();
+
 use clap::Parser;
 use quadrig::config::seconds_in;
 use quadrig_bridge::{open, BackendKind, BridgeOptions};

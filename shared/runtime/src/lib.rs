@@ -5,6 +5,8 @@
 //! - [`signals`]: the SIGTERM/SIGINT termination flag every loop polls;
 //! - [`sched`]: SCHED_FIFO with fallback, `mlockall`, CPU pinning, timer slack;
 //! - [`timing`]: HDR histograms that never allocate while recording, `.hgrm` text;
+//! - [`hygiene`]: what a loop did besides its work: allocations (a counting global
+//!   allocator), page faults and context switches;
 //! - [`ipc`]: iceoryx2 service names and QoS, dead-node cleanup;
 //! - [`handshake`]: READY / START(t0, hash) / DONE / STOP between processes and starter;
 //! - [`nonce`]: the per-run nonce those commands carry, and the tag statuses echo;
@@ -29,6 +31,7 @@ pub mod cycle;
 pub mod cycle_file;
 pub mod foreign;
 pub mod handshake;
+pub mod hygiene;
 pub mod ipc;
 pub mod log;
 pub mod nonce;

@@ -84,7 +84,8 @@ impl Handshake {
         self.me.state = st;
         self.me.cycles = cycles;
         self.me.seq += 1;
-        let _ = self.status.send_copy(self.me);
+        let me = self.me;
+        let _ = crate::hygiene::in_ipc(|| self.status.send_copy(me));
     }
 
     /// The in-flight heartbeat: publishes `FLYING` with `cycles` when the last one is at

@@ -85,6 +85,7 @@ pub(super) fn finish<O: Topic>(
         received: DigestReport::new(in_topic, received),
         first_wake_ns: first_wake,
         last_end_ns: last_end,
+        loop_hygiene: run.hygiene,
     };
     let json = serde_json::to_string_pretty(&t).unwrap_or_default();
     write_file(&dir.join(format!("{name}.timing.json")), json.as_bytes())?;

@@ -160,6 +160,7 @@ pub(super) fn plant_loop(
             break;
         }
     }
+    run.end_loop();
     Ok(outcome)
 }
 

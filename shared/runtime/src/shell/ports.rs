@@ -6,6 +6,7 @@
 use super::error::{io_err, ShellError};
 use crate::clock::{now_ns, sleep_until, Wake};
 use crate::cycle::{Arrivals, SeqTracker};
+use crate::hygiene::in_ipc;
 use crate::ipc::{self as svc, Qos};
 use crate::signals::termination_requested;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -142,12 +143,14 @@ impl<I: Topic, O: Topic, A: Topic> Io<I, O, A> {
     pub(super) fn publish(&mut self, msg: &mut O) -> Result<u64, ShellError> {
         let t = now_ns();
         msg.header_mut().t_ns = t;
-        let sample = self
-            .publ
-            .loan_uninit()
-            .map_err(|e| io_err("loan", O::TOPIC, e))?;
-        let sample = sample.write_payload(*msg);
-        sample.send().map_err(|e| io_err("send", O::TOPIC, e))?;
+        in_ipc(|| {
+            let sample = self
+                .publ
+                .loan_uninit()
+                .map_err(|e| io_err("loan", O::TOPIC, e))?;
+            let sample = sample.write_payload(*msg);
+            sample.send().map_err(|e| io_err("send", O::TOPIC, e))
+        })?;
         let cost = now_ns() - t;
         self.sent.add(msg);
         Ok(cost)

@@ -123,6 +123,7 @@ pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreat
         },
         first_wake_ns: present().next().map_or(0, |r| r.wake_ns),
         last_end_ns: present().last().map_or(0, |r| r.end_ns),
+        loop_hygiene: None,
     };
     let hgrm = [
         ("wake", &wake),

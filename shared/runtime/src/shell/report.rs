@@ -112,4 +112,9 @@ pub struct ProcTiming {
     pub first_wake_ns: u64,
     /// Last end of work, ns.
     pub last_end_ns: u64,
+    /// What the loop did besides its work, from its first cycle to its last: allocations,
+    /// page faults, context switches ([`crate::hygiene`]). `None`: the loop flew no cycle,
+    /// failed, or the summary was rebuilt from the cycle file.
+    #[serde(default)]
+    pub loop_hygiene: Option<crate::hygiene::LoopHygiene>,
 }

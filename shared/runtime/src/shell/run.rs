@@ -5,6 +5,7 @@
 use crate::cycle::{self, Schedule, Tally};
 use crate::cycle_file::CycleFile;
 use crate::handshake::Command;
+use crate::hygiene::{LoopHygiene, Snapshot};
 use crate::timing::{Hist, HistCreateError};
 use crate::{Mode, Role};
 use quadrig_msg::flags;
@@ -53,6 +54,12 @@ pub(super) struct Run<O: Topic> {
     pub(super) link: Option<super::report::LinkReport>,
     /// `tally.lost` at the last record (each record holds its own cycle's losses).
     lost_logged: u64,
+    /// The loop's counters after its first cycle, and that cycle.
+    counted_from: Option<(Snapshot, u64)>,
+    /// The last cycle recorded.
+    last_cycle: u64,
+    /// What the loop did from its first cycle to its last ([`Run::end_loop`]).
+    pub(super) hygiene: Option<LoopHygiene>,
 }
 
 impl<O: Topic> Run<O> {
@@ -73,6 +80,9 @@ impl<O: Topic> Run<O> {
             joined_at: 0,
             link: None,
             lost_logged: 0,
+            counted_from: None,
+            last_cycle: 0,
+            hygiene: None,
         }
     }
 
@@ -124,6 +134,27 @@ impl<O: Topic> Run<O> {
         self.lost_logged = self.tally.lost;
         rec.present = 1;
         self.log.write(k, &rec);
+        self.last_cycle = k as u64;
+        if self.counted_from.is_none() {
+            // One getrusage, once: cycle 0 may set things up; no later one may.
+            self.counted_from = Some((Snapshot::take(), k as u64));
+            crate::hygiene::arm_trap();
+        }
+    }
+
+    /// The loop has flown its last cycle: what it did since its first
+    /// ([`Run::hygiene`]). Called once by each loop as it leaves, before anything else
+    /// runs on its thread (a loop that failed has no counts).
+    pub(super) fn end_loop(&mut self) {
+        crate::hygiene::disarm_trap();
+        if let Some((a, from)) = self.counted_from {
+            self.hygiene = Some(LoopHygiene::between(
+                &a,
+                from,
+                &Snapshot::take(),
+                self.last_cycle,
+            ));
+        }
     }
 
     /// The cycle log as written so far (read back from the cycle file; allocates).

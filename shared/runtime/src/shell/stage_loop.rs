@@ -205,5 +205,6 @@ pub(super) fn stage_loop<S: Stage>(
             break;
         }
     }
+    run.end_loop();
     Ok(outcome)
 }
