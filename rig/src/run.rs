@@ -155,7 +155,9 @@ pub struct RunArgs {
     /// [default: 1].
     #[arg(long, value_name = "S", value_parser = parse_probe_seconds, allow_negative_numbers = true)]
     pub probe_seconds: Option<f64>,
-    /// Exit non-zero (after writing every output) when the worst process missed more than
+    /// Exit non-zero (after writing every output) when a process's loop allocated or
+    /// faulted a page in flight (after its first cycle; iceoryx2's own allocations are
+    /// named, not counted against it), or when the worst process missed more than
     /// --max-miss-fraction of its own deadlines.
     #[arg(long)]
     pub strict: bool,
@@ -696,6 +698,14 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         bail!("{f} (partial results in {})", out.dir.display());
     }
     if a.strict {
+        let unclean = out.report.timing.unclean();
+        if !unclean.is_empty() {
+            bail!(
+                "--strict: a loop allocated or faulted a page in flight: {} (outputs in {})",
+                unclean.join("; "),
+                out.dir.display()
+            );
+        }
         let max = a.max_miss_fraction.unwrap_or(0.001);
         if let Some(w) = worst_misses(&out.report.timing) {
             if w.fraction > max {

@@ -34,12 +34,12 @@ pub fn render(rep: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "rig wake = worst of the 3 processes; misses p/c/m = deadline misses of plant/ctrl/mixer (skipped slots included); worst% = the worst process's misses, % of its own cycles; ct = cyclictest, pr = host probe, late = wake-ups later than the slot T/3"
+        "rig wake = worst of the 3 processes; misses p/c/m = deadline misses of plant/ctrl/mixer (skipped slots included); worst% = the worst process's misses, % of its own cycles; al/pf = the loops' own allocations / page faults in flight (after cycle 0; iceoryx2's allocations apart); ct = cyclictest, pr = host probe, late = wake-ups later than the slot T/3"
     );
     let _ = writeln!(
         s,
-        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
-        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses p/c/m", "worst%", "ovr", "ct50", "ct99", "ctmax", "late", "pr50", "pr99", "prmax", "late", "s2a50", "s2a99"
+        "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} {:>7} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+        "Hz", "sched", "load", "wake50", "wake99", "w99.9", "wakemax", "misses p/c/m", "worst%", "ovr", "al/pf", "ct50", "ct99", "ctmax", "late", "pr50", "pr99", "prmax", "late", "s2a50", "s2a99"
     );
     for r in &rep.rows {
         let pcm = match (r.plant_misses, r.ctrl_misses, r.mixer_misses) {
@@ -48,7 +48,7 @@ pub fn render(rep: &BenchReport) -> String {
         };
         let _ = writeln!(
             s,
-            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
+            "{:>6} {:<6} {:<6} | {:>7} {:>7} {:>7} {:>8} | {:>14} {:>7} {:>5} {:>7} | {:>6} {:>6} {:>7} {:>6} | {:>6} {:>6} {:>7} {:>6} | {:>7} {:>7}",
             r.rate_hz,
             r.scheduler,
             r.load,
@@ -59,6 +59,10 @@ pub fn render(rep: &BenchReport) -> String {
             pcm,
             r.miss_pct.map_or_else(|| "-".into(), |m| format!("{m:.3}")),
             n(r.overruns),
+            match (r.allocations, r.page_faults) {
+                (None, None) => "-".to_string(),
+                (a, f) => format!("{}/{}", n(a), n(f)),
+            },
             f0(r.ct_p50_us),
             f0(r.ct_p99_us),
             f0(r.ct_max_us),

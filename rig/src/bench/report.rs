@@ -54,6 +54,13 @@ pub struct Row {
     pub miss_pct: Option<f64>,
     pub overruns: Option<u64>,
     pub stale_inputs: Option<u64>,
+    /// The three loops' own heap allocations in flight (after each one's first cycle;
+    /// `None` if a process did not count them).
+    pub allocations: Option<u64>,
+    /// The three loops' allocations inside iceoryx2's publish.
+    pub ipc_allocations: Option<u64>,
+    /// The three loops' page faults in flight, minor and major.
+    pub page_faults: Option<u64>,
     pub s2a_p50_us: Option<f64>,
     pub s2a_p99_us: Option<f64>,
     pub s2a_max_us: Option<f64>,

@@ -331,6 +331,12 @@ fn fill_rig(row: &mut Row, out: &RunOutcome) {
     }
     row.overruns = Some(procs.iter().map(|t| t.overruns).sum());
     row.stale_inputs = Some(procs.iter().map(|t| t.stale_inputs).sum());
+    let hyg: Option<Vec<_>> = procs.iter().map(|t| t.loop_hygiene).collect();
+    if let Some(h) = hyg.filter(|h| h.len() == 3) {
+        row.allocations = h.iter().map(|h| h.allocations).sum();
+        row.ipc_allocations = h.iter().map(|h| h.ipc_allocations).sum();
+        row.page_faults = Some(h.iter().map(|h| h.minor_faults + h.major_faults).sum());
+    }
     let policies: Vec<&str> = procs.iter().map(|t| t.scheduler.policy.as_str()).collect();
     row.policy_obtained = Some(if policies.iter().all(|p| *p == policies[0]) {
         policies[0].to_string()

@@ -66,6 +66,21 @@ pub fn render(r: &RunReport) -> String {
             sc.cpu.map_or("-".to_string(), |c| c.to_string()),
             if sc.mlocked { "yes" } else { "no" }
         );
+        if let Some(h) = &t.loop_hygiene {
+            let n = |v: Option<u64>| v.map_or("not counted".to_string(), |v| v.to_string());
+            let _ = writeln!(
+                counts,
+                "{name:<8}in flight (after cycle {}): allocations {} (iceoryx2's {}), frees {}, page faults {} minor {} major, context switches {} voluntary {} involuntary",
+                h.from_cycle,
+                n(h.allocations),
+                n(h.ipc_allocations),
+                n(h.frees),
+                h.minor_faults,
+                h.major_faults,
+                h.voluntary_switches,
+                h.involuntary_switches
+            );
+        }
     }
     if let Some(f) = &r.foreign {
         line(&mut s, "outside", "wake", &f.wake_ns);
@@ -162,6 +177,9 @@ pub fn render(r: &RunReport) -> String {
             "live: {} client(s), {} messages sent, {} samples read",
             l.clients, l.messages, l.samples
         );
+    }
+    for u in r.timing.unclean() {
+        let _ = writeln!(s, "unclean loop: {u}");
     }
     for f in &r.faults {
         let _ = writeln!(s, "{}", f.line());
@@ -308,5 +326,48 @@ run directory: runs/run-fixed-point-fobsmc-realtime
             text.contains("0/1000 late; during -; after p50 4.0"),
             "{text}"
         );
+    }
+
+    #[test]
+    fn loop_hygiene_is_shown_and_an_unclean_loop_named() {
+        use quadrig_runtime::hygiene::LoopHygiene;
+        let mut r = fixture::report();
+        let clean = LoopHygiene {
+            from_cycle: 0,
+            to_cycle: 200,
+            allocations: Some(0),
+            frees: Some(0),
+            alloc_bytes: Some(0),
+            ipc_allocations: Some(210),
+            ipc_frees: Some(210),
+            minor_faults: 0,
+            major_faults: 0,
+            voluntary_switches: 200,
+            involuntary_switches: 3,
+        };
+        r.timing.plant.as_mut().unwrap().loop_hygiene = Some(clean);
+        let text = render(&r);
+        assert!(text.contains("\nplant   in flight (after cycle 0): allocations 0 (iceoryx2's 210), frees 0, page faults 0 minor 0 major, context switches 200 voluntary 3 involuntary\n"), "{text}");
+        assert!(!text.contains("unclean loop"), "{text}");
+        assert!(r.timing.unclean().is_empty());
+        r.timing.ctrl.as_mut().unwrap().loop_hygiene = Some(LoopHygiene {
+            allocations: None,
+            frees: None,
+            ipc_allocations: None,
+            minor_faults: 12,
+            from_cycle: 5,
+            to_cycle: 189,
+            ..clean
+        });
+        let text = render(&r);
+        assert!(
+            text.contains("allocations not counted (iceoryx2's not counted)"),
+            "{text}"
+        );
+        assert!(
+            text.contains("\nunclean loop: ctrl-proc: 12 minor page faults in cycles 6..=189\n"),
+            "{text}"
+        );
+        assert_eq!(r.timing.unclean().len(), 1);
     }
 }

@@ -41,6 +41,28 @@ impl TimingReport {
         }
     }
 
+    /// Each process whose loop was not clean in flight (its own allocations, frees or page
+    /// faults after its first cycle, [`quadrig_runtime::hygiene`]), in words:
+    /// `ctrl-proc: 3 allocations, 12 minor page faults in cycles 1..=999`.
+    pub fn unclean(&self) -> Vec<String> {
+        self.each()
+            .into_iter()
+            .filter_map(|(role, t)| {
+                let h = t.as_ref()?.loop_hygiene?;
+                let p = h.problems();
+                (!p.is_empty()).then(|| {
+                    format!(
+                        "{}-proc: {} in cycles {}..={}",
+                        role.name(),
+                        p.join(", "),
+                        h.from_cycle + 1,
+                        h.to_cycle
+                    )
+                })
+            })
+            .collect()
+    }
+
     /// The three summaries with their role, in plant, ctrl, mixer order.
     pub fn each(&self) -> [(Role, &Option<ProcTiming>); 3] {
         [

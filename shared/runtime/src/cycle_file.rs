@@ -21,7 +21,7 @@
 use crate::sched::SchedReport;
 use crate::{Mode, Role};
 use bytemuck::{Pod, Zeroable};
-use memmap2::{Mmap, MmapMut};
+use memmap2::MmapMut;
 use quadrig_msg::{CycleRecord, Topic};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -565,34 +565,85 @@ impl<M: Topic> CycleFile<M> {
 
     /// This writer's own file read back (as [`CycleFile::recover`] would).
     pub fn records(&self) -> Recovered<M> {
-        scan(&self.map, info_of(self.role, &read_header(&self.map)))
+        let map: &[u8] = &self.map;
+        let info = info_of(self.role, &read_header(map));
+        let n = slots_in(info.capacity, map.len() as u64, Self::SLOT_BYTES);
+        let slots = &map[HEADER_BYTES..HEADER_BYTES + n * Self::SLOT_BYTES];
+        let mut out = Recovered::empty(info);
+        // The writer reads its own slots, which nobody else writes: one copy is both.
+        out.scan(slots, slots, 0);
+        out.finish()
     }
 
     /// Reads the cycle file at `path` (any process, any time, also while it is written):
     /// every complete record, and where the log ends. The header must be of a log of `M`.
     pub fn recover(path: &Path) -> Result<Recovered<M>, CycleFileError> {
-        let (map, info) = map_for_reading::<M>(path)?;
-        Ok(scan(&map, info))
+        let (f, info, len) = open_for_reading::<M>(path)?;
+        let sb = Self::SLOT_BYTES;
+        let cap = slots_in(info.capacity, len, sb);
+        let mut out = Recovered::empty(info);
+        // In chunks of whole slots, each read twice (see `read_slot`).
+        let per = (READ_CHUNK / sb).max(1);
+        let (mut first, mut second) = (vec![0u8; per * sb], vec![0u8; per * sb]);
+        let mut k = 0;
+        while k < cap {
+            let n = per.min(cap - k);
+            let off = Self::slot_offset(k as u64);
+            let bytes = n * sb;
+            read_at(&f, path, &mut first[..bytes], off)?;
+            fence(Ordering::Acquire);
+            read_at(&f, path, &mut second[..bytes], off)?;
+            out.scan(&first[..bytes], &second[..bytes], k);
+            k += n;
+        }
+        Ok(out.finish())
     }
 }
 
+/// Bytes a reader copies at a time.
+const READ_CHUNK: usize = 1 << 20;
+
+/// Slots of a file of `len` bytes whose header says `capacity` (never past its end).
+fn slots_in(capacity: u64, len: u64, slot_bytes: usize) -> usize {
+    let in_file = len.saturating_sub(HEADER_BYTES as u64) / slot_bytes as u64;
+    usize::try_from(capacity.min(in_file)).unwrap_or(usize::MAX)
+}
+
+/// `pread` of all of `buf` at `off`: a file cut shorter meanwhile is an error, not a
+/// SIGBUS as a mapping would raise.
+fn read_at(f: &File, path: &Path, buf: &mut [u8], off: u64) -> Result<(), CycleFileError> {
+    use std::os::unix::fs::FileExt;
+    f.read_exact_at(buf, off).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            CycleFileError::NotACycleFile {
+                path: path.display().to_string(),
+                why: "cut shorter while being read",
+            }
+        } else {
+            io("reading", path)(e)
+        }
+    })
+}
+
 /// A cycle file that its process may still be writing, read one slot at a time: the
-/// newest cycles for a watcher (the live view), without copying the log.
+/// newest cycles for a watcher (the live view), without copying the log. Read with
+/// `pread`, never mapped: the writer's bytes are never behind a Rust reference here, and a
+/// file cut short is an error, not a SIGBUS.
 pub struct CycleFileView<M> {
-    map: Mmap,
+    file: File,
+    path: std::path::PathBuf,
     slots: usize,
     _msg: PhantomData<M>,
 }
 
 impl<M: Topic> CycleFileView<M> {
-    /// Maps the cycle file at `path` for reading; its header must be of a log of `M`.
+    /// Opens the cycle file at `path` for reading; its header must be of a log of `M`.
     pub fn open(path: &Path) -> Result<Self, CycleFileError> {
-        let (map, info) = map_for_reading::<M>(path)?;
-        let slots =
-            (info.capacity as usize).min((map.len() - HEADER_BYTES) / CycleFile::<M>::SLOT_BYTES);
+        let (file, info, len) = open_for_reading::<M>(path)?;
         Ok(Self {
-            map,
-            slots,
+            file,
+            path: path.to_path_buf(),
+            slots: slots_in(info.capacity, len, CycleFile::<M>::SLOT_BYTES),
             _msg: PhantomData,
         })
     }
@@ -600,15 +651,30 @@ impl<M: Topic> CycleFileView<M> {
     /// The record of cycle `k` if it is complete now (by any writer generation so far).
     pub fn get(&self, k: u64) -> Option<CycleRecord<M>> {
         let k = usize::try_from(k).ok().filter(|&k| k < self.slots)?;
-        match read_slot(&self.map, k, read_header(&self.map).generation) {
+        let mut h = [0u8; HEADER_BYTES];
+        read_at(&self.file, &self.path, &mut h, 0).ok()?;
+        let generations = read_header(&h).generation;
+        let sb = CycleFile::<M>::SLOT_BYTES;
+        let off = CycleFile::<M>::slot_offset(k as u64);
+        let (mut a, mut b) = ([0u8; 1024], [0u8; 1024]);
+        let (a, b) = if sb <= a.len() {
+            (&mut a[..sb], &mut b[..sb])
+        } else {
+            return None;
+        };
+        read_at(&self.file, &self.path, a, off).ok()?;
+        fence(Ordering::Acquire);
+        read_at(&self.file, &self.path, b, off).ok()?;
+        match read_slot::<M>(a, b, k as u64, generations) {
             Slot::Complete(r) => Some(r),
             Slot::Unwritten | Slot::Torn => None,
         }
     }
 }
 
-/// Maps the cycle file at `path` read-only and checks its header against a log of `M`.
-fn map_for_reading<M: Topic>(path: &Path) -> Result<(Mmap, CycleFileInfo), CycleFileError> {
+/// Opens the cycle file at `path` for reading and checks its header against a log of `M`;
+/// returns the file, the header's facts and the file's length.
+fn open_for_reading<M: Topic>(path: &Path) -> Result<(File, CycleFileInfo, u64), CycleFileError> {
     let f = File::open(path).map_err(io("opening", path))?;
     let len = f.metadata().map_err(io("reading", path))?.len();
     if len < HEADER_BYTES as u64 {
@@ -617,16 +683,11 @@ fn map_for_reading<M: Topic>(path: &Path) -> Result<(Mmap, CycleFileInfo), Cycle
             why: "shorter than the header",
         });
     }
-    // SAFETY: a read-only shared mapping. Its writer (if alive) changes the bytes
-    // under us: no reference into the slots is formed; records are copied out with
-    // volatile reads and checked against their marker before and after the copy, so
-    // a concurrent write can only tear a copy, which the check rejects. Nobody
-    // truncates a cycle file in place (`create` renames a new file over it), so the
-    // mapping stays backed.
-    let map = unsafe { Mmap::map(&f) }.map_err(io("mapping", path))?;
-    let h = read_header(&map);
+    let mut hb = [0u8; HEADER_BYTES];
+    read_at(&f, path, &mut hb, 0)?;
+    let h = read_header(&hb);
     let info = check_header::<M>(path, &h, len)?;
-    Ok((map, info))
+    Ok((f, info, len))
 }
 
 impl<M> std::fmt::Debug for CycleFile<M> {
@@ -638,10 +699,10 @@ impl<M> std::fmt::Debug for CycleFile<M> {
     }
 }
 
-/// A copy of the header (the mapping is at least `HEADER_BYTES` long).
-fn read_header(map: &[u8]) -> RawHeader {
-    // The header is written only by the file's writer; a reader copies it whole.
-    bytemuck::pod_read_unaligned(&map[..HEADER_BYTES])
+/// The header from its bytes (at least `HEADER_BYTES` of them): the writer's own mapping,
+/// or a reader's copy.
+fn read_header(bytes: &[u8]) -> RawHeader {
+    bytemuck::pod_read_unaligned(&bytes[..HEADER_BYTES])
 }
 
 fn info_of(role: Role, h: &RawHeader) -> CycleFileInfo {
@@ -750,73 +811,80 @@ enum Slot<M> {
     Torn,
 }
 
-/// Reads slot `k` (inside the mapping) of a cycle file whose writers so far number
-/// `generations`.
-fn read_slot<M: Topic>(map: &[u8], k: usize, generations: u32) -> Slot<M> {
+/// Judges slot `k` from two copies of its bytes, `first` taken before `second`, of a
+/// cycle file whose writers so far number `generations`. The writer clears the marker,
+/// writes the record, then sets the marker: the record of the second copy is complete if
+/// the first copy's marker (read before it) and the second's (read after it) are the same
+/// marker of this slot. A reader that owns its copies never shares memory with the writer;
+/// the writer reading itself passes the same bytes twice.
+fn read_slot<M: Topic>(first: &[u8], second: &[u8], k: u64, generations: u32) -> Slot<M> {
     let rb = CycleFile::<M>::RECORD_BYTES;
-    let off = HEADER_BYTES + k * CycleFile::<M>::SLOT_BYTES;
-    assert!(
-        off + CycleFile::<M>::SLOT_BYTES <= map.len(),
-        "slot {k} past the mapping"
-    );
-    let base = map.as_ptr();
-    // SAFETY: the slot lies inside the mapping (asserted); the record and the marker are
-    // 8-aligned (page-aligned mapping, 8-multiple header and slots) and every bit pattern
-    // is a valid `CycleRecord<M>` (Pod). Volatile copies: the bytes may change under us
-    // while the writer is alive; the marker check below rejects a copy torn by that.
-    let (m1, rec, m2) = unsafe {
-        let mp = base.add(off + rb).cast::<u64>();
-        let m1 = ptr::read_volatile(mp);
-        fence(Ordering::Acquire);
-        let rec = ptr::read_volatile(base.add(off).cast::<CycleRecord<M>>());
-        fence(Ordering::Acquire);
-        (m1, rec, ptr::read_volatile(mp))
-    };
+    let marker = |b: &[u8]| u64::from_ne_bytes(b[rb..rb + MARKER_BYTES].try_into().unwrap());
+    let (m1, m2) = (marker(first), marker(second));
+    let rec: CycleRecord<M> = bytemuck::pod_read_unaligned(&second[..rb]);
     let generation = m1 >> CYCLE_BITS;
     if m1 == m2
-        && m1 & ((1 << CYCLE_BITS) - 1) == k as u64 + 1
+        && m1 & ((1 << CYCLE_BITS) - 1) == k + 1
         && (1..=u64::from(generations)).contains(&generation)
     {
         Slot::Complete(rec)
-    } else if m1 == 0 && m2 == 0 && bytemuck::bytes_of(&rec).iter().all(|&b| b == 0) {
+    } else if m1 == 0 && m2 == 0 && second[..rb].iter().all(|&b| b == 0) {
         Slot::Unwritten
     } else {
         Slot::Torn
     }
 }
 
-fn scan<M: Topic>(map: &[u8], info: CycleFileInfo) -> Recovered<M> {
-    let sb = CycleFile::<M>::SLOT_BYTES;
-    // Never past the mapping, whatever the header says (it was checked against the length).
-    let cap = (info.capacity as usize).min((map.len() - HEADER_BYTES) / sb);
-    let mut records = Vec::with_capacity(cap);
-    let mut end = LogEnd {
-        capacity: info.capacity,
-        generations: info.generation,
-        ..LogEnd::default()
-    };
-    for k in 0..cap {
-        match read_slot::<M>(map, k, info.generation) {
-            Slot::Complete(rec) => {
-                records.push(rec);
-                end.completed += 1;
-                end.last_cycle = Some(k as u64);
-                end.unwritten_before_end = end.unwritten;
-            }
-            Slot::Unwritten => {
-                records.push(CycleRecord::default());
-                end.unwritten += 1;
-            }
-            Slot::Torn => {
-                records.push(CycleRecord::default());
-                end.torn += 1;
-                if end.torn_cycles.len() < 16 {
-                    end.torn_cycles.push(k as u64);
+impl<M: Topic> Recovered<M> {
+    fn empty(info: CycleFileInfo) -> Self {
+        let end = LogEnd {
+            capacity: info.capacity,
+            generations: info.generation,
+            ..LogEnd::default()
+        };
+        Recovered {
+            info,
+            records: Vec::new(),
+            end,
+        }
+    }
+
+    /// Judges the whole slots in `first` and `second` (two copies of the same bytes, see
+    /// [`read_slot`]), the first of them slot `k0`.
+    fn scan(&mut self, first: &[u8], second: &[u8], k0: usize) {
+        let sb = CycleFile::<M>::SLOT_BYTES;
+        let end = &mut self.end;
+        for (i, (a, b)) in first
+            .chunks_exact(sb)
+            .zip(second.chunks_exact(sb))
+            .enumerate()
+        {
+            let k = (k0 + i) as u64;
+            match read_slot::<M>(a, b, k, self.info.generation) {
+                Slot::Complete(rec) => {
+                    self.records.push(rec);
+                    end.completed += 1;
+                    end.last_cycle = Some(k);
+                    end.unwritten_before_end = end.unwritten;
+                }
+                Slot::Unwritten => {
+                    self.records.push(CycleRecord::default());
+                    end.unwritten += 1;
+                }
+                Slot::Torn => {
+                    self.records.push(CycleRecord::default());
+                    end.torn += 1;
+                    if end.torn_cycles.len() < 16 {
+                        end.torn_cycles.push(k);
+                    }
                 }
             }
         }
     }
-    // Slots past the mapping (a header larger than its file) count as unwritten.
-    end.unwritten += info.capacity - cap as u64;
-    Recovered { info, records, end }
+
+    /// Slots past the file's end (a header larger than its file) count as unwritten.
+    fn finish(mut self) -> Self {
+        self.end.unwritten += self.info.capacity - self.records.len() as u64;
+        self
+    }
 }
