@@ -179,10 +179,10 @@ pub struct RunArgs {
     /// With --restart on-failure: restarts allowed per process, in 0..=1000 [default: 3].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=1000))]
     pub max_restarts: Option<u32>,
-    /// Diagnostic: sleep N us (at most 1 s) inside the work of every K-th cycle of
+    /// Diagnostic: sleep N us (at most 10 s) inside the work of every K-th cycle of
     /// --inject-into.
     #[arg(long, value_name = "N", hide = true,
-          value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
+          value_parser = clap::value_parser!(u64).range(0..=10_000_000))]
     pub inject_delay_us: Option<u64>,
     /// Diagnostic: K for --inject-delay-us.
     #[arg(long, value_name = "K", hide = true)]
@@ -609,10 +609,12 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let keep_awake_cpus = host.keep_awake_cpus.clone();
     let probes = host.after();
 
-    // Gather the outputs into the report.
+    // Gather the outputs into the report, the cycle files out of memory first.
     if let Some(from) = &launch.external_dir {
+        logs::settle_all(from);
         gather::collect_external(from, &dir);
     }
+    logs::settle_all(&dir);
     let flown = gather::Flown {
         cfg,
         mode,

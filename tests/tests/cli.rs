@@ -716,8 +716,8 @@ fn duration_and_size_flags_out_of_range_are_refused() {
         ),
         (&["--ready-timeout=-1"], &["--ready-timeout", "(0, 86400]"]),
         (
-            &["--inject-delay-us", "5000000"],
-            &["--inject-delay-us", "0..=1000000"],
+            &["--inject-delay-us", "50000000"],
+            &["--inject-delay-us", "0..=10000000"],
         ),
     ] {
         let out = tmp("run-flags");
@@ -783,7 +783,7 @@ fn duration_and_size_flags_out_of_range_are_refused() {
         (
             "ctrl-proc",
             &["--inject-delay-us", "18446744073709551615"],
-            &["--inject-delay-us", "0..=1000000"],
+            &["--inject-delay-us", "0..=10000000"],
         ),
         (
             "mixer-proc",

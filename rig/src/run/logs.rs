@@ -145,3 +145,18 @@ pub fn load<M: Topic>(
         }),
     })
 }
+
+/// Moves each process's cycle file that is still in memory into `dir` (a process that
+/// died or failed could not; [`quadrig_runtime::cycle_file::settle`]). Warns on failure:
+/// the file is then still readable through its link.
+pub fn settle_all(dir: &Path) {
+    for role in Role::ALL {
+        let path = dir.join(cycle_file_name(role));
+        if let Err(e) = quadrig_runtime::cycle_file::settle(&path) {
+            eprintln!(
+                "rig run: warning: moving {} out of memory: {e}",
+                path.display()
+            );
+        }
+    }
+}

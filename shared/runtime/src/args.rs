@@ -71,8 +71,8 @@ fn parse_policy(s: &str) -> Result<Policy, String> {
 /// The longest timeout any process accepts, s (one day).
 const MAX_TIMEOUT_S: f64 = 86_400.0;
 
-/// The longest diagnostic delay, us (one second).
-const MAX_INJECT_DELAY_US: u64 = 1_000_000;
+/// The longest diagnostic delay, us (ten seconds: long enough to reset a law, past its 1 s gap).
+const MAX_INJECT_DELAY_US: u64 = 10_000_000;
 
 /// A timeout flag in seconds, refused outside (0, [`MAX_TIMEOUT_S`]] (it would otherwise
 /// overflow `Duration`).

@@ -12,11 +12,22 @@
 //! that reopened it), so a zero marker, or one of another slot, means "not complete".
 //! Integers are in native byte order (little-endian on every target the rig builds for).
 //!
+//! Where it lives ([`open_in_memory`]): in memory (tmpfs, `/dev/shm` by default), linked
+//! from the run directory while the flight lasts and moved into it after
+//! ([`settle`]). A file on disk would be written back while the flight goes on, and
+//! writeback write-protects the pages it cleans: the loop's next store to one of them
+//! faults (through the filesystem's `page_mkwrite`, which can wait on its journal), and
+//! `mlockall` does not prevent it. tmpfs pages are never written back.
+//!
 //! One writer per file: the process of its role. A restarted process of the same role
 //! reopens the file of its flight ([`CycleFile::open_or_create`]: same role, type, record
 //! size, capacity, configuration hash, period and run id) without truncating it and writes
 //! its cycles into their slots; any reader can [`CycleFile::recover`] a file at any time,
 //! also while it is being written.
+
+mod place;
+
+pub use place::{memory_dir, open_in_memory, settle, MemoryDir, CYCLE_DIR_ENV};
 
 use crate::sched::SchedReport;
 use crate::{Mode, Role};

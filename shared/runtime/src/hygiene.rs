@@ -16,10 +16,13 @@
 //!
 //! Without it the allocation counts are `None` ("not counted"), never a false zero.
 //!
-//! Allocations made inside iceoryx2's publish are counted apart ([`in_ipc`]): iceoryx2
-//! 0.10 boxes a 48-byte shared state for every sample it loans and frees it when the
-//! sample is sent, one allocation and one free per publish. They are the library's, not
-//! the loop's, and the report names them as such.
+//! Allocations made inside iceoryx2's publish and receive are counted apart ([`in_ipc`]):
+//! iceoryx2 0.10 boxes a 48-byte shared state for every sample it loans and frees it when
+//! the sample is sent, one allocation and one free per publish; and a port that meets a
+//! new peer (a restarted process) allocates its connection. They are the library's, not
+//! the loop's, and the report names them as such. Page faults cannot be told apart that
+//! way: connecting to a new peer maps its segments, a few minor faults in the loop of each
+//! process that talks to it.
 //!
 //! Diagnostic: with `QUADRIG_ALLOC_TRAP=1` in its environment, a process aborts at the
 //! loop's first own allocation after its first cycle, printing the backtrace that made it.
@@ -225,11 +228,12 @@ pub struct LoopHygiene {
     pub frees: Option<u64>,
     /// Bytes requested by the loop's own allocations; `None`: not counted.
     pub alloc_bytes: Option<u64>,
-    /// Allocations inside iceoryx2's publish (one per sample loaned in 0.10); `None`: not
+    /// Allocations inside iceoryx2 calls (one per sample loaned in 0.10, and a new peer's
+    /// connection); `None`: not
     /// counted.
     #[serde(default)]
     pub ipc_allocations: Option<u64>,
-    /// Frees inside iceoryx2's publish; `None`: not counted.
+    /// Frees inside iceoryx2 calls; `None`: not counted.
     #[serde(default)]
     pub ipc_frees: Option<u64>,
     /// Minor page faults.

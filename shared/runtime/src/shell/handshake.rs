@@ -103,8 +103,9 @@ impl Handshake {
     /// counted and dropped.
     pub(super) fn poll(&self) -> Option<Command> {
         let mut last = None;
-        while let Ok(Some(c)) = self.commands.receive() {
-            let c = *c.payload();
+        while let Ok(Some(c)) =
+            crate::hygiene::in_ipc(|| self.commands.receive().map(|s| s.map(|s| *s.payload())))
+        {
             if c.nonce == self.nonce.wire() {
                 last = Some(c);
             } else {

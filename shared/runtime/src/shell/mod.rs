@@ -177,7 +177,8 @@ pub(super) fn inject(opts: &ShellOptions, k: u64) {
 }
 
 /// Opens the role's cycle file `<role>.cycles` in the output directory: the one of this
-/// flight if it is there (a restarted process goes on writing into it), else a new one.
+/// flight if it is there (a restarted process goes on writing into it), else a new one in
+/// memory, linked from there ([`cf::open_in_memory`]; moved in at exit, [`cf::settle`]).
 fn open_log<O: Topic>(
     opts: &ShellOptions,
     role: Role,
@@ -191,7 +192,22 @@ fn open_log<O: Topic>(
         period_ns: (opts.config.sim.period() * 1e9).round() as u64,
         run_id: cf::run_id(&opts.prefix),
     };
-    let (log, how) = CycleFile::open_or_create(&path, &spec)?;
+    let mem = cf::memory_dir();
+    if mem.as_ref().is_some_and(|m| !m.tmpfs) {
+        eprintln!(
+            "{}-proc: warning: {} is not a tmpfs: writeback may fault the loop on its cycle file",
+            role.name(),
+            cf::CYCLE_DIR_ENV
+        );
+    } else if mem.is_none() {
+        eprintln!(
+            "{}-proc: warning: no tmpfs for the cycle file (/dev/shm, or {}): it stays in {}, where writeback may fault the loop",
+            role.name(),
+            cf::CYCLE_DIR_ENV,
+            opts.out_dir.display()
+        );
+    }
+    let (log, how) = cf::open_in_memory(&path, mem.as_ref(), &spec)?;
     match how {
         Opened::Created => {}
         Opened::Reopened { generation } => eprintln!(

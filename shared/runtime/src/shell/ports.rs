@@ -96,11 +96,8 @@ impl<I: Topic, O: Topic, A: Topic> Io<I, O, A> {
         let mut cost_ns = 0u64;
         loop {
             let t = now_ns();
-            let got = self
-                .sub
-                .receive()
-                .map_err(|e| io_err("receive", I::TOPIC, e))?
-                .map(|s| *s.payload());
+            let got = in_ipc(|| self.sub.receive().map(|s| s.map(|s| *s.payload())))
+                .map_err(|e| io_err("receive", I::TOPIC, e))?;
             cost_ns += now_ns() - t;
             let Some(m) = got else { break };
             let h = fnv(&m);
@@ -121,10 +118,8 @@ impl<I: Topic, O: Topic, A: Topic> Io<I, O, A> {
         };
         let t = now_ns();
         loop {
-            let got = sub
-                .receive()
-                .map_err(|e| io_err("receive", A::TOPIC, e))?
-                .map(|s| *s.payload());
+            let got = in_ipc(|| sub.receive().map(|s| s.map(|s| *s.payload())))
+                .map_err(|e| io_err("receive", A::TOPIC, e))?;
             let Some(m) = got else { break };
             self.aux_newest = Some(m);
         }
