@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use quadrig::config::seconds_in;
-use quadrig_bridge::{open, BackendKind, BridgeOptions};
+use quadrig_bridge::{open, BackendKind, BridgeOptions, LinkAuth};
 use quadrig_runtime::args::{exit, ShellArgs};
 use quadrig_runtime::shell::{run_plant, Outcome};
 use std::time::Duration;
@@ -45,6 +45,24 @@ struct Args {
     /// seconds, (0, 86400].
     #[arg(long, value_name = "SEC", default_value_t = 30.0)]
     connect_timeout: f64,
+    /// Over a bridge: the link's authentication, `key` (native: every frame's MAC;
+    /// px4-mavlink: MAVLink 2 signing) or `none` (native: loopback only, with a warning)
+    /// [default: key for native, none for px4-mavlink and ardupilot-json].
+    #[arg(long, value_name = "AUTH", value_parser = parse_auth)]
+    link_auth: Option<LinkAuth>,
+    /// Over a bridge with `--link-auth key`: a file holding the link key, 64 hex digits,
+    /// mode 0600 (else the file QUADRIG_LINK_KEY_FILE names, or QUADRIG_LINK_KEY itself).
+    #[arg(long, value_name = "FILE")]
+    link_key_file: Option<std::path::PathBuf>,
+}
+
+fn parse_auth(s: &str) -> Result<LinkAuth, String> {
+    LinkAuth::parse(s).ok_or_else(|| {
+        format!(
+            "unknown link authentication `{s}` (allowed: {})",
+            LinkAuth::NAMES.join(", ")
+        )
+    })
 }
 
 fn parse_backend(s: &str) -> Result<BackendKind, String> {
@@ -70,6 +88,9 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
         step_timeout: millis("--step-timeout-ms", args.step_timeout_ms)?,
         link_timeout: millis("--link-timeout-ms", args.link_timeout_ms)?,
         connect_timeout: seconds_in("--connect-timeout", args.connect_timeout, 0.0, 86_400.0)?,
+        key: args
+            .backend
+            .link_key(args.link_auth, args.link_key_file.as_deref())?,
     };
     let o = args.shell.options()?;
     let mut backend = open(args.backend, args.peer.as_deref(), &o.config, &bridge)?;

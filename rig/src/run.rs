@@ -34,7 +34,7 @@ use anyhow::{bail, Context};
 use handshake::Starter;
 use host_probe::HostProbes;
 use quadrig::config::RunConfig;
-use quadrig_bridge::BackendKind;
+use quadrig_bridge::{BackendKind, LinkAuth};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::ipc as svc;
 use quadrig_runtime::nonce::RunNonce;
@@ -136,6 +136,17 @@ pub struct RunArgs {
     /// as well [default: 20].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub step_timeout_ms: Option<f64>,
+    /// Over a bridge: the link's authentication, `key` (native: every frame's MAC;
+    /// px4-mavlink: MAVLink 2 signing) or `none` (native: loopback only, with a warning).
+    /// The key is QUADRIG_LINK_KEY (64 hex digits) or a file of it (mode 0600) named by
+    /// --link-key-file or QUADRIG_LINK_KEY_FILE, never a flag's value [default: key for
+    /// native, none for px4-mavlink and ardupilot-json].
+    #[arg(long, value_name = "AUTH", value_parser = named_choice(LinkAuth::NAMES, LinkAuth::parse))]
+    pub link_auth: Option<LinkAuth>,
+    /// Over a bridge with --link-auth key: a file holding the link key, 64 hex digits,
+    /// mode 0600 (handed to the plant process as a path).
+    #[arg(long, value_name = "FILE")]
+    pub link_key_file: Option<PathBuf>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
     /// 50 messages per second per channel, read through extra subscribers from a thread
@@ -448,6 +459,12 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         Some(b)
     };
 
+    // The link key is checked here (and read again by the plant process, which inherits
+    // the environment), so a missing or open key file fails before anything starts.
+    a.plant
+        .unwrap_or(BackendKind::Sim)
+        .link_key(a.link_auth, a.link_key_file.as_deref())?;
+
     // Our own children get a fresh nonce; hand-started ones share the user's.
     let run_nonce = if a.external {
         RunNonce::from_env()?
@@ -497,6 +514,8 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         peer: a.plant_addr.clone(),
         link_timeout_ms: a.link_timeout_ms,
         step_timeout_ms: a.step_timeout_ms,
+        link_auth: a.link_auth,
+        link_key_file: a.link_key_file.clone(),
         inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
         exit_after,
     };

@@ -68,6 +68,10 @@ pub struct LinkStats {
     pub missing: u64,
     /// Frames dropped as malformed: truncated, bad magic, version, checksum or fields.
     pub bad: u64,
+    /// Frames dropped because their authentication (MAC or signature) did not verify:
+    /// forged, or of another key.
+    #[serde(default)]
+    pub unauthenticated: u64,
     /// Frames dropped as repeats of one already used.
     pub duplicate: u64,
     /// Frames dropped as older than one already used.

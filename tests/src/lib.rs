@@ -427,3 +427,15 @@ pub fn assert_link_lost(o: &Output, link: &str) -> (serde_json::Value, f64, Stri
     }
     (r, t, reason)
 }
+
+/// A fresh random link key in `dir/link.key` (mode 0600), for `--link-key-file` on both
+/// ends of a native link.
+pub fn link_key_file(dir: &Path) -> PathBuf {
+    let p = dir.join("link.key");
+    let _ = std::fs::remove_file(&p);
+    quadrig_bridge::LinkKey::generate()
+        .expect("random key")
+        .write_file(&p)
+        .expect("write link key");
+    p
+}

@@ -7,9 +7,11 @@
 use quadrig::config::RunConfig;
 use quadrig::node::{PlantBackend, PlantNode};
 use quadrig::telemetry::TelemetryRow;
-use quadrig_bridge::native::{serve, wire, NativeBridge};
-use quadrig_bridge::BridgeOptions;
-use quadrig_e2e::{assert_link_lost, ci_python, rig, rig_json, scratch, serial, telemetry_of, u};
+use quadrig_bridge::native::{serve, wire, NativeBridge, ServeOptions};
+use quadrig_bridge::{BridgeOptions, LinkKey};
+use quadrig_e2e::{
+    assert_link_lost, ci_python, link_key_file, rig, rig_json, scratch, serial, telemetry_of, u,
+};
 use quadrig_msg::{flags, MotorCmd};
 use std::io::BufRead;
 use std::path::Path;
@@ -18,12 +20,15 @@ use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(120);
 
-/// The Python vehicle, started and its address read (bounded).
-fn start_client(py: &Path, extra: &[&str]) -> (Child, String) {
+/// The Python vehicle with the link key of `dir` ([`link_key_file`]), started and its
+/// address read (bounded).
+fn start_client(py: &Path, dir: &Path, extra: &[&str]) -> (Child, String) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/native_client.py");
     let mut c = Command::new(py)
         .arg(script)
         .args(["--listen", "127.0.0.1:0", "--idle-timeout", "30"])
+        .arg("--link-key-file")
+        .arg(dir.join("link.key"))
         .args(extra)
         .stdout(Stdio::piped())
         .spawn()
@@ -59,11 +64,15 @@ fn stop(mut c: Child) {
 }
 
 /// A flight of `rotorpy-hummingbird` (RotorPy's hummingbird in the rig's terms) against
-/// the vehicle at `addr`: the rig's output, exit status not judged.
+/// the vehicle at `addr`, with the link key of `dir`: the rig's output, exit status not
+/// judged.
 fn flight_output(dir: &Path, addr: &str, mode: &str, extra: &[&str]) -> quadrig_e2e::Output {
     let o = dir.display().to_string();
+    let key = dir.join("link.key").display().to_string();
     let mut args = vec![
         "run",
+        "--link-key-file",
+        &key,
         "--plant",
         "native",
         "--plant-addr",
@@ -148,7 +157,8 @@ fn rotorpy_vehicle_flies_fixed_point_in_lockstep() {
         return;
     };
     let dir = scratch("native-rotorpy-lockstep");
-    let (client, addr) = start_client(&py, &[]);
+    link_key_file(&dir);
+    let (client, addr) = start_client(&py, &dir, &[]);
     let (r, link) = flight(&dir, &addr, "lockstep", &[]);
     stop(client);
     eprintln!("link: {link}");
@@ -190,7 +200,8 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
         return;
     };
     let dir = scratch("native-rotorpy-drop");
-    let (client, addr) = start_client(&py, &["--drop-every", "10"]);
+    link_key_file(&dir);
+    let (client, addr) = start_client(&py, &dir, &["--drop-every", "10"]);
     let (r, link) = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
     stop(client);
     assert_eq!(r["complete"], true, "{r}");
@@ -225,11 +236,18 @@ fn loopback_round_trip_against_the_rust_server() {
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
     let addr = sock.local_addr().expect("addr").to_string();
     let c2 = cfg.clone();
+    let key = LinkKey::generate().expect("key");
     let server = std::thread::spawn(move || {
-        serve(&sock, || PlantNode::new(&c2), Duration::from_millis(500)).expect("serve")
+        let o = ServeOptions {
+            idle: Duration::from_millis(500),
+            session_timeout: Duration::from_secs(5),
+            key: Some(key),
+        };
+        serve(&sock, || PlantNode::new(&c2), &o).expect("serve")
     });
     let opts = BridgeOptions {
         connect_timeout: Duration::from_secs(5),
+        key: Some(key),
         ..Default::default()
     };
     let mut b = NativeBridge::connect(&addr, &cfg, &opts).expect("connect");
@@ -258,7 +276,10 @@ fn loopback_round_trip_against_the_rust_server() {
     assert_eq!((link.fresh, link.missing, link.bad), (2000, 0, 0));
     drop(b);
     let served = server.join().expect("server thread");
-    assert_eq!(served, 2000);
+    assert_eq!(
+        (served.commands, served.sessions, served.unauthenticated),
+        (2000, 1, 0)
+    );
     rtt.sort_by(f64::total_cmp);
     let p = |q: f64| rtt[((rtt.len() - 1) as f64 * q) as usize];
     eprintln!(
@@ -287,7 +308,8 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
         return;
     };
     let dir = scratch("native-link-loss");
-    let (client, addr) = start_client(&py, &["--stop-after", "2"]);
+    link_key_file(&dir);
+    let (client, addr) = start_client(&py, &dir, &["--stop-after", "2"]);
     let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
     stop(client);
     let (r, t, reason) = assert_link_lost(&o, "native udp:");

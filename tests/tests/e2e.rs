@@ -794,12 +794,15 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
     let cfg = dir.join("cfg.toml");
     let o = rig(&["run", "--duration", "2", "--print-config"], T);
     std::fs::write(&cfg, &o.stdout).expect("write config");
+    let key = quadrig_e2e::link_key_file(&dir).display().to_string();
     let mut server = std::process::Command::new(bin("plant-native-sim"))
         .args([
             "--listen",
             "127.0.0.1:0",
             "--idle-timeout",
             "20",
+            "--link-key-file",
+            &key,
             "--config",
             &cfg.display().to_string(),
         ])
@@ -826,6 +829,8 @@ fn udp_bridge_backend_flies_bit_identical_to_sim() {
             "native",
             "--plant-addr",
             &addr,
+            "--link-key-file",
+            &key,
         ],
         &dir,
     );

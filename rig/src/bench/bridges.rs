@@ -107,14 +107,21 @@ fn start_peer(
     match kind {
         BackendKind::Native => {
             let exe = peers.bin_dir.join("plant-native-sim");
+            let kf = key_file(cfg_path);
+            let _ = std::fs::remove_file(&kf);
+            quadrig_bridge::LinkKey::generate()?
+                .write_file(&kf)
+                .with_context(|| format!("writing {}", kf.display()))?;
             let mut c = Command::new(&exe)
                 .args([
                     "--listen",
                     "127.0.0.1:0",
                     "--idle-timeout",
                     "10",
-                    "--config",
+                    "--link-key-file",
                 ])
+                .arg(key_file(cfg_path))
+                .arg("--config")
                 .arg(cfg_path)
                 .stdin(Stdio::null())
                 .stdout(Stdio::piped())
@@ -171,6 +178,12 @@ fn start_peer(
     }
 }
 
+/// The native link's key file beside the bridge's configuration (a fresh random key,
+/// mode 0600, written by [`start_peer`]).
+fn key_file(cfg_path: &Path) -> PathBuf {
+    cfg_path.with_extension("key")
+}
+
 /// The lockstep flight over `kind` and its row.
 fn measure(
     kind: BackendKind,
@@ -206,6 +219,7 @@ fn measure(
     let (_peer, addr, peer) = start_peer(kind, peers, &cfg_path, rate, seconds)?;
     let out = run::execute(&RunArgs {
         plant_addr: Some(addr),
+        link_key_file: (kind == BackendKind::Native).then(|| key_file(&cfg_path)),
         ..args
     })?;
     let plant = out

@@ -65,6 +65,10 @@ pub(super) struct ProcArgs {
     pub link_timeout_ms: Option<f64>,
     /// The bridge's step timeout, ms.
     pub step_timeout_ms: Option<f64>,
+    /// The bridge's authentication (None: the backend's default).
+    pub link_auth: Option<quadrig_bridge::LinkAuth>,
+    /// The link key's file (else the plant reads the key from its environment).
+    pub link_key_file: Option<PathBuf>,
     /// Diagnostic: the process that sleeps `.1` us in every `.2`-th cycle.
     pub inject: Option<(Role, u64, u64)>,
     /// Diagnostic: the process that exits after `.1` cycles.
@@ -100,6 +104,12 @@ impl ProcArgs {
             }
             if let Some(t) = self.step_timeout_ms {
                 args.extend(["--step-timeout-ms".into(), t.to_string()]);
+            }
+            if let Some(a) = self.link_auth {
+                args.extend(["--link-auth".into(), a.as_str().into()]);
+            }
+            if let Some(f) = &self.link_key_file {
+                args.extend(["--link-key-file".into(), f.display().to_string()]);
             }
         }
         if let Some(c) = self.cpus[i] {
@@ -329,6 +339,8 @@ mod tests {
             peer: Some("127.0.0.1:9100".into()),
             link_timeout_ms: Some(250.0),
             step_timeout_ms: None,
+            link_auth: None,
+            link_key_file: None,
             inject: Some((Role::Ctrl, 500, 7)),
             exit_after: Some((Role::Mixer, 300)),
         }

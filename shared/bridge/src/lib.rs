@@ -11,8 +11,12 @@
 //! STALE, and after the link timeout LINK_LOST.
 
 pub mod ardupilot;
+pub mod key;
 pub mod native;
 pub mod px4;
+pub mod px4_signing;
+
+pub use key::{KeyError, LinkKey};
 
 use quadrig::config::RunConfig;
 use quadrig::node::{LinkStats, PlantBackend, PlantNode};
@@ -67,6 +71,68 @@ impl BackendKind {
             BackendKind::Native => Some("127.0.0.1:9100"),
         }
     }
+
+    /// The link's authentication when `--link-auth` is not given: a key for native, none
+    /// for the simulators' protocols (simulators do not sign).
+    pub fn default_auth(self) -> LinkAuth {
+        match self {
+            BackendKind::Native => LinkAuth::Key,
+            _ => LinkAuth::None,
+        }
+    }
+
+    /// The link key the bridge uses under `auth` (the backend's default when `None`):
+    /// with [`LinkAuth::Key`], the one of `file` (`--link-key-file`) or the environment
+    /// ([`LinkKey::load`]), which must be there; with [`LinkAuth::None`], none.
+    pub fn link_key(
+        self,
+        auth: Option<LinkAuth>,
+        file: Option<&std::path::Path>,
+    ) -> Result<Option<LinkKey>, KeyError> {
+        let backend = self.as_str();
+        match auth.unwrap_or(self.default_auth()) {
+            LinkAuth::Key if matches!(self, BackendKind::Sim | BackendKind::ArdupilotJson) => {
+                Err(KeyError::Unsupported { backend })
+            }
+            LinkAuth::Key => LinkKey::load(file)?.map(Some).ok_or(KeyError::Missing {
+                backend,
+                default: if auth.is_none() { " (the default)" } else { "" },
+            }),
+            LinkAuth::None if file.is_some() => Err(KeyError::Unused),
+            LinkAuth::None => Ok(None),
+        }
+    }
+}
+
+/// How a bridge authenticates its link: `--link-auth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkAuth {
+    /// With the link key: the native protocol's MAC, PX4's MAVLink 2 signing.
+    Key,
+    /// Unauthenticated (the native protocol: loopback only).
+    None,
+}
+
+impl LinkAuth {
+    /// Every value's name, as `--link-auth` takes it.
+    pub const NAMES: &'static [&'static str] = &["key", "none"];
+
+    /// The value called `name`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "key" => Some(LinkAuth::Key),
+            "none" => Some(LinkAuth::None),
+            _ => None,
+        }
+    }
+
+    /// The name `--link-auth` takes.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LinkAuth::Key => "key",
+            LinkAuth::None => "none",
+        }
+    }
 }
 
 /// How a bridge treats its link.
@@ -79,6 +145,9 @@ pub struct BridgeOptions {
     pub link_timeout: Duration,
     /// How long setup waits for the far end to connect or answer.
     pub connect_timeout: Duration,
+    /// The link key (native: the frame MAC; px4-mavlink: MAVLink 2 signing); `None`
+    /// leaves the link unauthenticated (native: loopback only).
+    pub key: Option<LinkKey>,
 }
 
 impl BridgeOptions {
@@ -100,6 +169,7 @@ impl Default for BridgeOptions {
             step_timeout: Duration::from_millis(20),
             link_timeout: Duration::from_millis(250),
             connect_timeout: Duration::from_secs(30),
+            key: None,
         }
     }
 }

@@ -1,13 +1,15 @@
 //! No bytes from outside make the native bridge panic: arbitrary datagrams, truncated,
 //! padded or bit-flipped frames, wrong magic or version, other sessions, duplicated and
-//! reordered frames, each counted as it should be; states with any mask merge.
+//! reordered frames, each counted as it should be; with a key, frames of another key,
+//! challenge or session are refused as unauthenticated; states with any mask merge.
 
 use proptest::prelude::*;
 use quadrig_bridge::native::wire::{
-    decode, encode, frame_len, Command, DecodeError, Frame, Header, Hello, HelloAck, Receiver,
+    decode, encode, frame_len, Command, DecodeError, Frame, Header, Hello, HelloAck, Mac, Receiver,
     State, Verdict, MAGIC, MAX_FRAME, VERSION,
 };
 use quadrig_bridge::native::{enu_quaternion_to_euler, StateMerge};
+use quadrig_bridge::LinkKey;
 
 fn bytes_of_len(lo: usize, hi: usize) -> impl Strategy<Value = Vec<u8>> {
     prop::collection::vec(any::<u8>(), lo..hi)
@@ -38,6 +40,7 @@ fn frame_from(k: usize, b: &[u8]) -> Frame {
         1 => Frame::HelloAck(HelloAck {
             motors: u(0) as u16,
             provides: u(1) as u32,
+            challenge: u(2),
         }),
         2 => Frame::Command(Command {
             flags: u(0) as u16,
@@ -64,7 +67,7 @@ fn frame_from(k: usize, b: &[u8]) -> Frame {
 
 fn bytes_of(h: &Header, f: &Frame) -> Vec<u8> {
     let mut buf = [0u8; MAX_FRAME];
-    let n = encode(h, f, &mut buf);
+    let n = encode(h, f, None, 0, &mut buf);
     buf[..n].to_vec()
 }
 
@@ -104,7 +107,7 @@ proptest! {
 
     #[test]
     fn arbitrary_datagrams_never_panic_and_are_counted_bad(d in prop_oneof![bytes_of_len(0, 400), framed()], session in any::<u32>()) {
-        let mut rx = Receiver::new(session);
+        let mut rx = Receiver::new(session, None);
         match rx.offer(&d) {
             Verdict::Accepted(h, f) => {
                 // Only a frame of the right length with a matching CRC (a 2^-32 accident).
@@ -146,7 +149,7 @@ proptest! {
         let b = bit % (8 * d.len());
         bad[b / 8] ^= 1 << (b % 8);
         prop_assert!(decode(&bad).is_err(), "bit {} flipped passed", b);
-        let mut rx = Receiver::new(session);
+        let mut rx = Receiver::new(session, None);
         prop_assert!(!matches!(rx.offer(&bad), Verdict::Accepted(..)));
         prop_assert_eq!(rx.stats.bad, 1);
         // Another session is refused and counted.
@@ -156,11 +159,46 @@ proptest! {
     }
 
     #[test]
+    fn only_frames_of_the_key_and_challenge_verify(
+        k in 0usize..5,
+        body in bytes_of_len(1, 256),
+        session in any::<u32>(),
+        seq in any::<u64>(),
+        key in any::<[u8; 32]>(),
+        other in any::<[u8; 32]>(),
+        challenge in 1u64..,
+    ) {
+        prop_assume!(key != other);
+        let f = frame_from(k, &body);
+        let h = Header { session, seq, timestamp_us: 1 };
+        let (m, o) = (Mac::new(&LinkKey::from_bytes(key)), Mac::new(&LinkKey::from_bytes(other)));
+        let tagged = |mac: Option<&Mac>, c: u64| {
+            let mut buf = [0u8; MAX_FRAME];
+            let n = encode(&h, &f, mac, c, &mut buf);
+            buf[..n].to_vec()
+        };
+        let mut rx = Receiver::new(session, Some(m.clone()));
+        rx.challenge = challenge;
+        prop_assert!(matches!(rx.offer(&tagged(Some(&m), challenge)), Verdict::Accepted(..)));
+        // Another key, no key (a zero tag with a correct CRC), another challenge: refused.
+        let mut rx = Receiver::new(session, Some(m.clone()));
+        rx.challenge = challenge;
+        prop_assert_eq!(rx.offer(&tagged(Some(&o), challenge)), Verdict::Unauthenticated);
+        prop_assert_eq!(rx.offer(&tagged(None, challenge)), Verdict::Unauthenticated);
+        let other_challenge = rx.offer(&tagged(Some(&m), challenge ^ 1));
+        // HELLO and HELLO_ACK are tagged under challenge 0 whatever the session's is.
+        let before = matches!(f, Frame::Hello(_) | Frame::HelloAck(_));
+        prop_assert_eq!(matches!(other_challenge, Verdict::Unauthenticated), !before);
+        prop_assert_eq!(rx.stats.unauthenticated, 2 + u64::from(!before));
+        prop_assert_eq!(rx.stats.bad, 0);
+    }
+
+    #[test]
     fn duplicated_and_reordered_frames_are_counted_and_only_newer_ones_pass(
         order in prop::collection::vec(0u64..40, 1..120),
         session in any::<u32>(),
     ) {
-        let mut rx = Receiver::new(session);
+        let mut rx = Receiver::new(session, None);
         let (mut newest, mut dup, mut ooo, mut fresh) = (None::<u64>, 0, 0, 0);
         for &s in &order {
             let d = bytes_of(&Header { session, seq: s, timestamp_us: s }, &Frame::Bye);

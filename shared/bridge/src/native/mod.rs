@@ -1,8 +1,8 @@
 //! The rig's native protocol over UDP, for custom hardware (docs/bridges.md, "Native
 //! protocol").
 //!
-//! Little-endian frames with a magic, version, session, seq, timestamp and CRC-32
-//! ([`wire`]). [`NativeBridge`] is the rig's end: HELLO until HELLO_ACK at setup, then one
+//! Little-endian frames with a magic, version, session, seq, timestamp, a MAC keyed with
+//! the link key and a CRC-32 ([`wire`]). [`NativeBridge`] is the rig's end: HELLO until HELLO_ACK at setup, then one
 //! COMMAND per step and the vehicle's STATE back, converted to a [`PlantState`] with
 //! [`quadrig::frames`] ([`StateMerge`]: a field the vehicle did not measure keeps its last
 //! value). Loss is tolerated: silence is counted and held ([`LinkWatch`]), never an
@@ -13,7 +13,7 @@
 mod serve;
 pub mod wire;
 
-pub use serve::serve;
+pub use serve::{serve, ServeOptions, ServeReport};
 
 use super::{resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
 use quadrig::bridge::BridgeConfig;
@@ -26,7 +26,9 @@ use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
-use wire::{cmd_flags, mask, Command, Frame, Header, Hello, Receiver, State, Verdict, MAX_FRAME};
+use wire::{
+    cmd_flags, mask, Command, Frame, Header, Hello, Mac, Receiver, State, Verdict, MAX_FRAME,
+};
 
 /// The fields the controller needs: position, velocity, attitude, rates.
 const NEEDED: [u32; 4] = [
@@ -121,14 +123,36 @@ impl StateMerge {
     }
 }
 
-/// A session id: not zero, different per process and per start.
-fn new_session() -> u32 {
-    let x = now_ns() ^ (u64::from(std::process::id()) << 32);
-    // SplitMix64's finaliser spreads the bits.
-    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    ((z ^ (z >> 31)) as u32).max(1)
+/// A session id: random (/dev/urandom), not zero.
+fn new_session() -> Result<u32, BridgeSetupError> {
+    let v = crate::key::random_u64().map_err(|e| BridgeSetupError::Config {
+        backend: "native",
+        what: e.to_string(),
+    })?;
+    Ok((v as u32).max(1))
+}
+
+/// Refuses an unauthenticated link to anything but loopback, and says so on stderr.
+pub(crate) fn check_unauthenticated(
+    backend: &'static str,
+    remote: SocketAddr,
+) -> Result<(), BridgeSetupError> {
+    if !remote.ip().is_loopback() {
+        return Err(BridgeSetupError::Config {
+            backend,
+            what: format!(
+                "--link-auth none is allowed on loopback only, and {remote} is not: give the \
+                 link key ({}, {} or --link-key-file) and leave --link-auth at key",
+                crate::key::ENV,
+                crate::key::ENV_FILE
+            ),
+        });
+    }
+    eprintln!(
+        "{backend}: WARNING: the link to {remote} is unauthenticated (--link-auth none): any \
+         process on this host can command the vehicle and forge its states"
+    );
+    Ok(())
 }
 
 fn is_silence(e: &std::io::Error) -> bool {
@@ -144,6 +168,8 @@ fn is_silence(e: &std::io::Error) -> bool {
 pub struct NativeBridge {
     sock: UdpSocket,
     remote: SocketAddr,
+    mac: Option<Mac>,
+    challenge: u64,
     opts: BridgeOptions,
     lockstep: bool,
     session: u32,
@@ -177,12 +203,18 @@ impl NativeBridge {
         // Fractions need a finite motor range (an ideal actuator has none: they go out 0).
         let fractions = cfg.bridge.validate(&cfg.airframe).is_ok();
         let remote = resolve(addr, addr)?;
+        let mac = opts.key.as_ref().map(Mac::new);
+        if mac.is_none() {
+            check_unauthenticated("native", remote)?;
+        }
         let sock = udp_to(addr, remote)?;
         let period_ns = (1e9 / cfg.sim.rate_hz).round() as u64;
-        let session = new_session();
+        let session = new_session()?;
         let mut b = NativeBridge {
             sock,
             remote,
+            mac: mac.clone(),
+            challenge: 0,
             opts: *opts,
             lockstep: true,
             session,
@@ -191,7 +223,7 @@ impl NativeBridge {
             bridge: cfg.bridge,
             airframe: cfg.airframe.clone(),
             fractions,
-            rx: Receiver::new(session),
+            rx: Receiver::new(session, mac),
             watch: LinkWatch::new(opts.link_timeout),
             merge: StateMerge::default(),
             since_ns: None,
@@ -226,7 +258,12 @@ impl NativeBridge {
             }
             let wait = (next_hello.min(end) - now).max(1_000_000);
             match b.recv(Duration::from_nanos(wait)) {
-                Some((_, Frame::HelloAck(a))) if a.motors == 4 => return Ok(b),
+                Some((_, Frame::HelloAck(a))) if a.motors == 4 => {
+                    // Every later frame of the session, either way, is tagged under it.
+                    b.challenge = a.challenge;
+                    b.rx.challenge = a.challenge;
+                    return Ok(b);
+                }
                 Some((_, Frame::HelloAck(a))) => {
                     return Err(bad_cfg(format!(
                         "the vehicle has {} motors; the rig commands 4",
@@ -249,7 +286,7 @@ impl NativeBridge {
             seq: self.seq,
             timestamp_us: now_ns() / 1000,
         };
-        let n = wire::encode(&h, f, &mut self.tx);
+        let n = wire::encode(&h, f, self.mac.as_ref(), self.challenge, &mut self.tx);
         // A failed send is loss like any other: the link watch sees the silence.
         let _ = self.sock.send(&self.tx[..n]);
         self.sent += 1;
@@ -376,6 +413,7 @@ impl PlantBackend for NativeBridge {
             sent: self.sent,
             received: r.received,
             bad: r.bad,
+            unauthenticated: r.unauthenticated,
             duplicate: r.duplicate,
             out_of_order: r.out_of_order,
             resent: self.resent,
@@ -395,7 +433,8 @@ impl Drop for NativeBridge {
         if let Some(s) = self.link() {
             eprintln!(
                 "{}: sent {} (resent {}), received {}, fresh {}, missing {}, bad {}, \
-                 duplicate {}, out of order {}, incomplete {}, lost {}, max gap {} us",
+                 unauthenticated {}, duplicate {}, out of order {}, incomplete {}, lost {}, \
+                 max gap {} us",
                 self.describe(),
                 s.sent,
                 s.resent,
@@ -403,6 +442,7 @@ impl Drop for NativeBridge {
                 s.fresh,
                 s.missing,
                 s.bad,
+                s.unauthenticated,
                 s.duplicate,
                 s.out_of_order,
                 self.merge.incomplete,

@@ -2,29 +2,40 @@
 //! (docs/bridges.md, "Native protocol", has the byte tables).
 //!
 //! Every frame is little-endian: a 28-byte [`Header`] (magic, version, kind, session, seq,
-//! timestamp), a payload whose length the kind fixes, and a CRC-32 (IEEE, as `crc32fast`
-//! and Python's `zlib.crc32` compute it) over everything before it.
+//! timestamp), a payload whose length the kind fixes, a 16-byte tag (HMAC-SHA256 keyed
+//! with the link key, truncated: [`Mac`]; zero without a key) and a CRC-32 (IEEE, as
+//! `crc32fast` and Python's `zlib.crc32` compute it) over everything before it.
+//!
+//! The tag covers the vehicle's challenge (from its HELLO_ACK; 0 for HELLO and HELLO_ACK)
+//! and the header and payload: a frame of another key, session or vehicle start does not
+//! verify, and within a session [`Receiver`] passes each seq at most once, newest only.
 
+use crate::key::LinkKey;
+use hmac::{KeyInit, Mac as _};
 use quadrig::node::LinkStats;
 
 /// `QRGN` as it appears on the wire (first byte `Q`).
 pub const MAGIC: u32 = u32::from_le_bytes(*b"QRGN");
 /// The protocol version this code speaks.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = 28;
+/// Bytes of the MAC tag after the payload.
+pub const TAG_LEN: usize = 16;
 /// Bytes of the trailing CRC-32.
 pub const CRC_LEN: usize = 4;
+/// Bytes after the payload: the tag and the CRC.
+pub const TRAILER_LEN: usize = TAG_LEN + CRC_LEN;
 /// Bytes of a HELLO frame.
-pub const HELLO_LEN: usize = HEADER_LEN + 32 + CRC_LEN;
+pub const HELLO_LEN: usize = HEADER_LEN + 32 + TRAILER_LEN;
 /// Bytes of a HELLO_ACK frame.
-pub const HELLO_ACK_LEN: usize = HEADER_LEN + 8 + CRC_LEN;
+pub const HELLO_ACK_LEN: usize = HEADER_LEN + 16 + TRAILER_LEN;
 /// Bytes of a COMMAND frame.
-pub const COMMAND_LEN: usize = HEADER_LEN + 8 + 32 + 64 + CRC_LEN;
+pub const COMMAND_LEN: usize = HEADER_LEN + 8 + 32 + 64 + TRAILER_LEN;
 /// Bytes of a STATE frame.
-pub const STATE_LEN: usize = HEADER_LEN + 16 + 26 * 8 + CRC_LEN;
+pub const STATE_LEN: usize = HEADER_LEN + 16 + 26 * 8 + TRAILER_LEN;
 /// Bytes of a BYE frame.
-pub const BYE_LEN: usize = HEADER_LEN + CRC_LEN;
+pub const BYE_LEN: usize = HEADER_LEN + TRAILER_LEN;
 /// The longest frame (a receive buffer of this size holds any valid one).
 pub const MAX_FRAME: usize = STATE_LEN;
 
@@ -115,6 +126,9 @@ pub struct HelloAck {
     pub motors: u16,
     /// The [`mask`] bits its STATEs will carry.
     pub provides: u32,
+    /// The vehicle's random challenge for this session: the MAC of every later frame of
+    /// the session covers it.
+    pub challenge: u64,
 }
 
 /// COMMAND: the motor command for one period.
@@ -200,14 +214,14 @@ pub fn frame_len(kind: u16) -> Option<usize> {
 /// Why a datagram was not a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
-    /// Shorter than a header and a CRC.
+    /// Shorter than a header and a trailer.
     #[error("{0} bytes: shorter than a header")]
     Short(usize),
     /// Not the magic.
     #[error("bad magic {0:#010x}")]
     Magic(u32),
     /// Another protocol version.
-    #[error("version {0} (this end speaks 1)")]
+    #[error("version {0} (this end speaks 2)")]
     Version(u16),
     /// A kind this version does not define.
     #[error("unknown kind {0}")]
@@ -286,8 +300,79 @@ impl R<'_> {
     }
 }
 
-/// Writes `frame` with header `h` into `buf`; returns its length.
-pub fn encode(h: &Header, frame: &Frame, buf: &mut [u8; MAX_FRAME]) -> usize {
+/// The challenge a frame of `kind` is tagged under: 0 for HELLO and HELLO_ACK (sent
+/// before the rig knows it), the session's `challenge` for every other kind.
+pub fn challenge_for(kind: u16, challenge: u64) -> u64 {
+    match kind {
+        kind::HELLO | kind::HELLO_ACK => 0,
+        _ => challenge,
+    }
+}
+
+/// The link key, ready to tag and verify frames. Its `Debug` never shows the key.
+#[derive(Clone)]
+pub struct Mac(hmac::Hmac<sha2::Sha256>);
+
+impl std::fmt::Debug for Mac {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Mac(..)")
+    }
+}
+
+impl Mac {
+    /// HMAC-SHA256 keyed with `key`.
+    pub fn new(key: &LinkKey) -> Self {
+        // HMAC takes a key of any length.
+        Mac(hmac::Hmac::new_from_slice(key.bytes()).expect("HMAC takes any key length"))
+    }
+
+    fn keyed(&self, challenge: u64, body: &[u8]) -> hmac::Hmac<sha2::Sha256> {
+        let mut m = self.0.clone();
+        m.update(&challenge.to_le_bytes());
+        m.update(body);
+        m
+    }
+
+    /// The tag of `body` (a frame's header and payload) under `challenge`: the first 16
+    /// bytes of HMAC-SHA256(key, challenge as u64 LE || body).
+    pub fn tag(&self, challenge: u64, body: &[u8]) -> [u8; TAG_LEN] {
+        let full = self.keyed(challenge, body).finalize().into_bytes();
+        let mut t = [0u8; TAG_LEN];
+        t.copy_from_slice(&full[..TAG_LEN]);
+        t
+    }
+
+    /// Whether `tag` is the tag of `body` under `challenge` (compared in constant time).
+    pub fn verify(&self, challenge: u64, body: &[u8], tag: &[u8]) -> bool {
+        self.keyed(challenge, body)
+            .verify_truncated_left(tag)
+            .is_ok()
+    }
+}
+
+/// Whether the frame `buf` (already [`decode`]d) carries a valid tag of `mac` under the
+/// session's `challenge` (see [`challenge_for`]).
+pub fn authentic(buf: &[u8], mac: &Mac, challenge: u64) -> bool {
+    let Some(body_len) = buf.len().checked_sub(TRAILER_LEN) else {
+        return false;
+    };
+    let k = u16::from_le_bytes([buf[6], buf[7]]);
+    mac.verify(
+        challenge_for(k, challenge),
+        &buf[..body_len],
+        &buf[body_len..body_len + TAG_LEN],
+    )
+}
+
+/// Writes `frame` with header `h` into `buf`, tagged with `mac` under the session's
+/// `challenge` (a zero tag without a key); returns its length.
+pub fn encode(
+    h: &Header,
+    frame: &Frame,
+    mac: Option<&Mac>,
+    challenge: u64,
+    buf: &mut [u8; MAX_FRAME],
+) -> usize {
     let mut w = W { b: buf, at: 0 };
     w.u32(MAGIC);
     w.u16(VERSION);
@@ -307,6 +392,7 @@ pub fn encode(h: &Header, frame: &Frame, buf: &mut [u8; MAX_FRAME]) -> usize {
             w.u16(p.motors);
             w.u16(0);
             w.u32(p.provides);
+            w.u64(p.challenge);
         }
         Frame::Command(p) => {
             w.u16(p.flags);
@@ -333,15 +419,25 @@ pub fn encode(h: &Header, frame: &Frame, buf: &mut [u8; MAX_FRAME]) -> usize {
         Frame::Bye => {}
     }
     let n = w.at;
+    let tag = match mac {
+        Some(m) => m.tag(
+            challenge_for(frame.kind(), challenge),
+            w.b.get(..n).unwrap_or_default(),
+        ),
+        None => [0; TAG_LEN],
+    };
+    w.put(&tag);
+    let n = w.at;
     let crc = crc32fast::hash(w.b.get(..n).unwrap_or_default());
     w.u32(crc);
     w.at
 }
 
 /// Decodes one datagram: magic, version, a known kind at its exact length, and the CRC
-/// over everything before it; the payload's values are not judged here.
+/// over everything before it; neither the tag ([`authentic`]) nor the payload's values
+/// are judged here.
 pub fn decode(buf: &[u8]) -> Result<(Header, Frame), DecodeError> {
-    if buf.len() < HEADER_LEN + CRC_LEN {
+    if buf.len() < HEADER_LEN + TRAILER_LEN {
         return Err(DecodeError::Short(buf.len()));
     }
     let mut r = R { b: buf, at: 0 };
@@ -389,9 +485,11 @@ pub fn decode(buf: &[u8]) -> Result<(Header, Frame), DecodeError> {
         kind::HELLO_ACK => {
             let motors = r.u16();
             let _ = r.u16();
+            let provides = r.u32();
             Frame::HelloAck(HelloAck {
                 motors,
-                provides: r.u32(),
+                provides,
+                challenge: r.u64(),
             })
         }
         kind::COMMAND => {
@@ -434,6 +532,9 @@ pub enum Verdict {
     Accepted(Header, Frame),
     /// Not a frame (counted in `bad`).
     Bad(DecodeError),
+    /// A frame whose tag does not verify under the link key (counted in
+    /// `unauthenticated`): forged, of another key, or of another challenge.
+    Unauthenticated,
     /// A frame of another session (counted in `bad`).
     OtherSession(u32),
     /// The seq of the newest frame again (counted in `duplicate`).
@@ -442,24 +543,34 @@ pub enum Verdict {
     OutOfOrder,
 }
 
-/// One end's filter for the frames it receives: decodes, keeps only its session, and
-/// passes each seq at most once, newest only; counts what it drops in [`LinkStats`].
+/// One end's filter for the frames it receives: decodes, verifies the tag (with a key),
+/// keeps only its session, and passes each seq at most once, newest only; counts what it
+/// drops in [`LinkStats`].
 #[derive(Debug, Clone, Default)]
 pub struct Receiver {
     /// The session accepted.
     pub session: u32,
+    /// The session's challenge (the vehicle's, from its HELLO_ACK; 0 before).
+    pub challenge: u64,
+    mac: Option<Mac>,
     last_seq: Option<u64>,
-    /// `received`, `bad`, `duplicate`, `out_of_order`.
+    /// `received`, `bad`, `unauthenticated`, `duplicate`, `out_of_order`.
     pub stats: LinkStats,
 }
 
 impl Receiver {
-    /// A filter for `session`.
-    pub fn new(session: u32) -> Self {
+    /// A filter for `session`, verifying tags with `mac` (none: tags are not checked).
+    pub fn new(session: u32, mac: Option<Mac>) -> Self {
         Receiver {
             session,
+            mac,
             ..Default::default()
         }
+    }
+
+    /// Whether this filter checks tags.
+    pub fn authenticates(&self) -> bool {
+        self.mac.is_some()
     }
 
     /// The seq of the newest frame accepted.
@@ -476,6 +587,12 @@ impl Receiver {
                 return Verdict::Bad(e);
             }
         };
+        if let Some(m) = &self.mac {
+            if !authentic(buf, m, self.challenge) {
+                self.stats.unauthenticated += 1;
+                return Verdict::Unauthenticated;
+            }
+        }
         if h.session != self.session {
             self.stats.bad += 1;
             return Verdict::OtherSession(h.session);
