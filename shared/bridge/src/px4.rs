@@ -63,6 +63,10 @@ pub struct Framer {
     pub bad: u64,
     /// Frames decoded.
     pub good: u64,
+    /// With signing: whole frames dropped because their signature did not verify.
+    pub unauthenticated: u64,
+    /// MAVLink 2 signing (`None`: frames are not required to be signed).
+    pub signing: Option<crate::px4_signing::Signing>,
 }
 
 impl Framer {
@@ -126,6 +130,11 @@ impl Framer {
                 &[MavMessage::extra_crc(id)],
             );
             let got = u16::from_le_bytes([frame[hdr + len], frame[hdr + len + 1]]);
+            if crc == got && self.signing.as_ref().is_some_and(|s| !s.verify(frame)) {
+                self.buf.drain(..total);
+                self.unauthenticated += 1;
+                continue;
+            }
             let msg = if crc == got {
                 MavMessage::parse(version, id, &frame[hdr..hdr + len]).ok()
             } else {
@@ -438,6 +447,8 @@ pub struct Px4Bridge {
     seq: u8,
     out: Vec<u8>,
     last_heartbeat: Option<Instant>,
+    /// MAVLink 2 signing of what the rig sends (`--link-auth key`).
+    signing: Option<crate::px4_signing::Signing>,
 }
 
 impl Px4Bridge {
@@ -494,13 +505,17 @@ impl Px4Bridge {
             lockstep: false,
             begun: false,
             watch: LinkWatch::new(opts.link_timeout),
-            framer: Framer::new(),
+            framer: Framer {
+                signing: opts.key.as_ref().map(crate::px4_signing::Signing::new),
+                ..Framer::new()
+            },
             asm: Assembler::new(cfg.bridge.rates_from, cfg.sim.period()),
             origin: None,
             answered_us: 0,
             seq: 0,
             out: Vec::with_capacity(512),
             last_heartbeat: None,
+            signing: opts.key.as_ref().map(crate::px4_signing::Signing::new),
         })
     }
 
@@ -512,7 +527,7 @@ impl Px4Bridge {
     /// Sends one message; a command (`is_cmd`) starts a round trip.
     fn send_as(&mut self, msg: &MavMessage, is_cmd: bool) -> Result<(), BackendError> {
         self.out.clear();
-        encode(&mut self.out, self.seq, msg);
+        crate::px4_signing::encode(&mut self.out, self.seq, msg, self.signing.as_ref());
         self.seq = self.seq.wrapping_add(1);
         if self.closed {
             return Ok(());
@@ -713,6 +728,7 @@ impl PlantBackend for Px4Bridge {
     fn link(&self) -> Option<LinkStats> {
         let mut s = self.watch.report();
         s.bad += self.framer.bad;
+        s.unauthenticated += self.framer.unauthenticated;
         s.duplicate += self.asm.link.duplicate;
         s.out_of_order += self.asm.link.out_of_order;
         s.resets += self.asm.link.resets;
