@@ -139,3 +139,64 @@ fn spoofed_hellos_in_a_realtime_flight_are_dropped_counted_and_the_flight_ends_w
     assert!(u(&report["commands"]) >= 1400, "{report}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A key file open to others, no key at all, an unauthenticated vehicle on a
+/// non-loopback address, and an unknown `--link-auth` are refused before anything is
+/// served, naming the path and mode, the variables, or the option and its values.
+#[test]
+fn bad_link_keys_and_options_are_refused_naming_them() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("native-key-refused");
+    let cfg = dir.join("cfg.toml");
+    std::fs::write(&cfg, rig(&["run", "--print-config"], T).stdout).expect("write config");
+    let open_key = link_key_file(&dir);
+    std::fs::set_permissions(&open_key, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let k = open_key.display().to_string();
+    let cases: [(&[&str], &[&str]); 4] = [
+        (&["--link-key-file", &k], &[&k, "mode 0644", "chmod 600"]),
+        (
+            &[],
+            &["QUADRIG_LINK_KEY", "--link-key-file", "--link-auth none"],
+        ),
+        (
+            &["--link-auth", "none", "--listen", "0.0.0.0:0"],
+            &["--link-auth none", "loopback"],
+        ),
+        (&["--link-auth", "hmac"], &["--link-auth", "key", "none"]),
+    ];
+    for (args, words) in cases {
+        let o = Command::new(bin("plant-native-sim"))
+            .args([
+                "--config",
+                &cfg.display().to_string(),
+                "--idle-timeout",
+                "1",
+            ])
+            .args(args)
+            .env_remove("QUADRIG_LINK_KEY")
+            .env_remove("QUADRIG_LINK_KEY_FILE")
+            .stdin(Stdio::null())
+            .output()
+            .expect("run plant-native-sim");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted:\n{err}");
+        assert!(
+            !String::from_utf8_lossy(&o.stdout).contains("listening"),
+            "{args:?}"
+        );
+        for w in words {
+            assert!(
+                err.contains(w),
+                "{args:?}: the error does not name `{w}`:\n{err}"
+            );
+        }
+    }
+    // The rig refuses a native run without a key before it starts anything.
+    let o = rig(
+        &["run", "--plant", "native", "--plant-addr", "127.0.0.1:9"],
+        T,
+    );
+    assert_ne!(o.code, Some(0));
+    assert!(o.stderr.contains("QUADRIG_LINK_KEY"), "{}", o.stderr);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -452,3 +452,26 @@ impl Drop for NativeBridge {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unauthenticated_link_is_refused_off_loopback_naming_the_option() {
+        let cfg = RunConfig::defaults(Airframe::hummingbird());
+        let opts = BridgeOptions::default();
+        assert!(opts.key.is_none());
+        // A documentation address (TEST-NET-1): refused before any socket is opened.
+        let e = NativeBridge::connect("192.0.2.1:9100", &cfg, &opts)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            e.contains("--link-auth none") && e.contains("loopback"),
+            "{e}"
+        );
+        assert!(check_unauthenticated("native", "127.0.0.1:9".parse().unwrap()).is_ok());
+        assert!(check_unauthenticated("native", "[::1]:9".parse().unwrap()).is_ok());
+    }
+}
