@@ -292,12 +292,17 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
     stop(client);
     let (r, t, reason) = assert_link_lost(&o, "native udp:");
     let link = &r["timing"]["plant"]["link"];
-    // Bounded: 200 ms of silence is 50 periods at 250 Hz before LINK_LOST, then
-    // stale_periods + 2 = 5 more under the failsafe; a few more for host stalls.
+    // Bounded: the vehicle goes silent 2 s into the flight (500 periods at 250 Hz); 200 ms
+    // of silence is 50 periods before LINK_LOST, then stale_periods + 2 = 5 more under
+    // the failsafe; a few more for host stalls. Before the silence, a step whose answer
+    // comes later than its wait (half a period) is missing too, so the bound is on the
+    // steps flown (each one fresh or missing), not on the missing ones.
     let missing = u(&link["missing"]);
+    let steps = u(&link["fresh"]) + missing;
+    assert!(missing >= 1, "no missing step: {link}");
     assert!(
-        (1..=50 + 5 + 10).contains(&missing),
-        "{missing} missing steps: {link}"
+        steps <= 500 + 50 + 5 + 10,
+        "{steps} steps flown, {missing} missing: {link}"
     );
     eprintln!("link loss: failsafe entered at t = {t:.3} s, {missing} missing steps; {link}");
     // Silent from 2.0 s, lost 0.2 s later: the failsafe entered then for the link, or

@@ -12,6 +12,7 @@
 
 pub mod ardupilot;
 pub mod native;
+mod poll;
 pub mod px4;
 
 use quadrig::config::RunConfig;
@@ -173,7 +174,8 @@ pub(crate) fn recv_timed_out(e: &std::io::Error) -> bool {
     )
 }
 
-/// A UDP socket on any local port of `remote`'s family, connected to it.
+/// A UDP socket on any local port of `remote`'s family, connected to it, non-blocking
+/// (every receive waits in [`poll`]).
 pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, BridgeSetupError> {
     let local = if remote.is_ipv4() {
         "0.0.0.0:0"
@@ -182,6 +184,7 @@ pub(crate) fn udp_to(addr: &str, remote: SocketAddr) -> Result<UdpSocket, Bridge
     };
     let sock = UdpSocket::bind(local).map_err(socket_error(addr))?;
     sock.connect(remote).map_err(socket_error(addr))?;
+    sock.set_nonblocking(true).map_err(socket_error(addr))?;
     Ok(sock)
 }
 

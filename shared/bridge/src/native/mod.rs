@@ -15,7 +15,7 @@ pub mod wire;
 
 pub use serve::serve;
 
-use super::{resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
 use quadrig::bridge::BridgeConfig;
 use quadrig::config::RunConfig;
 use quadrig::frames;
@@ -131,15 +131,6 @@ fn new_session() -> u32 {
     ((z ^ (z >> 31)) as u32).max(1)
 }
 
-fn is_silence(e: &std::io::Error) -> bool {
-    use std::io::ErrorKind::*;
-    // ConnectionRefused: an ICMP port-unreachable from a far end not (yet) listening.
-    matches!(
-        e.kind(),
-        WouldBlock | TimedOut | Interrupted | ConnectionRefused
-    )
-}
-
 /// The plant as a vehicle speaking the native protocol over UDP.
 pub struct NativeBridge {
     sock: UdpSocket,
@@ -224,8 +215,8 @@ impl NativeBridge {
                 b.send(&hello);
                 next_hello = now + 100_000_000;
             }
-            let wait = (next_hello.min(end) - now).max(1_000_000);
-            match b.recv(Duration::from_nanos(wait)) {
+            let until = next_hello.min(end).max(now + 1_000_000);
+            match b.recv(until) {
                 Some((_, Frame::HelloAck(a))) if a.motors == 4 => return Ok(b),
                 Some((_, Frame::HelloAck(a))) => {
                     return Err(bad_cfg(format!(
@@ -255,27 +246,13 @@ impl NativeBridge {
         self.sent += 1;
     }
 
-    /// The next accepted frame within `wait`, `None` on silence.
-    fn recv(&mut self, wait: Duration) -> Option<(Header, Frame)> {
-        let end = now_ns().saturating_add(wait.as_nanos() as u64);
+    /// The next accepted frame before the monotonic clock reaches `until_ns`, `None` on
+    /// silence (or a socket error: loss like any other, for the link watch to judge).
+    fn recv(&mut self, until_ns: u64) -> Option<(Header, Frame)> {
         loop {
-            let left = end.saturating_sub(now_ns());
-            if left == 0 || termination_requested() {
-                return None;
-            }
-            let _ = self
-                .sock
-                .set_read_timeout(Some(Duration::from_nanos(left.max(1_000))));
-            match self.sock.recv(&mut self.buf) {
-                Ok(n) => {
-                    if let Verdict::Accepted(h, f) =
-                        self.rx.offer(&self.buf[..n.min(MAX_FRAME + 64)])
-                    {
-                        return Some((h, f));
-                    }
-                }
-                Err(e) if is_silence(&e) => {}
-                Err(_) => return None,
+            let n = poll::recv_until(&self.sock, &mut self.buf, until_ns).ok()??;
+            if let Verdict::Accepted(h, f) = self.rx.offer(&self.buf[..n.min(MAX_FRAME + 64)]) {
+                return Some((h, f));
             }
         }
     }
@@ -344,7 +321,7 @@ impl PlantBackend for NativeBridge {
             } else {
                 end
             };
-            match self.recv(Duration::from_nanos(until.saturating_sub(now))) {
+            match self.recv(until) {
                 Some((h, Frame::State(s))) if s.ack >= want => {
                     let mut x = self.merge.apply(&s, &omega);
                     x.header.tick = h.timestamp_us;

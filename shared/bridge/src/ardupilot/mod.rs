@@ -26,13 +26,17 @@
 //! (`out_of_order`, dropped); further behind, the physics was reset: counted in `resets`,
 //! the reply is used, and with `origin = "first-fix"` its position is the new origin.
 //! Anything that is not such a JSON object (not JSON, wrong types, a required field
-//! missing, a non-finite number) is counted `bad` and dropped.
+//! missing, a non-finite number) is counted `bad` and dropped. The reply is decoded
+//! without allocating ([`decode_state`], a strict JSON scanner in `reply.rs`), and every
+//! receive waits in one `ppoll` on the non-blocking socket.
 //!
 //! In lockstep each step waits for its reply, re-sending the same packet (same frame
 //! count, counted in `resent`) after each step timeout without one, and hands over to
 //! [`LinkWatch`] (STALE, LINK_LOST) once the link timeout has passed. In realtime a step
 //! takes the newest fresh reply that arrives within [`BridgeOptions::step_wait`] (the
-//! step timeout, at most half a period), and the next step's packet is the next attempt. At setup the bridge sends a disarmed packet (frame 1,
+//! step timeout, at most half a period; past the first fresh one it reads the replies
+//! already queued, at most [`DRAIN_MAX`]), and the next step's packet is the next
+//! attempt. At setup the bridge sends a disarmed packet (frame 1,
 //! re-sent every 100 ms, not counted in `resent`) until the physics answers, for at most
 //! the connect timeout: that answer is the initial state.
 //!
@@ -59,9 +63,11 @@
 //! the config's `[bridge] channels`, or let `motor_order` do it. A physics that numbers its rotors as the rig does
 //! (the RotorPy backend of the tests) takes the default identity channels.
 
-use super::{
-    check_config, recv_timed_out, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
-};
+mod reply;
+
+pub use reply::{decode_state, Attitude, DecodeError, JsonState};
+
+use super::{check_config, poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
 use quadrig::frames;
@@ -85,6 +91,9 @@ pub const LATE_WINDOW_PERIODS: f64 = 8.0;
 pub const GROUND_Z: f64 = 0.01;
 /// Speed (m/s) under which a vehicle at [`GROUND_Z`] or lower is on the ground.
 pub const GROUND_SPEED: f64 = 0.05;
+/// Datagrams a realtime step reads, at most, past the first fresh reply (the replies
+/// already queued); the rest waits for the next step.
+pub const DRAIN_MAX: usize = 16;
 /// How often setup re-sends its packet while waiting for the physics.
 const HANDSHAKE_RESEND: Duration = Duration::from_millis(100);
 
@@ -130,126 +139,6 @@ pub fn decode_servo(b: &[u8]) -> Option<ServoPacket> {
         frame_rate: u16_at(2)?,
         frame_count: u32::from_le_bytes(b.get(4..8)?.try_into().ok()?),
         pwm,
-    })
-}
-
-/// How the physics reports the attitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Attitude {
-    /// `attitude`: roll, pitch, yaw (aerospace ZYX Euler, FRD in NED), rad.
-    Euler([f64; 3]),
-    /// `quaternion`: w, x, y, z (FRD to NED).
-    Quaternion([f64; 4]),
-}
-
-/// One JSON reply, decoded (ArduPilot's frames and units).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JsonState {
-    /// Physics time, s.
-    pub timestamp: f64,
-    /// Body rates, FRD, rad/s.
-    pub gyro: [f64; 3],
-    /// Specific force, FRD, m/s^2.
-    pub accel_body: [f64; 3],
-    /// Position from the physics' origin, NED, m.
-    pub position: [f64; 3],
-    /// Velocity, NED, m/s.
-    pub velocity: [f64; 3],
-    /// Attitude.
-    pub attitude: Attitude,
-}
-
-/// Why a reply was dropped as bad.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum DecodeError {
-    /// Not a JSON object (or not UTF-8, or empty).
-    #[error("not a JSON object: {0}")]
-    Json(String),
-    /// A required field is absent.
-    #[error("required field `{0}` is missing")]
-    Missing(&'static str),
-    /// A field has the wrong type or length.
-    #[error("field `{0}` has the wrong type (numbers: one, or an array of 3; quaternion 4)")]
-    Type(&'static str),
-    /// A field holds a non-finite number (or one out of f64's range).
-    #[error("field `{0}` is not finite")]
-    NonFinite(&'static str),
-    /// The quaternion has zero norm.
-    #[error("field `quaternion` has zero norm")]
-    Quaternion,
-}
-
-fn number(v: Option<&serde_json::Value>, name: &'static str) -> Result<f64, DecodeError> {
-    let x = v
-        .ok_or(DecodeError::Missing(name))?
-        .as_f64()
-        .ok_or(DecodeError::Type(name))?;
-    if x.is_finite() {
-        Ok(x)
-    } else {
-        Err(DecodeError::NonFinite(name))
-    }
-}
-
-fn array<const N: usize>(
-    v: Option<&serde_json::Value>,
-    name: &'static str,
-) -> Result<[f64; N], DecodeError> {
-    let a = v
-        .ok_or(DecodeError::Missing(name))?
-        .as_array()
-        .ok_or(DecodeError::Type(name))?;
-    if a.len() != N {
-        return Err(DecodeError::Type(name));
-    }
-    let mut out = [0.0; N];
-    for (o, x) in out.iter_mut().zip(a) {
-        *o = number(Some(x), name)?;
-    }
-    Ok(out)
-}
-
-/// Decodes one reply datagram: a JSON object, with surrounding whitespace (ArduPilot's
-/// newlines); when the datagram holds several lines, the last one that is an object.
-pub fn decode_state(buf: &[u8]) -> Result<JsonState, DecodeError> {
-    let text = std::str::from_utf8(buf).map_err(|e| DecodeError::Json(e.to_string()))?;
-    let value: serde_json::Value = match serde_json::from_str(text.trim()) {
-        Ok(v) => v,
-        Err(e) => text
-            .lines()
-            .rev()
-            .map(str::trim)
-            .filter(|l| l.starts_with('{'))
-            .find_map(|l| serde_json::from_str(l).ok())
-            .ok_or_else(|| DecodeError::Json(e.to_string()))?,
-    };
-    let obj = value
-        .as_object()
-        .ok_or_else(|| DecodeError::Json("not an object".into()))?;
-    let imu = obj
-        .get("imu")
-        .ok_or(DecodeError::Missing("imu"))?
-        .as_object()
-        .ok_or(DecodeError::Type("imu"))?;
-    let attitude = match (obj.get("quaternion"), obj.get("attitude")) {
-        (Some(q), _) => {
-            let q = array::<4>(Some(q), "quaternion")?;
-            let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if n < 1e-9 {
-                return Err(DecodeError::Quaternion);
-            }
-            Attitude::Quaternion(q)
-        }
-        (None, Some(a)) => Attitude::Euler(array::<3>(Some(a), "attitude")?),
-        (None, None) => return Err(DecodeError::Missing("attitude")),
-    };
-    Ok(JsonState {
-        timestamp: number(obj.get("timestamp"), "timestamp")?,
-        gyro: array(imu.get("gyro"), "imu.gyro")?,
-        accel_body: array(imu.get("accel_body"), "imu.accel_body")?,
-        position: array(obj.get("position"), "position")?,
-        velocity: array(obj.get("velocity"), "velocity")?,
-        attitude,
     })
 }
 
@@ -450,23 +339,7 @@ impl ArdupilotBridge {
     /// Waits until `until_ns` for one datagram; `Ok(None)` on timeout. A refused
     /// datagram (ICMP port unreachable: the physics is not up) counts as silence.
     fn recv_until(&mut self, until_ns: u64) -> std::io::Result<Option<usize>> {
-        loop {
-            let now = now_ns();
-            if now >= until_ns || termination_requested() {
-                return Ok(None);
-            }
-            let left = Duration::from_nanos(until_ns - now).max(Duration::from_micros(50));
-            self.sock.set_read_timeout(Some(left))?;
-            match self.sock.recv(&mut self.buf) {
-                Ok(n) => return Ok(Some(n)),
-                Err(e)
-                    if recv_timed_out(&e) || e.kind() == std::io::ErrorKind::ConnectionRefused =>
-                {
-                    continue
-                }
-                Err(e) => return Err(e),
-            }
-        }
+        poll::recv_until(&self.sock, &mut self.buf, until_ns)
     }
 
     /// Judges the datagram of `n` bytes in the buffer: the state if it is a fresh reply
@@ -581,15 +454,18 @@ impl PlantBackend for ArdupilotBridge {
                     break;
                 }
             }
-            // Take anything newer already queued, without waiting.
+            // Take anything newer already queued, without waiting (the socket is
+            // non-blocking), at most DRAIN_MAX datagrams: a flood stays queued for the
+            // next step, whose receive reads it first.
             if got.is_some() {
-                self.sock.set_nonblocking(true).map_err(link)?;
-                while let Ok(n) = self.sock.recv(&mut self.buf) {
+                for _ in 0..DRAIN_MAX {
+                    let Ok(n) = self.sock.recv(&mut self.buf) else {
+                        break;
+                    };
                     if let Some(s) = self.accept(n, Some(motors)) {
                         got = Some(s);
                     }
                 }
-                self.sock.set_nonblocking(false).map_err(link)?;
             }
             return Ok(match got {
                 Some(s) => self.watch.fresh(now_ns(), s),

@@ -9,18 +9,27 @@
 //! HIL_STATE_QUATERNION (ground truth) with, by default, the body rates of the HIL_SENSOR
 //! of the same time (`[bridge] rates_from`).
 //!
+//! A step reads the link at most [`DRAIN_READS`] times (a flooding simulator cannot hold
+//! a step past its deadline; what is left is read by the next step) and waits between
+//! reads in one `ppoll` on the non-blocking socket.
+//!
 //! The pure parts are public for the tests: [`Framer`] (bytes to messages, counting what
-//! it drops), [`Assembler`] (messages to complete samples, counting repeats, reordering
-//! and resets) and [`to_plant_state`] (a sample to the rig's [`PlantState`]).
+//! it drops, in time linear in the bytes), [`Assembler`] (messages to complete samples,
+//! counting repeats, reordering and resets) and [`to_plant_state`] (a sample to the
+//! rig's [`PlantState`]).
+
+mod framer;
+
+pub use framer::{crc_x25, Framer};
 
 use super::{
-    check_config, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    check_config, poll, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
 };
-use mavlink::{MavHeader, MavlinkVersion, Message};
+use mavlink::MavHeader;
 use quadrig::bridge::{BridgeConfig, Origin, RatesFrom};
 use quadrig::config::RunConfig;
 use quadrig::frames::{self, Geodetic};
@@ -38,114 +47,14 @@ use std::time::{Duration, Instant};
 pub const HIL_STATE_QUATERNION_ID: u32 = 115;
 /// Largest buffered input before the framer gives up on it (a peer sending garbage).
 const MAX_BUFFER: usize = 1 << 16;
+/// Bytes one read from the link takes at most.
+const READ_CHUNK: usize = 4096;
+/// Reads from the link one step makes at most (datagrams, or chunks of at most
+/// [`READ_CHUNK`] bytes over TCP: 64 KiB a step).
+pub const DRAIN_READS: u32 = 16;
 /// A state whose time goes back by more than this is a simulator reset, us; less is a
 /// reordered state and is dropped.
 pub const RESET_BACKWARDS_US: u64 = 1_000_000;
-
-/// The MAVLink X.25 checksum (CRC-16/MCRF4XX) of `bytes`, continuing from `crc`.
-pub fn crc_x25(mut crc: u16, bytes: &[u8]) -> u16 {
-    for b in bytes {
-        let mut t = *b ^ (crc & 0xff) as u8;
-        t ^= t << 4;
-        let t = u16::from(t);
-        crc = (crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4);
-    }
-    crc
-}
-
-/// MAVLink 1 and 2 frames out of a byte stream. Whatever cannot be a valid frame (junk
-/// between frames, a bad checksum, an unknown message or a payload that does not parse)
-/// is dropped and counted in [`Framer::bad`].
-#[derive(Debug, Default)]
-pub struct Framer {
-    buf: Vec<u8>,
-    /// Frames (or runs of junk bytes) dropped as malformed.
-    pub bad: u64,
-    /// Frames decoded.
-    pub good: u64,
-}
-
-impl Framer {
-    /// An empty framer with its buffer allocated.
-    pub fn new() -> Self {
-        Framer {
-            buf: Vec::with_capacity(MAX_BUFFER),
-            ..Default::default()
-        }
-    }
-
-    /// Appends received bytes. A buffer that grows past 64 KiB without a frame is dropped
-    /// (counted bad).
-    pub fn push(&mut self, bytes: &[u8]) {
-        if self.buf.len() + bytes.len() > MAX_BUFFER {
-            self.buf.clear();
-            self.bad += 1;
-            if bytes.len() > MAX_BUFFER {
-                return;
-            }
-        }
-        self.buf.extend_from_slice(bytes);
-    }
-
-    /// Bytes waiting for the rest of a frame.
-    pub fn pending(&self) -> usize {
-        self.buf.len()
-    }
-
-    /// The next complete, valid message, `None` when more bytes are needed.
-    pub fn next_message(&mut self) -> Option<MavMessage> {
-        loop {
-            let start = self
-                .buf
-                .iter()
-                .position(|b| *b == mavlink::MAV_STX_V2 || *b == mavlink::MAV_STX)?;
-            if start > 0 {
-                self.buf.drain(..start);
-                self.bad += 1;
-            }
-            let (hdr, id, version) = match *self.buf.first()? {
-                mavlink::MAV_STX_V2 => {
-                    let h = self.buf.get(..10)?;
-                    (
-                        10,
-                        u32::from_le_bytes([h[7], h[8], h[9], 0]),
-                        MavlinkVersion::V2,
-                    )
-                }
-                _ => {
-                    let h = self.buf.get(..6)?;
-                    (6, u32::from(h[5]), MavlinkVersion::V1)
-                }
-            };
-            let len = usize::from(self.buf[1]);
-            let signed = version == MavlinkVersion::V2 && self.buf[2] & 1 != 0;
-            let total = hdr + len + 2 + if signed { 13 } else { 0 };
-            let frame = self.buf.get(..total)?;
-            let crc = crc_x25(
-                crc_x25(0xffff, &frame[1..hdr + len]),
-                &[MavMessage::extra_crc(id)],
-            );
-            let got = u16::from_le_bytes([frame[hdr + len], frame[hdr + len + 1]]);
-            let msg = if crc == got {
-                MavMessage::parse(version, id, &frame[hdr..hdr + len]).ok()
-            } else {
-                None
-            };
-            match msg {
-                Some(m) => {
-                    self.buf.drain(..total);
-                    self.good += 1;
-                    return Some(m);
-                }
-                None => {
-                    // Not a frame after all: resynchronise on the next marker.
-                    self.buf.drain(..1);
-                    self.bad += 1;
-                }
-            }
-        }
-    }
-}
 
 /// One complete sample from the simulator: the ground-truth state and the FRD gyro that
 /// goes with it (`None` when the body rates come from the state message).
@@ -174,6 +83,9 @@ pub struct Px4Counts {
     pub off_period: u64,
     /// Samples completed without the HIL_SENSOR of their time (the newest gyro held).
     pub gyro_held: u64,
+    /// Steps that used up their reads ([`DRAIN_READS`]) before a sample came: the
+    /// simulator sent faster than the rig reads; the rest was read the step after.
+    pub read_capped: u64,
 }
 
 /// Messages to samples: keeps the newest state and gyro, drops repeated and reordered
@@ -438,6 +350,8 @@ pub struct Px4Bridge {
     seq: u8,
     out: Vec<u8>,
     last_heartbeat: Option<Instant>,
+    /// Reads left in this step's budget ([`DRAIN_READS`]).
+    reads_left: u32,
 }
 
 impl Px4Bridge {
@@ -457,9 +371,7 @@ impl Px4Bridge {
         let remote = resolve(addr, hostport)?;
         let sock_err = socket_error(addr);
         let link = if udp {
-            let s = udp_to(addr, remote)?;
-            s.set_nonblocking(true).map_err(&sock_err)?;
-            Link::Udp(s)
+            Link::Udp(udp_to(addr, remote)?)
         } else {
             let start = Instant::now();
             let stream = loop {
@@ -501,6 +413,7 @@ impl Px4Bridge {
             seq: 0,
             out: Vec::with_capacity(512),
             last_heartbeat: None,
+            reads_left: DRAIN_READS,
         })
     }
 
@@ -590,18 +503,23 @@ impl Px4Bridge {
         }))
     }
 
-    /// Reads whatever the socket holds into the framer and the assembler, without
-    /// blocking.
+    /// Reads what the socket holds into the framer and the assembler, without blocking,
+    /// at most the reads left in this step's budget (`reads_left`): what a flooding peer
+    /// sends beyond it stays in the socket for the next step.
     fn drain(&mut self) -> Result<(), BackendError> {
-        let mut buf = [0u8; 4096];
-        while !self.closed {
+        let mut buf = [0u8; READ_CHUNK];
+        while !self.closed && self.reads_left > 0 {
             let r = match &mut self.link {
                 Link::Tcp(s) => s.read(&mut buf),
                 Link::Udp(s) => s.recv(&mut buf),
             };
             match r {
                 Ok(0) if matches!(self.link, Link::Tcp(_)) => self.close(),
-                Ok(n) => self.framer.push(&buf[..n]),
+                Ok(n) => {
+                    self.reads_left -= 1;
+                    self.framer.push(&buf[..n]);
+                    self.frames_in();
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e)
@@ -615,44 +533,47 @@ impl Px4Bridge {
                 Err(e) => return Err(BackendError::Link(format!("{}: {e}", self.addr))),
             }
         }
+        Ok(())
+    }
+
+    /// Every complete message in the framer, into the assembler.
+    fn frames_in(&mut self) {
         while let Some(m) = self.framer.next_message() {
             self.watch.stats.received += 1;
             self.asm.push(&m);
         }
-        Ok(())
     }
 
-    /// Waits until the socket is readable or `ns` pass.
-    fn wait_readable(&self, ns: u64) {
-        let mut p = libc::pollfd {
-            fd: self.link.fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: (ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: one valid pollfd and a valid timespec, both on the stack for the call.
-        unsafe {
-            libc::ppoll(&mut p, 1, &ts, std::ptr::null());
-        }
-    }
-
-    /// The next sample newer than the one answered, waiting at most `timeout`.
-    fn await_sample(&mut self, timeout: Duration) -> Result<Option<Sample>, BackendError> {
+    /// The next sample newer than the one answered, waiting at most `timeout`. A step
+    /// reads at most [`DRAIN_READS`] times: a peer that floods the link ends the wait
+    /// early, the step takes what it has and the next one reads on (counted in
+    /// `read_capped`). The wait for the first state (`first`, up to the connect timeout)
+    /// reads on in batches of [`DRAIN_READS`], checking its deadline between them.
+    fn await_sample(
+        &mut self,
+        timeout: Duration,
+        first: bool,
+    ) -> Result<Option<Sample>, BackendError> {
         let start = now_ns();
         let end = start.saturating_add(timeout.as_nanos() as u64);
+        self.reads_left = DRAIN_READS;
         loop {
             self.drain()?;
             if let Some(s) = self.asm.take(false) {
                 return Ok(Some(s));
             }
-            let now = now_ns();
-            if now >= end || self.closed || termination_requested() {
+            if self.reads_left == 0 && !first {
+                self.asm.counts.read_capped += 1;
                 return Ok(self.asm.take(true));
             }
-            self.wait_readable((end - now).min(5_000_000));
+            if now_ns() >= end || self.closed || termination_requested() {
+                return Ok(self.asm.take(true));
+            }
+            if self.reads_left == 0 {
+                self.reads_left = DRAIN_READS;
+            } else {
+                poll::wait_readable(self.link.fd(), end);
+            }
         }
     }
 }
@@ -683,7 +604,7 @@ impl PlantBackend for Px4Bridge {
             let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
             self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
         }
-        let sample = self.await_sample(timeout)?;
+        let sample = self.await_sample(timeout, cmd.is_none())?;
         let now = now_ns();
         let got = sample.and_then(|s| {
             let origin = *self
@@ -749,41 +670,8 @@ mod tests {
         }
     }
 
-    fn frame(msg: &MavMessage) -> Vec<u8> {
-        let mut v = Vec::new();
-        encode(&mut v, 7, msg);
-        v
-    }
-
     fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
-    }
-
-    #[test]
-    fn crc_matches_the_reference_check_value() {
-        // CRC-16/MCRF4XX of "123456789".
-        assert_eq!(crc_x25(0xffff, b"123456789"), 0x6f91);
-    }
-
-    #[test]
-    fn framer_decodes_split_frames_and_counts_junk() {
-        let f = frame(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
-        let mut fr = Framer::new();
-        fr.push(b"junk");
-        fr.push(&f[..5]);
-        assert!(fr.next_message().is_none());
-        fr.push(&f[5..]);
-        let m = fr.next_message().expect("a frame");
-        assert!(matches!(m, MavMessage::HIL_STATE_QUATERNION(s) if s.time_usec == 4000));
-        assert_eq!((fr.bad, fr.good), (1, 1));
-        let mut bad = f.clone();
-        let n = bad.len();
-        bad[n - 3] ^= 0x55;
-        fr.push(&bad);
-        fr.push(&f);
-        assert!(fr.next_message().is_some());
-        assert!(fr.bad >= 2, "{}", fr.bad);
-        assert_eq!(fr.pending(), 0);
     }
 
     #[test]
