@@ -31,17 +31,24 @@ struct Args {
     /// HOST:PORT (default 127.0.0.1:9100).
     #[arg(long, value_name = "ADDR")]
     peer: Option<String>,
-    /// Over a bridge: how long one step waits for a fresh state before it flies on with
-    /// the newest one held, in milliseconds, (0, 60000]; in realtime at most half a
-    /// period as well.
+    /// Over a bridge: how long a realtime step waits for a fresh state at most before it
+    /// flies on with the newest one held, in milliseconds, (0, 60000]; never past the
+    /// plant's slot (its deadline, less a margin for the publish). In lockstep a step
+    /// waits on to the link timeout (ArduPilot and native re-send after this long).
     #[arg(long, value_name = "MS", default_value_t = 20.0)]
     step_timeout_ms: f64,
+    /// Over a bridge in realtime: fly even when the far end's round trip, measured before
+    /// cycle 0, does not fit the plant's slot (refused otherwise): its states then come a
+    /// period late.
+    #[arg(long)]
+    accept_stale_steps: bool,
     /// Over a bridge: silence after which the link is lost, in milliseconds, (0, 60000].
     /// A lost link flags the state LINK_LOST (the mixer's failsafe engages) and, a few
     /// periods later, ends the run with an error naming the link.
     #[arg(long, value_name = "MS", default_value_t = 250.0)]
     link_timeout_ms: f64,
-    /// Over a bridge: how long to wait for the far end to connect or answer at setup, in
+    /// Over a bridge: how long to wait for the far end to connect or answer at setup, and
+    /// for its first state once the flight begins (the heartbeat goes on meanwhile), in
     /// seconds, (0, 86400].
     #[arg(long, value_name = "SEC", default_value_t = 30.0)]
     connect_timeout: f64,
@@ -70,6 +77,7 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
         step_timeout: millis("--step-timeout-ms", args.step_timeout_ms)?,
         link_timeout: millis("--link-timeout-ms", args.link_timeout_ms)?,
         connect_timeout: seconds_in("--connect-timeout", args.connect_timeout, 0.0, 86_400.0)?,
+        accept_stale: args.accept_stale_steps,
     };
     let o = args.shell.options()?;
     let mut backend = open(args.backend, args.peer.as_deref(), &o.config, &bridge)?;

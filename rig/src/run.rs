@@ -131,11 +131,18 @@ pub struct RunArgs {
     /// link [default: 250].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub link_timeout_ms: Option<f64>,
-    /// Over a bridge: how long one step waits for a fresh state before the plant flies on
-    /// with the newest one held, in ms, in (0, 60000]; in realtime at most half a period
-    /// as well [default: 20].
+    /// Over a bridge: how long a realtime step waits for a fresh state at most before the
+    /// plant flies on with the newest one held, in ms, in (0, 60000]; never past the
+    /// plant's slot. In lockstep a step waits on to the link timeout (ArduPilot and native
+    /// re-send after this long) [default: 20].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub step_timeout_ms: Option<f64>,
+    /// Over a bridge in realtime: fly even when the far end's round trip, measured before
+    /// cycle 0, does not fit the plant's slot (without it the run is refused, naming the
+    /// round trip and the rates and phases that would fit); its states then come a period
+    /// late.
+    #[arg(long)]
+    pub accept_stale_steps: bool,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
     /// 50 messages per second per channel, read through extra subscribers from a thread
@@ -497,6 +504,7 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         peer: a.plant_addr.clone(),
         link_timeout_ms: a.link_timeout_ms,
         step_timeout_ms: a.step_timeout_ms,
+        accept_stale_steps: a.accept_stale_steps,
         inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
         exit_after,
     };

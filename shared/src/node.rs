@@ -22,6 +22,60 @@ pub enum BackendError {
     /// No state arrived in time.
     #[error("plant backend timed out after {0} us")]
     Timeout(u64),
+    /// The far end's round trip, measured before the flight, does not fit the plant's
+    /// slot (the message names the round trip, the slot and what would fit).
+    #[error("{0}")]
+    TooSlow(String),
+    /// The flight was stopped while the backend waited for its far end.
+    #[error("stopped while waiting for the far end")]
+    Stopped,
+}
+
+/// What a plant backend is told when the flight starts: the mode and the plant's slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Flight {
+    /// Whether the rig's time advances only with the plant's (lockstep).
+    pub lockstep: bool,
+    /// Start epoch (cycle 0's plant slot), CLOCK_MONOTONIC ns.
+    pub t0_ns: u64,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// The controller's phase, ns: the plant's deadline, so the plant's slot.
+    pub phase_c_ns: u64,
+    /// The mixer's phase, ns.
+    pub phase_m_ns: u64,
+}
+
+impl Flight {
+    /// A lockstep flight of period `period_ns` with the default phases (tests, tools).
+    pub fn lockstep(period_ns: u64) -> Self {
+        Flight {
+            lockstep: true,
+            t0_ns: 0,
+            period_ns,
+            phase_c_ns: period_ns / 3,
+            phase_m_ns: period_ns * 2 / 3,
+        }
+    }
+
+    /// A realtime flight from `t0_ns` of period `period_ns` with the default phases.
+    pub fn realtime(t0_ns: u64, period_ns: u64) -> Self {
+        Flight {
+            lockstep: false,
+            t0_ns,
+            ..Flight::lockstep(period_ns)
+        }
+    }
+
+    /// The end of the plant's slot (its deadline) in the period that holds `now_ns`; the
+    /// first slot's end before the start epoch.
+    pub fn slot_end(&self, now_ns: u64) -> u64 {
+        let p = self.period_ns.max(1);
+        let k = now_ns.saturating_sub(self.t0_ns) / p;
+        self.t0_ns
+            .saturating_add(k.saturating_mul(p))
+            .saturating_add(self.phase_c_ns)
+    }
 }
 
 /// Whatever produces the plant's state each cycle: the built-in simulator
@@ -33,10 +87,17 @@ pub enum BackendError {
 /// flagged LINK_LOST as well (the shell then ends the run). Errors are for a link that
 /// cannot go on at all (a socket error).
 pub trait PlantBackend {
-    /// Called once when the flight starts, before cycle 0: `lockstep` says whether the
-    /// rig's time advances only with the plant's (a bridge tells its far end so).
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        let _ = lockstep;
+    /// Called once when the flight starts, after START and before cycle 0 (in realtime,
+    /// in the lead before the start epoch): `flight` is the mode and the plant's slot. A
+    /// bridge waits here for the far end's first state (up to its connect timeout),
+    /// calling `keepalive` at least every few milliseconds meanwhile (it keeps the
+    /// process's heartbeat going; `false` means stop waiting: the flight was stopped).
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        let _ = (flight, keepalive);
         Ok(())
     }
     /// Cycle `k`: at `k = 0` (`cmd` is `None`) report the initial state; afterwards apply
@@ -88,6 +149,27 @@ pub struct LinkStats {
     pub rtt_p99_us: u64,
     /// Longest round trip, us.
     pub rtt_max_us: u64,
+    /// Steps the far end flew without the rig's command for them, where the protocol
+    /// shows it (its step counter or time skipping, or its next state arriving before the
+    /// command went out).
+    #[serde(default)]
+    pub unanswered: u64,
+    /// Commands dropped as late: the far end had already sent a newer state (it flew the
+    /// step without them), so sending would have queued them behind.
+    #[serde(default)]
+    pub late_dropped: u64,
+    /// How long the far end took to send its first state after the flight began, us.
+    #[serde(default)]
+    pub first_state_us: u64,
+    /// Round trips timed before cycle 0 (the start-up check against the plant's slot).
+    #[serde(default)]
+    pub setup_rtt_count: u64,
+    /// Their median, us.
+    #[serde(default)]
+    pub setup_rtt_p50_us: u64,
+    /// Their 90th percentile, us.
+    #[serde(default)]
+    pub setup_rtt_p90_us: u64,
 }
 
 /// The simulated plant: RK4 over the airframe's dynamics with disturbances.

@@ -233,7 +233,8 @@ fn loopback_round_trip_against_the_rust_server() {
         ..Default::default()
     };
     let mut b = NativeBridge::connect(&addr, &cfg, &opts).expect("connect");
-    b.begin(true).expect("begin");
+    b.begin(&quadrig::node::Flight::lockstep(4_000_000), &mut || true)
+        .expect("begin");
     let mut sim = PlantNode::new(&cfg);
     let cmd = MotorCmd {
         omega: [400.0, 410.0, 420.0, 430.0],

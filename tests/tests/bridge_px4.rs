@@ -1,13 +1,15 @@
 //! The PX4 MAVLink bridge flown against RotorPy's PX4 vehicle
 //! (`rotorpy.vehicles.px4_multirotor.PX4Multirotor`, unchanged, driven by
-//! `tests/python/rotorpy_px4.py`): lockstep and realtime at 250 Hz, fixed point.
+//! `tests/python/rotorpy_px4.py`): lockstep and realtime at 250 Hz, fixed point; lockstep
+//! at 1 kHz (no step flies a stale command); a simulator slow to send its first state; a
+//! far end too slow for realtime refused before it flies.
 //!
 //! The airframe is the `rotorpy-hummingbird` preset: RotorPy's hummingbird parameters with
 //! its own rotor order, positions and spins, so RotorPy's rotor i is the rig's motor i
 //! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
 use quadrig_e2e::{
-    assert_link_lost, ci_python, free_tcp_port, rig_json, scratch, serial, spawn_rig, u,
+    assert_link_lost, ci_python, free_tcp_port, rig, rig_json, scratch, serial, spawn_rig, u,
     wait_output,
 };
 use std::io::Read;
@@ -18,10 +20,16 @@ use std::time::{Duration, Instant};
 const T: Duration = Duration::from_secs(180);
 
 fn driver(py: &Path, port: u16, seconds: f64, aero: bool) -> Child {
+    driver_with(py, port, seconds, aero, &["--rate", "250"])
+}
+
+/// The driver with its own options (`--rate` among them).
+fn driver_with(py: &Path, port: u16, seconds: f64, aero: bool, extra: &[&str]) -> Child {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/rotorpy_px4.py");
     Command::new(py)
         .arg(script)
-        .args(["--port", &port.to_string(), "--rate", "250"])
+        .args(["--port", &port.to_string()])
+        .args(extra)
         .args([
             "--seconds",
             &seconds.to_string(),
@@ -57,15 +65,19 @@ fn driver_report(mut child: Child, timeout: Duration) -> serde_json::Value {
 }
 
 fn common<'a>(out: &'a str, scenario: &'a str) -> Vec<&'a str> {
+    common_at(out, scenario, "250", "10")
+}
+
+fn common_at<'a>(out: &'a str, scenario: &'a str, rate: &'a str, secs: &'a str) -> Vec<&'a str> {
     vec![
         "--rate",
-        "250",
+        rate,
         "--scenario",
         scenario,
         "--airframe",
         "rotorpy-hummingbird",
         "--duration",
-        "10",
+        secs,
         "--json",
         "--out",
         out,
@@ -93,6 +105,23 @@ fn fly(
     scenario: &str,
     aero: bool,
 ) -> Option<(serde_json::Value, serde_json::Value, serde_json::Value)> {
+    let extra: &[&str] = if mode == "realtime" {
+        // RotorPy's step alone is longer than the plant's slot at 250 Hz here: without
+        // this the run is refused before it flies (see `a_far_end_too_slow_...`).
+        &["--accept-stale-steps"]
+    } else {
+        &[]
+    };
+    fly_with(mode, what, scenario, aero, extra)
+}
+
+fn fly_with(
+    mode: &str,
+    what: &str,
+    scenario: &str,
+    aero: bool,
+    extra: &[&str],
+) -> Option<(serde_json::Value, serde_json::Value, serde_json::Value)> {
     let py = ci_python(what)?;
     let _g = serial();
     let dir = scratch(what);
@@ -112,6 +141,7 @@ fn fly(
                 "--mode",
                 mode,
             ][..],
+            extra,
             &common(out, scenario),
         ]
         .concat(),
@@ -175,6 +205,9 @@ fn realtime_fixed_point_against_rotorpy_counts_missing_states() {
     let (fresh, missing) = (u(&link["fresh"]), u(&link["missing"]));
     assert_eq!(fresh + missing, 2501, "every cycle counted once: {link}");
     assert_eq!(u(&link["bad"]), 0, "{link}");
+    // The wait for the far end never runs past the plant's slot: the plant's misses stay
+    // within what the host itself shows.
+    judge_plant_misses(&run, "px4 realtime");
     // The far end is judged in the same run, as the host probe judges the host: RotorPy's
     // own compute per step (its wait for commands left out). When that alone takes more
     // than half the period (the most a realtime step waits for a state), the far end
@@ -288,4 +321,196 @@ fn killing_the_simulator_mid_flight_is_a_lost_link() {
     eprintln!("kill: failsafe at t = {t:.3} s, the run ended {took:?} after the kill; {link}");
     // The launcher ends the others after the plant; all of it well within seconds.
     assert!(took < Duration::from_secs(20), "took {took:?}");
+}
+
+/// The plant's deadline misses (a fraction of its cycles) are at most twice the host
+/// probe's late fraction plus 0.2 %, the bound the e2e timing tests hold the rig to: the
+/// probe measured in the same run, on the plant's CPU.
+fn judge_plant_misses(run: &serde_json::Value, what: &str) {
+    let host = &run["host"];
+    let late = host["late_fraction"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what}: no host probe in the report"));
+    let t = &run["timing"]["plant"];
+    let misses = u(&t["deadline_misses"]) as f64 / u(&t["cycles_planned"]).max(1) as f64;
+    let bound = 2.0 * late + 0.002;
+    eprintln!(
+        "{what}: plant misses {:.3} % against the host probe's late {:.3} % (bound {:.3} %)",
+        100.0 * misses,
+        100.0 * late,
+        100.0 * bound
+    );
+    assert!(
+        misses <= bound,
+        "{what}: plant misses {misses} > bound {bound}"
+    );
+}
+
+/// Lockstep at 1 kHz: one command per state. RotorPy takes one queued command per step;
+/// it reports the steps that flew a command answering an older state (queued behind) and
+/// the steps that got none within its 10 ms. No step may fly a stale command, and every
+/// step RotorPy flew without a command the rig counted (`unanswered`: it saw the newer
+/// state before its command went out, and dropped the command).
+#[test]
+fn lockstep_at_1khz_flies_no_stale_command() {
+    let what = "px4_lockstep_1khz";
+    let Some(py) = ci_python(what) else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch(what);
+    let out = dir.to_str().expect("utf-8 path");
+    let port = free_tcp_port();
+    let drv = driver_with(&py, port, 4.0, true, &["--rate", "1000"]);
+    let addr = format!("tcp:127.0.0.1:{port}");
+    let run = rig_json(
+        &[
+            &[
+                "run",
+                "--plant",
+                "px4-mavlink",
+                "--plant-addr",
+                &addr,
+                "--mode",
+                "lockstep",
+            ][..],
+            &common_at(out, "fixed-point", "1000", "4"),
+        ]
+        .concat(),
+        T,
+    );
+    let d = driver_report(drv, Duration::from_secs(30));
+    let link = &run["timing"]["plant"]["link"];
+    eprintln!("{what}: driver {d}; link {link}");
+    assert_eq!(u(&d["steps"]), 4001 + 8, "{d}");
+    assert_eq!(
+        u(&d["stale_commands"]),
+        0,
+        "steps flew a stale command: {d}; {link}"
+    );
+    assert!(
+        u(&link["unanswered"]) >= u(&d["missed_commands"]),
+        "RotorPy flew steps without a command the rig did not count: {d}; {link}"
+    );
+    assert_eq!(u(&link["fresh"]), 4001, "{link}");
+    assert_eq!(u(&link["missing"]), 0, "{link}");
+    // 4 s do not reach the target: the flight ends where `rig sim` ends, within 0.1 m.
+    let sim = rig_json(
+        &[&["sim"][..], &common_at(out, "fixed-point", "1000", "4")].concat(),
+        T,
+    );
+    let (e, e_sim) = (
+        pos_error(metrics(&run), [10.0, 5.0, 3.0]),
+        pos_error(metrics(&sim), [10.0, 5.0, 3.0]),
+    );
+    assert!(
+        (e - e_sim).abs() < 0.1,
+        "final position error {e} m against rig sim {e_sim} m"
+    );
+}
+
+/// A simulator that holds its first state 3 s after the rig's HEARTBEAT (longer than the
+/// launcher's hang bound, 1 s in lockstep): the plant's heartbeat goes on while it
+/// waits, the flight runs to its end with no fault, and the report says how long the
+/// first state took.
+#[test]
+fn a_simulator_slow_to_send_its_first_state_flies_to_the_end() {
+    let what = "px4_first_state_3s";
+    let Some(py) = ci_python(what) else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch(what);
+    let out = dir.to_str().expect("utf-8 path");
+    let port = free_tcp_port();
+    let drv = driver_with(
+        &py,
+        port,
+        2.0,
+        true,
+        &["--rate", "250", "--first-state-delay", "3"],
+    );
+    let addr = format!("tcp:127.0.0.1:{port}");
+    let run = rig_json(
+        &[
+            &[
+                "run",
+                "--plant",
+                "px4-mavlink",
+                "--plant-addr",
+                &addr,
+                "--mode",
+                "lockstep",
+            ][..],
+            &common_at(out, "fixed-point", "250", "2"),
+        ]
+        .concat(),
+        T,
+    );
+    let d = driver_report(drv, Duration::from_secs(30));
+    let link = &run["timing"]["plant"]["link"];
+    eprintln!("{what}: driver {d}; link {link}; faults {}", run["faults"]);
+    assert!(
+        run["faults"].as_array().is_none_or(|f| f.is_empty()),
+        "{}",
+        run["faults"]
+    );
+    assert_eq!(u(&link["fresh"]), 501, "{link}");
+    let first = u(&link["first_state_us"]);
+    assert!(
+        (2_900_000..20_000_000).contains(&first),
+        "first_state_us {first}"
+    );
+}
+
+/// Realtime at 1 kHz against RotorPy, whose own step takes milliseconds: its round trip,
+/// timed before cycle 0, does not fit the plant's slot (333 us), and the run is refused
+/// before it flies, naming the round trip, the slot and the rate that would fit.
+#[test]
+fn a_far_end_too_slow_for_the_slot_is_refused_before_it_flies() {
+    let what = "px4_refused";
+    let Some(py) = ci_python(what) else {
+        return;
+    };
+    let _g = serial();
+    let dir = scratch(what);
+    let out = dir.to_str().expect("utf-8 path");
+    let port = free_tcp_port();
+    let drv = driver_with(
+        &py,
+        port,
+        2.0,
+        true,
+        &["--rate", "1000", "--idle-exit", "1"],
+    );
+    let addr = format!("tcp:127.0.0.1:{port}");
+    let o = rig(
+        &[
+            &[
+                "run",
+                "--plant",
+                "px4-mavlink",
+                "--plant-addr",
+                &addr,
+                "--mode",
+                "realtime",
+            ][..],
+            &common_at(out, "fixed-point", "1000", "2"),
+        ]
+        .concat(),
+        T,
+    );
+    let d = driver_report(drv, Duration::from_secs(30));
+    eprintln!("{what}: exit {:?}; driver {d}; stderr {}", o.code, o.stderr);
+    assert_ne!(o.code, Some(0), "the run flew: {}", o.stdout);
+    let all = format!("{}{}", o.stdout, o.stderr);
+    for s in [
+        "round trip p90",
+        "plant's slot 0.33 ms",
+        "1000 Hz",
+        "Fits at <=",
+        "--accept-stale-steps",
+    ] {
+        assert!(all.contains(s), "`{s}` not in the output: {all}");
+    }
 }

@@ -322,6 +322,7 @@ pub fn report() -> RunReport {
             cycles: 120,
             restarted_pid: None,
             rejoined_at_s: None,
+            ended_run: false,
         }],
         not_run: NotRunReport {
             plant: Some(NotRun::default()),

@@ -65,6 +65,8 @@ pub(super) struct ProcArgs {
     pub link_timeout_ms: Option<f64>,
     /// The bridge's step timeout, ms.
     pub step_timeout_ms: Option<f64>,
+    /// The bridge flies a far end whose round trip does not fit the plant's slot.
+    pub accept_stale_steps: bool,
     /// Diagnostic: the process that sleeps `.1` us in every `.2`-th cycle.
     pub inject: Option<(Role, u64, u64)>,
     /// Diagnostic: the process that exits after `.1` cycles.
@@ -85,7 +87,8 @@ impl ProcArgs {
             "--sched".into(),
             if self.fifo { "fifo" } else { "other" }.into(),
             "--input-timeout".into(),
-            "5".into(),
+            // Behind a bridge the first state may take the plant's connect timeout (30 s).
+            if self.backend == "sim" { "5" } else { "35" }.into(),
         ];
         if let Some(pr) = self.prio[i] {
             args.extend(["--prio".into(), pr.to_string()]);
@@ -100,6 +103,9 @@ impl ProcArgs {
             }
             if let Some(t) = self.step_timeout_ms {
                 args.extend(["--step-timeout-ms".into(), t.to_string()]);
+            }
+            if self.accept_stale_steps {
+                args.push("--accept-stale-steps".into());
             }
         }
         if let Some(c) = self.cpus[i] {
@@ -329,6 +335,7 @@ mod tests {
             peer: Some("127.0.0.1:9100".into()),
             link_timeout_ms: Some(250.0),
             step_timeout_ms: None,
+            accept_stale_steps: false,
             inject: Some((Role::Ctrl, 500, 7)),
             exit_after: Some((Role::Mixer, 300)),
         }

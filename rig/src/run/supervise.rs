@@ -70,6 +70,11 @@ pub struct Fault {
     pub restarted_pid: Option<u32>,
     /// When the restarted process accepted START, seconds after the start epoch.
     pub rejoined_at_s: Option<f64>,
+    /// Whether its loss ended the run (a lost plant, whose state nothing stands in for,
+    /// or any loss in lockstep, where the others wait for it) rather than a failsafe
+    /// holding.
+    #[serde(default)]
+    pub ended_run: bool,
 }
 
 impl Fault {
@@ -93,6 +98,7 @@ impl Fault {
         match (self.restarted_pid, self.rejoined_at_s) {
             (Some(p), Some(t)) => s += &format!("; restarted as pid {p}, rejoined at t = {t:.3} s"),
             (Some(p), None) => s += &format!("; restarted as pid {p}, never rejoined"),
+            _ if self.ended_run => s += "; the run ended (nothing stands in for it)",
             _ => s += "; not restarted, its failsafe held",
         }
         s
@@ -223,6 +229,7 @@ fn watch(
                 cycles: p.status.map_or(0, |s| s.cycles),
                 restarted_pid: None,
                 rejoined_at_s: None,
+                ended_run: p.role == Role::Plant || mode == Mode::Lockstep,
             };
             let summary = fault.line();
             faults.push(fault);
@@ -346,5 +353,33 @@ impl FlightView {
             pos: None,
             pos_ref: None,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lost_plant_ends_the_run_and_says_so() {
+        let mut f = Fault {
+            process: "plant-proc".into(),
+            pid: 7,
+            kind: "hung".into(),
+            detail: "no heartbeat for 120 ms, bound 100 ms; killed".into(),
+            at_s: 0.5,
+            cycles: 3,
+            restarted_pid: None,
+            rejoined_at_s: None,
+            ended_run: true,
+        };
+        let l = f.line();
+        assert!(
+            l.ends_with("; the run ended (nothing stands in for it)"),
+            "{l}"
+        );
+        assert!(!l.contains("failsafe"), "{l}");
+        f.ended_run = false;
+        assert!(f.line().ends_with("its failsafe held"));
     }
 }

@@ -16,7 +16,7 @@ mod poll;
 pub mod px4;
 
 use quadrig::config::RunConfig;
-use quadrig::node::{LinkStats, PlantBackend, PlantNode};
+use quadrig::node::{Flight, LinkStats, PlantBackend, PlantNode};
 use quadrig_msg::{flags, PlantState};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::Duration;
@@ -73,25 +73,50 @@ impl BackendKind {
 /// How a bridge treats its link.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BridgeOptions {
-    /// How long one step waits for a fresh state before it uses the newest one held (and,
-    /// in ArduPilot's protocol, re-sends).
+    /// How long a realtime step waits for a fresh state at most (besides the end of the
+    /// plant's slot); in lockstep, how long ArduPilot's and the native bridge wait before
+    /// they re-send.
     pub step_timeout: Duration,
     /// Silence after which the link is lost (LINK_LOST).
     pub link_timeout: Duration,
-    /// How long setup waits for the far end to connect or answer.
+    /// How long setup waits for the far end to connect or answer, and the flight's start
+    /// for its first state.
     pub connect_timeout: Duration,
+    /// Fly in realtime even when the far end's round trip, measured before cycle 0, does
+    /// not fit the plant's slot (its states then come a period late: stale steps).
+    pub accept_stale: bool,
+}
+
+/// The round trips timed before cycle 0 (the start-up check against the plant's slot).
+pub const SETUP_EXCHANGES: usize = 8;
+
+/// The time kept at the end of the plant's slot for its publish, ns: a quarter of the
+/// slot, at most 100 us.
+pub fn publish_margin_ns(slot_ns: u64) -> u64 {
+    (slot_ns / 4).min(100_000)
 }
 
 impl BridgeOptions {
-    /// How long a step waits for its fresh state: the step timeout in lockstep; in
-    /// realtime at most half a period as well, so that a late state costs the step its
-    /// freshness, not the plant its deadline.
-    pub fn step_wait(&self, lockstep: bool, period: Duration) -> Duration {
-        if lockstep {
-            self.step_timeout
-        } else {
-            self.step_timeout.min(period / 2)
+    /// When a step that sent its command at `sent_ns` stops waiting for its fresh state.
+    /// In realtime: after the step timeout or at the end of the plant's slot less
+    /// [`publish_margin_ns`], whichever comes first, so that a late state costs the step
+    /// its freshness and never the plant its deadline. In lockstep a step is never
+    /// answered twice: it waits on until the link timeout (`lost`: the link is lost
+    /// already, the step timeout), and the failsafe takes over after that.
+    pub fn step_until(&self, flight: &Flight, sent_ns: u64, lost: bool) -> u64 {
+        let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        if flight.lockstep {
+            let wait = if lost {
+                self.step_timeout
+            } else {
+                self.link_timeout
+            };
+            return sent_ns.saturating_add(ns(wait));
         }
+        let slot_end = flight
+            .slot_end(sent_ns)
+            .saturating_sub(publish_margin_ns(flight.phase_c_ns));
+        sent_ns.saturating_add(ns(self.step_timeout)).min(slot_end)
     }
 }
 
@@ -101,10 +126,86 @@ impl Default for BridgeOptions {
             step_timeout: Duration::from_millis(20),
             link_timeout: Duration::from_millis(250),
             connect_timeout: Duration::from_secs(30),
+            accept_stale: false,
         }
     }
 }
 
+/// The round trips timed before cycle 0, us.
+#[derive(Debug, Clone, Default)]
+pub struct SetupRtt {
+    us: Vec<u64>,
+}
+
+impl SetupRtt {
+    /// One round trip of `us`.
+    pub fn push(&mut self, us: u64) {
+        self.us.push(us);
+    }
+
+    /// The count, median and 90th percentile (nearest rank), us; zeros with none.
+    pub fn summary(&self) -> (u64, u64, u64) {
+        let mut v = self.us.clone();
+        v.sort_unstable();
+        let at = |q: f64| {
+            if v.is_empty() {
+                0
+            } else {
+                v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+            }
+        };
+        (v.len() as u64, at(0.5), at(0.9))
+    }
+
+    /// Writes the summary into `stats`.
+    pub fn report(&self, stats: &mut LinkStats) {
+        let (n, p50, p90) = self.summary();
+        stats.setup_rtt_count = n;
+        stats.setup_rtt_p50_us = p50;
+        stats.setup_rtt_p90_us = p90;
+    }
+}
+
+/// Whether a far end whose round trip before cycle 0 was `p50_us` / `p90_us` fits the
+/// plant's slot of `flight` (what is left of it after the publish margin). Always in
+/// lockstep, where the rig waits for the far end. Else the message names the round trip,
+/// the slot, and the rate and phases that would fit.
+pub fn check_round_trip(
+    backend: &str,
+    flight: &Flight,
+    p50_us: u64,
+    p90_us: u64,
+) -> Result<(), String> {
+    let slot = flight.phase_c_ns;
+    let fits = slot.saturating_sub(publish_margin_ns(slot)) / 1000;
+    if flight.lockstep || p90_us <= fits {
+        return Ok(());
+    }
+    let rate = 1e9 / flight.period_ns.max(1) as f64;
+    // With the default phases the slot is T/3 and the margin at most 100 us.
+    let need_ns = (p90_us + 1) * 1000 + 100_000;
+    let max_hz = (1e9 / (3 * need_ns) as f64).floor();
+    let mut msg = format!(
+        "{backend}: round trip p90 {:.2} ms (p50 {:.2} ms, measured before cycle 0) > the \
+         plant's slot {:.2} ms ({:.2} ms after the publish margin) at {rate:.0} Hz: every \
+         realtime step would fly a state a period old. Fits at <= {max_hz:.0} Hz with the \
+         default phases",
+        p90_us as f64 / 1e3,
+        p50_us as f64 / 1e3,
+        slot as f64 / 1e6,
+        fits as f64 / 1e3,
+    );
+    let period = flight.period_ns;
+    let c = need_ns.div_ceil(1000);
+    let c_ns = c * 1000;
+    // The controller and the mixer keep a slot of at least 10 % of the period each.
+    if c_ns + period / 5 <= period {
+        let m = (c_ns + (period - c_ns) / 2).div_ceil(1000);
+        msg += &format!(", or at {rate:.0} Hz with --phases {c}us,{m}us");
+    }
+    msg += "; --accept-stale-steps flies it anyway";
+    Err(msg)
+}
 /// Setting up a bridge failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BridgeSetupError {
@@ -316,12 +417,49 @@ mod tests {
     use super::*;
 
     #[test]
-    fn realtime_waits_at_most_half_a_period() {
+    fn realtime_waits_within_the_plants_slot_and_lockstep_until_the_link_timeout() {
         let o = BridgeOptions::default();
-        let p = Duration::from_millis(4);
-        assert_eq!(o.step_wait(true, p), o.step_timeout);
-        assert_eq!(o.step_wait(false, p), Duration::from_millis(2));
-        assert_eq!(o.step_wait(false, Duration::from_secs(1)), o.step_timeout);
+        // 1 kHz from t0 = 10 ms: the plant's slot is [t0 + kT, t0 + kT + 333 us).
+        let f = Flight::realtime(10_000_000, 1_000_000);
+        let margin = publish_margin_ns(f.phase_c_ns);
+        assert_eq!(margin, 83_333);
+        // Sent 50 us into cycle 3's slot: waits to its end less the margin.
+        let sent = 13_050_000;
+        assert_eq!(o.step_until(&f, sent, false), 13_333_333 - margin);
+        // Sent past the slot: no wait at all.
+        assert!(o.step_until(&f, 13_400_000, false) <= 13_400_000);
+        // At 1 Hz the step timeout bounds it.
+        let slow = Flight::realtime(0, 1_000_000_000);
+        assert_eq!(o.step_until(&slow, 5, false), 5 + 20_000_000);
+        let l = Flight::lockstep(1_000_000);
+        assert_eq!(o.step_until(&l, 7, false), 7 + 250_000_000);
+        assert_eq!(o.step_until(&l, 7, true), 7 + 20_000_000);
+    }
+
+    #[test]
+    fn a_round_trip_longer_than_the_slot_is_refused_naming_what_fits() {
+        let f = Flight::realtime(0, 1_000_000);
+        assert!(check_round_trip("px4", &f, 100, 200).is_ok());
+        let e = check_round_trip("px4", &f, 1500, 1900).unwrap_err();
+        for s in [
+            "p90 1.90 ms",
+            "slot 0.33 ms",
+            "1000 Hz",
+            "<= 166 Hz",
+            "--accept-stale-steps",
+        ] {
+            assert!(e.contains(s), "`{s}` not in {e}");
+        }
+        // 1.9 ms does not leave the others a tenth of a 1 ms period each: no phases offered.
+        assert!(!e.contains("--phases"), "{e}");
+        let e = check_round_trip("px4", &Flight::realtime(0, 4_000_000), 900, 1500).unwrap_err();
+        assert!(e.contains("--phases 1601us,2801us"), "{e}");
+        assert!(check_round_trip("px4", &Flight::lockstep(1_000_000), 9000, 9000).is_ok());
+        let mut r = SetupRtt::default();
+        for us in [5, 1, 4, 2, 3, 9, 8, 7, 6, 10] {
+            r.push(us);
+        }
+        assert_eq!(r.summary(), (10, 5, 9));
     }
 
     #[test]

@@ -10,8 +10,8 @@
 mod common;
 
 use common::{
-    ardupilot_physics, command, config, frame_bytes, hil_sensor, hil_state, options, px4_simulator,
-    python_reply,
+    ardupilot_physics, command, config, frame_bytes, hil_sensor, hil_state, on_grid, options,
+    px4_simulator, python_reply,
 };
 use quadrig::bridge::RatesFrom;
 use quadrig::frames::Geodetic;
@@ -238,14 +238,17 @@ const STEP: Duration = Duration::from_millis(20);
 /// Steps `bridge` `warm` times, then counts the allocations of `steps` more; cycle 0
 /// (no command) first, as the plant loop does.
 fn steps_allocate(bridge: &mut dyn PlantBackend, lockstep: bool, warm: u64, steps: u64) -> u64 {
-    bridge.begin(lockstep).expect("begin");
+    let f = common::begin(bridge, lockstep);
+    on_grid(&f, 0);
     bridge.step(None).expect("cycle 0");
     for k in 0..warm {
+        on_grid(&f, k + 1);
         bridge.step(Some(&command(k))).expect("warm-up step");
     }
     let (fresh, n) = count(|| {
         let mut fresh = 0u64;
         for k in 0..steps {
+            on_grid(&f, warm + 1 + k);
             let s = bridge.step(Some(&command(k))).expect("step");
             fresh += u64::from(s.flags & quadrig_msg::flags::STALE == 0);
         }

@@ -22,7 +22,7 @@ fn ardupilot_realtime_drain_is_bounded() {
         &options(Duration::from_millis(20)),
     )
     .expect("the physics answers");
-    b.begin(false).expect("begin");
+    common::begin(&mut b, false);
     b.step(None).expect("cycle 0");
     let dup = |b: &ArdupilotBridge| b.link().expect("link").duplicate;
     let before = dup(&b);
@@ -57,7 +57,7 @@ fn px4_reads_per_step_are_bounded() {
         &options(Duration::from_secs(5)),
     )
     .expect("connect");
-    b.begin(true).expect("begin");
+    common::begin(&mut b, true);
     let s = b.step(None).expect("cycle 0");
     assert_eq!(s.flags & flags::STALE, 0, "the first state came");
     let t0 = std::time::Instant::now();

@@ -67,12 +67,15 @@ mod reply;
 
 pub use reply::{decode_state, Attitude, DecodeError, JsonState};
 
-use super::{check_config, poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{
+    check_config, check_round_trip, poll, resolve, udp_to, BridgeOptions, BridgeSetupError,
+    LinkWatch, SetupRtt, SETUP_EXCHANGES,
+};
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
 use quadrig::frames;
 use quadrig::model::Airframe;
-use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig::node::{BackendError, Flight, LinkStats, PlantBackend};
 use quadrig_msg::{flags, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
@@ -249,9 +252,13 @@ pub struct ArdupilotBridge {
     opts: BridgeOptions,
     step_timeout: Duration,
     link_timeout: Duration,
-    lockstep: bool,
+    flight: Flight,
     frame_count: u32,
     last_ts: Option<f64>,
+    setup: SetupRtt,
+    first_state_us: u64,
+    /// Steps the physics flew without the rig's packet (its timestamps skipping).
+    unanswered: u64,
     origin: Option<[f64; 3]>,
     initial: Option<PlantState>,
     watch: LinkWatch,
@@ -280,9 +287,12 @@ impl ArdupilotBridge {
             opts: *opts,
             step_timeout: opts.step_timeout,
             link_timeout: opts.link_timeout,
-            lockstep: true,
+            flight: Flight::lockstep((cfg.sim.period() * 1e9).round() as u64),
             frame_count: 0,
             last_ts: None,
+            setup: SetupRtt::default(),
+            first_state_us: 0,
+            unanswered: 0,
             origin: None,
             initial: None,
             watch: LinkWatch::new(opts.link_timeout),
@@ -317,6 +327,7 @@ impl ArdupilotBridge {
             {
                 if let Some(s) = self.accept(n, None) {
                     self.initial = Some(s);
+                    self.first_state_us = now_ns().saturating_sub(start) / 1000;
                     return Ok(());
                 }
             }
@@ -403,9 +414,48 @@ fn dur_ns(d: Duration) -> u64 {
 }
 
 impl PlantBackend for ArdupilotBridge {
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        self.lockstep = lockstep;
-        Ok(())
+    /// Times [`SETUP_EXCHANGES`] round trips of a disarmed packet (each a new frame: the
+    /// physics steps, its motors off); in realtime a round trip (p90) longer than the
+    /// plant's slot is refused unless stale steps are accepted.
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        self.flight = *flight;
+        let link = |e: std::io::Error| BackendError::Link(e.to_string());
+        for _ in 0..SETUP_EXCHANGES {
+            if !keepalive() {
+                return Err(BackendError::Stopped);
+            }
+            self.frame_count = self.frame_count.wrapping_add(1);
+            let pkt = self.disarmed_packet();
+            let sent = now_ns();
+            if self.sock.send(&pkt).is_ok() {
+                self.watch.stats.sent += 1;
+            }
+            let until = sent.saturating_add(dur_ns(self.link_timeout));
+            let mut got = None;
+            while let Some(n) = self.recv_until(until).map_err(link)? {
+                if let Some(s) = self.accept(n, None) {
+                    got = Some(s);
+                    break;
+                }
+            }
+            let Some(s) = got else { break };
+            self.setup
+                .push((now_ns().saturating_sub(sent) / 1000).max(1));
+            self.initial = Some(s);
+        }
+        let (_, p50, p90) = self.setup.summary();
+        match check_round_trip("ardupilot-json", flight, p50, p90) {
+            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
@@ -417,6 +467,7 @@ impl PlantBackend for ArdupilotBridge {
             }
             return Ok(self.watch.missing(start, start));
         };
+        let lockstep = self.flight.lockstep;
         self.frame_count = self.frame_count.wrapping_add(1);
         let motors = self.motors_of(Some(cmd));
         let pkt = encode_servo(&servo_of(
@@ -435,18 +486,15 @@ impl PlantBackend for ArdupilotBridge {
             }
         };
         send(self)?;
-        if self.lockstep {
+        if lockstep {
             // Timed round trips: in lockstep the next fresh state answers this command.
             self.watch.sent(now_ns());
         } else {
             self.watch.stats.sent += 1;
         }
         let step_ns = dur_ns(self.step_timeout);
-        if !self.lockstep {
-            let wait = self
-                .opts
-                .step_wait(false, Duration::from_secs_f64(self.period.max(0.0)));
-            let until = start.saturating_add(dur_ns(wait));
+        if !lockstep {
+            let until = self.opts.step_until(&self.flight, now_ns(), false);
             let mut got = None;
             while let Some(n) = self.recv_until(until).map_err(link)? {
                 if let Some(s) = self.accept(n, Some(motors)) {
@@ -478,7 +526,14 @@ impl PlantBackend for ArdupilotBridge {
             let until = resend_at.min(give_up);
             match self.recv_until(until).map_err(link)? {
                 Some(n) => {
+                    let before = self.last_ts;
                     if let Some(s) = self.accept(n, Some(motors)) {
+                        if let (Some(a), Some(b)) = (before, self.last_ts) {
+                            let steps = ((b - a) / self.period).round();
+                            if steps > 1.0 && steps.is_finite() {
+                                self.unanswered += steps as u64 - 1;
+                            }
+                        }
                         return Ok(self.watch.fresh(now_ns(), s));
                     }
                 }
@@ -505,7 +560,11 @@ impl PlantBackend for ArdupilotBridge {
     }
 
     fn link(&self) -> Option<LinkStats> {
-        Some(self.watch.report())
+        let mut s = self.watch.report();
+        s.unanswered = self.unanswered;
+        s.first_state_us = self.first_state_us;
+        self.setup.report(&mut s);
+        Some(s)
     }
 
     fn describe(&self) -> String {

@@ -15,17 +15,19 @@ pub mod wire;
 
 pub use serve::serve;
 
-use super::{poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch};
+use super::{
+    check_round_trip, poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch, SetupRtt,
+    SETUP_EXCHANGES,
+};
 use quadrig::bridge::BridgeConfig;
 use quadrig::config::RunConfig;
 use quadrig::frames;
 use quadrig::model::Airframe;
-use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig::node::{BackendError, Flight, LinkStats, PlantBackend};
 use quadrig_msg::{flags, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
 use std::net::{SocketAddr, UdpSocket};
-use std::time::Duration;
 use wire::{cmd_flags, mask, Command, Frame, Header, Hello, Receiver, State, Verdict, MAX_FRAME};
 
 /// The fields the controller needs: position, velocity, attitude, rates.
@@ -136,7 +138,7 @@ pub struct NativeBridge {
     sock: UdpSocket,
     remote: SocketAddr,
     opts: BridgeOptions,
-    lockstep: bool,
+    flight: Flight,
     session: u32,
     seq: u64,
     period_us: u32,
@@ -149,6 +151,8 @@ pub struct NativeBridge {
     since_ns: Option<u64>,
     sent: u64,
     resent: u64,
+    setup: SetupRtt,
+    first_state_us: u64,
     tx: [u8; MAX_FRAME],
     buf: [u8; MAX_FRAME + 64],
 }
@@ -175,7 +179,7 @@ impl NativeBridge {
             sock,
             remote,
             opts: *opts,
-            lockstep: true,
+            flight: Flight::lockstep(period_ns),
             session,
             seq: 0,
             period_us: u32::try_from(period_ns / 1000).unwrap_or(u32::MAX),
@@ -188,6 +192,8 @@ impl NativeBridge {
             since_ns: None,
             sent: 0,
             resent: 0,
+            setup: SetupRtt::default(),
+            first_state_us: 0,
             tx: [0; MAX_FRAME],
             buf: [0; MAX_FRAME + 64],
         };
@@ -259,21 +265,75 @@ impl NativeBridge {
 }
 
 impl PlantBackend for NativeBridge {
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        self.lockstep = lockstep;
-        Ok(())
+    /// Times [`SETUP_EXCHANGES`] round trips of an INITIAL command (the vehicle reports
+    /// its state without stepping); the first answer is the first state. In realtime a
+    /// round trip (p90) longer than the plant's slot is refused unless stale steps are
+    /// accepted.
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        self.flight = *flight;
+        let begun = now_ns();
+        let frame = Frame::Command(Command {
+            flags: cmd_flags::INITIAL
+                | if flight.lockstep {
+                    cmd_flags::LOCKSTEP
+                } else {
+                    0
+                },
+            period_us: self.period_us,
+            omega: [0.0; 4],
+            fractions: [0.0; 16],
+        });
+        for _ in 0..SETUP_EXCHANGES {
+            if !keepalive() {
+                return Err(BackendError::Stopped);
+            }
+            self.seq += 1;
+            let want = self.seq;
+            let sent = now_ns();
+            self.send(&frame);
+            let until = sent.saturating_add(self.opts.link_timeout.as_nanos() as u64);
+            let answered = loop {
+                match self.recv(until) {
+                    Some((_, Frame::State(s))) if s.ack >= want => break true,
+                    Some(_) => {}
+                    None => break false,
+                }
+            };
+            if !answered {
+                break;
+            }
+            let now = now_ns();
+            if self.setup.summary().0 == 0 {
+                self.first_state_us = now.saturating_sub(begun) / 1000;
+            }
+            self.setup.push((now.saturating_sub(sent) / 1000).max(1));
+        }
+        let (_, p50, p90) = self.setup.summary();
+        match check_round_trip("native", flight, p50, p90) {
+            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
         let start = now_ns();
         let since = *self.since_ns.get_or_insert(start);
+        let lockstep = self.flight.lockstep;
         let armed = cmd.is_some_and(|c| c.flags & flags::CMD_EXPIRED == 0);
         let omega = match cmd {
             Some(c) if armed => c.omega,
             _ => [0.0; 4],
         };
         let mut f = if armed { cmd_flags::ARMED } else { 0 };
-        if self.lockstep {
+        if lockstep {
             f |= cmd_flags::LOCKSTEP;
         }
         if cmd.is_none() {
@@ -295,15 +355,16 @@ impl PlantBackend for NativeBridge {
         self.seq += 1;
         let want = self.seq;
         self.send(&frame);
-        if self.lockstep {
+        if lockstep {
             // Timed in lockstep only, where the awaited state answers this command.
             self.watch.sent(start);
         }
-        let period = Duration::from_micros(u64::from(self.period_us));
-        let step_ns = self.opts.step_wait(self.lockstep, period).as_nanos() as u64;
-        let end = start.saturating_add(step_ns);
-        // Lockstep re-sends the command (same seq) four times per step timeout.
-        let resend_every = (step_ns / 4).max(1_000_000);
+        // Realtime: within the plant's slot; lockstep: on to the link timeout, re-sending
+        // the command (same seq) four times per step timeout.
+        let end = self
+            .opts
+            .step_until(&self.flight, now_ns(), self.watch.is_lost());
+        let resend_every = (self.opts.step_timeout.as_nanos() as u64 / 4).max(1_000_000);
         let mut next_resend = start.saturating_add(resend_every);
         let mut late: Option<(Header, State)> = None;
         loop {
@@ -311,16 +372,12 @@ impl PlantBackend for NativeBridge {
             if now >= end || termination_requested() {
                 break;
             }
-            if self.lockstep && now >= next_resend {
+            if lockstep && now >= next_resend {
                 self.send(&frame);
                 self.resent += 1;
                 next_resend = now.saturating_add(resend_every);
             }
-            let until = if self.lockstep {
-                end.min(next_resend)
-            } else {
-                end
-            };
+            let until = if lockstep { end.min(next_resend) } else { end };
             match self.recv(until) {
                 Some((h, Frame::State(s))) if s.ack >= want => {
                     let mut x = self.merge.apply(&s, &omega);
@@ -338,7 +395,7 @@ impl PlantBackend for NativeBridge {
         match late {
             // Realtime flies on with the newest state, even one that answers an older
             // command; lockstep only with the answer to this one.
-            Some((h, s)) if !self.lockstep && !self.watch.is_lost() => {
+            Some((h, s)) if !lockstep && !self.watch.is_lost() => {
                 let mut x = self.merge.apply(&s, &omega);
                 x.header.tick = h.timestamp_us;
                 Ok(self.watch.fresh(now_ns(), x))
@@ -349,6 +406,7 @@ impl PlantBackend for NativeBridge {
 
     fn link(&self) -> Option<LinkStats> {
         let r = &self.rx.stats;
+        let (n, p50, p90) = self.setup.summary();
         Some(LinkStats {
             sent: self.sent,
             received: r.received,
@@ -356,6 +414,10 @@ impl PlantBackend for NativeBridge {
             duplicate: r.duplicate,
             out_of_order: r.out_of_order,
             resent: self.resent,
+            first_state_us: self.first_state_us,
+            setup_rtt_count: n,
+            setup_rtt_p50_us: p50,
+            setup_rtt_p90_us: p90,
             ..self.watch.report()
         })
     }

@@ -23,7 +23,8 @@ mod framer;
 pub use framer::{crc_x25, Framer};
 
 use super::{
-    check_config, poll, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    check_config, check_round_trip, poll, resolve, socket_error, udp_to, BridgeOptions,
+    BridgeSetupError, LinkWatch, SetupRtt, SETUP_EXCHANGES,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
@@ -34,7 +35,7 @@ use quadrig::bridge::{BridgeConfig, Origin, RatesFrom};
 use quadrig::config::RunConfig;
 use quadrig::frames::{self, Geodetic};
 use quadrig::model::Airframe;
-use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig::node::{BackendError, Flight, LinkStats, PlantBackend};
 use quadrig_msg::{flags, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
@@ -191,6 +192,11 @@ impl Assembler {
         }
     }
 
+    /// Time of the newest accepted state (complete or not), us.
+    pub fn newest_us(&self) -> Option<u64> {
+        self.last_state_us
+    }
+
     /// The newest complete sample, taken (with `force`, a pending state is completed with
     /// the newest gyro held).
     pub fn take(&mut self, force: bool) -> Option<Sample> {
@@ -305,6 +311,15 @@ fn commanded_speeds(af: &Airframe, cmd: Option<&MotorCmd>) -> [f64; 4] {
     }
 }
 
+/// Steps the far end flew between the state of `from_us` and the next one, `to_us`, beyond
+/// the one the rig's command answered: the whole periods skipped (a state one period on
+/// skips none; rounding, so a jittery time step is not a skip).
+pub fn skipped_steps(from_us: u64, to_us: u64, period_ns: u64) -> u64 {
+    let p = period_ns.max(1) as f64 / 1e3;
+    let steps = (to_us.saturating_sub(from_us) as f64 / p).round() as u64;
+    steps.saturating_sub(1)
+}
+
 /// Writes `msg` as one MAVLink 2 frame from system 1, component 1 (the autopilot).
 pub fn encode(buf: &mut Vec<u8>, seq: u8, msg: &MavMessage) {
     let header = MavHeader {
@@ -339,8 +354,18 @@ pub struct Px4Bridge {
     af: Airframe,
     rate_hz: f64,
     opts: BridgeOptions,
-    lockstep: bool,
+    flight: Flight,
     begun: bool,
+    /// The far end's first state (or the newest of the start-up exchanges), for cycle 0.
+    first: Option<Sample>,
+    /// The state time the newest command answered, us: a state gets one command at most.
+    cmd_for_us: Option<u64>,
+    setup: SetupRtt,
+    first_state_us: u64,
+    /// Steps the far end flew without the rig's command.
+    unanswered: u64,
+    /// Commands dropped because a newer state had come first.
+    late_dropped: u64,
     watch: LinkWatch,
     framer: Framer,
     asm: Assembler,
@@ -403,8 +428,14 @@ impl Px4Bridge {
             af: cfg.airframe.clone(),
             rate_hz: cfg.sim.rate_hz,
             opts: *opts,
-            lockstep: false,
+            flight: Flight::realtime(0, (cfg.sim.period() * 1e9).round() as u64),
             begun: false,
+            first: None,
+            cmd_for_us: None,
+            setup: SetupRtt::default(),
+            first_state_us: 0,
+            unanswered: 0,
+            late_dropped: 0,
             watch: LinkWatch::new(opts.link_timeout),
             framer: Framer::new(),
             asm: Assembler::new(cfg.bridge.rates_from, cfg.sim.period()),
@@ -437,7 +468,7 @@ impl Px4Bridge {
         match r {
             // Round trips are timed in lockstep, where the next state answers this command
             // (in realtime it usually answers the previous period's).
-            Ok(()) if is_cmd && self.lockstep => {
+            Ok(()) if is_cmd && self.flight.lockstep => {
                 self.watch.sent(now_ns());
                 Ok(())
             }
@@ -544,18 +575,12 @@ impl Px4Bridge {
         }
     }
 
-    /// The next sample newer than the one answered, waiting at most `timeout`. A step
-    /// reads at most [`DRAIN_READS`] times: a peer that floods the link ends the wait
+    /// The next sample newer than the one answered, waiting at most until `until_ns`. A
+    /// step reads at most [`DRAIN_READS`] times: a peer that floods the link ends the wait
     /// early, the step takes what it has and the next one reads on (counted in
-    /// `read_capped`). The wait for the first state (`first`, up to the connect timeout)
-    /// reads on in batches of [`DRAIN_READS`], checking its deadline between them.
-    fn await_sample(
-        &mut self,
-        timeout: Duration,
-        first: bool,
-    ) -> Result<Option<Sample>, BackendError> {
-        let start = now_ns();
-        let end = start.saturating_add(timeout.as_nanos() as u64);
+    /// `read_capped`). The wait for the first state (`first`) reads on in batches of
+    /// [`DRAIN_READS`], checking its deadline between them.
+    fn await_sample(&mut self, until_ns: u64, first: bool) -> Result<Option<Sample>, BackendError> {
         self.reads_left = DRAIN_READS;
         loop {
             self.drain()?;
@@ -566,45 +591,160 @@ impl Px4Bridge {
                 self.asm.counts.read_capped += 1;
                 return Ok(self.asm.take(true));
             }
-            if now_ns() >= end || self.closed || termination_requested() {
+            if now_ns() >= until_ns || self.closed || termination_requested() {
                 return Ok(self.asm.take(true));
             }
             if self.reads_left == 0 {
                 self.reads_left = DRAIN_READS;
             } else {
-                poll::wait_readable(self.link.fd(), end);
+                poll::wait_readable(self.link.fd(), until_ns);
             }
         }
     }
-}
 
-impl PlantBackend for Px4Bridge {
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        self.lockstep = lockstep;
-        self.start()
-    }
-
-    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
-        self.start()?;
+    /// The heartbeat to the simulator, once a second.
+    fn heartbeat_due(&mut self) -> Result<(), BackendError> {
         if self
             .last_heartbeat
             .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
         {
             self.heartbeat()?;
         }
-        let since = now_ns();
-        let timeout = match cmd {
-            // The first state: the simulator starts once it has seen the heartbeat.
-            None => self.opts.connect_timeout,
-            Some(_) => self
-                .opts
-                .step_wait(self.lockstep, Duration::from_secs_f64(1.0 / self.rate_hz)),
-        };
-        if cmd.is_some() {
-            let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
-            self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
+        Ok(())
+    }
+
+    /// The far end's first state, awaited up to the connect timeout in slices of at most
+    /// 5 ms with `keepalive` between them.
+    fn first_sample(
+        &mut self,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<Sample, BackendError> {
+        let start = now_ns();
+        let end = start.saturating_add(self.opts.connect_timeout.as_nanos() as u64);
+        loop {
+            self.heartbeat_due()?;
+            let until = now_ns().saturating_add(5_000_000).min(end);
+            if let Some(s) = self.await_sample(until, true)? {
+                self.first_state_us = now_ns().saturating_sub(start) / 1000;
+                return Ok(s);
+            }
+            if !keepalive() || termination_requested() {
+                return Err(BackendError::Stopped);
+            }
+            if self.closed || now_ns() >= end {
+                return Err(BackendError::Link(format!(
+                    "{}: no state within {:.1} s of the flight's start (--connect-timeout){}",
+                    self.addr,
+                    self.opts.connect_timeout.as_secs_f64(),
+                    if self.closed {
+                        "; the simulator closed the link"
+                    } else {
+                        ""
+                    }
+                )));
+            }
         }
-        let sample = self.await_sample(timeout, cmd.is_none())?;
+    }
+}
+
+impl PlantBackend for Px4Bridge {
+    /// Sends the HEARTBEAT and the message interval, waits for the first state (up to
+    /// the connect timeout, with `keepalive`), then times [`SETUP_EXCHANGES`] round trips
+    /// of a disarmed command; in realtime a round trip (p90) longer than the plant's slot
+    /// is refused unless stale steps are accepted.
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        self.flight = *flight;
+        self.start()?;
+        let mut held = self.first_sample(keepalive)?;
+        for _ in 0..SETUP_EXCHANGES {
+            if !keepalive() {
+                return Err(BackendError::Stopped);
+            }
+            let c = actuator_controls(
+                &self.cfg,
+                &self.af,
+                None,
+                held.state.time_usec,
+                flight.lockstep,
+            );
+            self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c))?;
+            let sent = now_ns();
+            let until = sent.saturating_add(self.opts.link_timeout.as_nanos() as u64);
+            match self.await_sample(until, true)? {
+                Some(s) => {
+                    self.setup
+                        .push((now_ns().saturating_sub(sent) / 1000).max(1));
+                    held = s;
+                }
+                None => break,
+            }
+        }
+        self.first = Some(held);
+        let (_, p50, p90) = self.setup.summary();
+        match check_round_trip("px4-mavlink", flight, p50, p90) {
+            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
+    }
+
+    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
+        self.start()?;
+        self.heartbeat_due()?;
+        let since = now_ns();
+        let lockstep = self.flight.lockstep;
+        let sample = match cmd {
+            // Cycle 0: the first state (a newer one if it came meanwhile, in realtime).
+            None => {
+                let newer = if lockstep {
+                    None
+                } else {
+                    self.await_sample(since, false)?
+                };
+                match newer.or(self.first.take()) {
+                    Some(s) => Some(s),
+                    None => self.await_sample(
+                        since.saturating_add(self.opts.connect_timeout.as_nanos() as u64),
+                        true,
+                    )?,
+                }
+            }
+            Some(_) => {
+                let mut send = true;
+                if lockstep {
+                    // One command per state. A newer state already here means the far
+                    // end flew the step without this command: sent now, it would be
+                    // flown for the next state instead (one behind from then on).
+                    self.reads_left = DRAIN_READS;
+                    self.drain()?;
+                    if self.asm.newest_us().is_some_and(|t| t > self.answered_us) {
+                        self.late_dropped += 1;
+                        self.unanswered += 1;
+                        self.cmd_for_us = Some(self.answered_us);
+                        send = false;
+                    } else if self.cmd_for_us == Some(self.answered_us) {
+                        // Answered already (the step before timed out): wait on.
+                        send = false;
+                    }
+                }
+                if send {
+                    let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, lockstep);
+                    self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
+                    self.cmd_for_us = Some(self.answered_us);
+                }
+                let until = self
+                    .opts
+                    .step_until(&self.flight, now_ns(), self.watch.is_lost());
+                self.await_sample(until, false)?
+            }
+        };
         let now = now_ns();
         let got = sample.and_then(|s| {
             let origin = *self
@@ -618,6 +758,9 @@ impl PlantBackend for Px4Bridge {
         });
         Ok(match got {
             Some((t, x)) => {
+                if lockstep && cmd.is_some() {
+                    self.unanswered += skipped_steps(self.answered_us, t, self.flight.period_ns);
+                }
                 self.answered_us = t;
                 self.watch.fresh(now, x)
             }
@@ -627,7 +770,13 @@ impl PlantBackend for Px4Bridge {
 
     fn end(&mut self) {
         // Disarmed, all zero: the simulator's motors stop. A failed send is moot now.
-        let c = actuator_controls(&self.cfg, &self.af, None, self.answered_us, self.lockstep);
+        let c = actuator_controls(
+            &self.cfg,
+            &self.af,
+            None,
+            self.answered_us,
+            self.flight.lockstep,
+        );
         let _ = self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c));
     }
 
@@ -637,6 +786,10 @@ impl PlantBackend for Px4Bridge {
         s.duplicate += self.asm.link.duplicate;
         s.out_of_order += self.asm.link.out_of_order;
         s.resets += self.asm.link.resets;
+        s.unanswered = self.unanswered;
+        s.late_dropped = self.late_dropped;
+        s.first_state_us = self.first_state_us;
+        self.setup.report(&mut s);
         Some(s)
     }
 

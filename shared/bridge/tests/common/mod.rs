@@ -8,9 +8,10 @@ use mavlink::dialects::common::{
     MavMessage, HEARTBEAT_DATA, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
 };
 use quadrig::config::{Overrides, RunConfig};
+use quadrig::node::{Flight, PlantBackend};
 use quadrig_bridge::ardupilot::decode_servo;
 use quadrig_bridge::px4::{self, Framer};
-use quadrig_bridge::BridgeOptions;
+use quadrig_bridge::{BridgeOptions, SETUP_EXCHANGES};
 use quadrig_msg::MotorCmd;
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,6 +33,33 @@ pub fn options(step_timeout: Duration) -> BridgeOptions {
         step_timeout,
         link_timeout: Duration::from_millis(500),
         connect_timeout: Duration::from_secs(10),
+        accept_stale: false,
+    }
+}
+
+/// The period of the loopback flights, ns (250 Hz).
+pub const PERIOD_NS: u64 = 4_000_000;
+
+/// A flight at 250 Hz with the default phases (realtime from 50 ms on), for `begin`.
+pub fn flight(lockstep: bool) -> Flight {
+    if lockstep {
+        Flight::lockstep(PERIOD_NS)
+    } else {
+        Flight::realtime(quadrig_runtime::clock::now_ns() + 50_000_000, PERIOD_NS)
+    }
+}
+
+/// Begins `b`'s flight (never stopped); the flight, for [`on_grid`].
+pub fn begin(b: &mut dyn PlantBackend, lockstep: bool) -> Flight {
+    let f = flight(lockstep);
+    b.begin(&f, &mut || true).expect("begin");
+    f
+}
+
+/// In realtime, sleeps to cycle `k`'s plant slot as the plant loop does (lockstep: at once).
+pub fn on_grid(f: &Flight, k: u64) {
+    if !f.lockstep {
+        quadrig_runtime::clock::sleep_until(f.t0_ns + k * f.period_ns);
     }
 }
 
@@ -119,8 +147,8 @@ impl Drop for Peer {
 
 /// A SIM_JSON physics on a free port: each new frame count steps its time by 4 ms and is
 /// answered (a re-sent one with the same reply); every reply after the handshake's
-/// (frame 1) is sent `copies` times (the copies are duplicates, queued for the realtime
-/// drain to read).
+/// (frame 1) and the start-up exchanges' is sent `copies` times (the copies are
+/// duplicates, queued for the realtime drain to read).
 pub fn ardupilot_physics(copies: usize) -> (Peer, u16) {
     let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let port = sock.local_addr().expect("addr").port();
@@ -139,7 +167,8 @@ pub fn ardupilot_physics(copies: usize) -> (Peer, u16) {
         }
         last = Some(p.frame_count);
         let r = python_reply(t);
-        let n = if p.frame_count > 1 { copies } else { 1 };
+        let setup = 1 + SETUP_EXCHANGES as u32;
+        let n = if p.frame_count > setup { copies } else { 1 };
         for _ in 0..n {
             let _ = s.send_to(r.as_bytes(), from);
         }
@@ -149,15 +178,15 @@ pub fn ardupilot_physics(copies: usize) -> (Peer, u16) {
 
 /// A PX4 simulator over UDP on a free port: the first state once it has seen the rig's
 /// HEARTBEAT, then HIL_SENSOR + HIL_STATE_QUATERNION 4 ms on for each
-/// HIL_ACTUATOR_CONTROLS; before its answer to the first one, `flood` HEARTBEAT
-/// datagrams.
+/// HIL_ACTUATOR_CONTROLS; before its answer to the flight's first (the one after the
+/// start-up exchanges), `flood` HEARTBEAT datagrams.
 pub fn px4_simulator(flood: usize) -> (Peer, u16) {
     let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let port = sock.local_addr().expect("addr").port();
     let mut buf = [0u8; 4096];
     let mut framer = Framer::new();
     let mut started = false;
-    let mut flooded = false;
+    let mut controls = 0usize;
     let mut t = 0u64;
     let heartbeat = frame_bytes(&[MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())]);
     let peer = Peer::spawn(sock, move |s| {
@@ -173,8 +202,8 @@ pub fn px4_simulator(flood: usize) -> (Peer, u16) {
                 }
                 MavMessage::HIL_ACTUATOR_CONTROLS(_) => {
                     t += 4000;
-                    if !flooded {
-                        flooded = true;
+                    controls += 1;
+                    if controls == SETUP_EXCHANGES + 1 {
                         for _ in 0..flood {
                             let _ = s.send_to(&heartbeat, from);
                         }

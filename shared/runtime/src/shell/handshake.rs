@@ -98,6 +98,16 @@ impl Handshake {
         }
     }
 
+    /// The heartbeat outside the cycle loop (a backend waiting for its far end before
+    /// cycle 0): publishes the current state again when the last status is at least
+    /// [`HEARTBEAT_NS`] old at `now`.
+    pub(super) fn keepalive(&mut self, now: u64) {
+        if now >= self.next_beat {
+            self.send(self.me.state, self.me.cycles);
+            self.next_beat = now + HEARTBEAT_NS;
+        }
+    }
+
     /// The newest command of our run, if any arrived; commands with another nonce are
     /// counted and dropped.
     pub(super) fn poll(&self) -> Option<Command> {

@@ -32,7 +32,7 @@ pub use rebuild::{rebuild_timing, Rebuilt};
 pub use report::LinkReport;
 pub use report::{DigestReport, ProcTiming};
 
-use crate::clock::sleep_for;
+use crate::clock::{now_ns, sleep_for};
 use crate::cycle;
 use crate::cycle_file::{self as cf, CycleFile, CycleFileSpec, Opened};
 use crate::ipc as svc;
@@ -46,7 +46,7 @@ use output::finish;
 use plant_loop::plant_loop;
 use ports::Io;
 use quadrig::config::RunConfig;
-use quadrig::node::{CtrlNode, MixerNode, PlantBackend};
+use quadrig::node::{CtrlNode, Flight, MixerNode, PlantBackend};
 use quadrig_msg::Topic;
 use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use run::{Hists, Run};
@@ -209,14 +209,16 @@ fn open_log<O: Topic>(
 }
 
 /// The life of one process around its cycle loop, shared by the three roles: open the
-/// node, the ports and the handshake; apply the scheduling; wait for START; warm up on the
-/// cycle grid if this role wakes on a timer in that mode ([`cycle::timer_driven`]); fly
-/// (`fly`); drop back to SCHED_OTHER; write the outputs.
+/// node, the ports and the handshake; apply the scheduling; wait for START; get ready
+/// (`ready`, in the lead before the start epoch, with the handshake for its heartbeat);
+/// warm up on the cycle grid if this role wakes on a timer in that mode
+/// ([`cycle::timer_driven`]); fly (`fly`); drop back to SCHED_OTHER; write the outputs.
 fn run_role<I: Topic, O: Topic, A: Topic>(
     opts: &ShellOptions,
     role: Role,
     log_cycles: usize,
     aux: bool,
+    ready: impl FnOnce(&mut Handshake, &mut Run<O>) -> Result<(), ShellError>,
     fly: impl FnOnce(&mut Handshake, &mut Io<I, O, A>, &mut Run<O>) -> Result<Outcome, ShellError>,
 ) -> Result<Outcome, ShellError> {
     let node = setup(role)?;
@@ -240,8 +242,9 @@ fn run_role<I: Topic, O: Topic, A: Topic>(
     };
     run.arm(&cmd, (opts.config.sim.period() * 1e9).round() as u64);
     let timed = cycle::timer_driven(run.mode(), role);
-    io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period)))?;
-    let res = fly(&mut hs, &mut io, &mut run);
+    let res = ready(&mut hs, &mut run)
+        .and_then(|()| io.warm_up(timed.then(|| (run.sched.slot_start(0), run.sched.period))))
+        .and_then(|()| fly(&mut hs, &mut io, &mut run));
     hs.send(crate::handshake::state::WRITING, run.tally.cycles);
     back_to_other(role);
     let outcome = *res.as_ref().unwrap_or(&Outcome::Failed);
@@ -254,25 +257,52 @@ pub fn run_plant(
     opts: &ShellOptions,
     backend: &mut dyn PlantBackend,
 ) -> Result<Outcome, ShellError> {
-    // The plant logs x_0 .. x_N: one row more than the cycles.
+    // The plant logs x_0 .. x_N: one row more than the cycles. Both hooks use the
+    // backend, one after the other.
+    let backend = std::cell::RefCell::new(backend);
     run_role::<MotorCmd, PlantState, MotorCmd>(
         opts,
         Role::Plant,
         opts.config.sim.cycles() + 1,
         false,
+        |hs, run| {
+            let s = &run.sched;
+            let flight = Flight {
+                lockstep: run.mode() == Mode::Lockstep,
+                t0_ns: s.t0,
+                period_ns: s.period,
+                phase_c_ns: s.phase_c,
+                phase_m_ns: s.phase_m,
+            };
+            // The far end's first state may take seconds: the heartbeat goes on meanwhile.
+            let mut keepalive = || {
+                hs.keepalive(now_ns());
+                !hs.stop_requested()
+            };
+            let mut b = backend.borrow_mut();
+            let res = b.begin(&flight, &mut keepalive);
+            if res.is_err() {
+                b.end();
+                run.link = link_report(&**b);
+            }
+            res.map_err(ShellError::from)
+        },
         |hs, io, run| {
-            let res = backend
-                .begin(run.mode() == Mode::Lockstep)
-                .map_err(ShellError::from)
-                .and_then(|()| plant_loop(opts, hs, io, run, backend));
-            backend.end();
-            run.link = backend.link().map(|stats| report::LinkReport {
-                backend: backend.describe(),
-                stats,
-            });
+            let mut b = backend.borrow_mut();
+            let res = plant_loop(opts, hs, io, run, &mut **b);
+            b.end();
+            run.link = link_report(&**b);
             res
         },
     )
+}
+
+/// The bridge's link counters for the timing summary (`None` for the simulator).
+fn link_report(backend: &dyn PlantBackend) -> Option<report::LinkReport> {
+    backend.link().map(|stats| report::LinkReport {
+        backend: backend.describe(),
+        stats,
+    })
 }
 
 /// A stage between two topics: the controller or the mixer.
@@ -340,6 +370,7 @@ pub fn run_stage<S: Stage>(opts: &ShellOptions, stage: &mut S) -> Result<Outcome
         S::ROLE,
         opts.config.sim.cycles(),
         S::READS_AUX,
+        |_, _| Ok(()),
         |hs, io, run| {
             stage.armed(run.mode(), &run.sched);
             stage_loop(opts, hs, io, run, stage)
