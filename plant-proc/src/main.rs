@@ -42,6 +42,12 @@ struct Args {
     /// period late.
     #[arg(long)]
     accept_stale_steps: bool,
+    /// Over px4-mavlink in lockstep: how long the far end waits for a command before it
+    /// flies the step without one, in milliseconds, (0, 60000] (RotorPy's PX4 vehicle:
+    /// 10). A command the rig could not send within half of it is dropped and counted, so
+    /// that it never reaches the far end queued behind its next state.
+    #[arg(long, value_name = "MS")]
+    peer_wait_ms: Option<f64>,
     /// Over a bridge: silence after which the link is lost, in milliseconds, (0, 60000].
     /// A lost link flags the state LINK_LOST (the mixer's failsafe engages) and, a few
     /// periods later, ends the run with an error naming the link.
@@ -78,6 +84,10 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
         link_timeout: millis("--link-timeout-ms", args.link_timeout_ms)?,
         connect_timeout: seconds_in("--connect-timeout", args.connect_timeout, 0.0, 86_400.0)?,
         accept_stale: args.accept_stale_steps,
+        peer_wait: args
+            .peer_wait_ms
+            .map(|v| millis("--peer-wait-ms", v))
+            .transpose()?,
     };
     let o = args.shell.options()?;
     let mut backend = open(args.backend, args.peer.as_deref(), &o.config, &bridge)?;

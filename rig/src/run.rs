@@ -143,6 +143,13 @@ pub struct RunArgs {
     /// late.
     #[arg(long)]
     pub accept_stale_steps: bool,
+    /// Over px4-mavlink in lockstep: how long the far end waits for a command before it
+    /// flies the step without one, in ms, in (0, 60000] (RotorPy's PX4 vehicle: 10). A
+    /// command the rig could not send within half of it is dropped and counted
+    /// (`late_dropped`), never queued behind the far end's next state [default: unknown,
+    /// only a command whose state a newer one already followed is dropped].
+    #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
+    pub peer_wait_ms: Option<f64>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
     /// 50 messages per second per channel, read through extra subscribers from a thread
@@ -505,6 +512,7 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         link_timeout_ms: a.link_timeout_ms,
         step_timeout_ms: a.step_timeout_ms,
         accept_stale_steps: a.accept_stale_steps,
+        peer_wait_ms: a.peer_wait_ms,
         inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
         exit_after,
     };

@@ -67,6 +67,8 @@ pub(super) struct ProcArgs {
     pub step_timeout_ms: Option<f64>,
     /// The bridge flies a far end whose round trip does not fit the plant's slot.
     pub accept_stale_steps: bool,
+    /// The far end's command wait, ms.
+    pub peer_wait_ms: Option<f64>,
     /// Diagnostic: the process that sleeps `.1` us in every `.2`-th cycle.
     pub inject: Option<(Role, u64, u64)>,
     /// Diagnostic: the process that exits after `.1` cycles.
@@ -106,6 +108,9 @@ impl ProcArgs {
             }
             if self.accept_stale_steps {
                 args.push("--accept-stale-steps".into());
+            }
+            if let Some(t) = self.peer_wait_ms {
+                args.extend(["--peer-wait-ms".into(), t.to_string()]);
             }
         }
         if let Some(c) = self.cpus[i] {
@@ -336,6 +341,7 @@ mod tests {
             link_timeout_ms: Some(250.0),
             step_timeout_ms: None,
             accept_stale_steps: false,
+            peer_wait_ms: None,
             inject: Some((Role::Ctrl, 500, 7)),
             exit_after: Some((Role::Mixer, 300)),
         }

@@ -85,7 +85,15 @@ pub struct BridgeOptions {
     /// Fly in realtime even when the far end's round trip, measured before cycle 0, does
     /// not fit the plant's slot (its states then come a period late: stale steps).
     pub accept_stale: bool,
+    /// How long the far end waits for a command before it flies the step without one
+    /// (RotorPy's PX4 vehicle: 10 ms), when known. In lockstep a PX4 command later than
+    /// [`LATE_FRACTION`] of it is dropped (counted): it could reach the far end after it
+    /// flew on, queued behind, and every step after would fly the command before.
+    pub peer_wait: Option<Duration>,
 }
+
+/// The part of the far end's command wait after which a lockstep PX4 command is late.
+pub const LATE_FRACTION: f64 = 0.5;
 
 /// The round trips timed before cycle 0 (the start-up check against the plant's slot).
 pub const SETUP_EXCHANGES: usize = 8;
@@ -127,6 +135,7 @@ impl Default for BridgeOptions {
             link_timeout: Duration::from_millis(250),
             connect_timeout: Duration::from_secs(30),
             accept_stale: false,
+            peer_wait: None,
         }
     }
 }

@@ -364,8 +364,11 @@ pub struct Px4Bridge {
     first_state_us: u64,
     /// Steps the far end flew without the rig's command.
     unanswered: u64,
-    /// Commands dropped because a newer state had come first.
+    /// Commands dropped because a newer state had come first, or too late for the far
+    /// end's command wait.
     late_dropped: u64,
+    /// When the newest fresh state arrived, ns.
+    fresh_at_ns: u64,
     watch: LinkWatch,
     framer: Framer,
     asm: Assembler,
@@ -436,6 +439,7 @@ impl Px4Bridge {
             first_state_us: 0,
             unanswered: 0,
             late_dropped: 0,
+            fresh_at_ns: 0,
             watch: LinkWatch::new(opts.link_timeout),
             framer: Framer::new(),
             asm: Assembler::new(cfg.bridge.rates_from, cfg.sim.period()),
@@ -724,7 +728,14 @@ impl PlantBackend for Px4Bridge {
                     // flown for the next state instead (one behind from then on).
                     self.reads_left = DRAIN_READS;
                     self.drain()?;
-                    if self.asm.newest_us().is_some_and(|t| t > self.answered_us) {
+                    let late_after = self
+                        .opts
+                        .peer_wait
+                        .map(|w| (w.as_nanos() as f64 * super::LATE_FRACTION) as u64);
+                    let answer_ns = now_ns().saturating_sub(self.fresh_at_ns);
+                    let late = late_after.is_some_and(|l| answer_ns >= l)
+                        && self.cmd_for_us != Some(self.answered_us);
+                    if late || self.asm.newest_us().is_some_and(|t| t > self.answered_us) {
                         self.late_dropped += 1;
                         self.unanswered += 1;
                         self.cmd_for_us = Some(self.answered_us);
@@ -762,6 +773,7 @@ impl PlantBackend for Px4Bridge {
                     self.unanswered += skipped_steps(self.answered_us, t, self.flight.period_ns);
                 }
                 self.answered_us = t;
+                self.fresh_at_ns = now;
                 self.watch.fresh(now, x)
             }
             None => self.watch.missing(now, since),

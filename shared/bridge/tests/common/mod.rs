@@ -34,6 +34,7 @@ pub fn options(step_timeout: Duration) -> BridgeOptions {
         link_timeout: Duration::from_millis(500),
         connect_timeout: Duration::from_secs(10),
         accept_stale: false,
+        peer_wait: None,
     }
 }
 
