@@ -291,8 +291,9 @@ fn lockstep_flight_matches_rig_sim() {
     assert_eq!(link["bad"], 0, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
     let log = physics.finish(Duration::from_secs(10));
-    // 1500 steps of the flight and the disarmed one at its end.
-    assert!(log.contains("1501 steps"), "physics log: {log}");
+    // 1500 steps of the flight, the 8 disarmed start-up exchanges and the disarmed one at
+    // its end.
+    assert!(log.contains("1509 steps"), "physics log: {log}");
 }
 
 /// The feasible spiral in lockstep against RotorPy without its aerodynamics: each
@@ -339,7 +340,12 @@ fn realtime_flight_tracks() {
     let dir = scratch("ardupilot-realtime");
     let port = free_udp_port();
     let physics = Physics::start(&py, port, &[]);
-    let out = fly(port, &dir, "realtime", &["--step-timeout-ms", "3"]);
+    let out = fly(
+        port,
+        &dir,
+        "realtime",
+        &["--step-timeout-ms", "3", "--accept-stale-steps"],
+    );
     let report = out.ok_json("rig run over ardupilot-json, realtime");
     let log = physics.finish(Duration::from_secs(10));
     let err = pos_error(&report["metrics"]);

@@ -191,15 +191,22 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     };
     let dir = scratch("native-rotorpy-drop");
     let (client, addr) = start_client(&py, &["--drop-every", "10"]);
-    let (r, link) = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
+    let (r, link) = flight(
+        &dir,
+        &addr,
+        "realtime",
+        &["--step-timeout-ms", "2", "--accept-stale-steps"],
+    );
     stop(client);
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
     let n = u(&link["missing"]);
     assert_eq!(u(&link["fresh"]) + n, 1001, "{link}");
     assert!(
-        stale(&rows) as u64 >= n,
-        "every missing state is flagged STALE"
+        // The link also counts the step to x_N, which has no telemetry row.
+        stale(&rows) as u64 + 1 >= n,
+        "every missing state is flagged STALE: {} rows STALE, {n} missing; {link}",
+        stale(&rows)
     );
     let s = sim(&dir);
     let (worst, end, end_sim) = compare(&rows, &s);
@@ -259,7 +266,8 @@ fn loopback_round_trip_against_the_rust_server() {
     assert_eq!((link.fresh, link.missing, link.bad), (2000, 0, 0));
     drop(b);
     let served = server.join().expect("server thread");
-    assert_eq!(served, 2000);
+    // The flight's 2000 and the 8 start-up exchanges (INITIAL: answered, not stepped).
+    assert_eq!(served, 2000 + quadrig_bridge::SETUP_EXCHANGES as u64);
     rtt.sort_by(f64::total_cmp);
     let p = |q: f64| rtt[((rtt.len() - 1) as f64 * q) as usize];
     eprintln!(
@@ -289,7 +297,12 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
     };
     let dir = scratch("native-link-loss");
     let (client, addr) = start_client(&py, &["--stop-after", "2"]);
-    let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
+    let o = flight_output(
+        &dir,
+        &addr,
+        "realtime",
+        &["--link-timeout-ms", "200", "--accept-stale-steps"],
+    );
     stop(client);
     let (r, t, reason) = assert_link_lost(&o, "native udp:");
     let link = &r["timing"]["plant"]["link"];
