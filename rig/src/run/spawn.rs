@@ -350,7 +350,8 @@ mod tests {
     #[test]
     fn each_process_gets_its_own_command_line() {
         let a = args();
-        let common = "--prefix r1-ab --config runs/x/config.toml --out-dir runs/x --sched fifo --input-timeout 5";
+        // Behind a bridge the input timeout covers the plant's wait for the first state.
+        let common = "--prefix r1-ab --config runs/x/config.toml --out-dir runs/x --sched fifo --input-timeout 35";
         assert_eq!(
             a.of(0).join(" "),
             format!("{common} --prio 80 --backend native --peer 127.0.0.1:9100 --link-timeout-ms 250 --cpu 1")
