@@ -131,9 +131,10 @@ pub struct RunArgs {
     /// link [default: 250].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub link_timeout_ms: Option<f64>,
-    /// Over a bridge: how long one step waits for a fresh state before the plant flies on
-    /// with the newest one held, in ms, in (0, 60000]; in realtime at most half a period
-    /// as well [default: 20].
+    /// Over a bridge: how long a realtime step waits for a fresh state at most before the
+    /// plant flies on with the newest one held, in ms, in (0, 60000]; never past the
+    /// plant's slot. In lockstep a step waits on to the link timeout (ArduPilot and native
+    /// re-send after this long) [default: 20].
     #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
     pub step_timeout_ms: Option<f64>,
     /// Over a bridge: the link's authentication, `key` (native: every frame's MAC;
@@ -147,6 +148,19 @@ pub struct RunArgs {
     /// mode 0600 (handed to the plant process as a path).
     #[arg(long, value_name = "FILE")]
     pub link_key_file: Option<PathBuf>,
+    /// Over a bridge in realtime: fly even when the far end's round trip, measured before
+    /// cycle 0, does not fit the plant's slot (without it the run is refused, naming the
+    /// round trip and the rates and phases that would fit); its states then come a period
+    /// late.
+    #[arg(long)]
+    pub accept_stale_steps: bool,
+    /// Over px4-mavlink in lockstep: how long the far end waits for a command before it
+    /// flies the step without one, in ms, in (0, 60000] (RotorPy's PX4 vehicle: 10). A
+    /// command the rig could not send within half of it is dropped and counted
+    /// (`late_dropped`), never queued behind the far end's next state [default: unknown,
+    /// only a command whose state a newer one already followed is dropped].
+    #[arg(long, value_name = "MS", value_parser = parse_bridge_ms, allow_negative_numbers = true)]
+    pub peer_wait_ms: Option<f64>,
     /// Serve the flight live over the Foxglove WebSocket protocol on ADDR (open it in
     /// Foxglove with "Open connection", `ws://ADDR`): the pose, the state and the commands,
     /// 50 messages per second per channel, read through extra subscribers from a thread
@@ -518,6 +532,8 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         step_timeout_ms: a.step_timeout_ms,
         link_auth: a.link_auth,
         link_key_file: a.link_key_file.clone(),
+        accept_stale_steps: a.accept_stale_steps,
+        peer_wait_ms: a.peer_wait_ms,
         inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
         exit_after,
     };

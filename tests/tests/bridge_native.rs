@@ -202,15 +202,22 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     let dir = scratch("native-rotorpy-drop");
     link_key_file(&dir);
     let (client, addr) = start_client(&py, &dir, &["--drop-every", "10"]);
-    let (r, link) = flight(&dir, &addr, "realtime", &["--step-timeout-ms", "2"]);
+    let (r, link) = flight(
+        &dir,
+        &addr,
+        "realtime",
+        &["--step-timeout-ms", "2", "--accept-stale-steps"],
+    );
     stop(client);
     assert_eq!(r["complete"], true, "{r}");
     let rows = telemetry_of(&r);
     let n = u(&link["missing"]);
     assert_eq!(u(&link["fresh"]) + n, 1001, "{link}");
     assert!(
-        stale(&rows) as u64 >= n,
-        "every missing state is flagged STALE"
+        // The link also counts the step to x_N, which has no telemetry row.
+        stale(&rows) as u64 + 1 >= n,
+        "every missing state is flagged STALE: {} rows STALE, {n} missing; {link}",
+        stale(&rows)
     );
     let s = sim(&dir);
     let (worst, end, end_sim) = compare(&rows, &s);
@@ -251,7 +258,8 @@ fn loopback_round_trip_against_the_rust_server() {
         ..Default::default()
     };
     let mut b = NativeBridge::connect(&addr, &cfg, &opts).expect("connect");
-    b.begin(true).expect("begin");
+    b.begin(&quadrig::node::Flight::lockstep(4_000_000), &mut || true)
+        .expect("begin");
     let mut sim = PlantNode::new(&cfg);
     let cmd = MotorCmd {
         omega: [400.0, 410.0, 420.0, 430.0],
@@ -276,9 +284,10 @@ fn loopback_round_trip_against_the_rust_server() {
     assert_eq!((link.fresh, link.missing, link.bad), (2000, 0, 0));
     drop(b);
     let served = server.join().expect("server thread");
+    // The flight's 2000 and the 8 start-up exchanges (INITIAL: answered, not stepped).
     assert_eq!(
         (served.commands, served.sessions, served.unauthenticated),
-        (2000, 1, 0)
+        (2000 + quadrig_bridge::SETUP_EXCHANGES as u64, 1, 0)
     );
     rtt.sort_by(f64::total_cmp);
     let p = |q: f64| rtt[((rtt.len() - 1) as f64 * q) as usize];
@@ -310,16 +319,26 @@ fn a_silent_vehicle_is_a_lost_link_the_failsafe_engages_and_the_run_fails_naming
     let dir = scratch("native-link-loss");
     link_key_file(&dir);
     let (client, addr) = start_client(&py, &dir, &["--stop-after", "2"]);
-    let o = flight_output(&dir, &addr, "realtime", &["--link-timeout-ms", "200"]);
+    let o = flight_output(
+        &dir,
+        &addr,
+        "realtime",
+        &["--link-timeout-ms", "200", "--accept-stale-steps"],
+    );
     stop(client);
     let (r, t, reason) = assert_link_lost(&o, "native udp:");
     let link = &r["timing"]["plant"]["link"];
-    // Bounded: 200 ms of silence is 50 periods at 250 Hz before LINK_LOST, then
-    // stale_periods + 2 = 5 more under the failsafe; a few more for host stalls.
+    // Bounded: the vehicle goes silent 2 s into the flight (500 periods at 250 Hz); 200 ms
+    // of silence is 50 periods before LINK_LOST, then stale_periods + 2 = 5 more under
+    // the failsafe; a few more for host stalls. Before the silence, a step whose answer
+    // comes later than its wait (half a period) is missing too, so the bound is on the
+    // steps flown (each one fresh or missing), not on the missing ones.
     let missing = u(&link["missing"]);
+    let steps = u(&link["fresh"]) + missing;
+    assert!(missing >= 1, "no missing step: {link}");
     assert!(
-        (1..=50 + 5 + 10).contains(&missing),
-        "{missing} missing steps: {link}"
+        steps <= 500 + 50 + 5 + 10,
+        "{steps} steps flown, {missing} missing: {link}"
     );
     eprintln!("link loss: failsafe entered at t = {t:.3} s, {missing} missing steps; {link}");
     // Silent from 2.0 s, lost 0.2 s later: the failsafe entered then for the link, or

@@ -69,6 +69,10 @@ pub(super) struct ProcArgs {
     pub link_auth: Option<quadrig_bridge::LinkAuth>,
     /// The link key's file (else the plant reads the key from its environment).
     pub link_key_file: Option<PathBuf>,
+    /// The bridge flies a far end whose round trip does not fit the plant's slot.
+    pub accept_stale_steps: bool,
+    /// The far end's command wait, ms.
+    pub peer_wait_ms: Option<f64>,
     /// Diagnostic: the process that sleeps `.1` us in every `.2`-th cycle.
     pub inject: Option<(Role, u64, u64)>,
     /// Diagnostic: the process that exits after `.1` cycles.
@@ -89,7 +93,8 @@ impl ProcArgs {
             "--sched".into(),
             if self.fifo { "fifo" } else { "other" }.into(),
             "--input-timeout".into(),
-            "5".into(),
+            // Behind a bridge the first state may take the plant's connect timeout (30 s).
+            if self.backend == "sim" { "5" } else { "35" }.into(),
         ];
         if let Some(pr) = self.prio[i] {
             args.extend(["--prio".into(), pr.to_string()]);
@@ -110,6 +115,12 @@ impl ProcArgs {
             }
             if let Some(f) = &self.link_key_file {
                 args.extend(["--link-key-file".into(), f.display().to_string()]);
+            }
+            if self.accept_stale_steps {
+                args.push("--accept-stale-steps".into());
+            }
+            if let Some(t) = self.peer_wait_ms {
+                args.extend(["--peer-wait-ms".into(), t.to_string()]);
             }
         }
         if let Some(c) = self.cpus[i] {
@@ -341,6 +352,8 @@ mod tests {
             step_timeout_ms: None,
             link_auth: None,
             link_key_file: None,
+            accept_stale_steps: false,
+            peer_wait_ms: None,
             inject: Some((Role::Ctrl, 500, 7)),
             exit_after: Some((Role::Mixer, 300)),
         }
@@ -349,7 +362,8 @@ mod tests {
     #[test]
     fn each_process_gets_its_own_command_line() {
         let a = args();
-        let common = "--prefix r1-ab --config runs/x/config.toml --out-dir runs/x --sched fifo --input-timeout 5";
+        // Behind a bridge the input timeout covers the plant's wait for the first state.
+        let common = "--prefix r1-ab --config runs/x/config.toml --out-dir runs/x --sched fifo --input-timeout 35";
         assert_eq!(
             a.of(0).join(" "),
             format!("{common} --prio 80 --backend native --peer 127.0.0.1:9100 --link-timeout-ms 250 --cpu 1")

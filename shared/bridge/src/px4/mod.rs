@@ -9,23 +9,33 @@
 //! HIL_STATE_QUATERNION (ground truth) with, by default, the body rates of the HIL_SENSOR
 //! of the same time (`[bridge] rates_from`).
 //!
+//! A step reads the link at most [`DRAIN_READS`] times (a flooding simulator cannot hold
+//! a step past its deadline; what is left is read by the next step) and waits between
+//! reads in one `ppoll` on the non-blocking socket.
+//!
 //! The pure parts are public for the tests: [`Framer`] (bytes to messages, counting what
-//! it drops), [`Assembler`] (messages to complete samples, counting repeats, reordering
-//! and resets) and [`to_plant_state`] (a sample to the rig's [`PlantState`]).
+//! it drops, in time linear in the bytes), [`Assembler`] (messages to complete samples,
+//! counting repeats, reordering and resets) and [`to_plant_state`] (a sample to the
+//! rig's [`PlantState`]).
+
+mod framer;
+
+pub use framer::{crc_x25, Framer};
 
 use super::{
-    check_config, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    check_config, check_round_trip, poll, resolve, socket_error, udp_to, BridgeOptions,
+    BridgeSetupError, LinkWatch, SetupRtt, SETUP_EXCHANGES,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
 };
-use mavlink::{MavHeader, MavlinkVersion, Message};
+use mavlink::MavHeader;
 use quadrig::bridge::{BridgeConfig, Origin, RatesFrom};
 use quadrig::config::RunConfig;
 use quadrig::frames::{self, Geodetic};
 use quadrig::model::Airframe;
-use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig::node::{BackendError, Flight, LinkStats, PlantBackend};
 use quadrig_msg::{flags, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
@@ -38,123 +48,14 @@ use std::time::{Duration, Instant};
 pub const HIL_STATE_QUATERNION_ID: u32 = 115;
 /// Largest buffered input before the framer gives up on it (a peer sending garbage).
 const MAX_BUFFER: usize = 1 << 16;
+/// Bytes one read from the link takes at most.
+const READ_CHUNK: usize = 4096;
+/// Reads from the link one step makes at most (datagrams, or chunks of at most
+/// [`READ_CHUNK`] bytes over TCP: 64 KiB a step).
+pub const DRAIN_READS: u32 = 16;
 /// A state whose time goes back by more than this is a simulator reset, us; less is a
 /// reordered state and is dropped.
 pub const RESET_BACKWARDS_US: u64 = 1_000_000;
-
-/// The MAVLink X.25 checksum (CRC-16/MCRF4XX) of `bytes`, continuing from `crc`.
-pub fn crc_x25(mut crc: u16, bytes: &[u8]) -> u16 {
-    for b in bytes {
-        let mut t = *b ^ (crc & 0xff) as u8;
-        t ^= t << 4;
-        let t = u16::from(t);
-        crc = (crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4);
-    }
-    crc
-}
-
-/// MAVLink 1 and 2 frames out of a byte stream. Whatever cannot be a valid frame (junk
-/// between frames, a bad checksum, an unknown message or a payload that does not parse)
-/// is dropped and counted in [`Framer::bad`].
-#[derive(Debug, Default)]
-pub struct Framer {
-    buf: Vec<u8>,
-    /// Frames (or runs of junk bytes) dropped as malformed.
-    pub bad: u64,
-    /// Frames decoded.
-    pub good: u64,
-    /// With signing: whole frames dropped because their signature did not verify.
-    pub unauthenticated: u64,
-    /// MAVLink 2 signing (`None`: frames are not required to be signed).
-    pub signing: Option<crate::px4_signing::Signing>,
-}
-
-impl Framer {
-    /// An empty framer with its buffer allocated.
-    pub fn new() -> Self {
-        Framer {
-            buf: Vec::with_capacity(MAX_BUFFER),
-            ..Default::default()
-        }
-    }
-
-    /// Appends received bytes. A buffer that grows past 64 KiB without a frame is dropped
-    /// (counted bad).
-    pub fn push(&mut self, bytes: &[u8]) {
-        if self.buf.len() + bytes.len() > MAX_BUFFER {
-            self.buf.clear();
-            self.bad += 1;
-            if bytes.len() > MAX_BUFFER {
-                return;
-            }
-        }
-        self.buf.extend_from_slice(bytes);
-    }
-
-    /// Bytes waiting for the rest of a frame.
-    pub fn pending(&self) -> usize {
-        self.buf.len()
-    }
-
-    /// The next complete, valid message, `None` when more bytes are needed.
-    pub fn next_message(&mut self) -> Option<MavMessage> {
-        loop {
-            let start = self
-                .buf
-                .iter()
-                .position(|b| *b == mavlink::MAV_STX_V2 || *b == mavlink::MAV_STX)?;
-            if start > 0 {
-                self.buf.drain(..start);
-                self.bad += 1;
-            }
-            let (hdr, id, version) = match *self.buf.first()? {
-                mavlink::MAV_STX_V2 => {
-                    let h = self.buf.get(..10)?;
-                    (
-                        10,
-                        u32::from_le_bytes([h[7], h[8], h[9], 0]),
-                        MavlinkVersion::V2,
-                    )
-                }
-                _ => {
-                    let h = self.buf.get(..6)?;
-                    (6, u32::from(h[5]), MavlinkVersion::V1)
-                }
-            };
-            let len = usize::from(self.buf[1]);
-            let signed = version == MavlinkVersion::V2 && self.buf[2] & 1 != 0;
-            let total = hdr + len + 2 + if signed { 13 } else { 0 };
-            let frame = self.buf.get(..total)?;
-            let crc = crc_x25(
-                crc_x25(0xffff, &frame[1..hdr + len]),
-                &[MavMessage::extra_crc(id)],
-            );
-            let got = u16::from_le_bytes([frame[hdr + len], frame[hdr + len + 1]]);
-            if crc == got && self.signing.as_ref().is_some_and(|s| !s.verify(frame)) {
-                self.buf.drain(..total);
-                self.unauthenticated += 1;
-                continue;
-            }
-            let msg = if crc == got {
-                MavMessage::parse(version, id, &frame[hdr..hdr + len]).ok()
-            } else {
-                None
-            };
-            match msg {
-                Some(m) => {
-                    self.buf.drain(..total);
-                    self.good += 1;
-                    return Some(m);
-                }
-                None => {
-                    // Not a frame after all: resynchronise on the next marker.
-                    self.buf.drain(..1);
-                    self.bad += 1;
-                }
-            }
-        }
-    }
-}
 
 /// One complete sample from the simulator: the ground-truth state and the FRD gyro that
 /// goes with it (`None` when the body rates come from the state message).
@@ -183,6 +84,9 @@ pub struct Px4Counts {
     pub off_period: u64,
     /// Samples completed without the HIL_SENSOR of their time (the newest gyro held).
     pub gyro_held: u64,
+    /// Steps that used up their reads ([`DRAIN_READS`]) before a sample came: the
+    /// simulator sent faster than the rig reads; the rest was read the step after.
+    pub read_capped: u64,
 }
 
 /// Messages to samples: keeps the newest state and gyro, drops repeated and reordered
@@ -286,6 +190,11 @@ impl Assembler {
                 gyro_frd: gyro,
             });
         }
+    }
+
+    /// Time of the newest accepted state (complete or not), us.
+    pub fn newest_us(&self) -> Option<u64> {
+        self.last_state_us
     }
 
     /// The newest complete sample, taken (with `force`, a pending state is completed with
@@ -402,6 +311,15 @@ fn commanded_speeds(af: &Airframe, cmd: Option<&MotorCmd>) -> [f64; 4] {
     }
 }
 
+/// Steps the far end flew between the state of `from_us` and the next one, `to_us`, beyond
+/// the one the rig's command answered: the whole periods skipped (a state one period on
+/// skips none; rounding, so a jittery time step is not a skip).
+pub fn skipped_steps(from_us: u64, to_us: u64, period_ns: u64) -> u64 {
+    let p = period_ns.max(1) as f64 / 1e3;
+    let steps = (to_us.saturating_sub(from_us) as f64 / p).round() as u64;
+    steps.saturating_sub(1)
+}
+
 /// Writes `msg` as one MAVLink 2 frame from system 1, component 1 (the autopilot).
 pub fn encode(buf: &mut Vec<u8>, seq: u8, msg: &MavMessage) {
     let header = MavHeader {
@@ -436,8 +354,21 @@ pub struct Px4Bridge {
     af: Airframe,
     rate_hz: f64,
     opts: BridgeOptions,
-    lockstep: bool,
+    flight: Flight,
     begun: bool,
+    /// The far end's first state (or the newest of the start-up exchanges), for cycle 0.
+    first: Option<Sample>,
+    /// The state time the newest command answered, us: a state gets one command at most.
+    cmd_for_us: Option<u64>,
+    setup: SetupRtt,
+    first_state_us: u64,
+    /// Steps the far end flew without the rig's command.
+    unanswered: u64,
+    /// Commands dropped because a newer state had come first, or too late for the far
+    /// end's command wait.
+    late_dropped: u64,
+    /// When the newest fresh state arrived, ns.
+    fresh_at_ns: u64,
     watch: LinkWatch,
     framer: Framer,
     asm: Assembler,
@@ -449,6 +380,8 @@ pub struct Px4Bridge {
     last_heartbeat: Option<Instant>,
     /// MAVLink 2 signing of what the rig sends (`--link-auth key`).
     signing: Option<crate::px4_signing::Signing>,
+    /// Reads left in this step's budget ([`DRAIN_READS`]).
+    reads_left: u32,
 }
 
 impl Px4Bridge {
@@ -468,9 +401,7 @@ impl Px4Bridge {
         let remote = resolve(addr, hostport)?;
         let sock_err = socket_error(addr);
         let link = if udp {
-            let s = udp_to(addr, remote)?;
-            s.set_nonblocking(true).map_err(&sock_err)?;
-            Link::Udp(s)
+            Link::Udp(udp_to(addr, remote)?)
         } else {
             let start = Instant::now();
             let stream = loop {
@@ -502,13 +433,17 @@ impl Px4Bridge {
             af: cfg.airframe.clone(),
             rate_hz: cfg.sim.rate_hz,
             opts: *opts,
-            lockstep: false,
+            flight: Flight::realtime(0, (cfg.sim.period() * 1e9).round() as u64),
             begun: false,
+            first: None,
+            cmd_for_us: None,
+            setup: SetupRtt::default(),
+            first_state_us: 0,
+            unanswered: 0,
+            late_dropped: 0,
+            fresh_at_ns: 0,
             watch: LinkWatch::new(opts.link_timeout),
-            framer: Framer {
-                signing: opts.key.as_ref().map(crate::px4_signing::Signing::new),
-                ..Framer::new()
-            },
+            framer: Framer::signed(opts.key.as_ref().map(crate::px4_signing::Signing::new)),
             asm: Assembler::new(cfg.bridge.rates_from, cfg.sim.period()),
             origin: None,
             answered_us: 0,
@@ -516,6 +451,7 @@ impl Px4Bridge {
             out: Vec::with_capacity(512),
             last_heartbeat: None,
             signing: opts.key.as_ref().map(crate::px4_signing::Signing::new),
+            reads_left: DRAIN_READS,
         })
     }
 
@@ -539,7 +475,7 @@ impl Px4Bridge {
         match r {
             // Round trips are timed in lockstep, where the next state answers this command
             // (in realtime it usually answers the previous period's).
-            Ok(()) if is_cmd && self.lockstep => {
+            Ok(()) if is_cmd && self.flight.lockstep => {
                 self.watch.sent(now_ns());
                 Ok(())
             }
@@ -605,18 +541,23 @@ impl Px4Bridge {
         }))
     }
 
-    /// Reads whatever the socket holds into the framer and the assembler, without
-    /// blocking.
+    /// Reads what the socket holds into the framer and the assembler, without blocking,
+    /// at most the reads left in this step's budget (`reads_left`): what a flooding peer
+    /// sends beyond it stays in the socket for the next step.
     fn drain(&mut self) -> Result<(), BackendError> {
-        let mut buf = [0u8; 4096];
-        while !self.closed {
+        let mut buf = [0u8; READ_CHUNK];
+        while !self.closed && self.reads_left > 0 {
             let r = match &mut self.link {
                 Link::Tcp(s) => s.read(&mut buf),
                 Link::Udp(s) => s.recv(&mut buf),
             };
             match r {
                 Ok(0) if matches!(self.link, Link::Tcp(_)) => self.close(),
-                Ok(n) => self.framer.push(&buf[..n]),
+                Ok(n) => {
+                    self.reads_left -= 1;
+                    self.framer.push(&buf[..n]);
+                    self.frames_in();
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e)
@@ -630,75 +571,194 @@ impl Px4Bridge {
                 Err(e) => return Err(BackendError::Link(format!("{}: {e}", self.addr))),
             }
         }
+        Ok(())
+    }
+
+    /// Every complete message in the framer, into the assembler.
+    fn frames_in(&mut self) {
         while let Some(m) = self.framer.next_message() {
             self.watch.stats.received += 1;
             self.asm.push(&m);
         }
-        Ok(())
     }
 
-    /// Waits until the socket is readable or `ns` pass.
-    fn wait_readable(&self, ns: u64) {
-        let mut p = libc::pollfd {
-            fd: self.link.fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: (ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: one valid pollfd and a valid timespec, both on the stack for the call.
-        unsafe {
-            libc::ppoll(&mut p, 1, &ts, std::ptr::null());
-        }
-    }
-
-    /// The next sample newer than the one answered, waiting at most `timeout`.
-    fn await_sample(&mut self, timeout: Duration) -> Result<Option<Sample>, BackendError> {
-        let start = now_ns();
-        let end = start.saturating_add(timeout.as_nanos() as u64);
+    /// The next sample newer than the one answered, waiting at most until `until_ns`. A
+    /// step reads at most [`DRAIN_READS`] times: a peer that floods the link ends the wait
+    /// early, the step takes what it has and the next one reads on (counted in
+    /// `read_capped`). The wait for the first state (`first`) reads on in batches of
+    /// [`DRAIN_READS`], checking its deadline between them.
+    fn await_sample(&mut self, until_ns: u64, first: bool) -> Result<Option<Sample>, BackendError> {
+        self.reads_left = DRAIN_READS;
         loop {
             self.drain()?;
             if let Some(s) = self.asm.take(false) {
                 return Ok(Some(s));
             }
-            let now = now_ns();
-            if now >= end || self.closed || termination_requested() {
+            if self.reads_left == 0 && !first {
+                self.asm.counts.read_capped += 1;
                 return Ok(self.asm.take(true));
             }
-            self.wait_readable((end - now).min(5_000_000));
+            if now_ns() >= until_ns || self.closed || termination_requested() {
+                return Ok(self.asm.take(true));
+            }
+            if self.reads_left == 0 {
+                self.reads_left = DRAIN_READS;
+            } else {
+                poll::wait_readable(self.link.fd(), until_ns);
+            }
         }
     }
-}
 
-impl PlantBackend for Px4Bridge {
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        self.lockstep = lockstep;
-        self.start()
-    }
-
-    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
-        self.start()?;
+    /// The heartbeat to the simulator, once a second.
+    fn heartbeat_due(&mut self) -> Result<(), BackendError> {
         if self
             .last_heartbeat
             .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
         {
             self.heartbeat()?;
         }
-        let since = now_ns();
-        let timeout = match cmd {
-            // The first state: the simulator starts once it has seen the heartbeat.
-            None => self.opts.connect_timeout,
-            Some(_) => self
-                .opts
-                .step_wait(self.lockstep, Duration::from_secs_f64(1.0 / self.rate_hz)),
-        };
-        if cmd.is_some() {
-            let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, self.lockstep);
-            self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
+        Ok(())
+    }
+
+    /// The far end's first state, awaited up to the connect timeout in slices of at most
+    /// 5 ms with `keepalive` between them.
+    fn first_sample(
+        &mut self,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<Sample, BackendError> {
+        let start = now_ns();
+        let end = start.saturating_add(self.opts.connect_timeout.as_nanos() as u64);
+        loop {
+            self.heartbeat_due()?;
+            let until = now_ns().saturating_add(5_000_000).min(end);
+            if let Some(s) = self.await_sample(until, true)? {
+                self.first_state_us = now_ns().saturating_sub(start) / 1000;
+                return Ok(s);
+            }
+            if !keepalive() || termination_requested() {
+                return Err(BackendError::Stopped);
+            }
+            if self.closed || now_ns() >= end {
+                return Err(BackendError::Link(format!(
+                    "{}: no state within {:.1} s of the flight's start (--connect-timeout){}",
+                    self.addr,
+                    self.opts.connect_timeout.as_secs_f64(),
+                    if self.closed {
+                        "; the simulator closed the link"
+                    } else {
+                        ""
+                    }
+                )));
+            }
         }
-        let sample = self.await_sample(timeout)?;
+    }
+}
+
+impl PlantBackend for Px4Bridge {
+    /// Sends the HEARTBEAT and the message interval, waits for the first state (up to
+    /// the connect timeout, with `keepalive`), then times [`SETUP_EXCHANGES`] round trips
+    /// of a disarmed command; in realtime a round trip (p90) longer than the plant's slot
+    /// is refused unless stale steps are accepted.
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        self.flight = *flight;
+        self.start()?;
+        let mut held = self.first_sample(keepalive)?;
+        for _ in 0..SETUP_EXCHANGES {
+            if !keepalive() {
+                return Err(BackendError::Stopped);
+            }
+            let c = actuator_controls(
+                &self.cfg,
+                &self.af,
+                None,
+                held.state.time_usec,
+                flight.lockstep,
+            );
+            self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c))?;
+            let sent = now_ns();
+            let until = sent.saturating_add(self.opts.link_timeout.as_nanos() as u64);
+            match self.await_sample(until, true)? {
+                Some(s) => {
+                    self.setup
+                        .push((now_ns().saturating_sub(sent) / 1000).max(1));
+                    held = s;
+                }
+                None => break,
+            }
+        }
+        self.first = Some(held);
+        let (_, p50, p90) = self.setup.summary();
+        match check_round_trip("px4-mavlink", flight, p50, p90) {
+            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
+    }
+
+    fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
+        self.start()?;
+        self.heartbeat_due()?;
+        let since = now_ns();
+        let lockstep = self.flight.lockstep;
+        let sample = match cmd {
+            // Cycle 0: the first state (a newer one if it came meanwhile, in realtime).
+            None => {
+                let newer = if lockstep {
+                    None
+                } else {
+                    self.await_sample(since, false)?
+                };
+                match newer.or(self.first.take()) {
+                    Some(s) => Some(s),
+                    None => self.await_sample(
+                        since.saturating_add(self.opts.connect_timeout.as_nanos() as u64),
+                        true,
+                    )?,
+                }
+            }
+            Some(_) => {
+                let mut send = true;
+                if lockstep {
+                    // One command per state. A newer state already here means the far
+                    // end flew the step without this command: sent now, it would be
+                    // flown for the next state instead (one behind from then on).
+                    self.reads_left = DRAIN_READS;
+                    self.drain()?;
+                    let late_after = self
+                        .opts
+                        .peer_wait
+                        .map(|w| (w.as_nanos() as f64 * super::LATE_FRACTION) as u64);
+                    let answer_ns = now_ns().saturating_sub(self.fresh_at_ns);
+                    let late = late_after.is_some_and(|l| answer_ns >= l)
+                        && self.cmd_for_us != Some(self.answered_us);
+                    if late || self.asm.newest_us().is_some_and(|t| t > self.answered_us) {
+                        self.late_dropped += 1;
+                        self.unanswered += 1;
+                        self.cmd_for_us = Some(self.answered_us);
+                        send = false;
+                    } else if self.cmd_for_us == Some(self.answered_us) {
+                        // Answered already (the step before timed out): wait on.
+                        send = false;
+                    }
+                }
+                if send {
+                    let c = actuator_controls(&self.cfg, &self.af, cmd, self.answered_us, lockstep);
+                    self.send_as(&MavMessage::HIL_ACTUATOR_CONTROLS(c), true)?;
+                    self.cmd_for_us = Some(self.answered_us);
+                }
+                let until = self
+                    .opts
+                    .step_until(&self.flight, now_ns(), self.watch.is_lost());
+                self.await_sample(until, false)?
+            }
+        };
         let now = now_ns();
         let got = sample.and_then(|s| {
             let origin = *self
@@ -712,7 +772,11 @@ impl PlantBackend for Px4Bridge {
         });
         Ok(match got {
             Some((t, x)) => {
+                if lockstep && cmd.is_some() {
+                    self.unanswered += skipped_steps(self.answered_us, t, self.flight.period_ns);
+                }
                 self.answered_us = t;
+                self.fresh_at_ns = now;
                 self.watch.fresh(now, x)
             }
             None => self.watch.missing(now, since),
@@ -721,7 +785,13 @@ impl PlantBackend for Px4Bridge {
 
     fn end(&mut self) {
         // Disarmed, all zero: the simulator's motors stop. A failed send is moot now.
-        let c = actuator_controls(&self.cfg, &self.af, None, self.answered_us, self.lockstep);
+        let c = actuator_controls(
+            &self.cfg,
+            &self.af,
+            None,
+            self.answered_us,
+            self.flight.lockstep,
+        );
         let _ = self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(c));
     }
 
@@ -732,6 +802,10 @@ impl PlantBackend for Px4Bridge {
         s.duplicate += self.asm.link.duplicate;
         s.out_of_order += self.asm.link.out_of_order;
         s.resets += self.asm.link.resets;
+        s.unanswered = self.unanswered;
+        s.late_dropped = self.late_dropped;
+        s.first_state_us = self.first_state_us;
+        self.setup.report(&mut s);
         Some(s)
     }
 
@@ -765,41 +839,8 @@ mod tests {
         }
     }
 
-    fn frame(msg: &MavMessage) -> Vec<u8> {
-        let mut v = Vec::new();
-        encode(&mut v, 7, msg);
-        v
-    }
-
     fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
-    }
-
-    #[test]
-    fn crc_matches_the_reference_check_value() {
-        // CRC-16/MCRF4XX of "123456789".
-        assert_eq!(crc_x25(0xffff, b"123456789"), 0x6f91);
-    }
-
-    #[test]
-    fn framer_decodes_split_frames_and_counts_junk() {
-        let f = frame(&MavMessage::HIL_STATE_QUATERNION(state_at(4000)));
-        let mut fr = Framer::new();
-        fr.push(b"junk");
-        fr.push(&f[..5]);
-        assert!(fr.next_message().is_none());
-        fr.push(&f[5..]);
-        let m = fr.next_message().expect("a frame");
-        assert!(matches!(m, MavMessage::HIL_STATE_QUATERNION(s) if s.time_usec == 4000));
-        assert_eq!((fr.bad, fr.good), (1, 1));
-        let mut bad = f.clone();
-        let n = bad.len();
-        bad[n - 3] ^= 0x55;
-        fr.push(&bad);
-        fr.push(&f);
-        assert!(fr.next_message().is_some());
-        assert!(fr.bad >= 2, "{}", fr.bad);
-        assert_eq!(fr.pending(), 0);
     }
 
     #[test]

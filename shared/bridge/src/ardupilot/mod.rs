@@ -26,13 +26,17 @@
 //! (`out_of_order`, dropped); further behind, the physics was reset: counted in `resets`,
 //! the reply is used, and with `origin = "first-fix"` its position is the new origin.
 //! Anything that is not such a JSON object (not JSON, wrong types, a required field
-//! missing, a non-finite number) is counted `bad` and dropped.
+//! missing, a non-finite number) is counted `bad` and dropped. The reply is decoded
+//! without allocating ([`decode_state`], a strict JSON scanner in `reply.rs`), and every
+//! receive waits in one `ppoll` on the non-blocking socket.
 //!
 //! In lockstep each step waits for its reply, re-sending the same packet (same frame
 //! count, counted in `resent`) after each step timeout without one, and hands over to
 //! [`LinkWatch`] (STALE, LINK_LOST) once the link timeout has passed. In realtime a step
 //! takes the newest fresh reply that arrives within [`BridgeOptions::step_wait`] (the
-//! step timeout, at most half a period), and the next step's packet is the next attempt. At setup the bridge sends a disarmed packet (frame 1,
+//! step timeout, at most half a period; past the first fresh one it reads the replies
+//! already queued, at most [`DRAIN_MAX`]), and the next step's packet is the next
+//! attempt. At setup the bridge sends a disarmed packet (frame 1,
 //! re-sent every 100 ms, not counted in `resent`) until the physics answers, for at most
 //! the connect timeout: that answer is the initial state.
 //!
@@ -59,14 +63,19 @@
 //! the config's `[bridge] channels`, or let `motor_order` do it. A physics that numbers its rotors as the rig does
 //! (the RotorPy backend of the tests) takes the default identity channels.
 
+mod reply;
+
+pub use reply::{decode_state, Attitude, DecodeError, JsonState};
+
 use super::{
-    check_config, recv_timed_out, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    check_config, check_round_trip, poll, resolve, udp_to, BridgeOptions, BridgeSetupError,
+    LinkWatch, SetupRtt, SETUP_EXCHANGES,
 };
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
 use quadrig::frames;
 use quadrig::model::Airframe;
-use quadrig::node::{BackendError, LinkStats, PlantBackend};
+use quadrig::node::{BackendError, Flight, LinkStats, PlantBackend};
 use quadrig_msg::{flags, MotorCmd, PlantState};
 use quadrig_runtime::clock::now_ns;
 use quadrig_runtime::signals::termination_requested;
@@ -85,6 +94,9 @@ pub const LATE_WINDOW_PERIODS: f64 = 8.0;
 pub const GROUND_Z: f64 = 0.01;
 /// Speed (m/s) under which a vehicle at [`GROUND_Z`] or lower is on the ground.
 pub const GROUND_SPEED: f64 = 0.05;
+/// Datagrams a realtime step reads, at most, past the first fresh reply (the replies
+/// already queued); the rest waits for the next step.
+pub const DRAIN_MAX: usize = 16;
 /// How often setup re-sends its packet while waiting for the physics.
 const HANDSHAKE_RESEND: Duration = Duration::from_millis(100);
 
@@ -130,126 +142,6 @@ pub fn decode_servo(b: &[u8]) -> Option<ServoPacket> {
         frame_rate: u16_at(2)?,
         frame_count: u32::from_le_bytes(b.get(4..8)?.try_into().ok()?),
         pwm,
-    })
-}
-
-/// How the physics reports the attitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Attitude {
-    /// `attitude`: roll, pitch, yaw (aerospace ZYX Euler, FRD in NED), rad.
-    Euler([f64; 3]),
-    /// `quaternion`: w, x, y, z (FRD to NED).
-    Quaternion([f64; 4]),
-}
-
-/// One JSON reply, decoded (ArduPilot's frames and units).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JsonState {
-    /// Physics time, s.
-    pub timestamp: f64,
-    /// Body rates, FRD, rad/s.
-    pub gyro: [f64; 3],
-    /// Specific force, FRD, m/s^2.
-    pub accel_body: [f64; 3],
-    /// Position from the physics' origin, NED, m.
-    pub position: [f64; 3],
-    /// Velocity, NED, m/s.
-    pub velocity: [f64; 3],
-    /// Attitude.
-    pub attitude: Attitude,
-}
-
-/// Why a reply was dropped as bad.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum DecodeError {
-    /// Not a JSON object (or not UTF-8, or empty).
-    #[error("not a JSON object: {0}")]
-    Json(String),
-    /// A required field is absent.
-    #[error("required field `{0}` is missing")]
-    Missing(&'static str),
-    /// A field has the wrong type or length.
-    #[error("field `{0}` has the wrong type (numbers: one, or an array of 3; quaternion 4)")]
-    Type(&'static str),
-    /// A field holds a non-finite number (or one out of f64's range).
-    #[error("field `{0}` is not finite")]
-    NonFinite(&'static str),
-    /// The quaternion has zero norm.
-    #[error("field `quaternion` has zero norm")]
-    Quaternion,
-}
-
-fn number(v: Option<&serde_json::Value>, name: &'static str) -> Result<f64, DecodeError> {
-    let x = v
-        .ok_or(DecodeError::Missing(name))?
-        .as_f64()
-        .ok_or(DecodeError::Type(name))?;
-    if x.is_finite() {
-        Ok(x)
-    } else {
-        Err(DecodeError::NonFinite(name))
-    }
-}
-
-fn array<const N: usize>(
-    v: Option<&serde_json::Value>,
-    name: &'static str,
-) -> Result<[f64; N], DecodeError> {
-    let a = v
-        .ok_or(DecodeError::Missing(name))?
-        .as_array()
-        .ok_or(DecodeError::Type(name))?;
-    if a.len() != N {
-        return Err(DecodeError::Type(name));
-    }
-    let mut out = [0.0; N];
-    for (o, x) in out.iter_mut().zip(a) {
-        *o = number(Some(x), name)?;
-    }
-    Ok(out)
-}
-
-/// Decodes one reply datagram: a JSON object, with surrounding whitespace (ArduPilot's
-/// newlines); when the datagram holds several lines, the last one that is an object.
-pub fn decode_state(buf: &[u8]) -> Result<JsonState, DecodeError> {
-    let text = std::str::from_utf8(buf).map_err(|e| DecodeError::Json(e.to_string()))?;
-    let value: serde_json::Value = match serde_json::from_str(text.trim()) {
-        Ok(v) => v,
-        Err(e) => text
-            .lines()
-            .rev()
-            .map(str::trim)
-            .filter(|l| l.starts_with('{'))
-            .find_map(|l| serde_json::from_str(l).ok())
-            .ok_or_else(|| DecodeError::Json(e.to_string()))?,
-    };
-    let obj = value
-        .as_object()
-        .ok_or_else(|| DecodeError::Json("not an object".into()))?;
-    let imu = obj
-        .get("imu")
-        .ok_or(DecodeError::Missing("imu"))?
-        .as_object()
-        .ok_or(DecodeError::Type("imu"))?;
-    let attitude = match (obj.get("quaternion"), obj.get("attitude")) {
-        (Some(q), _) => {
-            let q = array::<4>(Some(q), "quaternion")?;
-            let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if n < 1e-9 {
-                return Err(DecodeError::Quaternion);
-            }
-            Attitude::Quaternion(q)
-        }
-        (None, Some(a)) => Attitude::Euler(array::<3>(Some(a), "attitude")?),
-        (None, None) => return Err(DecodeError::Missing("attitude")),
-    };
-    Ok(JsonState {
-        timestamp: number(obj.get("timestamp"), "timestamp")?,
-        gyro: array(imu.get("gyro"), "imu.gyro")?,
-        accel_body: array(imu.get("accel_body"), "imu.accel_body")?,
-        position: array(obj.get("position"), "position")?,
-        velocity: array(obj.get("velocity"), "velocity")?,
-        attitude,
     })
 }
 
@@ -360,9 +252,13 @@ pub struct ArdupilotBridge {
     opts: BridgeOptions,
     step_timeout: Duration,
     link_timeout: Duration,
-    lockstep: bool,
+    flight: Flight,
     frame_count: u32,
     last_ts: Option<f64>,
+    setup: SetupRtt,
+    first_state_us: u64,
+    /// Steps the physics flew without the rig's packet (its timestamps skipping).
+    unanswered: u64,
     origin: Option<[f64; 3]>,
     initial: Option<PlantState>,
     watch: LinkWatch,
@@ -391,9 +287,12 @@ impl ArdupilotBridge {
             opts: *opts,
             step_timeout: opts.step_timeout,
             link_timeout: opts.link_timeout,
-            lockstep: true,
+            flight: Flight::lockstep((cfg.sim.period() * 1e9).round() as u64),
             frame_count: 0,
             last_ts: None,
+            setup: SetupRtt::default(),
+            first_state_us: 0,
+            unanswered: 0,
             origin: None,
             initial: None,
             watch: LinkWatch::new(opts.link_timeout),
@@ -428,6 +327,7 @@ impl ArdupilotBridge {
             {
                 if let Some(s) = self.accept(n, None) {
                     self.initial = Some(s);
+                    self.first_state_us = now_ns().saturating_sub(start) / 1000;
                     return Ok(());
                 }
             }
@@ -450,23 +350,7 @@ impl ArdupilotBridge {
     /// Waits until `until_ns` for one datagram; `Ok(None)` on timeout. A refused
     /// datagram (ICMP port unreachable: the physics is not up) counts as silence.
     fn recv_until(&mut self, until_ns: u64) -> std::io::Result<Option<usize>> {
-        loop {
-            let now = now_ns();
-            if now >= until_ns || termination_requested() {
-                return Ok(None);
-            }
-            let left = Duration::from_nanos(until_ns - now).max(Duration::from_micros(50));
-            self.sock.set_read_timeout(Some(left))?;
-            match self.sock.recv(&mut self.buf) {
-                Ok(n) => return Ok(Some(n)),
-                Err(e)
-                    if recv_timed_out(&e) || e.kind() == std::io::ErrorKind::ConnectionRefused =>
-                {
-                    continue
-                }
-                Err(e) => return Err(e),
-            }
-        }
+        poll::recv_until(&self.sock, &mut self.buf, until_ns)
     }
 
     /// Judges the datagram of `n` bytes in the buffer: the state if it is a fresh reply
@@ -530,9 +414,48 @@ fn dur_ns(d: Duration) -> u64 {
 }
 
 impl PlantBackend for ArdupilotBridge {
-    fn begin(&mut self, lockstep: bool) -> Result<(), BackendError> {
-        self.lockstep = lockstep;
-        Ok(())
+    /// Times [`SETUP_EXCHANGES`] round trips of a disarmed packet (each a new frame: the
+    /// physics steps, its motors off); in realtime a round trip (p90) longer than the
+    /// plant's slot is refused unless stale steps are accepted.
+    fn begin(
+        &mut self,
+        flight: &Flight,
+        keepalive: &mut dyn FnMut() -> bool,
+    ) -> Result<(), BackendError> {
+        self.flight = *flight;
+        let link = |e: std::io::Error| BackendError::Link(e.to_string());
+        for _ in 0..SETUP_EXCHANGES {
+            if !keepalive() {
+                return Err(BackendError::Stopped);
+            }
+            self.frame_count = self.frame_count.wrapping_add(1);
+            let pkt = self.disarmed_packet();
+            let sent = now_ns();
+            if self.sock.send(&pkt).is_ok() {
+                self.watch.stats.sent += 1;
+            }
+            let until = sent.saturating_add(dur_ns(self.link_timeout));
+            let mut got = None;
+            while let Some(n) = self.recv_until(until).map_err(link)? {
+                if let Some(s) = self.accept(n, None) {
+                    got = Some(s);
+                    break;
+                }
+            }
+            let Some(s) = got else { break };
+            self.setup
+                .push((now_ns().saturating_sub(sent) / 1000).max(1));
+            self.initial = Some(s);
+        }
+        let (_, p50, p90) = self.setup.summary();
+        match check_round_trip("ardupilot-json", flight, p50, p90) {
+            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {
@@ -544,6 +467,7 @@ impl PlantBackend for ArdupilotBridge {
             }
             return Ok(self.watch.missing(start, start));
         };
+        let lockstep = self.flight.lockstep;
         self.frame_count = self.frame_count.wrapping_add(1);
         let motors = self.motors_of(Some(cmd));
         let pkt = encode_servo(&servo_of(
@@ -562,18 +486,15 @@ impl PlantBackend for ArdupilotBridge {
             }
         };
         send(self)?;
-        if self.lockstep {
+        if lockstep {
             // Timed round trips: in lockstep the next fresh state answers this command.
             self.watch.sent(now_ns());
         } else {
             self.watch.stats.sent += 1;
         }
         let step_ns = dur_ns(self.step_timeout);
-        if !self.lockstep {
-            let wait = self
-                .opts
-                .step_wait(false, Duration::from_secs_f64(self.period.max(0.0)));
-            let until = start.saturating_add(dur_ns(wait));
+        if !lockstep {
+            let until = self.opts.step_until(&self.flight, now_ns(), false);
             let mut got = None;
             while let Some(n) = self.recv_until(until).map_err(link)? {
                 if let Some(s) = self.accept(n, Some(motors)) {
@@ -581,15 +502,18 @@ impl PlantBackend for ArdupilotBridge {
                     break;
                 }
             }
-            // Take anything newer already queued, without waiting.
+            // Take anything newer already queued, without waiting (the socket is
+            // non-blocking), at most DRAIN_MAX datagrams: a flood stays queued for the
+            // next step, whose receive reads it first.
             if got.is_some() {
-                self.sock.set_nonblocking(true).map_err(link)?;
-                while let Ok(n) = self.sock.recv(&mut self.buf) {
+                for _ in 0..DRAIN_MAX {
+                    let Ok(n) = self.sock.recv(&mut self.buf) else {
+                        break;
+                    };
                     if let Some(s) = self.accept(n, Some(motors)) {
                         got = Some(s);
                     }
                 }
-                self.sock.set_nonblocking(false).map_err(link)?;
             }
             return Ok(match got {
                 Some(s) => self.watch.fresh(now_ns(), s),
@@ -602,7 +526,14 @@ impl PlantBackend for ArdupilotBridge {
             let until = resend_at.min(give_up);
             match self.recv_until(until).map_err(link)? {
                 Some(n) => {
+                    let before = self.last_ts;
                     if let Some(s) = self.accept(n, Some(motors)) {
+                        if let (Some(a), Some(b)) = (before, self.last_ts) {
+                            let steps = ((b - a) / self.period).round();
+                            if steps > 1.0 && steps.is_finite() {
+                                self.unanswered += steps as u64 - 1;
+                            }
+                        }
                         return Ok(self.watch.fresh(now_ns(), s));
                     }
                 }
@@ -629,7 +560,11 @@ impl PlantBackend for ArdupilotBridge {
     }
 
     fn link(&self) -> Option<LinkStats> {
-        Some(self.watch.report())
+        let mut s = self.watch.report();
+        s.unanswered = self.unanswered;
+        s.first_state_us = self.first_state_us;
+        self.setup.report(&mut s);
+        Some(s)
     }
 
     fn describe(&self) -> String {
