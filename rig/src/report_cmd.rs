@@ -1,13 +1,17 @@
-//! `rig report`: the report and plots of an existing run directory, again, from its
-//! recording and metrics (a `rig run` directory: from its `timing.json`,
-//! [`crate::run::report`]).
+//! `rig report`: the report and plots of an existing run directory, again. The metrics
+//! are recomputed from the recording (`flight.mcap`) and the flown configuration
+//! (`config.toml`), not read back from `metrics.json`, which is checked against them (a
+//! `rig run` directory: its timing from `timing.json`, [`crate::run::report`]).
 
 use crate::report::{paper, plot};
 use crate::{output, run};
 use anyhow::Context;
+use quadrig::config::RunConfig;
 use quadrig::control::ControllerKind;
 use quadrig::sim::MetricsReport;
-use std::path::PathBuf;
+use quadrig::telemetry::TelemetryRow;
+use quadrig_msg::PlantState;
+use std::path::{Path, PathBuf};
 
 /// Options of `rig report`.
 #[derive(clap::Args, Debug)]
@@ -64,10 +68,11 @@ pub fn main(a: ReportArgs) -> anyhow::Result<()> {
         );
     }
     for sub in &subdirs {
-        let m: MetricsReport =
+        let stored: MetricsReport =
             serde_json::from_str(&std::fs::read_to_string(sub.join("metrics.json"))?)
                 .with_context(|| format!("reading {}", sub.join("metrics.json").display()))?;
         let rows = output::read_flight_rows(sub)?;
+        let m = recompute(sub, &rows, &stored)?;
         let label = if single {
             m.controller.clone()
         } else {
@@ -101,4 +106,39 @@ pub fn main(a: ReportArgs) -> anyhow::Result<()> {
         print!("{}", paper::comparison_table(&metrics));
     }
     Ok(())
+}
+
+/// The metrics of the flight in `dir`, recomputed from its `rows` (its recording) and its
+/// `config.toml` with [`quadrig::sim::evaluate`]. The recording has no state after the
+/// last row, so the plant's final state (which only decides a diverged or crashed status)
+/// is `stored`'s. Warns when `stored` (`metrics.json`) tells another story.
+pub fn recompute(
+    dir: &Path,
+    rows: &[TelemetryRow],
+    stored: &MetricsReport,
+) -> anyhow::Result<MetricsReport> {
+    let path = dir.join("config.toml");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let cfg = RunConfig::from_toml(&path.display().to_string(), &text)?;
+    let f = &stored.final_state;
+    let last = PlantState {
+        pos: f.pos,
+        vel: f.vel,
+        euler: f.euler,
+        body_rates: f.rates,
+        motor_speeds: rows.last().map_or([0.0; 4], |r| r.motor_speeds),
+        flags: rows
+            .last()
+            .map_or(0, |r| r.flags & quadrig_msg::flags::CRASHED),
+        ..PlantState::default()
+    };
+    let m = quadrig::sim::evaluate(&cfg, rows, &last);
+    if m.channels != stored.channels || m.status != stored.status {
+        eprintln!(
+            "rig report: warning: {} disagrees with the recording; reporting the recording's metrics",
+            dir.join("metrics.json").display()
+        );
+    }
+    Ok(m)
 }

@@ -760,29 +760,29 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `rig report` for a `rig run` directory.
+/// `rig report` for a `rig run` directory: its timing as the run wrote it, its metrics
+/// recomputed from the recording ([`crate::report_cmd::recompute`]).
 pub fn report(dir: &Path, json: bool, no_plots: bool) -> anyhow::Result<()> {
     let path = dir.join("timing.json");
-    let r: RunReport = serde_json::from_str(
+    let mut r: RunReport = serde_json::from_str(
         &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
     )
     .with_context(|| format!("parsing {}", path.display()))?;
-    if !no_plots {
-        let rows = output::read_flight_rows(dir)?;
-        if !rows.is_empty() {
-            let title = format!(
-                "{} / {} / rig {}",
-                r.metrics.scenario, r.metrics.airframe, r.mode
-            );
-            crate::report::plot::flight_plots(
-                dir,
-                &title,
-                &[crate::report::plot::Series {
-                    label: &r.metrics.controller,
-                    rows: &rows,
-                }],
-            )?;
-        }
+    let rows = output::read_flight_rows(dir)?;
+    r.metrics = crate::report_cmd::recompute(dir, &rows, &r.metrics)?;
+    if !no_plots && !rows.is_empty() {
+        let title = format!(
+            "{} / {} / rig {}",
+            r.metrics.scenario, r.metrics.airframe, r.mode
+        );
+        crate::report::plot::flight_plots(
+            dir,
+            &title,
+            &[crate::report::plot::Series {
+                label: &r.metrics.controller,
+                rows: &rows,
+            }],
+        )?;
     }
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);

@@ -202,11 +202,20 @@ fn lost_answers_in_realtime_are_counted_and_the_flight_still_tracks() {
     let dir = scratch("native-rotorpy-drop");
     link_key_file(&dir);
     let (client, addr) = start_client(&py, &dir, &["--drop-every", "10"]);
+    // The Python vehicle answers within a few ms, its HMAC included: the plant gets most
+    // of the 4 ms period as its slot (the controller and mixer run in the last quarter),
+    // so that an answer is missing because it was dropped, not because the slot was short.
     let (r, link) = flight(
         &dir,
         &addr,
         "realtime",
-        &["--step-timeout-ms", "2", "--accept-stale-steps"],
+        &[
+            "--step-timeout-ms",
+            "2",
+            "--phases",
+            "0.75,0.875",
+            "--accept-stale-steps",
+        ],
     );
     stop(client);
     assert_eq!(r["complete"], true, "{r}");

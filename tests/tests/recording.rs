@@ -96,15 +96,25 @@ fn export_csv_is_byte_identical_to_sim_csv() {
 fn report_rebuilds_from_the_recording_alone() {
     let out = scratch("rec-report");
     let d = sim(&out, &[]);
+    let path = d.join("metrics.json");
     let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("metrics.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    // metrics.json tampered with: the report must come from the recording, not from it.
+    let mut wrong = m.clone();
+    wrong["channels"]["x"]["iae"] = serde_json::json!(999.0);
+    std::fs::write(&path, serde_json::to_string(&wrong).unwrap()).unwrap();
     let o = rig(&["report", d.to_str().unwrap(), "--json"], T);
     assert_eq!(o.code, Some(0), "rig report failed: {}", o.stderr);
     for f in ["position.png", "attitude.png", "motors.png", "path3d.png"] {
         assert!(d.join(f).is_file(), "{f} not rebuilt from flight.mcap");
     }
     let r: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
-    assert_eq!(r[0]["channels"], m["channels"]);
+    assert_eq!(r[0]["channels"], m["channels"], "the flight's own metrics");
+    assert!(
+        o.stderr.contains("disagrees with the recording"),
+        "the tampered metrics.json is named: {}",
+        o.stderr
+    );
 }
 
 /// The official Python MCAP reader (PyPI `mcap`) in `.venv-ci` (made by .ci/run) reads

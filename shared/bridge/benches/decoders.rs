@@ -9,8 +9,8 @@ use mavlink::dialects::common::{MavMessage, HIL_SENSOR_DATA, HIL_STATE_QUATERNIO
 use quadrig::bridge::RatesFrom;
 use quadrig_bridge::ardupilot::decode_state;
 use quadrig_bridge::native::wire::{self, Frame, Header, Mac, Receiver, State, MAX_FRAME};
-use quadrig_bridge::LinkKey;
 use quadrig_bridge::px4::{self, Assembler, Framer};
+use quadrig_bridge::LinkKey;
 
 fn main() {
     divan::main();
