@@ -439,3 +439,40 @@ pub fn link_key_file(dir: &Path) -> PathBuf {
         .expect("write link key");
     p
 }
+
+/// Every process's loop made no allocation, free or page fault of its own after its first
+/// cycle, and its allocator did count (iceoryx2's allocations, one per publish, are seen).
+pub fn assert_loops_clean(r: &serde_json::Value, what: &str) {
+    assert_loops_clean_but_faults(r, what, |_| 0);
+}
+
+/// As [`assert_loops_clean`], but each role may take up to `faults(role)` minor page faults.
+pub fn assert_loops_clean_but_faults(
+    r: &serde_json::Value,
+    what: &str,
+    faults: impl Fn(&str) -> u64,
+) {
+    for role in ["plant", "ctrl", "mixer"] {
+        let h = &r["timing"][role]["loop_hygiene"];
+        assert!(
+            h.is_object(),
+            "{what}: {role} has no loop_hygiene: {}",
+            r["timing"][role]
+        );
+        for field in ["allocations", "frees", "major_faults"] {
+            assert_eq!(h[field], 0, "{what}: {role} {field}: {h}");
+        }
+        assert!(
+            u(&h["minor_faults"]) <= faults(role),
+            "{what}: {role} minor faults: {h}"
+        );
+        assert!(
+            u(&h["ipc_allocations"]) > 0,
+            "{what}: {role} counted nothing at all, not even iceoryx2's publishes: {h}"
+        );
+        assert!(
+            u(&h["to_cycle"]) > u(&h["from_cycle"]) + 100,
+            "{what}: {role}: {h}"
+        );
+    }
+}

@@ -10,7 +10,7 @@
 //! not model, are off (`--no-aero`) where a flight is compared with `rig sim`.
 
 use quadrig_bridge::ardupilot::{decode_state, encode_servo, ServoPacket};
-use quadrig_e2e::{ci_python, free_udp_port, rig, scratch, serial, Output};
+use quadrig_e2e::{assert_loops_clean, ci_python, free_udp_port, rig, scratch, serial, Output};
 use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -290,6 +290,7 @@ fn lockstep_flight_matches_rig_sim() {
     assert_eq!(link["fresh"], 1501, "{link}");
     assert_eq!(link["bad"], 0, "{link}");
     assert_eq!(link["lost"], 0, "{link}");
+    assert_loops_clean(&report, "ardupilot-json, lockstep");
     let log = physics.finish(Duration::from_secs(10));
     // 1500 steps of the flight, the 8 disarmed start-up exchanges and the disarmed one at
     // its end.

@@ -9,8 +9,8 @@
 //! (the default `[bridge] channels`) and RotorPy's vehicle is flown exactly as it ships.
 
 use quadrig_e2e::{
-    assert_link_lost, ci_python, free_tcp_port, rig, rig_json, scratch, serial, spawn_rig, u,
-    wait_output,
+    assert_link_lost, assert_loops_clean, ci_python, free_tcp_port, rig, rig_json, scratch, serial,
+    spawn_rig, u, wait_output,
 };
 use std::io::Read;
 use std::path::Path;
@@ -188,6 +188,7 @@ fn lockstep_fixed_point_against_rotorpy() {
     assert!(u(&link["fresh"]) > 2400, "{link}");
     assert_eq!(u(&link["bad"]), 0, "{link}");
     assert_eq!(u(&link["out_of_order"]) + u(&link["resets"]), 0, "{link}");
+    assert_loops_clean(&run, "px4-mavlink, lockstep");
 }
 
 #[test]

@@ -3,9 +3,12 @@
 //! controller reset and a controller restart; and writeback cannot reach the loops through
 //! their cycle files, which live in memory. Each process counts its own loop
 //! (`loop_hygiene` in its timing summary); an independent look at `/proc/PID/stat` during
-//! a flight must agree.
+//! a flight must agree. Over a bridge, in realtime at 1 kHz, the plant keeps its schedule as
+//! well as the host lets a plain loop keep its own, and its loop stays clean.
 
 use quadrig_e2e::*;
+
+const ROLES: [&str; 3] = ["plant", "ctrl", "mixer"];
 use quadrig_msg::{flags, ControlCmd};
 use quadrig_runtime::cycle_file::CycleFile;
 use serde_json::Value;
@@ -14,7 +17,6 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(240);
-const ROLES: [&str; 3] = ["plant", "ctrl", "mixer"];
 
 fn fly(dir: &Path, args: &[&str]) -> (Option<i32>, Value) {
     let d = dir.display().to_string();
@@ -34,39 +36,6 @@ fn fly(dir: &Path, args: &[&str]) -> (Option<i32>, Value) {
     (o.code, r)
 }
 
-/// Every process's loop made no allocation, free or page fault of its own after its first
-/// cycle, and its allocator did count (iceoryx2's allocations, one per publish, are seen).
-fn assert_clean(r: &Value, what: &str) {
-    assert_clean_but_faults(r, what, |_| 0);
-}
-
-/// As [`assert_clean`], but each role may take up to `faults(role)` minor page faults.
-fn assert_clean_but_faults(r: &Value, what: &str, faults: impl Fn(&str) -> u64) {
-    for role in ROLES {
-        let h = &r["timing"][role]["loop_hygiene"];
-        assert!(
-            h.is_object(),
-            "{what}: {role} has no loop_hygiene: {}",
-            r["timing"][role]
-        );
-        for field in ["allocations", "frees", "major_faults"] {
-            assert_eq!(h[field], 0, "{what}: {role} {field}: {h}");
-        }
-        assert!(
-            u(&h["minor_faults"]) <= faults(role),
-            "{what}: {role} minor faults: {h}"
-        );
-        assert!(
-            u(&h["ipc_allocations"]) > 0,
-            "{what}: {role} counted nothing at all, not even iceoryx2's publishes: {h}"
-        );
-        assert!(
-            u(&h["to_cycle"]) > u(&h["from_cycle"]) + 100,
-            "{what}: {role}: {h}"
-        );
-    }
-}
-
 #[test]
 fn no_loop_allocates_or_faults_after_its_first_cycle_in_any_mode() {
     let _g = serial();
@@ -74,7 +43,7 @@ fn no_loop_allocates_or_faults_after_its_first_cycle_in_any_mode() {
         let dir = scratch(&format!("hygiene-{mode}"));
         let (code, r) = fly(&dir, &["--mode", mode, "--duration", "3"]);
         assert_eq!(code, Some(0), "{mode}: {r}");
-        assert_clean(&r, mode);
+        assert_loops_clean(&r, mode);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
@@ -120,7 +89,7 @@ fn a_failsafe_a_controller_reset_and_a_restart_leave_every_loop_clean() {
         .filter(|c| c.is_present() && c.msg.flags & flags::RESET != 0)
         .count();
     assert!(resets >= 1, "the controller reset its law after the sleep");
-    assert_clean(&r, "failsafe and reset");
+    assert_loops_clean(&r, "failsafe and reset");
     let _ = std::fs::remove_dir_all(&dir);
 
     // The controller exits after 1500 cycles and is started again; it rejoins the flight.
@@ -154,7 +123,7 @@ fn a_failsafe_a_controller_reset_and_a_restart_leave_every_loop_clean() {
         r["timing"]["plant"]["loop_hygiene"]["minor_faults"],
         r["timing"]["mixer"]["loop_hygiene"]["minor_faults"]
     );
-    assert_clean_but_faults(&r, "restart", |role| if role == "ctrl" { 0 } else { 64 });
+    assert_loops_clean_but_faults(&r, "restart", |role| if role == "ctrl" { 0 } else { 64 });
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -264,7 +233,7 @@ fn writeback_cannot_fault_the_loops_through_cycle_files_in_memory() {
     // The default: in memory.
     let (r, seen) = flight_beside_writeback(&dir.join("memory"), None);
     eprintln!("cycle files in memory: /proc saw {seen:?} faults in 5 s");
-    assert_clean(&r, "writeback beside the flight");
+    assert_loops_clean(&r, "writeback beside the flight");
     assert_eq!(
         seen,
         vec![0, 0, 0],
@@ -281,5 +250,85 @@ fn writeback_cannot_fault_the_loops_through_cycle_files_in_memory() {
             p.display()
         );
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_native_bridge_at_1khz_in_realtime_keeps_the_schedule_and_its_loops_clean() {
+    use std::io::BufRead;
+    let _g = serial();
+    let dir = scratch("hygiene-native-1khz");
+    let cfg = dir.join("cfg.toml");
+    let o = rig(&["run", "--duration", "5", "--print-config"], T);
+    std::fs::write(&cfg, &o.stdout).expect("write config");
+    let key = link_key_file(&dir).display().to_string();
+    let mut vehicle = Command::new(bin("plant-native-sim"))
+        .args(["--listen", "127.0.0.1:0", "--idle-timeout", "20"])
+        .args([
+            "--link-key-file",
+            &key,
+            "--config",
+            &cfg.display().to_string(),
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start plant-native-sim");
+    let mut line = String::new();
+    std::io::BufReader::new(vehicle.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("read address");
+    let addr = line
+        .trim()
+        .strip_prefix("listening on ")
+        .expect("address")
+        .to_string();
+    let d = dir.display().to_string();
+    let o = rig(
+        &[
+            "run",
+            "--duration",
+            "5",
+            "--no-plots",
+            "--json",
+            "--out",
+            &d,
+            "--plant",
+            "native",
+            "--plant-addr",
+            &addr,
+            "--link-key-file",
+            &key,
+            "--probe-seconds",
+            "1",
+        ],
+        T,
+    );
+    let _ = vehicle.kill();
+    let _ = vehicle.wait();
+    let r: Value = serde_json::from_str(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}\n{}\n{}", o.stdout, o.stderr));
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert_eq!(r["complete"], true, "{r}");
+    let link = &r["timing"]["plant"]["link"];
+    let t = &r["timing"]["plant"];
+    let misses = u(&t["deadline_misses"]) as f64 / u(&t["cycles_planned"]) as f64;
+    let host = r["host"]["late_fraction"]
+        .as_f64()
+        .expect("the host probe ran");
+    eprintln!(
+        "native bridge at 1 kHz: plant missed {:.3} % of its deadlines, the host probe was late {:.3} %; round trip at start-up p50 {} us p90 {} us; {} fresh, {} missing",
+        100.0 * misses,
+        100.0 * host,
+        link["setup_rtt_p50_us"],
+        link["setup_rtt_p90_us"],
+        link["fresh"],
+        link["missing"]
+    );
+    // The bound the report judges every process by (twice the host's lateness + 0.2 %).
+    assert!(
+        misses <= 2.0 * host + 0.002,
+        "the plant over its bridge missed {misses} of its deadlines; the host explains {host}"
+    );
+    assert_loops_clean(&r, "native bridge, realtime 1 kHz");
     let _ = std::fs::remove_dir_all(&dir);
 }
