@@ -86,6 +86,11 @@ impl Starter {
                 if p.child.is_some() && s.pid != p.pid {
                     continue; // a stranger on our prefix
                 }
+                if p.child.is_none() && s.pid != p.pid {
+                    // A hand-started process (--external): held by a pidfd from its first
+                    // status on, so that a pid reused later is never signalled.
+                    p.hold(s.pid);
+                }
                 p.pid = s.pid;
                 p.last_heard = now_ns();
                 // The heartbeat (FLYING) says the process is alive, not where it is in the

@@ -167,6 +167,9 @@ pub(super) struct Proc {
     pub rejoining: Option<u64>,
     /// Its cycle loop is over and it is writing its outputs (not judged for hangs).
     pub writing: bool,
+    /// A hand-started process (no `child`): a pidfd of it, opened at its first status, by
+    /// which it is signalled and watched (never by its pid, which the kernel may reuse).
+    pub pidfd: Option<std::os::fd::OwnedFd>,
 }
 
 impl Proc {
@@ -204,16 +207,50 @@ impl Proc {
             lost: false,
             rejoining: None,
             writing: false,
+            pidfd: None,
+        }
+    }
+
+    /// Holds the hand-started process `pid` by a pidfd (none if it is gone already, or the
+    /// kernel has no pidfd_open: then it is neither signalled nor watched).
+    pub fn hold(&mut self, pid: u32) {
+        use std::os::fd::FromRawFd;
+        // SAFETY: pidfd_open(2) takes a pid and flags and returns a new fd or -1.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+        self.pidfd = (fd >= 0).then(|| {
+            // SAFETY: a fresh fd that nothing else owns.
+            unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as i32) }
+        });
+    }
+
+    /// Sends `sig` to the process: to our own child by its pid (it is not reaped until we
+    /// wait for it, so the pid cannot be reused), to a hand-started one through its pidfd.
+    pub fn signal(&self, sig: i32) {
+        use std::os::fd::AsRawFd;
+        if self.exit.is_some() {
+            return;
+        }
+        if self.child.is_some() && self.pid != 0 {
+            // SAFETY: plain kill(2) on our own, unreaped child.
+            unsafe { libc::kill(self.pid as i32, sig) };
+        } else if let Some(fd) = &self.pidfd {
+            // SAFETY: pidfd_send_signal(2) on a pidfd we own; no siginfo, no flags.
+            unsafe {
+                libc::syscall(
+                    libc::SYS_pidfd_send_signal,
+                    fd.as_raw_fd(),
+                    sig,
+                    std::ptr::null::<libc::siginfo_t>(),
+                    0,
+                )
+            };
         }
     }
 
     /// Kills a hung process (`SIGKILL`, which a stopped process cannot ignore either) and
     /// reaps it within a second.
     pub fn kill_hung(&mut self) {
-        if self.pid != 0 && self.exit.is_none() {
-            // SAFETY: plain kill(2) on a process of this run.
-            unsafe { libc::kill(self.pid as i32, libc::SIGKILL) };
-        }
+        self.signal(libc::SIGKILL);
         let until = now_ns() + 1_000_000_000;
         while !self.gone() && now_ns() < until {
             sleep_for(2_000_000);
@@ -233,8 +270,17 @@ impl Proc {
                 }
                 _ => false,
             },
-            // SAFETY: kill with signal 0 only checks that the pid exists.
-            None => self.pid != 0 && unsafe { libc::kill(self.pid as i32, 0) } != 0,
+            // A hand-started process: its pidfd turns readable when it exits.
+            None => self.pidfd.as_ref().is_some_and(|fd| {
+                use std::os::fd::AsRawFd;
+                let mut p = libc::pollfd {
+                    fd: fd.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: one pollfd we own, no wait.
+                (unsafe { libc::poll(&mut p, 1, 0) }) == 1
+            }),
         }
     }
 }
@@ -393,5 +439,34 @@ mod tests {
         std::fs::write(d.path().join("mixer-proc"), "").unwrap();
         let b = find_binaries(Some(d.path())).unwrap();
         assert_eq!(b[1], d.path().join("ctrl-proc"));
+    }
+
+    #[test]
+    fn a_hand_started_process_is_signalled_by_its_pidfd_and_a_dead_pid_never() {
+        let mut c = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        let pid = c.id();
+        // As `--external` holds it: not our child, known by its status's pid.
+        let mut p = Proc::new(Role::Ctrl);
+        p.pid = pid;
+        p.hold(pid);
+        assert!(p.pidfd.is_some());
+        assert!(!p.gone());
+        p.signal(libc::SIGKILL);
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while !p.gone() {
+            assert!(std::time::Instant::now() < until, "still alive");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        c.wait().unwrap();
+        // Reaped: the pid may belong to anyone now. A process held after that has no pidfd
+        // and is never signalled.
+        let mut late = Proc::new(Role::Mixer);
+        late.pid = pid;
+        late.hold(pid);
+        assert!(late.pidfd.is_none());
+        late.signal(libc::SIGKILL);
     }
 }

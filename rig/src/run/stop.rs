@@ -16,11 +16,8 @@ pub(super) fn command_for(failed: bool) -> u32 {
 }
 
 fn signal_all(procs: &[Proc], sig: i32) {
-    for p in procs {
-        if p.child.is_some() && p.exit.is_none() && p.pid != 0 {
-            // SAFETY: plain kill(2) on our own child.
-            unsafe { libc::kill(p.pid as i32, sig) };
-        }
+    for p in procs.iter().filter(|p| p.child.is_some()) {
+        p.signal(sig);
     }
 }
 
