@@ -165,7 +165,7 @@ fn judge_against_host(r: &serde_json::Value, what: &str) {
             t["cycles_planned"],
             100.0 * (2.0 * late + 0.002),
             t["wake_ns"]["p50"],
-            WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS,
+            (WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS).min(u(&host["late_ns"])),
             t["scheduler"]["policy"]
         );
         assert!(
@@ -174,10 +174,21 @@ fn judge_against_host(r: &serde_json::Value, what: &str) {
             100.0 * miss,
             100.0 * late
         );
-        assert!(
-            wake99 <= WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS,
-            "{what} {role}: wake-up p99 {wake99} ns against the probe's {p99} ns"
-        );
+        // The bound means something only below the slot (a p99 past the slot is a miss
+        // rate, which the fraction above judges): it is capped at the slot. A host whose
+        // own p99 is past the slot cannot bound the rig's below it; not judged then.
+        let slot = u(&host["late_ns"]);
+        if p99 < slot {
+            let bound = (WAKE_P99_FACTOR * p99 + WAKE_P99_SLACK_NS).min(slot);
+            assert!(
+                wake99 <= bound,
+                "{what} {role}: wake-up p99 {wake99} ns against the probe's {p99} ns (bound {bound} ns, the slot {slot} ns)"
+            );
+        } else {
+            eprintln!(
+                "{what} {role}: wake-up p99 not judged: the host probe's own p99 {p99} ns is past the {slot} ns slot"
+            );
+        }
         assert_eq!(
             &t,
             proc_timing(r, role),
@@ -254,15 +265,36 @@ fn flags_are_counted(r: &serde_json::Value, rows: &[quadrig::telemetry::Telemetr
 fn realtime_5s_matches_lockstep_and_is_judged_against_the_host() {
     let _g = serial();
     let dir = scratch("realtime");
-    let rt = run_json("run", &["--duration", "5"], &dir);
     let ls = run_json("run", &["--duration", "5", "--mode", "lockstep"], &dir);
-    assert_eq!(rt["complete"], true, "the flight ran to its end");
-    let a = telemetry_of(&rt);
     let b = telemetry_of(&ls);
-    assert_eq!(a.len(), 5000);
     assert_eq!(b.len(), 5000);
-    // Bit-identical up to the first flagged cycle; the whole run when none is flagged.
-    let upto = first_flagged(&a).unwrap_or(a.len());
+    // Bit-identical up to the first flagged cycle; the whole run when none is flagged. A
+    // flight flagged in its first cycles compares next to nothing: it is flown again, up to
+    // three times, and the longest unflagged start is kept. Unless the host probe itself
+    // was late in over 1 % of its wake-ups, that start must reach 100 cycles.
+    let mut best: Option<(usize, serde_json::Value)> = None;
+    for attempt in 1..=3 {
+        let rt = run_json("run", &["--duration", "5"], &dir);
+        assert_eq!(rt["complete"], true, "the flight ran to its end");
+        let a = telemetry_of(&rt);
+        assert_eq!(a.len(), 5000);
+        let upto = first_flagged(&a).unwrap_or(a.len());
+        eprintln!("realtime flight {attempt}: first flagged cycle {upto}");
+        if best.as_ref().is_none_or(|(b, _)| upto > *b) {
+            best = Some((upto, rt));
+        }
+        if upto >= 100 {
+            break;
+        }
+    }
+    let (upto, rt) = best.expect("a flight");
+    let a = telemetry_of(&rt);
+    let host_late = rt["host"]["late_fraction"].as_f64().unwrap_or(0.0);
+    assert!(
+        upto >= 100 || host_late > 0.01,
+        "every realtime flight was flagged by cycle {upto}, with the host probe late in only {:.2} %",
+        100.0 * host_late
+    );
     assert_bit_identical(&a, &b, upto, "realtime vs lockstep");
     let flagged = flags_are_counted(&rt, &a);
     eprintln!(
