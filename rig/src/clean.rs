@@ -19,6 +19,9 @@ use std::fmt::Write as _;
 /// while it was still opening its ports can leave a half-made port that iceoryx2 0.10
 /// cannot remove: that node is reported as not cleaned, with iceoryx2's error.
 ///
+/// It also lists the cycle files left in memory (tmpfs) by processes killed with no
+/// launcher left to move them into their run directory, without removing them.
+///
 /// `rig run` and each rig process do the same cleaning on their own before they open any
 /// port; `rig clean` is for looking, or for cleaning up after a crash without starting a
 /// run. The exit status is 2 when a dead node could not be cleaned or the nodes could not be
@@ -27,7 +30,8 @@ use std::fmt::Write as _;
 pub struct CleanArgs {
     /// Print only JSON: {"dead_nodes_removed": N, "removed": [{"name", "pid",
     /// "executable"}], "failed": [... with "error"], "cleaned_elsewhere": N, "alive":
-    /// [...], "running": [...], "inaccessible": N, "undefined": N}.
+    /// [...], "running": [...], "inaccessible": N, "undefined": N,
+    /// "cycle_files_in_memory": [{"path", "bytes"}]}.
     #[arg(long)]
     pub json: bool,
 }
@@ -101,16 +105,36 @@ fn render(r: &CleanupReport) -> String {
 
 /// Entry point of `rig clean`.
 pub fn main(a: CleanArgs) -> anyhow::Result<()> {
+    use quadrig_runtime::cycle_file as cf;
     svc::quiet_logs();
     let r = svc::cleanup()?;
+    let orphans = cf::memory_dir().map_or_else(Vec::new, |m| cf::orphans(&m));
     if a.json {
         let mut v = serde_json::to_value(&r)?;
         if let serde_json::Value::Object(m) = &mut v {
             m.insert("dead_nodes_removed".into(), r.removed.len().into());
+            let files: Vec<serde_json::Value> = orphans
+                .iter()
+                .map(|(p, n)| serde_json::json!({"path": p.display().to_string(), "bytes": n}))
+                .collect();
+            m.insert("cycle_files_in_memory".into(), files.into());
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", render(&r));
+        if !orphans.is_empty() {
+            println!(
+                "left alone: {} cycle file(s) in memory whose writer is gone (its run directory links to it; delete one when that run is no longer wanted):",
+                orphans.len()
+            );
+            for (p, n) in &orphans {
+                println!(
+                    "  {} ({:.1} MiB)",
+                    p.display(),
+                    *n as f64 / (1 << 20) as f64
+                );
+            }
+        }
     }
     if !r.failed.is_empty() {
         anyhow::bail!(

@@ -94,6 +94,25 @@ pub fn render(r: &RunReport) -> String {
         &r.timing.loop_.sensor_to_actuator_ns,
     );
     s.push_str(&counts);
+    if let Some(l) = r.timing.plant.as_ref().and_then(|t| t.link.as_ref()) {
+        let st = &l.stats;
+        let _ = writeln!(
+            s,
+            "link {}: first state after {:.1} ms, start-up round trip p50 {} us p90 {} us; {} states fresh, {} missing, {} bad, {} unauthenticated; {} steps the far end flew without a command, {} late commands dropped; round trip p50 {} us p99 {} us",
+            l.backend,
+            st.first_state_us as f64 / 1000.0,
+            st.setup_rtt_p50_us,
+            st.setup_rtt_p90_us,
+            st.fresh,
+            st.missing,
+            st.bad,
+            st.unauthenticated,
+            st.unanswered,
+            st.late_dropped,
+            st.rtt_p50_us,
+            st.rtt_p99_us
+        );
+    }
     if let Some(f) = &r.foreign {
         let _ = writeln!(
             s,
@@ -346,7 +365,20 @@ run directory: runs/run-fixed-point-fobsmc-realtime
             involuntary_switches: 3,
         };
         r.timing.plant.as_mut().unwrap().loop_hygiene = Some(clean);
+        r.timing.plant.as_mut().unwrap().link = Some(quadrig_runtime::shell::LinkReport {
+            backend: "native udp:127.0.0.1:9100".into(),
+            stats: quadrig::node::LinkStats {
+                fresh: 4962,
+                missing: 39,
+                unauthenticated: 7,
+                first_state_us: 451,
+                setup_rtt_p50_us: 51,
+                setup_rtt_p90_us: 176,
+                ..Default::default()
+            },
+        });
         let text = render(&r);
+        assert!(text.contains("\nlink native udp:127.0.0.1:9100: first state after 0.5 ms, start-up round trip p50 51 us p90 176 us; 4962 states fresh, 39 missing, 0 bad, 7 unauthenticated; 0 steps the far end flew without a command, 0 late commands dropped; round trip p50 0 us p99 0 us\n"), "{text}");
         assert!(text.contains("\nplant   in flight (after cycle 0): allocations 0 (iceoryx2's 210), frees 0, page faults 0 minor 0 major, context switches 200 voluntary 3 involuntary\n"), "{text}");
         assert!(!text.contains("unclean loop"), "{text}");
         assert!(r.timing.unclean().is_empty());

@@ -183,6 +183,7 @@ mod tests {
                 "at_s",
                 "cycles",
                 "detail",
+                "ended_run",
                 "kind",
                 "pid",
                 "process",

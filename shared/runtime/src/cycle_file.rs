@@ -27,7 +27,7 @@
 
 mod place;
 
-pub use place::{memory_dir, open_in_memory, settle, MemoryDir, CYCLE_DIR_ENV};
+pub use place::{memory_dir, open_in_memory, orphans, settle, MemoryDir, CYCLE_DIR_ENV};
 
 use crate::sched::SchedReport;
 use crate::{Mode, Role};

@@ -100,3 +100,32 @@ pub fn settle(path: &Path) -> std::io::Result<bool> {
     std::fs::remove_file(&target)?;
     Ok(true)
 }
+
+/// Cycle files left in `mem` by writers that are gone (killed, with no one left to move
+/// them into their run directory): each path and its size in bytes. The run directory that
+/// links to one can still read it; nothing else refers to it. Recognised by name
+/// (`quadrig-<run id>-<role>-<pid>.cycles`) and judged by its writer's pid.
+pub fn orphans(mem: &MemoryDir) -> Vec<(PathBuf, u64)> {
+    let Ok(rd) = std::fs::read_dir(&mem.path) else {
+        return Vec::new();
+    };
+    let mut out: Vec<(PathBuf, u64)> = rd
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let name = e.file_name().into_string().ok()?;
+            let pid: i32 = name
+                .strip_prefix("quadrig-")?
+                .strip_suffix(".cycles")?
+                .rsplit('-')
+                .next()?
+                .parse()
+                .ok()?;
+            // SAFETY: kill with signal 0 only checks whether the pid exists.
+            let alive = unsafe { libc::kill(pid, 0) } == 0
+                || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+            (!alive).then(|| (e.path(), e.metadata().map_or(0, |m| m.len())))
+        })
+        .collect();
+    out.sort();
+    out
+}
