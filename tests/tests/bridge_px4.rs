@@ -357,9 +357,9 @@ fn judge_plant_misses(run: &serde_json::Value, what: &str) {
 
 /// Lockstep at 1 kHz: one command per state. RotorPy takes one queued command per step;
 /// it reports the steps that flew a command answering an older state (queued behind) and
-/// the steps that got none within its 10 ms. Stale steps stay rare (no chain of them),
-/// and every step RotorPy flew without a command the rig counted (`unanswered`: it
-/// dropped the command, late), whenever RotorPy kept its own schedule in the same run.
+/// the steps that got none within its 10 ms. No step flies a stale command while RotorPy
+/// keeps its own schedule in the same run; when it misses its wait, the chain its queue
+/// makes stays bounded.
 #[test]
 fn lockstep_at_1khz_flies_no_stale_command() {
     let what = "px4_lockstep_1khz";
@@ -398,30 +398,30 @@ fn lockstep_at_1khz_flies_no_stale_command() {
     assert_eq!(u(&d["steps"]), 4001 + 8, "{d}");
     // Before: 2-24 % of the steps flew the command before (one late command queued put
     // every step after one behind). A command is now dropped once a newer state is here
-    // or half RotorPy's 10 ms wait has passed, and that breaks a chain; what is left is
-    // the race of a command sent just before RotorPy's own clock ran out (measured on a
-    // quiet host: 0-5 stale steps of 4009). At most 1 %, judged when RotorPy kept its own
-    // schedule in this run: its step (without the wait) under its 10 ms command wait at
-    // p99. Beside two busy loops it once took 13 ms at p99 and flew 56 stale steps: a far
-    // end starved of the CPU misses its own wait whatever the rig sends.
+    // or half RotorPy's 10 ms wait has passed. What is left starts where RotorPy's own
+    // 10 ms wait ran out (`missed_commands`): the command it missed is queued, and it
+    // reads it, and those after it, one step late, until its queue empties again (a
+    // chain: beside two busy loops 6 misses made 50 stale steps, 8 made 56).
+    // - RotorPy kept its schedule (its step under its wait at p99, no wait missed): no
+    //   step may fly a stale command, and the link is whole.
+    // - Otherwise the chains are RotorPy's queue, not the rig's answers: at most 5 % of
+    //   the steps (the 2-24 % before would still fail it).
     let stale = u(&d["stale_commands"]);
+    let missed = u(&d["missed_commands"]);
     let far_p99_us = d["step_us_p99"].as_f64().expect("step_us_p99");
-    let judged = far_p99_us < 10_000.0;
+    let judged = far_p99_us < 10_000.0 && missed == 0;
     if judged {
-        assert!(
-            stale * 100 <= 4009,
-            "{stale} steps flew a stale command: {d}; {link}"
-        );
-        assert!(
-            u(&link["unanswered"]) >= u(&d["missed_commands"]),
-            "RotorPy flew steps without a command the rig did not count: {d}; {link}"
-        );
+        assert_eq!(stale, 0, "stale steps with no wait missed: {d}; {link}");
         assert_eq!(u(&link["fresh"]), 4001, "{link}");
         assert_eq!(u(&link["missing"]), 0, "{link}");
     } else {
         eprintln!(
-            "{what}: stale steps not judged: RotorPy's own step took {:.1} ms at p99, past its 10 ms command wait ({stale} stale steps)",
+            "{what}: RotorPy missed its own 10 ms wait {missed} times (its step p99 {:.1} ms): {stale} stale steps",
             far_p99_us / 1000.0
+        );
+        assert!(
+            stale * 20 <= 4009,
+            "{stale} steps flew a stale command: {d}; {link}"
         );
     }
     // 4 s do not reach the target: the flight ends where `rig sim` ends, within 0.1 m.
