@@ -476,3 +476,44 @@ pub fn assert_loops_clean_but_faults(
         );
     }
 }
+
+/// The address a vehicle `child` prints first on its stdout (`listening on ADDR`), read
+/// within 30 s (a child that prints nothing fails the test naming `what`).
+pub fn listening_address(child: &mut Child, what: &str) -> String {
+    use std::io::BufRead;
+    let out = child.stdout.take().expect("the child's stdout is piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = std::io::BufReader::new(out).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(30))
+        .unwrap_or_else(|_| panic!("{what} printed no address in 30 s"));
+    line.trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("{what}: address line {line:?}"))
+        .to_string()
+}
+
+/// Starts `plant-native-sim` on a free loopback port, flying the configuration `cfg` and
+/// authenticating with the key in `key_file`; returns it and the address it listens on.
+pub fn start_native_sim(cfg: &Path, key_file: &Path) -> (Child, String) {
+    let mut vehicle = Command::new(bin("plant-native-sim"))
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--idle-timeout",
+            "20",
+            "--link-key-file",
+        ])
+        .arg(key_file)
+        .arg("--config")
+        .arg(cfg)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start plant-native-sim");
+    let addr = listening_address(&mut vehicle, "plant-native-sim");
+    (vehicle, addr)
+}

@@ -10,10 +10,10 @@ use quadrig::telemetry::TelemetryRow;
 use quadrig_bridge::native::{serve, wire, NativeBridge, ServeOptions};
 use quadrig_bridge::{BridgeOptions, LinkKey};
 use quadrig_e2e::{
-    assert_link_lost, ci_python, link_key_file, rig, rig_json, scratch, serial, telemetry_of, u,
+    assert_link_lost, ci_python, link_key_file, listening_address, rig, rig_json, scratch, serial,
+    telemetry_of, u,
 };
 use quadrig_msg::{flags, MotorCmd};
-use std::io::BufRead;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -33,21 +33,7 @@ fn start_client(py: &Path, dir: &Path, extra: &[&str]) -> (Child, String) {
         .stdout(Stdio::piped())
         .spawn()
         .expect("start native_client.py");
-    let out = c.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = std::io::BufReader::new(out).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("native_client.py printed no address in 30 s");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("address line: {line:?}"))
-        .to_string();
+    let addr = listening_address(&mut c, "native_client.py");
     (c, addr)
 }
 

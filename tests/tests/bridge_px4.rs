@@ -84,6 +84,15 @@ fn common_at<'a>(out: &'a str, scenario: &'a str, rate: &'a str, secs: &'a str) 
     ]
 }
 
+/// `rig run` over px4-mavlink to `addr`, with the flags of `parts` in order.
+fn px4_run<'a>(addr: &'a str, parts: &[&[&'a str]]) -> Vec<&'a str> {
+    let mut v = vec!["run", "--plant", "px4-mavlink", "--plant-addr", addr];
+    for p in parts {
+        v.extend_from_slice(p);
+    }
+    v
+}
+
 fn iae_sum(m: &serde_json::Value) -> f64 {
     ["x", "y", "z", "psi"]
         .iter()
@@ -131,20 +140,7 @@ fn fly_with(
     let drv = driver(&py, port, 10.0, aero);
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
-        &[
-            &[
-                "run",
-                "--plant",
-                "px4-mavlink",
-                "--plant-addr",
-                &addr,
-                "--mode",
-                mode,
-            ][..],
-            extra,
-            &common(out, scenario),
-        ]
-        .concat(),
+        &px4_run(&addr, &[&["--mode", mode], extra, &common(out, scenario)]),
         T,
     );
     let d = driver_report(drv, Duration::from_secs(30));
@@ -288,20 +284,10 @@ fn killing_the_simulator_mid_flight_is_a_lost_link() {
     let port = free_tcp_port();
     let mut drv = driver(&py, port, 10.0, true);
     let addr = format!("tcp:127.0.0.1:{port}");
-    let rig = spawn_rig(
-        &[
-            &[
-                "run",
-                "--plant",
-                "px4-mavlink",
-                "--plant-addr",
-                &addr,
-                "--accept-stale-steps",
-            ][..],
-            &common(out, "fixed-point"),
-        ]
-        .concat(),
-    );
+    let rig = spawn_rig(&px4_run(
+        &addr,
+        &[&["--accept-stale-steps"], &common(out, "fixed-point")],
+    ));
     // Kill it once the flight is under way: RotorPy's import takes seconds, so wait for
     // the plant's first steps in its cycle log rather than for a fixed time.
     let cycles = |d: &Path| {
@@ -375,21 +361,13 @@ fn lockstep_at_1khz_flies_no_stale_command() {
     let drv = driver_with(&py, port, 4.0, false, &["--rate", "1000"]);
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
-        &[
+        &px4_run(
+            &addr,
             &[
-                "run",
-                "--plant",
-                "px4-mavlink",
-                "--plant-addr",
-                &addr,
-                "--mode",
-                "lockstep",
-                "--peer-wait-ms",
-                "10",
-            ][..],
-            &common_at(out, "fixed-point", "1000", "4"),
-        ]
-        .concat(),
+                &["--mode", "lockstep", "--peer-wait-ms", "10"],
+                &common_at(out, "fixed-point", "1000", "4"),
+            ],
+        ),
         T,
     );
     let d = driver_report(drv, Duration::from_secs(30));
@@ -464,19 +442,13 @@ fn a_simulator_slow_to_send_its_first_state_flies_to_the_end() {
     );
     let addr = format!("tcp:127.0.0.1:{port}");
     let run = rig_json(
-        &[
+        &px4_run(
+            &addr,
             &[
-                "run",
-                "--plant",
-                "px4-mavlink",
-                "--plant-addr",
-                &addr,
-                "--mode",
-                "lockstep",
-            ][..],
-            &common_at(out, "fixed-point", "250", "2"),
-        ]
-        .concat(),
+                &["--mode", "lockstep"],
+                &common_at(out, "fixed-point", "250", "2"),
+            ],
+        ),
         T,
     );
     let d = driver_report(drv, Duration::from_secs(30));
@@ -517,19 +489,13 @@ fn a_far_end_too_slow_for_the_slot_is_refused_before_it_flies() {
     );
     let addr = format!("tcp:127.0.0.1:{port}");
     let o = rig(
-        &[
+        &px4_run(
+            &addr,
             &[
-                "run",
-                "--plant",
-                "px4-mavlink",
-                "--plant-addr",
-                &addr,
-                "--mode",
-                "realtime",
-            ][..],
-            &common_at(out, "fixed-point", "1000", "2"),
-        ]
-        .concat(),
+                &["--mode", "realtime"],
+                &common_at(out, "fixed-point", "1000", "2"),
+            ],
+        ),
         T,
     );
     let d = driver_report(drv, Duration::from_secs(30));

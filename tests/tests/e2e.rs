@@ -820,36 +820,14 @@ fn ctrl_c_of_launcher_writes_an_incomplete_run() {
 
 #[test]
 fn udp_bridge_backend_flies_bit_identical_to_sim() {
-    use std::io::BufRead;
     let _g = serial();
     let dir = scratch("udp-bridge");
     let cfg = dir.join("cfg.toml");
     let o = rig(&["run", "--duration", "2", "--print-config"], T);
     std::fs::write(&cfg, &o.stdout).expect("write config");
-    let key = quadrig_e2e::link_key_file(&dir).display().to_string();
-    let mut server = std::process::Command::new(bin("plant-native-sim"))
-        .args([
-            "--listen",
-            "127.0.0.1:0",
-            "--idle-timeout",
-            "20",
-            "--link-key-file",
-            &key,
-            "--config",
-            &cfg.display().to_string(),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("start plant-native-sim");
-    let mut line = String::new();
-    std::io::BufReader::new(server.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("read address");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .expect("address line")
-        .to_string();
+    let key_file = quadrig_e2e::link_key_file(&dir);
+    let key = key_file.display().to_string();
+    let (mut server, addr) = start_native_sim(&cfg, &key_file);
     let run = run_json(
         "run",
         &[

@@ -255,33 +255,14 @@ fn writeback_cannot_fault_the_loops_through_cycle_files_in_memory() {
 
 #[test]
 fn a_native_bridge_at_1khz_in_realtime_keeps_the_schedule_and_its_loops_clean() {
-    use std::io::BufRead;
     let _g = serial();
     let dir = scratch("hygiene-native-1khz");
     let cfg = dir.join("cfg.toml");
     let o = rig(&["run", "--duration", "5", "--print-config"], T);
     std::fs::write(&cfg, &o.stdout).expect("write config");
-    let key = link_key_file(&dir).display().to_string();
-    let mut vehicle = Command::new(bin("plant-native-sim"))
-        .args(["--listen", "127.0.0.1:0", "--idle-timeout", "20"])
-        .args([
-            "--link-key-file",
-            &key,
-            "--config",
-            &cfg.display().to_string(),
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start plant-native-sim");
-    let mut line = String::new();
-    std::io::BufReader::new(vehicle.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("read address");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .expect("address")
-        .to_string();
+    let key_file = link_key_file(&dir);
+    let key = key_file.display().to_string();
+    let (mut vehicle, addr) = start_native_sim(&cfg, &key_file);
     let d = dir.display().to_string();
     let o = rig(
         &[

@@ -5,8 +5,8 @@
 //! counted (`unauthenticated` in the vehicle's report) and the flight flies to its end.
 
 use quadrig_bridge::native::wire::{self, Frame, Header, Hello, MAX_FRAME};
-use quadrig_e2e::{bin, link_key_file, rig, scratch, serial, u};
-use std::io::{BufRead, Read};
+use quadrig_e2e::{bin, link_key_file, listening_address, rig, scratch, serial, u};
+use std::io::Read;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -38,21 +38,7 @@ fn spoofed_hellos_in_a_realtime_flight_are_dropped_counted_and_the_flight_ends_w
         let _ = err.read_to_string(&mut s);
         s
     });
-    let out = sim.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = std::io::BufReader::new(out).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("plant-native-sim printed no address in 30 s");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("address line: {line:?}"))
-        .to_string();
+    let addr = listening_address(&mut sim, "plant-native-sim");
 
     // The spoofer: HELLO of a made-up session, CRC right, no key (a zero tag), 20 per
     // second from its own socket, until told to stop (at most 100 s).

@@ -8,7 +8,6 @@
 
 use std::fmt;
 use std::io::Read;
-use std::os::unix::fs::MetadataExt;
 use std::path::Path;
 
 /// The environment variable holding the link key, 64 hex digits.
@@ -135,32 +134,18 @@ impl LinkKey {
 
     /// Reads a key file, which must be the user's own and not open to group or others.
     pub fn from_file(path: &Path) -> Result<Self, KeyError> {
+        use quadrig_runtime::nonce::{read_private, PrivateFileError};
         let shown = path.display().to_string();
-        let file_err = |source| KeyError::File {
-            path: shown.clone(),
-            source,
-        };
-        let mut f = std::fs::File::open(path).map_err(file_err)?;
-        let meta = f.metadata().map_err(file_err)?;
-        // SAFETY: geteuid has no preconditions and cannot fail.
-        let me = unsafe { libc::geteuid() };
-        if meta.uid() != me {
-            return Err(KeyError::FileMode {
-                path: shown,
-                why: format!("owned by uid {}, not by you (uid {me})", meta.uid()),
-            });
-        }
-        if meta.mode() & 0o077 != 0 {
-            return Err(KeyError::FileMode {
-                path: shown,
-                why: format!("mode {:04o}, open to group or others", meta.mode() & 0o7777),
-            });
-        }
-        let mut text = String::new();
-        f.by_ref()
-            .take(256)
-            .read_to_string(&mut text)
-            .map_err(file_err)?;
+        let text = read_private(path).map_err(|e| match e {
+            PrivateFileError::Io(source) => KeyError::File {
+                path: shown.clone(),
+                source,
+            },
+            PrivateFileError::Mode(why) => KeyError::FileMode {
+                path: shown.clone(),
+                why,
+            },
+        })?;
         LinkKey::parse(&text, &format!("the contents of the link key file {shown}"))
     }
 

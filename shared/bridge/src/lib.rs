@@ -236,6 +236,31 @@ impl SetupRtt {
         (v.len() as u64, at(0.5), at(0.9))
     }
 
+    /// Whether no round trip was timed yet.
+    pub fn is_empty(&self) -> bool {
+        self.us.is_empty()
+    }
+
+    /// The start-up verdict of `backend` ([`check_round_trip`] on these round trips): a
+    /// far end too slow for the plant's slot is refused, unless `accept_stale`, when it is
+    /// only warned about.
+    pub fn judge(
+        &self,
+        backend: &str,
+        flight: &Flight,
+        accept_stale: bool,
+    ) -> Result<(), quadrig::node::BackendError> {
+        let (_, p50, p90) = self.summary();
+        match check_round_trip(backend, flight, p50, p90) {
+            Err(msg) if !accept_stale => Err(quadrig::node::BackendError::TooSlow(msg)),
+            Err(msg) => {
+                eprintln!("plant-proc: warning: {msg} (accepted)");
+                Ok(())
+            }
+            Ok(()) => Ok(()),
+        }
+    }
+
     /// Writes the summary into `stats`.
     pub fn report(&self, stats: &mut LinkStats) {
         let (n, p50, p90) = self.summary();

@@ -4,7 +4,7 @@
 //! `step` over loopback against a far end on another thread (ArduPilot and PX4 in
 //! lockstep and realtime, native against its own server).
 //!
-//! A counting global allocator counts, per thread, only while that thread's flag is set:
+//! The rig's counting global allocator (`quadrig_runtime::hygiene`) counts per thread:
 //! the harness's threads and the far ends' threads cannot disturb a count.
 
 mod common;
@@ -21,58 +21,22 @@ use quadrig_bridge::native::wire::{self, Command, Frame, Header, Receiver, State
 use quadrig_bridge::native::{serve, NativeBridge, ServeOptions, StateMerge};
 use quadrig_bridge::px4::{self, Assembler, Framer, Px4Bridge};
 use quadrig_bridge::BridgeOptions;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::net::UdpSocket;
 use std::time::Duration;
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCS.try_with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+// The rig's own counting allocator (per thread), as every rig process declares it.
+quadrig_runtime::count_allocations!();
 
 /// Allocations and frees made by `f` on this thread.
 fn count<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    let before = ALLOCS.with(Cell::get);
-    COUNTING.with(|c| c.set(true));
+    use quadrig_runtime::hygiene::Snapshot;
+    let before = Snapshot::take();
     let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, ALLOCS.with(Cell::get) - before)
+    let after = Snapshot::take();
+    (
+        r,
+        (after.allocs - before.allocs) + (after.frees - before.frees),
+    )
 }
 
 #[test]

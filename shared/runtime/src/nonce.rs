@@ -145,31 +145,16 @@ impl RunNonce {
     /// Reads a nonce file (see [`RunNonce::from_env`]).
     pub fn from_file(path: &Path) -> Result<Self, NonceError> {
         let shown = path.display().to_string();
-        let file_err = |source| NonceError::File {
-            path: shown.clone(),
-            source,
-        };
-        let mut f = std::fs::File::open(path).map_err(file_err)?;
-        let meta = f.metadata().map_err(file_err)?;
-        // SAFETY: geteuid has no preconditions and cannot fail.
-        let me = unsafe { libc::geteuid() };
-        if meta.uid() != me {
-            return Err(NonceError::FileMode {
-                path: shown,
-                why: format!("owned by uid {}, not by you (uid {me})", meta.uid()),
-            });
-        }
-        if meta.mode() & 0o077 != 0 {
-            return Err(NonceError::FileMode {
-                path: shown,
-                why: format!("mode {:04o}, open to group or others", meta.mode() & 0o7777),
-            });
-        }
-        let mut text = String::new();
-        f.by_ref()
-            .take(256)
-            .read_to_string(&mut text)
-            .map_err(file_err)?;
+        let text = read_private(path).map_err(|e| match e {
+            PrivateFileError::Io(source) => NonceError::File {
+                path: shown.clone(),
+                source,
+            },
+            PrivateFileError::Mode(why) => NonceError::FileMode {
+                path: shown.clone(),
+                why,
+            },
+        })?;
         RunNonce::parse(&text, &format!("the contents of {ENV_FILE} {shown}"))
     }
 
@@ -226,6 +211,45 @@ fn siphash24(k0: u64, k1: u64, msg: &[u8]) -> u64 {
         round(&mut v);
     }
     v[0] ^ v[1] ^ v[2] ^ v[3]
+}
+
+/// Reading a secret's file failed ([`read_private`]).
+#[derive(Debug, thiserror::Error)]
+pub enum PrivateFileError {
+    /// It could not be opened or read.
+    #[error("{0}")]
+    Io(#[source] std::io::Error),
+    /// It is not the user's own, or group or others may read it.
+    #[error("{0}")]
+    Mode(String),
+}
+
+/// The text (at most 256 bytes) of a file holding a secret: the run's nonce, a link key.
+/// The file must be the user's own and closed to group and others (mode 0600 or
+/// stricter).
+pub fn read_private(path: &Path) -> Result<String, PrivateFileError> {
+    let mut f = std::fs::File::open(path).map_err(PrivateFileError::Io)?;
+    let meta = f.metadata().map_err(PrivateFileError::Io)?;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let me = unsafe { libc::geteuid() };
+    if meta.uid() != me {
+        return Err(PrivateFileError::Mode(format!(
+            "owned by uid {}, not by you (uid {me})",
+            meta.uid()
+        )));
+    }
+    if meta.mode() & 0o077 != 0 {
+        return Err(PrivateFileError::Mode(format!(
+            "mode {:04o}, open to group or others",
+            meta.mode() & 0o7777
+        )));
+    }
+    let mut text = String::new();
+    f.by_ref()
+        .take(256)
+        .read_to_string(&mut text)
+        .map_err(PrivateFileError::Io)?;
+    Ok(text)
 }
 
 #[cfg(test)]

@@ -68,8 +68,8 @@ mod reply;
 pub use reply::{decode_state, Attitude, DecodeError, JsonState};
 
 use super::{
-    check_config, check_round_trip, poll, resolve, udp_to, BridgeOptions, BridgeSetupError,
-    LinkWatch, SetupRtt, SETUP_EXCHANGES,
+    check_config, poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch, SetupRtt,
+    SETUP_EXCHANGES,
 };
 use quadrig::bridge::{BridgeConfig, Origin, CHANNELS};
 use quadrig::config::RunConfig;
@@ -447,15 +447,8 @@ impl PlantBackend for ArdupilotBridge {
                 .push((now_ns().saturating_sub(sent) / 1000).max(1));
             self.initial = Some(s);
         }
-        let (_, p50, p90) = self.setup.summary();
-        match check_round_trip("ardupilot-json", flight, p50, p90) {
-            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
-            Err(msg) => {
-                eprintln!("plant-proc: warning: {msg} (accepted)");
-                Ok(())
-            }
-            Ok(()) => Ok(()),
-        }
+        self.setup
+            .judge("ardupilot-json", flight, self.opts.accept_stale)
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {

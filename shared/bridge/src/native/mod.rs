@@ -16,8 +16,7 @@ pub mod wire;
 pub use serve::{serve, ServeOptions, ServeReport};
 
 use super::{
-    check_round_trip, poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch, SetupRtt,
-    SETUP_EXCHANGES,
+    poll, resolve, udp_to, BridgeOptions, BridgeSetupError, LinkWatch, SetupRtt, SETUP_EXCHANGES,
 };
 use quadrig::bridge::BridgeConfig;
 use quadrig::config::RunConfig;
@@ -344,20 +343,12 @@ impl PlantBackend for NativeBridge {
                 break;
             }
             let now = now_ns();
-            if self.setup.summary().0 == 0 {
+            if self.setup.is_empty() {
                 self.first_state_us = now.saturating_sub(begun) / 1000;
             }
             self.setup.push((now.saturating_sub(sent) / 1000).max(1));
         }
-        let (_, p50, p90) = self.setup.summary();
-        match check_round_trip("native", flight, p50, p90) {
-            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
-            Err(msg) => {
-                eprintln!("plant-proc: warning: {msg} (accepted)");
-                Ok(())
-            }
-            Ok(()) => Ok(()),
-        }
+        self.setup.judge("native", flight, self.opts.accept_stale)
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {

@@ -23,8 +23,8 @@ mod framer;
 pub use framer::{crc_x25, Framer};
 
 use super::{
-    check_config, check_round_trip, poll, resolve, socket_error, udp_to, BridgeOptions,
-    BridgeSetupError, LinkWatch, SetupRtt, SETUP_EXCHANGES,
+    check_config, poll, resolve, socket_error, udp_to, BridgeOptions, BridgeSetupError, LinkWatch,
+    SetupRtt, SETUP_EXCHANGES,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
@@ -691,15 +691,8 @@ impl PlantBackend for Px4Bridge {
             }
         }
         self.first = Some(held);
-        let (_, p50, p90) = self.setup.summary();
-        match check_round_trip("px4-mavlink", flight, p50, p90) {
-            Err(msg) if !self.opts.accept_stale => Err(BackendError::TooSlow(msg)),
-            Err(msg) => {
-                eprintln!("plant-proc: warning: {msg} (accepted)");
-                Ok(())
-            }
-            Ok(()) => Ok(()),
-        }
+        self.setup
+            .judge("px4-mavlink", flight, self.opts.accept_stale)
     }
 
     fn step(&mut self, cmd: Option<&MotorCmd>) -> Result<PlantState, BackendError> {

@@ -102,12 +102,13 @@ pub(super) fn finish<O: Topic>(
     // Into the run directory, unless a restart may still write into it (the launcher
     // moves those after the flight).
     let cycles = dir.join(format!("{name}.cycles"));
-    let last = matches!(outcome, Outcome::Done | Outcome::Terminated);
-    if let Err(e) = last.then(|| crate::cycle_file::settle(&cycles)).transpose() {
-        eprintln!(
-            "{name}-proc: warning: moving {} out of memory: {e}",
-            cycles.display()
-        );
+    if matches!(outcome, Outcome::Done | Outcome::Terminated) {
+        if let Err(e) = crate::cycle_file::settle(&cycles) {
+            eprintln!(
+                "{name}-proc: warning: moving {} out of memory: {e}",
+                cycles.display()
+            );
+        }
     }
     let st = if outcome == Outcome::Done {
         state::DONE
