@@ -335,15 +335,18 @@ fn dies_or_hangs(fault: &str, mode: &str, name: &str) {
     assert!(o.stderr.contains("faulty_controller.py"), "{}", o.stderr);
     // The failsafe's last entry is for good: once it stopped answering request 2000 (at
     // tick 2000 or a little later: a realtime cycle without a fresh state asks nothing),
-    // after the mixer's 3 stale periods. (In realtime a Python program may miss a few
-    // periods on the way, each seen by the mixer like this and recovered from.)
+    // after the mixer's 3 stale periods. In realtime a Python program may miss a few
+    // periods on the way, each seen by the mixer like this and recovered from after
+    // `recover_periods` (10) fresh ones; an entry in the last 10 periods before the
+    // silence has no time to recover, and is the one that holds (CI saw tick 1996).
     let fs = r["failsafe"].as_array().expect("failsafe events");
     let last = fs.last().expect("the failsafe engaged");
     assert_eq!(last["kind"], "enter", "{last}");
     assert_eq!(last["reason"], "stale", "{last}");
     let tick = u(&last["tick"]);
+    let recover = u64::from(quadrig::failsafe::FailsafeConfig::default().recover_periods);
     assert!(
-        (2000..=2100).contains(&tick),
+        (2000 - recover - 3..=2100).contains(&tick),
         "engaged for good at tick {tick}"
     );
     no_nan_reached_a_motor(&r);
