@@ -199,10 +199,14 @@ impl OutsideController {
 }
 
 /// Refuses a configuration whose law this program cannot build in process (a plug-in not
-/// registered here, or its parameters out of range), naming why; before anything flies.
+/// registered here, or its parameters out of range), naming why, and a flight whose rows
+/// the simulator would keep past the memory budget; before anything flies.
 pub fn check_in_process(cfg: &RunConfig) -> anyhow::Result<()> {
     quadrig::control::check_law(&cfg.controller)
-        .map_err(|e| anyhow::anyhow!("--controller {}: {e}", cfg.controller.label()))
+        .map_err(|e| anyhow::anyhow!("--controller {}: {e}", cfg.controller.label()))?;
+    // The simulator keeps the flight's rows: the budget counts them too.
+    cfg.check_memory_held()?;
+    Ok(())
 }
 
 /// The root folder of fresh run directories when `--out` is not given.

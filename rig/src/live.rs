@@ -120,7 +120,7 @@ impl Live {
 }
 
 /// Moves the calling thread off `avoid` if any other allowed CPU remains.
-fn keep_off(avoid: &[usize]) {
+pub(crate) fn keep_off(avoid: &[usize]) {
     if avoid.is_empty() {
         return;
     }

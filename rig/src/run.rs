@@ -9,6 +9,7 @@
 //! (`report`, `timing`), `render` it as text; the host probe around the flight
 //! (`host_probe`) and its verdict (`host`).
 
+mod drain;
 mod gather;
 mod handshake;
 pub mod host;
@@ -577,6 +578,10 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     // measured under the same conditions as the flight.
     let mut host = HostProbes::before(launch.probe, launch.keep_awake, &launch.pinned);
 
+    // The drain reads the processes' rings from their first cycle on, off the rig's CPUs.
+    let cycles_dir = launch.external_dir.clone().unwrap_or_else(|| dir.clone());
+    let drain = drain::Drain::start(&cycles_dir, &dir, cfg, &launch.prefix, &launch.rec, &launch.pinned)?;
+
     // Start, handshake (READY from all three with matching hashes), live view, START.
     let mut procs = Proc::all();
     let mut group = Group::new(launch.nonce);
@@ -644,7 +649,9 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
     let keep_awake_cpus = host.keep_awake_cpus.clone();
     let probes = host.after();
 
-    // Gather the outputs into the report, the cycle files out of memory first.
+    // Gather the outputs into the report: the rings read out to their end, then the cycle
+    // files out of memory.
+    let recording = drain.finish()?;
     if let Some(from) = &launch.external_dir {
         logs::settle_all(from);
         gather::collect_external(from, &dir);
@@ -664,7 +671,7 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
         keep_awake_cpus,
         probes,
     };
-    let report = gather::gather(flown, &launch.rec, launch.plots)?;
+    let report = gather::gather(flown, recording, launch.plots)?;
     Ok(RunOutcome { dir, report })
 }
 

@@ -199,45 +199,90 @@ pub struct MetricsReport {
 
 /// Evaluates a flight from its rows: status, tracking, effort, saturation.
 pub fn evaluate(cfg: &RunConfig, rows: &[TelemetryRow], final_state: &PlantState) -> MetricsReport {
-    let h = cfg.sim.period();
-    let start = rows
-        .first()
-        .map_or([0.0; 4], |r| [r.pos[0], r.pos[1], r.pos[2], r.euler[2]]);
-    let bands = cfg.scenario.bands(&start);
-    let mut acc = MetricsAccumulator::new(h, bands.clone().map(|b| b.0));
-    let mut flagged = 0;
-    let mut crashed = None;
-    for r in rows {
-        acc.push(r);
-        if r.flags & (flags::STALE | flags::LOST | flags::MISSED) != 0 {
-            flagged += 1;
-        }
-        if crashed.is_none() && r.flags & flags::CRASHED != 0 {
-            crashed = Some(r.tick);
+    let mut e = Evaluator::new(cfg);
+    rows.iter().for_each(|r| e.push(r));
+    e.finish(final_state)
+}
+
+/// [`evaluate`] row by row, as a flight goes: its memory does not grow with the flight.
+#[derive(Debug, Clone)]
+pub struct Evaluator {
+    cfg: RunConfig,
+    /// Set by the first row (the settling bands are around its start).
+    acc: Option<(MetricsAccumulator, [String; 4])>,
+    rows: u64,
+    flagged: u64,
+    crashed: Option<u64>,
+}
+
+impl Evaluator {
+    /// Nothing evaluated yet, of a flight of `cfg`.
+    pub fn new(cfg: &RunConfig) -> Self {
+        Evaluator {
+            cfg: cfg.clone(),
+            acc: None,
+            rows: 0,
+            flagged: 0,
+            crashed: None,
         }
     }
-    let planned = cfg.sim.cycles() as u64;
-    let (status, reason) = if let Some(why) = divergence(final_state) {
-        (Status::Diverged, Some(why))
-    } else if (rows.len() as u64) < planned {
-        (
-            Status::Diverged,
-            Some(format!("stopped after {} of {planned} cycles", rows.len())),
-        )
-    } else if let Some(k) = crashed.or((final_state.flags & flags::CRASHED != 0).then_some(planned))
-    {
-        (
-            Status::Crashed,
-            Some(format!(
-                "ground impact faster than {} m/s at tick {k}",
-                cfg.airframe.crash_speed
-            )),
-        )
-    } else {
-        (Status::Ok, None)
-    };
-    let refs = bands.map(|b| b.1);
-    let [x, y, z, psi] = acc.channels(&refs);
+
+    /// The flight's next row.
+    pub fn push(&mut self, r: &TelemetryRow) {
+        let (acc, _) = self.acc.get_or_insert_with(|| {
+            let start = [r.pos[0], r.pos[1], r.pos[2], r.euler[2]];
+            let bands = self.cfg.scenario.bands(&start);
+            let acc = MetricsAccumulator::new(self.cfg.sim.period(), bands.clone().map(|b| b.0));
+            (acc, bands.map(|b| b.1))
+        });
+        acc.push(r);
+        self.rows += 1;
+        if r.flags & (flags::STALE | flags::LOST | flags::MISSED) != 0 {
+            self.flagged += 1;
+        }
+        if self.crashed.is_none() && r.flags & flags::CRASHED != 0 {
+            self.crashed = Some(r.tick);
+        }
+    }
+
+    /// The rows pushed.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// The report, the flight having ended in `final_state`.
+    pub fn finish(self, final_state: &PlantState) -> MetricsReport {
+        let cfg = &self.cfg;
+        let (acc, refs) = self.acc.unwrap_or_else(|| {
+            let bands = cfg.scenario.bands(&[0.0; 4]);
+            (
+                MetricsAccumulator::new(cfg.sim.period(), bands.clone().map(|b| b.0)),
+                bands.map(|b| b.1),
+            )
+        });
+        let (flagged, crashed, n) = (self.flagged, self.crashed, self.rows);
+        let planned = cfg.sim.cycles() as u64;
+        let (status, reason) = if let Some(why) = divergence(final_state) {
+            (Status::Diverged, Some(why))
+        } else if n < planned {
+            (
+                Status::Diverged,
+                Some(format!("stopped after {n} of {planned} cycles")),
+            )
+        } else if let Some(k) =
+            crashed.or((final_state.flags & flags::CRASHED != 0).then_some(planned))
+        {
+            (
+                Status::Crashed,
+                Some(format!(
+                    "ground impact faster than {} m/s at tick {k}",
+                    cfg.airframe.crash_speed
+                )),
+            )
+        } else {
+            (Status::Ok, None)
+        };
+        let [x, y, z, psi] = acc.channels(&refs);
     let g = cfg.controller.resolved_gains();
     let mut gains = serde_json::Map::new();
     for (name, ch) in CHANNELS.iter().zip(g.channels) {
@@ -289,4 +334,5 @@ pub fn evaluate(cfg: &RunConfig, rows: &[TelemetryRow], final_state: &PlantState
         },
         config_hash: format!("{:016x}", cfg.hash()),
     }
+}
 }

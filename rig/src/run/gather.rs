@@ -1,23 +1,20 @@
-//! After the flight: the processes' outputs in the run directory (their logs, or what is
-//! recovered from their cycle files, and their timing summaries) merged into the run's
-//! telemetry and metrics, joined with what the launcher saw into the report, and the
-//! run's own files written beside them (`not_run.csv`, `cycle_timing.csv`, the loop's
-//! histogram, `flight.mcap`, `metrics.json`, `timing.json`, the plots).
+//! After the flight: what the drain recorded during it (the merged telemetry, its metrics,
+//! where each log ends) and the processes' own timing summaries (or, for a process killed
+//! mid-flight, the ones rebuilt from its records), joined with what the launcher saw into
+//! the report; and the run's own files written beside them (`not_run.csv`, the loop's
+//! histogram, `flight.mcap` closed with the host verdict, `metrics.json`, `timing.json`,
+//! the plots).
 
 use super::host::{self, HostReport, NotRunReport};
 use super::host_probe::Windows;
-use super::logs::{self, LogsReport};
+use super::drain::Recording;
+use super::logs;
 use super::machine;
-use super::merge::{self, Merged};
 use super::report::{Pids, RunReport};
 use super::supervise::Fault;
 use super::timing::TimingReport;
-use crate::cli::RecordingOptions;
 use crate::output;
 use quadrig::config::RunConfig;
-use quadrig::sim::evaluate;
-use quadrig_msg::CycleRecord;
-use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::shell::Outcome;
 use quadrig_runtime::{Mode, Role};
 use std::path::Path;
@@ -54,11 +51,7 @@ pub(super) struct Flown<'a> {
 /// The files each process writes in its run directory.
 fn proc_files(r: Role) -> Vec<String> {
     let n = r.name();
-    let mut v = vec![
-        format!("{n}.csv"),
-        format!("{n}.timing.json"),
-        logs::cycle_file_name(r),
-    ];
+    let mut v = vec![format!("{n}.timing.json"), logs::cycle_file_name(r)];
     for h in ["wake", "exec", "input_age", "ipc"] {
         v.push(format!("{n}.{h}.hgrm"));
     }
@@ -76,39 +69,6 @@ pub(super) fn collect_external(from: &Path, dir: &Path) {
             }
         }
     }
-}
-
-/// The three processes' logs.
-struct Logs {
-    plant: Vec<CycleRecord<PlantState>>,
-    ctrl: Vec<CycleRecord<ControlCmd>>,
-    mixer: Vec<CycleRecord<MotorCmd>>,
-    /// Where each ends.
-    report: LogsReport,
-}
-
-/// Each log from its CSV, or recovered from its cycle file (a killed process); one found
-/// in neither is added to `missing`.
-fn load_logs(
-    dir: &Path,
-    cfg: &RunConfig,
-    prefix: &str,
-    missing: &mut Vec<String>,
-) -> anyhow::Result<Logs> {
-    let flight = (cfg.hash(), quadrig_runtime::cycle_file::run_id(prefix));
-    let plant = logs::load::<PlantState>(dir, Role::Plant, flight, missing)?;
-    let ctrl = logs::load::<ControlCmd>(dir, Role::Ctrl, flight, missing)?;
-    let mixer = logs::load::<MotorCmd>(dir, Role::Mixer, flight, missing)?;
-    Ok(Logs {
-        report: LogsReport {
-            plant: plant.log,
-            ctrl: ctrl.log,
-            mixer: mixer.log,
-        },
-        plant: plant.records,
-        ctrl: ctrl.records,
-        mixer: mixer.records,
-    })
 }
 
 /// `<binary>: no timing summary` for each process that wrote none.
@@ -129,12 +89,35 @@ fn ended_early(timing: &TimingReport) -> Option<String> {
     })
 }
 
-/// Gathers the run directory of a flight into its report, and writes the run's own
-/// files: the recording with `rec`'s options, and the plots with `plots`.
-pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::Result<RunReport> {
+/// For a process that wrote no timing summary (killed mid-flight), the one rebuilt from
+/// its records as the drain read them, and its histograms; its log is then `recovered`.
+fn write_rebuilt(dir: &Path, rec: &mut Recording) -> anyhow::Result<()> {
+    let logs = &mut rec.logs;
+    let lanes = [&mut logs.plant, &mut logs.ctrl, &mut logs.mixer];
+    for ((role, log), rebuilt) in Role::ALL.into_iter().zip(lanes).zip(&rec.rebuilt) {
+        let path = dir.join(format!("{}.timing.json", role.name()));
+        let (Some(log), Some(rebuilt), false) = (log.as_mut(), rebuilt, path.exists()) else {
+            continue;
+        };
+        output::write_atomic(
+            &path,
+            serde_json::to_string_pretty(&rebuilt.timing)?.as_bytes(),
+        )?;
+        for (name, text) in &rebuilt.hgrm {
+            output::write_atomic(&dir.join(name), text.as_bytes())?;
+        }
+        log.recovered = true;
+    }
+    Ok(())
+}
+
+/// Gathers the run directory of a flight and what its drain recorded (`rec`) into its
+/// report, and writes the run's own files: the recording closed with the host verdict,
+/// and the plots with `plots`.
+pub(super) fn gather(f: Flown, mut rec: Recording, plots: bool) -> anyhow::Result<RunReport> {
     let (cfg, dir) = (f.cfg, f.dir);
-    let mut missing = Vec::new();
-    let logs = load_logs(dir, cfg, f.prefix, &mut missing)?;
+    write_rebuilt(dir, &mut rec)?;
+    let mut missing = rec.unread.clone();
     let mut timing = TimingReport::read(dir);
     missing.extend(no_summary(&timing));
     let not_run = NotRunReport::of(&timing);
@@ -145,17 +128,11 @@ pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::R
     let host = f
         .probes
         .and_then(|(b, d, a)| HostReport::new(b, d, a, &timing));
-    let merged = merge::merge(cfg, &logs.plant, &logs.ctrl, &logs.mixer)?;
-    let metrics = evaluate(cfg, &merged.rows, &merged.final_state);
-    output::write_atomic(
-        &dir.join("cycle_timing.csv"),
-        merge::cycle_timing_csv(&merged.rows, &logs.plant, &logs.ctrl, &logs.mixer).as_bytes(),
-    )?;
-    timing.loop_.sensor_to_actuator_ns = merged.sensor_to_actuator.summary();
+    let metrics = rec.evaluator.clone().finish(&rec.final_state);
+    timing.loop_.sensor_to_actuator_ns = rec.sensor_to_actuator.summary();
     output::write_atomic(
         &dir.join("loop.sensor_to_actuator.hgrm"),
-        merged
-            .sensor_to_actuator
+        rec.sensor_to_actuator
             .hgrm("loop sensor-to-actuator latency (plant publish x_k to mixer publish m_k)")
             .as_bytes(),
     )?;
@@ -173,8 +150,9 @@ pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::R
         live: f.live,
         faults: f.faults,
         not_run,
-        logs: logs.report.clone(),
-        failsafe: quadrig_mcap::failsafe_events(cfg, &logs.mixer),
+        logs: rec.logs.clone(),
+        failsafe: rec.failsafe.clone(),
+        drain: rec.stats.clone(),
         host,
         timing,
         foreign: read_foreign(dir),
@@ -186,7 +164,9 @@ pub(super) fn gather(f: Flown, rec: &RecordingOptions, plots: bool) -> anyhow::R
         keep_awake_cpus: f.keep_awake_cpus,
         run_dir: dir.display().to_string(),
     };
-    write_outputs(dir, cfg, &report, &merged, &logs, rec, plots)?;
+    let verdict = report.host.as_ref().map(|h| h.verdict.clone());
+    rec.streamer.finish_run(verdict.as_deref())?;
+    write_outputs(dir, cfg, &report, &rec.plot_rows, plots)?;
     Ok(report)
 }
 
@@ -196,32 +176,14 @@ fn read_foreign(dir: &Path) -> Option<quadrig_runtime::foreign::ForeignTiming> {
     serde_json::from_str(&text).ok()
 }
 
-/// The recording (after the flight, from the processes' own logs), telemetry.csv with
-/// `--csv`, metrics.json, timing.json and the plots.
+/// metrics.json, timing.json and the plots (of the rows kept for them).
 fn write_outputs(
     dir: &Path,
     cfg: &RunConfig,
     report: &RunReport,
-    merged: &Merged,
-    logs: &Logs,
-    rec: &RecordingOptions,
+    plot_rows: &[quadrig::telemetry::TelemetryRow],
     plots: bool,
 ) -> anyhow::Result<()> {
-    quadrig_mcap::write(
-        dir,
-        cfg,
-        &merged.rows,
-        Some(&quadrig_mcap::ProcLogs {
-            plant: &logs.plant,
-            ctrl: &logs.ctrl,
-            mixer: &logs.mixer,
-            verdict: report.host.as_ref().map(|h| h.verdict.clone()),
-        }),
-        rec.compression,
-    )?;
-    if rec.csv {
-        output::write_telemetry(&dir.join("telemetry.csv"), &merged.rows)?;
-    }
     output::write_atomic(
         &dir.join("metrics.json"),
         serde_json::to_string_pretty(&report.metrics)?.as_bytes(),
@@ -230,7 +192,7 @@ fn write_outputs(
         &dir.join("timing.json"),
         serde_json::to_string_pretty(report)?.as_bytes(),
     )?;
-    if plots && !merged.rows.is_empty() {
+    if plots && !plot_rows.is_empty() {
         let title = format!(
             "{} / {} / rig {}",
             cfg.scenario.name, cfg.airframe.preset, report.mode
@@ -240,7 +202,7 @@ fn write_outputs(
             &title,
             &[crate::report::plot::Series {
                 label: cfg.controller.label(),
-                rows: &merged.rows,
+                rows: plot_rows,
             }],
         ) {
             eprintln!("warning: plots failed: {e:#}");

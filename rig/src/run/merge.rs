@@ -18,70 +18,148 @@ pub struct Merged {
     pub sensor_to_actuator: Hist,
 }
 
-fn in_effect<M: Copy + Default>(log: &[CycleRecord<M>], k: usize, last: &mut M) -> (M, u32) {
-    match log.get(k) {
-        Some(r) if r.is_present() => {
+/// The three logs merged cycle by cycle, as the cycles come (the launcher's drain during
+/// the flight, or [`merge`] over whole logs). Rows stop at the first cycle without a plant
+/// state, or (as in the in-process simulator) at the first diverged state.
+pub struct Merger {
+    n: u64,
+    h: f64,
+    last_c: ControlCmd,
+    last_m: MotorCmd,
+    /// The next cycle to merge.
+    next: u64,
+    stopped: bool,
+    /// The diverged state, or x_N.
+    final_state: Option<PlantState>,
+    /// The newest plant state seen.
+    last_plant: Option<PlantState>,
+    /// Plant publish of x_k to mixer publish of m_k, ns.
+    pub sensor_to_actuator: Hist,
+}
+
+fn in_effect<M: Copy>(r: Option<&CycleRecord<M>>, last: &mut M) -> (M, u32) {
+    match r.filter(|r| r.is_present()) {
+        Some(r) => {
             *last = r.msg;
             (r.msg, r.flags)
         }
-        _ => (*last, flags::MISSED | flags::STALE),
+        None => (*last, flags::MISSED | flags::STALE),
     }
 }
 
-/// Merges the logs. Rows stop at the first cycle without a plant state, or (as in the
-/// in-process simulator) at the first diverged state.
+impl Merger {
+    /// Nothing merged yet, of a flight of `cfg`.
+    pub fn new(cfg: &RunConfig) -> anyhow::Result<Self> {
+        Ok(Merger {
+            n: cfg.sim.cycles() as u64,
+            h: cfg.sim.period(),
+            last_c: ControlCmd::default(),
+            last_m: MotorCmd::default(),
+            next: 0,
+            stopped: false,
+            final_state: None,
+            last_plant: None,
+            sensor_to_actuator: Hist::new()?,
+        })
+    }
+
+    /// The next cycle [`Merger::cycle`] takes (`N`: the plant's x_N).
+    pub fn next_cycle(&self) -> u64 {
+        self.next
+    }
+
+    /// Whether the rows are over (all N, or stopped): only x_N is still taken.
+    pub fn rows_done(&self) -> bool {
+        self.stopped || self.next >= self.n
+    }
+
+    /// Whether nothing more is taken.
+    pub fn done(&self) -> bool {
+        self.stopped || self.next > self.n
+    }
+
+    /// A plant state of the flight, in cycle order (the last one seen is the state a
+    /// flight that stopped early stopped at).
+    pub fn saw_plant(&mut self, p: &CycleRecord<PlantState>) {
+        if p.is_present() {
+            self.last_plant = Some(p.msg);
+        }
+    }
+
+    /// The next cycle's records (None or not present: that process did not run it); its
+    /// row, unless the rows are over. Cycle `N` takes the plant's x_N only.
+    pub fn cycle(
+        &mut self,
+        p: Option<&CycleRecord<PlantState>>,
+        c: Option<&CycleRecord<ControlCmd>>,
+        m: Option<&CycleRecord<MotorCmd>>,
+    ) -> Option<TelemetryRow> {
+        if self.done() {
+            return None;
+        }
+        let k = self.next;
+        self.next += 1;
+        let Some(p) = p.filter(|r| r.is_present()) else {
+            self.stopped = true;
+            return None;
+        };
+        self.saw_plant(p);
+        if k == self.n {
+            self.final_state = Some(p.msg);
+            return None;
+        }
+        if divergence(&p.msg).is_some() {
+            self.final_state = Some(p.msg);
+            self.stopped = true;
+            return None;
+        }
+        let (cm, cf) = in_effect(c, &mut self.last_c);
+        let (mm, mf) = in_effect(m, &mut self.last_m);
+        let mut row = TelemetryRow::from_msgs(&p.msg, &cm, &mm, self.h);
+        row.flags |= p.flags | cf | mf;
+        if let Some(mr) = m {
+            // Only a motor command mixed from cycle k's own command: the mixer publishes
+            // every cycle, with a held or failsafe command when none came.
+            let own = mr.input.tick == k && mr.flags & flags::STALE == 0;
+            if mr.is_present() && mr.is_published() && own && mr.msg.header.tick == k && p.is_published()
+            {
+                self.sensor_to_actuator
+                    .record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
+            }
+        }
+        Some(row)
+    }
+
+    /// x_N (or the state the flight stopped at).
+    pub fn final_state(&self) -> PlantState {
+        self.final_state
+            .or(self.last_plant)
+            .unwrap_or_default()
+    }
+}
+
+/// Merges whole logs (each from cycle 0; a log may end early).
 pub fn merge(
     cfg: &RunConfig,
     plant: &[CycleRecord<PlantState>],
     ctrl: &[CycleRecord<ControlCmd>],
     mixer: &[CycleRecord<MotorCmd>],
 ) -> anyhow::Result<Merged> {
-    let n = cfg.sim.cycles();
-    let h = cfg.sim.period();
-    let mut rows = Vec::with_capacity(n);
-    let mut s2a = Hist::new()?;
-    let mut last_c = ControlCmd::default();
-    let mut last_m = MotorCmd::default();
-    let mut final_state = None;
-    for k in 0..n {
-        let Some(p) = plant.get(k).filter(|r| r.is_present()) else {
-            break;
-        };
-        if divergence(&p.msg).is_some() {
-            final_state = Some(p.msg);
-            break;
-        }
-        let (c, cf) = in_effect(ctrl, k, &mut last_c);
-        let (m, mf) = in_effect(mixer, k, &mut last_m);
-        let mut row = TelemetryRow::from_msgs(&p.msg, &c, &m, h);
-        row.flags |= p.flags | cf | mf;
-        rows.push(row);
-        if let Some(mr) = mixer.get(k) {
-            // Only a motor command mixed from cycle k's own command: the mixer publishes
-            // every cycle, with a held or failsafe command when none came.
-            let own = mr.input.tick == k as u64 && mr.flags & flags::STALE == 0;
-            if mr.is_present()
-                && mr.is_published()
-                && own
-                && mr.msg.header.tick == k as u64
-                && p.is_published()
-            {
-                s2a.record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
-            }
+    let mut mg = Merger::new(cfg)?;
+    let mut rows = Vec::with_capacity(cfg.sim.cycles());
+    while !mg.done() {
+        let k = mg.next_cycle() as usize;
+        if let Some(r) = mg.cycle(plant.get(k), ctrl.get(k), mixer.get(k)) {
+            rows.push(r);
         }
     }
-    let final_state = final_state.unwrap_or_else(|| match plant.get(n) {
-        Some(r) if r.is_present() && rows.len() == n => r.msg,
-        _ => plant
-            .iter()
-            .rev()
-            .find(|r| r.is_present())
-            .map_or_else(PlantState::default, |r| r.msg),
-    });
+    if let Some(p) = plant.iter().rev().find(|r| r.is_present()) {
+        mg.saw_plant(p);
+    }
     Ok(Merged {
         rows,
-        final_state,
-        sensor_to_actuator: s2a,
+        final_state: mg.final_state(),
+        sensor_to_actuator: mg.sensor_to_actuator,
     })
 }
 

@@ -65,6 +65,10 @@ pub struct RunReport {
     /// reason).
     #[serde(default)]
     pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
+    /// What the launcher's drain thread did: its passes, CPU time, the rings' largest
+    /// backlog and the cycles lost from the record.
+    #[serde(default)]
+    pub drain: super::drain::DrainStats,
     /// The host probed just before and after the flight, judged against the rig's misses
     /// (null in lockstep, with --probe-seconds 0, or when the probe could not run).
     #[serde(default)]

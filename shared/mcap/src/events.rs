@@ -3,9 +3,9 @@
 //! in the merged telemetry (`rig`) and in each process's own log (`rig run`); the
 //! failsafe's entries and exits with their action and reason; the host verdict last.
 
-use crate::logs::{flags, ProcLogs};
+use crate::logs::flags;
+use crate::writer::tail::Tail;
 use quadrig::config::RunConfig;
-use quadrig::telemetry::TelemetryRow;
 use serde::Serialize;
 
 /// `quadrig.Event` (JSON).
@@ -58,23 +58,16 @@ fn edges(process: &str, seq: impl Iterator<Item = (u64, u32)>, out: &mut Vec<(u6
 }
 
 /// Events, by tick: edges of the merged flags, and of each process's own; the failsafe's
-/// entries and exits (from the mixer's own log in a rig run, else from the rows); the host
-/// verdict last.
-pub(crate) fn events(
-    cfg: &RunConfig,
-    rows: &[TelemetryRow],
-    procs: Option<&ProcLogs>,
-) -> Vec<(u64, EventMsg)> {
+/// entries and exits (from the flags of the motor commands the mixer published in a rig
+/// run, else from the rows); the host `verdict` last.
+pub(crate) fn events(cfg: &RunConfig, tail: &Tail, verdict: Option<&str>) -> Vec<(u64, EventMsg)> {
     let mut events = Vec::new();
-    edges("rig", rows.iter().map(|r| (r.tick, r.flags)), &mut events);
-    let failsafe = match procs {
-        Some(p) => crate::logs::failsafe_events(cfg, p.mixer),
-        None => quadrig::failsafe::events(
-            rows.iter().map(|r| (r.tick, r.flags)),
-            cfg.failsafe.action,
-            cfg.sim.period(),
-        ),
-    };
+    edges("rig", tail.rig.changes(), &mut events);
+    let failsafe = quadrig::failsafe::events(
+        tail.mixer_msg.changes(),
+        cfg.failsafe.action,
+        cfg.sim.period(),
+    );
     for e in failsafe {
         events.push((
             e.tick,
@@ -87,13 +80,12 @@ pub(crate) fn events(
             },
         ));
     }
-    if let Some(p) = procs {
-        let [pf, cf, mf] = p.own_flags(rows.len());
-        edges("plant", pf.into_iter(), &mut events);
-        edges("ctrl", cf.into_iter(), &mut events);
-        edges("mixer", mf.into_iter(), &mut events);
-        if let Some(v) = &p.verdict {
-            let tick = rows.last().map_or(0, |r| r.tick);
+    if let Some([pf, cf, mf]) = &tail.own {
+        edges("plant", pf.changes(), &mut events);
+        edges("ctrl", cf.changes(), &mut events);
+        edges("mixer", mf.changes(), &mut events);
+        if let Some(v) = verdict {
+            let tick = tail.last.as_ref().map_or(0, |l| l.0.tick);
             events.push((
                 tick,
                 EventMsg {
@@ -101,7 +93,7 @@ pub(crate) fn events(
                     kind: "host_verdict".into(),
                     process: "rig".into(),
                     active: true,
-                    detail: v.clone(),
+                    detail: v.into(),
                 },
             ));
         }
@@ -113,6 +105,7 @@ pub(crate) fn events(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadrig::telemetry::TelemetryRow;
 
     fn cfg() -> RunConfig {
         RunConfig::resolve(None, &quadrig::config::Overrides::default()).unwrap()
@@ -169,7 +162,9 @@ mod tests {
                 ..TelemetryRow::default()
             })
             .collect();
-        let ev = events(&cfg, &rows, None);
+        let mut tail = Tail::new(&cfg, 1_000_000, false);
+        rows.iter().for_each(|r| tail.push(r, None, 0));
+        let ev = events(&cfg, &tail, None);
         assert_eq!(
             brief(&ev),
             [

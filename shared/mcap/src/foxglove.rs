@@ -3,7 +3,6 @@
 //! path as a line strip), with the JSON Schema forms of those Foxglove schemas. The
 //! recording and the live view send the same forms, so one layout draws both.
 
-use quadrig::telemetry::TelemetryRow;
 use serde::Serialize;
 
 /// The JSON Schema forms of the Foxglove schemas used here (their field names and types).
@@ -152,13 +151,9 @@ pub fn body_pose(pos: &[f64; 3], euler: &[f64; 3], t_ns: u64) -> (FrameTransform
 }
 
 /// The reference path as a `foxglove.SceneUpdate` line strip (at most about 2000 points).
-pub(crate) fn path_scene(rows: &[TelemetryRow], t0: u64) -> serde_json::Value {
-    let step = (rows.len() / 2000).max(1);
-    let points: Vec<serde_json::Value> = rows
-        .iter()
-        .step_by(step)
-        .chain(rows.last())
-        .map(|r| serde_json::json!({"x": r.pos_ref[0], "y": r.pos_ref[1], "z": r.pos_ref[2]}))
+pub(crate) fn path_scene(path: impl Iterator<Item = [f64; 3]>, t0: u64) -> serde_json::Value {
+    let points: Vec<serde_json::Value> = path
+        .map(|p| serde_json::json!({"x": p[0], "y": p[1], "z": p[2]}))
         .collect();
     serde_json::json!({
         "deletions": [],
@@ -182,6 +177,7 @@ pub(crate) fn path_scene(rows: &[TelemetryRow], t0: u64) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadrig::telemetry::TelemetryRow;
 
     #[test]
     fn quaternions_of_euler_angles_are_unit_and_turn_the_right_way() {
@@ -269,7 +265,10 @@ mod tests {
                 ..TelemetryRow::default()
             })
             .collect();
-        let scene = path_scene(&rows, 0);
+        let cfg = crate::logs::fixture::config(4.5);
+        let mut tail = crate::writer::tail::Tail::new(&cfg, 1_000_000, false);
+        rows.iter().for_each(|r| tail.push(r, None, 0));
+        let scene = path_scene(tail.path_points(), 0);
         conforms(&scene, &schemas["foxglove.SceneUpdate"], "path");
         // Every second row and the last: at most about 2000 points, ending at the end.
         let points = scene["entities"][0]["lines"][0]["points"]

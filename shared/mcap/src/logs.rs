@@ -46,25 +46,27 @@ impl ProcLogs<'_> {
         ]
     }
 
-    /// Each process's own flags by cycle, for its first `n` cycles: plant, ctrl, mixer
-    /// (`MISSED` in a cycle it did not run).
-    pub(crate) fn own_flags(&self, n: usize) -> [Vec<(u64, u32)>; 3] {
-        fn own<M>(log: &[CycleRecord<M>], n: usize) -> Vec<(u64, u32)> {
-            (0u64..)
-                .zip(log.iter().take(n))
-                .map(|(k, r)| {
-                    (
-                        k,
-                        if r.is_present() {
-                            r.flags
-                        } else {
-                            flags::MISSED
-                        },
-                    )
-                })
-                .collect()
+    /// Entries `r0..r1` of each log (those it has).
+    pub fn slice(&self, r0: usize, r1: usize) -> ProcLogs<'_> {
+        fn cut<M>(log: &[CycleRecord<M>], r0: usize, r1: usize) -> &[CycleRecord<M>] {
+            &log[r0.min(log.len())..r1.min(log.len())]
         }
-        [own(self.plant, n), own(self.ctrl, n), own(self.mixer, n)]
+        ProcLogs {
+            plant: cut(self.plant, r0, r1),
+            ctrl: cut(self.ctrl, r0, r1),
+            mixer: cut(self.mixer, r0, r1),
+            verdict: self.verdict.clone(),
+        }
+    }
+
+    /// Each process's own flags at entry `i` (`MISSED` in a cycle it did not run; None
+    /// past the end of its log): plant, ctrl, mixer.
+    pub(crate) fn own_flags_at(&self, i: usize) -> [Option<u32>; 3] {
+        fn own<M>(log: &[CycleRecord<M>], i: usize) -> Option<u32> {
+            log.get(i)
+                .map(|r| if r.is_present() { r.flags } else { flags::MISSED })
+        }
+        [own(self.plant, i), own(self.ctrl, i), own(self.mixer, i)]
     }
 }
 
@@ -249,9 +251,10 @@ mod tests {
             (h(12), 12_000_003, 11)
         );
         assert_eq!(mt.unwrap().tick, 12);
-        let [pf, cf, mf] = p.own_flags(15);
-        assert_eq!((pf.len(), cf.len(), mf.len()), (15, 10, 15));
-        assert_eq!(pf[..7].iter().map(|x| x.1).collect::<Vec<_>>(), {
+        let at = |i| p.own_flags_at(i);
+        assert_eq!(at(12)[1], None, "the controller's log ends at cycle 10");
+        assert!(at(14)[0].is_some() && at(14)[2].is_some());
+        assert_eq!((0..7).map(|i| at(i)[0].unwrap()).collect::<Vec<_>>(), {
             let s = flags::STALE;
             // ON_GROUND from the plant's message is not its own flag; cycle 5 was missed.
             [s, s, s, 0, 0, flags::MISSED, 0]

@@ -437,6 +437,71 @@ impl Tally {
     }
 }
 
+/// The cycles a process did not run, counted as it runs: every gap counted, the first
+/// [`MissingCycles::KEPT`] of them kept as `[first, last]` ranges (their room is reserved
+/// up front: counting never allocates).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct MissingCycles {
+    /// Cycles not run.
+    pub count: u64,
+    /// Gaps (runs of cycles not run).
+    pub gaps: u64,
+    /// The longest gap, cycles.
+    pub longest: u64,
+    /// The first gaps, `[first, last]`, in order.
+    pub ranges: Vec<[u64; 2]>,
+    /// The cycle expected next.
+    next: u64,
+}
+
+impl MissingCycles {
+    /// Gaps kept as ranges.
+    pub const KEPT: usize = 1024;
+
+    /// Counting from cycle `from` (a restart joining a running flight: its first cycle).
+    pub fn new(from: u64) -> Self {
+        MissingCycles {
+            ranges: Vec::with_capacity(Self::KEPT),
+            next: from,
+            ..Self::default()
+        }
+    }
+
+    /// Counts afresh from cycle `from` (keeps the reserved room).
+    pub fn restart_at(&mut self, from: u64) {
+        self.ranges.clear();
+        (self.count, self.gaps, self.longest, self.next) = (0, 0, 0, from);
+    }
+
+    /// Cycle `k` ran (cycles come in increasing order; an earlier one is ignored).
+    #[inline]
+    pub fn ran(&mut self, k: u64) {
+        if k > self.next {
+            self.gap(self.next, k - 1);
+        }
+        self.next = self.next.max(k + 1);
+    }
+
+    /// The flight's `planned` cycles are over: the ones after the last run are missing.
+    pub fn end(&mut self, planned: u64) {
+        if planned > self.next {
+            self.gap(self.next, planned - 1);
+            self.next = planned;
+        }
+    }
+
+    #[cold]
+    fn gap(&mut self, a: u64, b: u64) {
+        let n = b - a + 1;
+        self.count += n;
+        self.gaps += 1;
+        self.longest = self.longest.max(n);
+        if self.ranges.len() < self.ranges.capacity().min(Self::KEPT) {
+            self.ranges.push([a, b]);
+        }
+    }
+}
+
 /// The runs of `false` in `present` (cycle `i` ran or not), as inclusive cycle ranges
 /// `[first, last]` in order.
 pub fn missing_ranges(present: impl IntoIterator<Item = bool>) -> Vec<[u64; 2]> {

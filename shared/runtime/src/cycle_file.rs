@@ -46,7 +46,7 @@ use std::sync::atomic::{fence, AtomicU64, Ordering};
 /// The first 8 bytes of a cycle file.
 pub const MAGIC: [u8; 8] = *b"QRIGCYC\0";
 /// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// Size of the header; slot 0 starts here.
 pub const HEADER_BYTES: usize = 256;
 /// Size of a slot's completion marker.
@@ -86,8 +86,32 @@ struct RawHeader {
     sched_timer_slack_ns: u64,
     sched_policy: [u8; 16],
     type_name: [u8; 64],
-    _reserved: [u64; 9],
+    /// The cycles planned for the flight (the plant's include x_N).
+    planned: u64,
+    // From here on, the words written while the flight goes on, each on its own (never
+    // through `update_header`): by the writer, `newest` and the `lost` counters; by the
+    // drainer, `drained` and its check word.
+    /// One past the newest cycle written (0: none), stored last with release ordering.
+    newest: u64,
+    /// The drainer's cursor: every cycle before it was read out of the ring.
+    drained: u64,
+    /// `!drained` when `drained` is whole (the drainer writes both with `pwrite`).
+    drained_check: u64,
+    /// Cycles overwritten before the drainer read them.
+    lost: u64,
+    /// The first and the last of them (valid when `lost > 0`).
+    lost_first: u64,
+    lost_last: u64,
+    _reserved: [u64; 2],
 }
+
+/// The header bytes that `update_header` rewrites: those before the live words.
+const STATIC_HEADER_BYTES: usize = std::mem::offset_of!(RawHeader, newest);
+/// Byte offset of the live word `newest`, then `drained`, `drained_check`, `lost`,
+/// `lost_first`, `lost_last`, 8 bytes each.
+const NEWEST_AT: usize = STATIC_HEADER_BYTES;
+const DRAINED_AT: usize = std::mem::offset_of!(RawHeader, drained);
+const LOST_AT: usize = std::mem::offset_of!(RawHeader, lost);
 
 const _: () = assert!(size_of::<RawHeader>() == HEADER_BYTES);
 
@@ -96,8 +120,10 @@ const _: () = assert!(size_of::<RawHeader>() == HEADER_BYTES);
 pub struct CycleFileSpec {
     /// The process writing it.
     pub role: Role,
-    /// Slots: the cycles planned (the plant's include x_N).
+    /// Slots of the ring: cycle `k` goes into slot `k % capacity` (`sim.ring_slots()`).
     pub capacity: u64,
+    /// The cycles planned (the plant's include x_N).
+    pub planned: u64,
     /// Hash of the configuration flown.
     pub config_hash: u64,
     /// Period, ns.
@@ -121,8 +147,15 @@ pub struct CycleFileInfo {
     pub role: Role,
     /// The message type name ([`Topic::TYPE_NAME`]).
     pub type_name: String,
-    /// Slots.
+    /// Slots of the ring.
     pub capacity: u64,
+    /// The cycles planned.
+    pub planned: u64,
+    /// One past the newest cycle written (0: none yet).
+    pub newest: u64,
+    /// Cycles the writer overwrote before a drainer read them, and the first and last of
+    /// them.
+    pub lost: (u64, Option<[u64; 2]>),
     /// Hash of the configuration flown.
     pub config_hash: u64,
     /// Period, ns.
@@ -141,11 +174,14 @@ pub struct CycleFileInfo {
     pub sched: Option<SchedReport>,
 }
 
-/// Where a recovered log ends (`logs` in `rig run`'s report).
+/// Where a log ends (`logs` in `rig run`'s report): what its reader got out of the ring.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LogEnd {
-    /// Slots in the file: the cycles planned.
+    /// Slots in the ring.
     pub capacity: u64,
+    /// The cycles planned.
+    #[serde(default)]
+    pub planned: u64,
     /// Complete records (marker valid).
     pub completed: u64,
     /// The last cycle with a complete record (None: none).
@@ -159,15 +195,35 @@ pub struct LogEnd {
     pub unwritten: u64,
     /// Of those, the ones before `last_cycle` (cycles skipped, or not run by this process).
     pub unwritten_before_end: u64,
+    /// Cycles overwritten in the ring before they were read out: lost from the record (the
+    /// process ran them; its timing summary counts them).
+    #[serde(default)]
+    pub lost: u64,
+    /// The first ranges of them, `[first, last]` (at most 16).
+    #[serde(default)]
+    pub lost_ranges: Vec<[u64; 2]>,
     /// Writers of the file: 1, plus one per restart of the process.
     pub generations: u32,
+}
+
+/// Ranges of cycles kept in a log's report.
+const RANGES_KEPT: usize = 16;
+
+/// Adds cycles `a..=b` to `ranges` (merging with the last one), keeping the first
+/// [`RANGES_KEPT`].
+fn add_range(ranges: &mut Vec<[u64; 2]>, a: u64, b: u64) {
+    if let Some(last) = ranges.last_mut().filter(|l| l[1] + 1 == a) {
+        last[1] = b;
+    } else if ranges.len() < RANGES_KEPT {
+        ranges.push([a, b]);
+    }
 }
 
 impl LogEnd {
     /// One line for the report: `4321 of 6000 cycles complete, last cycle 4320, 0 torn,
     /// 1679 unwritten`.
     pub fn line(&self) -> String {
-        let mut s = format!("{} of {} cycles complete", self.completed, self.capacity);
+        let mut s = format!("{} of {} cycles complete", self.completed, self.planned);
         match self.last_cycle {
             Some(k) => {
                 let _ = write!(s, ", last cycle {k}");
@@ -185,25 +241,35 @@ impl LogEnd {
         if !self.torn_cycles.is_empty() {
             let _ = write!(s, ", torn at {:?}", self.torn_cycles);
         }
+        if self.lost > 0 {
+            let _ = write!(
+                s,
+                ", {} lost from the record (overwritten in the ring before they were read: {:?})",
+                self.lost, self.lost_ranges
+            );
+        }
         if self.generations > 1 {
             let _ = write!(s, ", {} writers", self.generations);
         }
         s
     }
 
-    /// Whether every slot holds a complete record.
+    /// Whether every cycle planned was read out complete.
     pub fn is_full(&self) -> bool {
-        self.completed == self.capacity
+        self.completed == self.planned
     }
 }
 
-/// A cycle file read back: its header, one record per slot (a slot without a complete
-/// record reads as the default record, `present == 0`) and where the log ends.
+/// A cycle file read back: its header, one record per cycle the ring can hold now, from
+/// `first_cycle` on (a cycle without a complete record reads as the default record,
+/// `present == 0`) and where the log ends.
 #[derive(Debug, Clone)]
 pub struct Recovered<M> {
     /// The header.
     pub info: CycleFileInfo,
-    /// One record per slot.
+    /// The cycle of `records[0]`: 0 until the ring wrapped, then the oldest cycle it holds.
+    pub first_cycle: u64,
+    /// One record per slot, in cycle order.
     pub records: Vec<CycleRecord<M>>,
     /// Where the log ends.
     pub end: LogEnd,
@@ -335,6 +401,11 @@ pub struct CycleFile<M> {
     role: Role,
     capacity: usize,
     generation: u64,
+    /// The drainer's cursor as last read whole.
+    drained: u64,
+    /// The live words as this writer keeps them: newest, lost, first and last lost.
+    newest: u64,
+    lost: (u64, u64, u64),
     _msg: PhantomData<M>,
 }
 
@@ -344,9 +415,10 @@ impl<M: Topic> CycleFile<M> {
     /// Bytes of one slot: the record and its marker.
     pub const SLOT_BYTES: usize = Self::RECORD_BYTES + MARKER_BYTES;
 
-    /// Byte offset of slot `k` in the file (its marker follows at `+ RECORD_BYTES`).
-    pub fn slot_offset(k: u64) -> u64 {
-        HEADER_BYTES as u64 + k * Self::SLOT_BYTES as u64
+    /// Byte offset of slot `slot` in the file (its marker follows at `+ RECORD_BYTES`);
+    /// cycle `k` is in slot `k % capacity`.
+    pub fn slot_offset(slot: u64) -> u64 {
+        HEADER_BYTES as u64 + slot * Self::SLOT_BYTES as u64
     }
 
     /// The marker of a complete record of cycle `k` written by writer `generation`.
@@ -405,6 +477,7 @@ impl<M: Topic> CycleFile<M> {
             pid: std::process::id(),
             sched_cpu: -1,
             type_name: text_field(M::TYPE_NAME),
+            planned: spec.planned,
             ..RawHeader::zeroed()
         };
         map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
@@ -414,6 +487,9 @@ impl<M: Topic> CycleFile<M> {
             role: spec.role,
             capacity: spec.capacity as usize,
             generation: 1,
+            drained: 0,
+            newest: 0,
+            lost: (0, 0, 0),
             _msg: PhantomData,
         })
     }
@@ -459,6 +535,7 @@ impl<M: Topic> CycleFile<M> {
             });
         }
         want("capacity", h.capacity, spec.capacity)?;
+        want("planned cycles", h.planned, spec.planned)?;
         want("config hash", h.config_hash, spec.config_hash)?;
         want("period", h.period_ns, spec.period_ns)?;
         want("run id", h.run_id, spec.run_id)?;
@@ -469,7 +546,7 @@ impl<M: Topic> CycleFile<M> {
         }
         h.generation += 1;
         h.pid = std::process::id();
-        map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
+        map[..STATIC_HEADER_BYTES].copy_from_slice(&bytemuck::bytes_of(&h)[..STATIC_HEADER_BYTES]);
         // Touch every page (rewriting a byte with its own value) so the cycles do not
         // fault on pages of the file that are not resident.
         let base = map.as_mut_ptr();
@@ -483,6 +560,9 @@ impl<M: Topic> CycleFile<M> {
             role: spec.role,
             capacity: h.capacity as usize,
             generation: u64::from(h.generation),
+            drained: 0,
+            newest: h.newest,
+            lost: (h.lost, h.lost_first, h.lost_last),
             _msg: PhantomData,
         })
     }
@@ -516,10 +596,35 @@ impl<M: Topic> CycleFile<M> {
         self.generation as u32
     }
 
+    /// Rewrites the header's static part (never the live words a drainer writes).
     fn update_header(&mut self, f: impl FnOnce(&mut RawHeader)) {
         let mut h = read_header(&self.map);
         f(&mut h);
-        self.map[..HEADER_BYTES].copy_from_slice(bytemuck::bytes_of(&h));
+        self.map[..STATIC_HEADER_BYTES]
+            .copy_from_slice(&bytemuck::bytes_of(&h)[..STATIC_HEADER_BYTES]);
+    }
+
+    /// The live header word at byte `at` (8-aligned, in the header).
+    #[inline]
+    fn word(&mut self, at: usize) -> &AtomicU64 {
+        debug_assert!(at % 8 == 0 && at + 8 <= HEADER_BYTES);
+        // SAFETY: `at` is an 8-aligned offset inside the header of a page-aligned mapping
+        // at least HEADER_BYTES long; this process touches the live words only
+        // atomically, and other processes only through the file (pread/pwrite of whole
+        // words).
+        unsafe { AtomicU64::from_ptr(self.map.as_mut_ptr().add(at).cast::<u64>()) }
+    }
+
+    /// The drainer's cursor, if it reads whole (`drained` and its check word agree); else
+    /// the last one read.
+    #[inline]
+    fn drained(&mut self) -> u64 {
+        let d = self.word(DRAINED_AT).load(Ordering::Relaxed);
+        let check = self.word(DRAINED_AT + 8).load(Ordering::Relaxed);
+        if check == !d {
+            self.drained = self.drained.max(d);
+        }
+        self.drained
     }
 
     /// Notes the start epoch and mode from START in the header.
@@ -541,19 +646,22 @@ impl<M: Topic> CycleFile<M> {
         });
     }
 
-    /// Writes cycle `k`'s record into its slot (ignored beyond the capacity): the marker
-    /// is cleared, the bytes copied, then the marker stored with release ordering, so a
-    /// reader (or a kill at any instruction) sees either the complete record or no valid
-    /// marker. No system call, no allocation.
+    /// Writes cycle `k`'s record into its slot, `k % capacity` (ignored past the cycles
+    /// that the marker counts): the marker is cleared, the bytes copied, then the marker
+    /// stored with release ordering, so a reader (or a kill at any instruction) sees
+    /// either the complete record or no valid marker. Never waits: a slot whose cycle the
+    /// drainer has not read yet is overwritten and counted lost (the header's `lost`
+    /// words). No system call, no allocation.
     #[inline]
     pub fn write(&mut self, k: usize, rec: &CycleRecord<M>) {
-        if k >= self.capacity {
+        if k as u64 >= MAX_CAPACITY {
             return;
         }
-        let off = HEADER_BYTES + k * Self::SLOT_BYTES;
+        let slot = k % self.capacity;
+        let off = HEADER_BYTES + slot * Self::SLOT_BYTES;
         let marker = self.generation << CYCLE_BITS | (k as u64 + 1);
         let base = self.map.as_mut_ptr();
-        // SAFETY: `k < capacity` and the mapping is `HEADER_BYTES + capacity *
+        // SAFETY: `slot < capacity` and the mapping is `HEADER_BYTES + capacity *
         // SLOT_BYTES` long (checked when created or opened), so the record and its marker
         // lie inside it. The mapping is page-aligned and the header and slots are
         // multiples of 8 bytes, so the marker is 8-aligned. This process accesses marker
@@ -561,6 +669,12 @@ impl<M: Topic> CycleFile<M> {
         // the record bytes only through this writer, `&mut self`.
         unsafe {
             let m = AtomicU64::from_ptr(base.add(off + Self::RECORD_BYTES).cast::<u64>());
+            let old = m.load(Ordering::Relaxed) & ((1 << CYCLE_BITS) - 1);
+            // The slot holds cycle `old - 1`: lost if it is older than this one and the
+            // drainer has not passed it.
+            if old != 0 && old - 1 < k as u64 && old - 1 >= self.drained() {
+                self.count_lost(old - 1);
+            }
             m.store(0, Ordering::Relaxed);
             // The clear is ordered before the record's bytes (a slot rewritten after a
             // restart never shows the old marker over new bytes).
@@ -572,22 +686,48 @@ impl<M: Topic> CycleFile<M> {
             );
             m.store(marker, Ordering::Release);
         }
+        if k as u64 + 1 > self.newest {
+            let newest = k as u64 + 1;
+            self.newest = newest;
+            self.word(NEWEST_AT).store(newest, Ordering::Release);
+        }
+    }
+
+    /// Counts cycle `k` lost from the record (overwritten before it was drained).
+    #[cold]
+    fn count_lost(&mut self, k: u64) {
+        let (n, first, last) = &mut self.lost;
+        if *n == 0 {
+            *first = k;
+        }
+        *n += 1;
+        *last = (*last).max(k);
+        let (n, first, last) = self.lost;
+        self.word(LOST_AT + 8).store(first, Ordering::Relaxed);
+        self.word(LOST_AT + 16).store(last, Ordering::Relaxed);
+        self.word(LOST_AT).store(n, Ordering::Release);
+    }
+
+    /// Cycles this file's writers overwrote before they were drained.
+    pub fn lost(&self) -> u64 {
+        self.lost.0
     }
 
     /// This writer's own file read back (as [`CycleFile::recover`] would).
     pub fn records(&self) -> Recovered<M> {
         let map: &[u8] = &self.map;
-        let info = info_of(self.role, &read_header(map));
-        let n = slots_in(info.capacity, map.len() as u64, Self::SLOT_BYTES);
+        let h = read_header(map);
+        let n = slots_in(h.capacity, map.len() as u64, Self::SLOT_BYTES);
         let slots = &map[HEADER_BYTES..HEADER_BYTES + n * Self::SLOT_BYTES];
-        let mut out = Recovered::empty(info);
+        let mut out = Recovered::empty(info_of(self.role, &h));
         // The writer reads its own slots, which nobody else writes: one copy is both.
         out.scan(slots, slots, 0);
         out.finish()
     }
 
     /// Reads the cycle file at `path` (any process, any time, also while it is written):
-    /// every complete record, and where the log ends. The header must be of a log of `M`.
+    /// every complete record the ring holds, and where the log ends. The header must be of
+    /// a log of `M`.
     pub fn recover(path: &Path) -> Result<Recovered<M>, CycleFileError> {
         let (f, info, len) = open_for_reading::<M>(path)?;
         let sb = Self::SLOT_BYTES;
@@ -596,18 +736,191 @@ impl<M: Topic> CycleFile<M> {
         // In chunks of whole slots, each read twice (see `read_slot`).
         let per = (READ_CHUNK / sb).max(1);
         let (mut first, mut second) = (vec![0u8; per * sb], vec![0u8; per * sb]);
-        let mut k = 0;
-        while k < cap {
-            let n = per.min(cap - k);
-            let off = Self::slot_offset(k as u64);
+        let mut slot = 0;
+        while slot < cap {
+            let n = per.min(cap - slot);
+            let off = Self::slot_offset(slot as u64);
             let bytes = n * sb;
             read_at(&f, path, &mut first[..bytes], off)?;
             fence(Ordering::Acquire);
             read_at(&f, path, &mut second[..bytes], off)?;
-            out.scan(&first[..bytes], &second[..bytes], k);
-            k += n;
+            out.scan(&first[..bytes], &second[..bytes], slot);
+            slot += n;
         }
         Ok(out.finish())
+    }
+}
+
+/// One cycle as a [`RingReader`] drains it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Drained<M> {
+    /// Its complete record.
+    Record(CycleRecord<M>),
+    /// The writer did not write it (a slot it skipped, or not run by this process).
+    NotRun,
+    /// Overwritten in the ring before it was read: lost from the record.
+    Lost,
+    /// Its slot was torn (a writer killed mid-write).
+    Torn,
+}
+
+/// The drainer's end of a cycle file: reads the cycles out of the ring in order as the
+/// writer completes them ([`RingReader::drain`]) and tells the writer how far it got (the
+/// header's `drained` word, written with `pwrite`), so the writer can count what it
+/// overwrites unread. Never maps the file: `pread` and `pwrite` only.
+pub struct RingReader<M> {
+    file: File,
+    path: std::path::PathBuf,
+    info: CycleFileInfo,
+    /// The next cycle to hand out.
+    next: u64,
+    first: Vec<u8>,
+    second: Vec<u8>,
+    /// What was handed out so far.
+    end: LogEnd,
+    _msg: PhantomData<M>,
+}
+
+impl<M: Topic> RingReader<M> {
+    /// Opens the cycle file at `path` for draining from cycle `from` (0: the start); its
+    /// header must be of a log of `M`.
+    pub fn open(path: &Path, from: u64) -> Result<Self, CycleFileError> {
+        let (_, info, len) = open_for_reading::<M>(path)?;
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(io("opening", path))?;
+        let sb = CycleFile::<M>::SLOT_BYTES;
+        if slots_in(info.capacity, len, sb) as u64 != info.capacity || info.capacity == 0 {
+            return Err(CycleFileError::Truncated {
+                path: path.display().to_string(),
+                len,
+                expected: CycleFile::<M>::file_len(info.capacity)? as u64,
+            });
+        }
+        let per = (READ_CHUNK / sb).max(1);
+        let end = LogEnd {
+            capacity: info.capacity,
+            planned: info.planned,
+            ..LogEnd::default()
+        };
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+            info,
+            next: from,
+            first: vec![0; per * sb],
+            second: vec![0; per * sb],
+            end,
+            _msg: PhantomData,
+        })
+    }
+
+    /// The header as last read.
+    pub fn info(&self) -> &CycleFileInfo {
+        &self.info
+    }
+
+    /// The next cycle [`RingReader::drain`] hands out.
+    pub fn next_cycle(&self) -> u64 {
+        self.next
+    }
+
+    /// What was handed out so far, with the writer's own count of lost cycles.
+    pub fn end(&self) -> LogEnd {
+        let mut e = self.end.clone();
+        e.generations = self.info.generation;
+        e.unwritten = e
+            .planned
+            .saturating_sub(e.completed + e.torn + e.lost + e.unwritten_before_end);
+        e.unwritten += e.unwritten_before_end;
+        e
+    }
+
+    /// Hands `each` every cycle from the next one up to the newest the writer completed
+    /// (at most `limit` of them), in order, and publishes the new cursor. Returns how many
+    /// it handed out.
+    pub fn drain(
+        &mut self,
+        limit: u64,
+        each: &mut impl FnMut(u64, Drained<M>),
+    ) -> Result<u64, CycleFileError> {
+        let mut hb = [0u8; HEADER_BYTES];
+        read_at(&self.file, &self.path, &mut hb, 0)?;
+        let h = read_header(&hb);
+        self.info = info_of(self.info.role, &h);
+        let newest = h.newest.min(self.next.saturating_add(limit));
+        let cap = self.info.capacity;
+        let sb = CycleFile::<M>::SLOT_BYTES;
+        let start = self.next;
+        // Overwritten already: the ring holds the last `cap` cycles at most.
+        while self.next + cap < newest {
+            self.hand(self.next, Drained::Lost, each);
+        }
+        while self.next < newest {
+            let slot = self.next % cap;
+            let n = ((self.first.len() / sb) as u64)
+                .min(cap - slot)
+                .min(newest - self.next);
+            let bytes = n as usize * sb;
+            let off = CycleFile::<M>::slot_offset(slot);
+            read_at(&self.file, &self.path, &mut self.first[..bytes], off)?;
+            fence(Ordering::Acquire);
+            read_at(&self.file, &self.path, &mut self.second[..bytes], off)?;
+            for i in 0..n as usize {
+                let k = self.next;
+                let (a, b) = (
+                    &self.first[i * sb..(i + 1) * sb],
+                    &self.second[i * sb..(i + 1) * sb],
+                );
+                let d = match read_slot::<M>(a, b, h.generation) {
+                    Slot::Complete(c, rec) if c == k => Drained::Record(rec),
+                    Slot::Complete(c, _) if c > k => Drained::Lost,
+                    Slot::Complete(..) | Slot::Unwritten => Drained::NotRun,
+                    Slot::Torn => Drained::Torn,
+                };
+                self.hand(k, d, each);
+            }
+        }
+        if self.next > start {
+            self.publish()?;
+        }
+        Ok(self.next - start)
+    }
+
+    fn hand(&mut self, k: u64, d: Drained<M>, each: &mut impl FnMut(u64, Drained<M>)) {
+        let e = &mut self.end;
+        match d {
+            Drained::Record(_) => {
+                e.completed += 1;
+                e.last_cycle = Some(k);
+            }
+            Drained::NotRun => e.unwritten_before_end += 1,
+            Drained::Lost => {
+                e.lost += 1;
+                add_range(&mut e.lost_ranges, k, k);
+            }
+            Drained::Torn => {
+                e.torn += 1;
+                if e.torn_cycles.len() < RANGES_KEPT {
+                    e.torn_cycles.push(k);
+                }
+            }
+        }
+        self.next = k + 1;
+        each(k, d);
+    }
+
+    /// Writes the cursor into the header: `drained`, then its check word.
+    fn publish(&self) -> Result<(), CycleFileError> {
+        use std::os::unix::fs::FileExt;
+        let mut w = [0u8; 16];
+        w[..8].copy_from_slice(&self.next.to_ne_bytes());
+        w[8..].copy_from_slice(&(!self.next).to_ne_bytes());
+        self.file
+            .write_all_at(&w, DRAINED_AT as u64)
+            .map_err(io("writing the drained cursor of", &self.path))
     }
 }
 
@@ -659,14 +972,18 @@ impl<M: Topic> CycleFileView<M> {
         })
     }
 
-    /// The record of cycle `k` if it is complete now (by any writer generation so far).
+    /// The record of cycle `k` if its slot holds it complete now (by any writer
+    /// generation so far).
     pub fn get(&self, k: u64) -> Option<CycleRecord<M>> {
-        let k = usize::try_from(k).ok().filter(|&k| k < self.slots)?;
+        if self.slots == 0 {
+            return None;
+        }
+        let slot = k % self.slots as u64;
         let mut h = [0u8; HEADER_BYTES];
         read_at(&self.file, &self.path, &mut h, 0).ok()?;
         let generations = read_header(&h).generation;
         let sb = CycleFile::<M>::SLOT_BYTES;
-        let off = CycleFile::<M>::slot_offset(k as u64);
+        let off = CycleFile::<M>::slot_offset(slot);
         let (mut a, mut b) = ([0u8; 1024], [0u8; 1024]);
         let (a, b) = if sb <= a.len() {
             (&mut a[..sb], &mut b[..sb])
@@ -676,9 +993,9 @@ impl<M: Topic> CycleFileView<M> {
         read_at(&self.file, &self.path, a, off).ok()?;
         fence(Ordering::Acquire);
         read_at(&self.file, &self.path, b, off).ok()?;
-        match read_slot::<M>(a, b, k as u64, generations) {
-            Slot::Complete(r) => Some(r),
-            Slot::Unwritten | Slot::Torn => None,
+        match read_slot::<M>(a, b, generations) {
+            Slot::Complete(c, r) if c == k => Some(r),
+            _ => None,
         }
     }
 }
@@ -722,6 +1039,9 @@ fn info_of(role: Role, h: &RawHeader) -> CycleFileInfo {
         role,
         type_name: field_text(&h.type_name),
         capacity: h.capacity,
+        planned: h.planned,
+        newest: h.newest,
+        lost: (h.lost, (h.lost > 0).then_some([h.lost_first, h.lost_last])),
         config_hash: h.config_hash,
         period_ns: h.period_ns,
         run_id: h.run_id,
@@ -811,34 +1131,30 @@ fn check_header<M: Topic>(
     Ok(info)
 }
 
-/// Reads every slot of a mapping whose header `info` describes (its length checked).
 /// One slot as read.
 enum Slot<M> {
-    /// A complete record of its cycle.
-    Complete(CycleRecord<M>),
+    /// A complete record of the cycle its marker names.
+    Complete(u64, CycleRecord<M>),
     /// Never written: a zero marker over zero bytes.
     Unwritten,
-    /// Anything else: half written, torn by a concurrent write, or of another slot.
+    /// Anything else: half written, or torn by a concurrent write.
     Torn,
 }
 
-/// Judges slot `k` from two copies of its bytes, `first` taken before `second`, of a
-/// cycle file whose writers so far number `generations`. The writer clears the marker,
-/// writes the record, then sets the marker: the record of the second copy is complete if
-/// the first copy's marker (read before it) and the second's (read after it) are the same
-/// marker of this slot. A reader that owns its copies never shares memory with the writer;
-/// the writer reading itself passes the same bytes twice.
-fn read_slot<M: Topic>(first: &[u8], second: &[u8], k: u64, generations: u32) -> Slot<M> {
+/// Judges a slot from two copies of its bytes, `first` taken before `second`, of a cycle
+/// file whose writers so far number `generations`. The writer clears the marker, writes
+/// the record, then sets the marker: the record of the second copy is complete if the
+/// first copy's marker (read before it) and the second's (read after it) are the same
+/// valid marker. A reader that owns its copies never shares memory with the writer; the
+/// writer reading itself passes the same bytes twice.
+fn read_slot<M: Topic>(first: &[u8], second: &[u8], generations: u32) -> Slot<M> {
     let rb = CycleFile::<M>::RECORD_BYTES;
     let marker = |b: &[u8]| u64::from_ne_bytes(b[rb..rb + MARKER_BYTES].try_into().unwrap());
     let (m1, m2) = (marker(first), marker(second));
-    let rec: CycleRecord<M> = bytemuck::pod_read_unaligned(&second[..rb]);
     let generation = m1 >> CYCLE_BITS;
-    if m1 == m2
-        && m1 & ((1 << CYCLE_BITS) - 1) == k + 1
-        && (1..=u64::from(generations)).contains(&generation)
-    {
-        Slot::Complete(rec)
+    let cycle = m1 & ((1 << CYCLE_BITS) - 1);
+    if m1 == m2 && cycle > 0 && (1..=u64::from(generations)).contains(&generation) {
+        Slot::Complete(cycle - 1, bytemuck::pod_read_unaligned(&second[..rb]))
     } else if m1 == 0 && m2 == 0 && second[..rb].iter().all(|&b| b == 0) {
         Slot::Unwritten
     } else {
@@ -847,55 +1163,73 @@ fn read_slot<M: Topic>(first: &[u8], second: &[u8], k: u64, generations: u32) ->
 }
 
 impl<M: Topic> Recovered<M> {
+    /// Empty, for the ring's window: the cycles `newest - capacity .. newest` (from 0
+    /// until it wrapped).
     fn empty(info: CycleFileInfo) -> Self {
+        let first_cycle = info.newest.saturating_sub(info.capacity);
         let end = LogEnd {
             capacity: info.capacity,
+            planned: info.planned,
             generations: info.generation,
+            lost: info.lost.0,
+            lost_ranges: info.lost.1.into_iter().collect(),
             ..LogEnd::default()
         };
         Recovered {
+            records: vec![CycleRecord::default(); info.capacity as usize],
+            first_cycle,
             info,
-            records: Vec::new(),
             end,
         }
     }
 
     /// Judges the whole slots in `first` and `second` (two copies of the same bytes, see
-    /// [`read_slot`]), the first of them slot `k0`.
-    fn scan(&mut self, first: &[u8], second: &[u8], k0: usize) {
+    /// [`read_slot`]), the first of them slot `s0`: each complete record goes to its
+    /// cycle's place in the window.
+    fn scan(&mut self, first: &[u8], second: &[u8], s0: usize) {
         let sb = CycleFile::<M>::SLOT_BYTES;
-        let end = &mut self.end;
+        let cap = self.info.capacity.max(1);
         for (i, (a, b)) in first
             .chunks_exact(sb)
             .zip(second.chunks_exact(sb))
             .enumerate()
         {
-            let k = (k0 + i) as u64;
-            match read_slot::<M>(a, b, k, self.info.generation) {
-                Slot::Complete(rec) => {
-                    self.records.push(rec);
-                    end.completed += 1;
-                    end.last_cycle = Some(k);
-                    end.unwritten_before_end = end.unwritten;
+            let slot = (s0 + i) as u64;
+            match read_slot::<M>(a, b, self.info.generation) {
+                Slot::Complete(k, rec)
+                    if k % cap == slot && (self.first_cycle..self.first_cycle + cap).contains(&k) =>
+                {
+                    self.records[(k - self.first_cycle) as usize] = rec;
+                    self.end.completed += 1;
+                    self.end.last_cycle = self.end.last_cycle.max(Some(k));
                 }
-                Slot::Unwritten => {
-                    self.records.push(CycleRecord::default());
-                    end.unwritten += 1;
-                }
+                Slot::Complete(..) | Slot::Unwritten => {}
                 Slot::Torn => {
-                    self.records.push(CycleRecord::default());
-                    end.torn += 1;
-                    if end.torn_cycles.len() < 16 {
-                        end.torn_cycles.push(k);
+                    self.end.torn += 1;
+                    if self.end.torn_cycles.len() < RANGES_KEPT {
+                        // The cycle the slot would hold in this window.
+                        let k = self.first_cycle + (slot + cap - self.first_cycle % cap) % cap;
+                        self.end.torn_cycles.push(k);
                     }
                 }
             }
         }
     }
 
-    /// Slots past the file's end (a header larger than its file) count as unwritten.
+    /// Counts what the window does not hold: cycles never written up to `planned`, and
+    /// those before the last record (skipped).
     fn finish(mut self) -> Self {
-        self.end.unwritten += self.info.capacity - self.records.len() as u64;
+        let end = &mut self.end;
+        end.torn_cycles.sort_unstable();
+        let last = end.last_cycle.map_or(self.first_cycle, |k| k + 1);
+        let held = self.records[..(last - self.first_cycle) as usize]
+            .iter()
+            .filter(|r| r.is_present())
+            .count() as u64;
+        end.unwritten_before_end = (last - self.first_cycle).saturating_sub(held + end.torn);
+        end.unwritten = end
+            .planned
+            .saturating_sub(self.first_cycle + end.completed + end.torn);
         self
     }
 }

@@ -41,11 +41,42 @@ pub fn header<M: Topic>() -> String {
 
 /// Writes a log as CSV (floats in shortest round-trip form, so they read back bit-exact).
 pub fn write<M: Topic>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-    writeln!(w, "{}", header::<M>())?;
-    let mut line = String::with_capacity(1024);
-    for (k, r) in records.iter().enumerate() {
+    let mut w = LogWriter::<M>::create(path)?;
+    for (k, r) in (0u64..).zip(records) {
+        w.record(k, r)?;
+    }
+    w.finish()
+}
+
+/// A log being written as CSV record by record, as [`write`] writes it: into
+/// `<path>.tmp`, renamed into place by [`LogWriter::finish`] (a log cut short never
+/// stands at `path`).
+pub struct LogWriter<M> {
+    tmp: std::path::PathBuf,
+    path: std::path::PathBuf,
+    w: std::io::BufWriter<std::fs::File>,
+    line: String,
+    _msg: std::marker::PhantomData<M>,
+}
+
+impl<M: Topic> LogWriter<M> {
+    /// Starts the log at `path`: its header.
+    pub fn create(path: &Path) -> std::io::Result<Self> {
+        let tmp = path.with_extension("tmp");
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        writeln!(w, "{}", header::<M>())?;
+        Ok(LogWriter {
+            tmp,
+            path: path.to_path_buf(),
+            w,
+            line: String::with_capacity(1024),
+            _msg: std::marker::PhantomData,
+        })
+    }
+
+    /// Cycle `k`'s record.
+    pub fn record(&mut self, k: u64, r: &CycleRecord<M>) -> std::io::Result<()> {
+        let line = &mut self.line;
         line.clear();
         let h = r.msg.header();
         let _ = write!(
@@ -73,11 +104,15 @@ pub fn write<M: Topic>(path: &Path, records: &[CycleRecord<M>]) -> std::io::Resu
             let _ = write!(line, ",{v:?}");
         }
         line.push('\n');
-        w.write_all(line.as_bytes())?;
+        self.w.write_all(line.as_bytes())
     }
-    w.flush()?;
-    drop(w);
-    std::fs::rename(&tmp, path)
+
+    /// Flushes the log and renames it into place.
+    pub fn finish(mut self) -> std::io::Result<()> {
+        self.w.flush()?;
+        drop(self.w);
+        std::fs::rename(&self.tmp, &self.path)
+    }
 }
 
 /// Reads a log written by [`write`].

@@ -30,8 +30,12 @@ pub const SCHEMA_VERSION: u32 = 1;
 
 /// Highest loop rate, Hz (`sim.rate_hz` in `(0, MAX_RATE_HZ]`).
 pub const MAX_RATE_HZ: f64 = 100_000.0;
-/// Longest flight, s (`sim.duration_s` in `(0, MAX_DURATION_S]`).
-pub const MAX_DURATION_S: f64 = 3600.0;
+/// Longest flight, s (`sim.duration_s` in `(0, MAX_DURATION_S]`): seven days.
+pub const MAX_DURATION_S: f64 = 604_800.0;
+/// Default length of each process's cycle ring, s of flight (`sim.ring_s`).
+pub const DEFAULT_RING_S: f64 = 10.0;
+/// Longest cycle ring, s (`sim.ring_s` in `(0, MAX_RING_S]`).
+pub const MAX_RING_S: f64 = 3600.0;
 /// Timing of the simulation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -50,6 +54,19 @@ pub struct SimConfig {
         skip_serializing_if = "is_default_memory_budget"
     )]
     pub memory_budget_mb: u64,
+    /// Seconds of flight each process's cycle ring holds: the slack the launcher has to
+    /// read the cycles out before the ring overwrites them (counted lost, never waited
+    /// for). Default [`DEFAULT_RING_S`], left out of the TOML when default.
+    #[serde(default = "default_ring_s", skip_serializing_if = "is_default_ring_s")]
+    pub ring_s: f64,
+}
+
+pub(crate) fn default_ring_s() -> f64 {
+    DEFAULT_RING_S
+}
+
+pub(crate) fn is_default_ring_s(v: &f64) -> bool {
+    *v == DEFAULT_RING_S
 }
 
 pub(crate) fn default_memory_budget() -> u64 {
@@ -69,6 +86,12 @@ impl SimConfig {
     /// Number of cycles `N = round(duration * rate)`.
     pub fn cycles(&self) -> usize {
         (self.duration_s * self.rate_hz).round() as usize
+    }
+
+    /// Slots of each process's cycle ring: `ring_s` of cycles, at least one, at most the
+    /// plant's `N + 1`.
+    pub fn ring_slots(&self) -> u64 {
+        ((self.ring_s * self.rate_hz).ceil() as u64).clamp(1, self.cycles() as u64 + 1)
     }
 }
 
@@ -231,6 +254,7 @@ impl RunConfig {
                 duration_s: 10.0,
                 substeps: 1,
                 memory_budget_mb: DEFAULT_MEMORY_BUDGET_MB,
+                ring_s: DEFAULT_RING_S,
             },
             mixer: MixerConfig::default(),
             disturbance: DisturbanceConfig::default(),

@@ -35,6 +35,12 @@ impl RunConfig {
             Hi::Closed(MAX_DURATION_S),
         )?;
         range(
+            "sim.ring_s",
+            s.ring_s,
+            Lo::Open(0.0),
+            Hi::Closed(super::MAX_RING_S),
+        )?;
+        range(
             "sim.memory_budget_mb",
             s.memory_budget_mb as f64,
             Lo::Closed(1.0),

@@ -8,6 +8,7 @@ use super::error::WriteError;
 use crate::cdr::{ControlMsg, MotorMsg, ReferenceMsg, StateMsg};
 use crate::events::events;
 use crate::foxglove::{body_pose, path_scene};
+use super::tail::Tail;
 use crate::logs::ProcLogs;
 use crate::records::{op, Put};
 use quadrig::config::RunConfig;
@@ -131,12 +132,14 @@ pub(crate) fn pose_due(r: &TelemetryRow, pn: u64) -> bool {
     r.tick.is_multiple_of(pose_every(pn))
 }
 
-/// The publish stamps of row `i`: plant, ctrl, mixer (the log time in the simulator).
-fn publish_times(procs: Option<&ProcLogs>, i: usize, log: u64) -> (u64, u64, u64) {
-    procs.map_or((log, log, log), |p| p.publish_times(i, log))
+/// The publish stamps of entry `j` of `procs`: plant, ctrl, mixer (the log time in the
+/// simulator).
+fn publish_times(procs: Option<&ProcLogs>, j: usize, log: u64) -> (u64, u64, u64) {
+    procs.map_or((log, log, log), |p| p.publish_times(j, log))
 }
 
-/// The chunk of `rows` (row `r0` of the flight first): the full-rate messages and the
+/// The chunk of `rows` (row `r0` of the flight first; `procs`, when given, the processes'
+/// records of the same cycles, entry `j` for row `j`): the full-rate messages and the
 /// tick-due poses, the first of which has sequence number `pose_seq`. `raw` is a buffer
 /// to build in; it comes back with the chunk.
 pub(crate) fn row_chunk(
@@ -151,11 +154,10 @@ pub(crate) fn row_chunk(
     let per_cycle = if procs.is_some() { 900 } else { 520 };
     b.raw.reserve(rows.len() * per_cycle);
     for (j, r) in rows.iter().enumerate() {
-        let i = r0 + j;
+        let seq = (r0 + j) as u32;
         let k = r.tick;
         let log = k * pn;
-        let seq = i as u32;
-        let (pp, cp, mp) = publish_times(procs, i, log);
+        let (pp, cp, mp) = publish_times(procs, j, log);
         let state = StateMsg {
             tick: k,
             pos: r.pos,
@@ -185,7 +187,7 @@ pub(crate) fn row_chunk(
         };
         b.put(id::MOTOR, seq, log, mp, |w| motor.encode(w));
         if let Some(p) = procs {
-            for ((ch, publ), m) in id::TIMING.into_iter().zip([pp, cp, mp]).zip(p.timing(i, k)) {
+            for ((ch, publ), m) in id::TIMING.into_iter().zip([pp, cp, mp]).zip(p.timing(j, k)) {
                 if let Some(m) = m {
                     b.put(ch, seq, log, publ, |w| m.encode(w));
                 }
@@ -199,84 +201,76 @@ pub(crate) fn row_chunk(
     b.finish(compression)
 }
 
-/// The last chunk: the reference path (at the first tick), the events (each at the first
-/// row at or after its tick), and the last row's pose if its tick was not due. Its time
-/// range overlaps the row chunks', which MCAP allows.
-fn final_chunk(
+/// The last chunk, from what [`Tail`] gathered of the whole flight: the reference path (at
+/// the first tick), the events (each at its tick; the host `verdict` last) and the last
+/// row's pose if its tick was not due. Its time range overlaps the row chunks', which
+/// MCAP allows.
+pub(crate) fn final_chunk(
     cfg: &RunConfig,
-    rows: &[TelemetryRow],
-    procs: Option<&ProcLogs>,
+    tail: &Tail,
+    verdict: Option<&str>,
     (pn, compression): (u64, Compression),
 ) -> Result<BuiltChunk, WriteError> {
     let mut b = ChunkBuf::new(Vec::with_capacity(64 << 10));
-    let t0 = rows.first().map_or(0, |r| r.tick) * pn;
-    b.json(id::PATH, 0, t0, t0, &path_scene(rows, t0));
-    let events = events(cfg, rows, procs);
-    let n = rows.len();
-    let mut last_pose = rows.last().filter(|r| !pose_due(r, pn)).map(|r| {
-        let log = r.tick * pn;
-        (r, log, publish_times(procs, n - 1, log).0)
-    });
-    let poses = rows.iter().filter(|r| pose_due(r, pn)).count() as u32;
+    let t0 = tail.first_tick.unwrap_or(0) * pn;
+    b.json(id::PATH, 0, t0, t0, &path_scene(tail.path_points(), t0));
+    let events = events(cfg, tail, verdict);
+    let mut last_pose = tail
+        .last
+        .as_ref()
+        .filter(|(r, _)| !pose_due(r, pn))
+        .map(|(r, publ)| (r, r.tick * pn, *publ));
     for (seq, (tick, e)) in events.iter().enumerate() {
-        let i = rows.partition_point(|r| r.tick < *tick);
-        let log = rows.get(i).map_or(tick * pn, |r| r.tick * pn);
+        let log = tick * pn;
         if let Some((r, plog, publ)) = last_pose.filter(|x| x.1 < log) {
-            put_pose(&mut b, r, poses, plog, publ);
+            put_pose(&mut b, r, tail.poses, plog, publ);
             last_pose = None;
         }
         b.json(id::EVENTS, seq as u32, log, log, e);
     }
     if let Some((r, plog, publ)) = last_pose {
-        put_pose(&mut b, r, poses, plog, publ);
+        put_pose(&mut b, r, tail.poses, plog, publ);
     }
     Ok(b.finish(compression)?.0)
 }
 
-/// The chunks of a flight's `rows` from row `done` on (those before it were streamed):
-/// the row chunks, built in parallel and in order, then the last chunk.
-pub(crate) fn chunks_from(
+/// Every chunk of a flight's `rows` (with the processes' logs `procs`, entry `i` for row
+/// `i`), built in parallel and in order: the row chunks of [`CYCLES_PER_CHUNK`] rows each,
+/// then the last chunk.
+pub(crate) fn all_chunks(
     cfg: &RunConfig,
     rows: &[TelemetryRow],
     procs: Option<&ProcLogs>,
     compression: Compression,
-    done: usize,
 ) -> Result<Vec<BuiltChunk>, WriteError> {
     let pn = period_ns(cfg);
-    // The row chunks not streamed (CYCLES_PER_CHUNK rows each, from row 0, so the cuts do
-    // not depend on how they were built), in parallel and in order; then the last chunk.
-    // The streamer's thread finishes its backlog meanwhile.
+    let mut tail = Tail::new(cfg, pn, procs.is_some());
     let mut starts = Vec::new();
-    let mut seen = 0u32;
     for (i, r) in rows.iter().enumerate() {
-        if i >= done && (i - done).is_multiple_of(CYCLES_PER_CHUNK) {
-            starts.push((i, seen));
+        if i.is_multiple_of(CYCLES_PER_CHUNK) {
+            starts.push((i, tail.poses));
         }
-        seen += pose_due(r, pn) as u32;
+        tail.push(r, procs, i);
     }
-    let (tail, last) = rayon::join(
-        || {
-            starts
-                .par_iter()
-                .map_init(Vec::new, |raw, &(r0, pose_seq)| {
-                    let r1 = (r0 + CYCLES_PER_CHUNK).min(rows.len());
-                    let (c, r) = row_chunk(
-                        &rows[r0..r1],
-                        r0,
-                        procs,
-                        (pn, compression),
-                        pose_seq,
-                        std::mem::take(raw),
-                    )?;
-                    *raw = r;
-                    Ok(c)
-                })
-                .collect::<Result<Vec<BuiltChunk>, WriteError>>()
-        },
-        || final_chunk(cfg, rows, procs, (pn, compression)),
-    );
-    let mut chunks = tail?;
-    chunks.push(last?);
+    let mut chunks = starts
+        .par_iter()
+        .map_init(Vec::new, |raw, &(r0, pose_seq)| {
+            let r1 = (r0 + CYCLES_PER_CHUNK).min(rows.len());
+            let block = procs.map(|p| p.slice(r0, r1));
+            let (c, r) = row_chunk(
+                &rows[r0..r1],
+                r0,
+                block.as_ref(),
+                (pn, compression),
+                pose_seq,
+                std::mem::take(raw),
+            )?;
+            *raw = r;
+            Ok(c)
+        })
+        .collect::<Result<Vec<BuiltChunk>, WriteError>>()?;
+    let verdict = procs.and_then(|p| p.verdict.as_deref());
+    chunks.push(final_chunk(cfg, &tail, verdict, (pn, compression))?);
     Ok(chunks)
 }
 

@@ -113,6 +113,11 @@ impl<W: Write> FileWriter<W> {
         Ok(())
     }
 
+    /// Hands what is buffered to the sink.
+    pub(crate) fn flush(&mut self) -> std::io::Result<()> {
+        self.s.w.flush()
+    }
+
     /// Ends the data section, writes the summary (schemas, channels, statistics, metadata
     /// index), the summary offsets and the footer, and gives back `W`, flushed.
     ///
@@ -222,12 +227,16 @@ impl RunFile {
         }
     }
 
-    /// Writes one chunk record.
+    /// Writes one chunk record, whole, into the file (flushed: a kill of this process
+    /// after it returns leaves the chunk in the file).
     pub(crate) fn chunk(&mut self, c: &BuiltChunk) -> Result<(), WriteError> {
-        self.file.chunk(c).map_err(|source| WriteError::Io {
-            path: self.tmp.clone(),
-            source,
-        })
+        self.file
+            .chunk(c)
+            .and_then(|()| self.file.flush())
+            .map_err(|source| WriteError::Io {
+                path: self.tmp.clone(),
+                source,
+            })
     }
 
     /// Writes the summary and the footer, closes the file and renames it into place.

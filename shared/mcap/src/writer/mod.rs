@@ -9,6 +9,7 @@ mod compress;
 mod error;
 mod file;
 mod stream;
+pub(crate) mod tail;
 
 pub use chunk::CYCLES_PER_CHUNK;
 pub use compress::{Compression, CompressionParseError};
@@ -33,7 +34,7 @@ pub fn write(
     procs: Option<&ProcLogs>,
     compression: Compression,
 ) -> Result<(), WriteError> {
-    let chunks = chunk::chunks_from(cfg, rows, procs, compression, 0)?;
+    let chunks = chunk::all_chunks(cfg, rows, procs, compression)?;
     let mut file = file::RunFile::create(dir, cfg, procs.is_some())?;
     for c in &chunks {
         file.chunk(c)?;
@@ -49,7 +50,7 @@ pub(crate) fn to_bytes(
     procs: Option<&ProcLogs>,
     compression: Compression,
 ) -> Vec<u8> {
-    let chunks = chunk::chunks_from(cfg, rows, procs, compression, 0).unwrap();
+    let chunks = chunk::all_chunks(cfg, rows, procs, compression).unwrap();
     let mut file = file::FileWriter::new(Vec::new(), cfg, procs.is_some()).unwrap();
     for c in &chunks {
         file.chunk(c).unwrap();

@@ -28,9 +28,9 @@ mod stage_loop;
 
 pub use error::ShellError;
 pub use ports::PREROLL_NS;
-pub use rebuild::{rebuild_timing, Rebuilt};
+pub use rebuild::{rebuild_timing, Rebuilder, Rebuilt};
 pub use report::LinkReport;
-pub use report::{DigestReport, ProcTiming};
+pub use report::{DigestReport, MissingTotal, ProcTiming};
 
 use crate::clock::{now_ns, sleep_for};
 use crate::cycle;
@@ -187,7 +187,8 @@ fn open_log<O: Topic>(
     let path = opts.out_dir.join(format!("{}.cycles", role.name()));
     let spec = CycleFileSpec {
         role,
-        capacity: slots as u64,
+        capacity: opts.config.sim.ring_slots(),
+        planned: slots as u64,
         config_hash: opts.config.hash(),
         period_ns: (opts.config.sim.period() * 1e9).round() as u64,
         run_id: cf::run_id(&opts.prefix),
@@ -242,7 +243,12 @@ fn run_role<I: Topic, O: Topic, A: Topic>(
     // the topic whose publisher is taken, before it joins the handshake.
     let mut io = Io::<I, O, A>::open(&node, &opts.prefix, aux)?;
     let mut hs = Handshake::open(&node, &opts.prefix, role, opts.config.hash(), opts.nonce)?;
-    let mut run = Run::<O>::new(role, open_log(opts, role, log_cycles)?, Hists::new()?);
+    let mut run = Run::<O>::new(
+        role,
+        open_log(opts, role, log_cycles)?,
+        Hists::new()?,
+        log_cycles as u64,
+    );
     let rep = apply_sched(opts, &mut hs, role);
     run.log.set_sched(&rep);
     let Some(cmd) = hs.wait_start(opts.start_timeout)? else {

@@ -1,13 +1,12 @@
-//! A process's outputs at exit: its cycle log as CSV (read back from its cycle file), its
-//! timing summary and its histograms; then the final status to the starter.
+//! A process's outputs at exit: its timing summary and its histograms (its cycles are in
+//! its cycle ring, which the launcher drains); then the final status to the starter.
 
 use super::error::ShellError;
 use super::handshake::Handshake;
-use super::report::{DigestReport, ProcTiming};
-use super::run::{missing, Run};
+use super::report::{DigestReport, MissingTotal, ProcTiming};
+use super::run::Run;
 use super::{Outcome, ShellOptions};
 use crate::handshake::state;
-use crate::log as cyclelog;
 use crate::sched::SchedReport;
 use crate::Role;
 use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
@@ -21,7 +20,7 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ShellError> {
     })
 }
 
-/// Writes the log, the timing summary and the histograms; then tells the starter and
+/// Writes the timing summary and the histograms; then tells the starter and
 /// lingers until STOP (not after `--exit-after`, which exits at once).
 pub(super) fn finish<O: Topic>(
     opts: &ShellOptions,
@@ -34,19 +33,8 @@ pub(super) fn finish<O: Topic>(
 ) -> Result<Outcome, ShellError> {
     let name = run.role().name();
     let dir = &opts.out_dir;
-    let log_path = dir.join(format!("{name}.csv"));
-    let log = run.records();
-    cyclelog::write(&log_path, &log).map_err(|source| ShellError::Write {
-        path: log_path.display().to_string(),
-        source,
-    })?;
     let h = &run.hists;
-    let first_wake = log.iter().find(|r| r.is_present()).map_or(0, |r| r.wake_ns);
-    let last_end = log
-        .iter()
-        .rev()
-        .find(|r| r.is_present())
-        .map_or(0, |r| r.end_ns);
+    let missing = run.missing_at_end();
     let in_topic = match run.role() {
         Role::Plant => MotorCmd::TOPIC,
         Role::Ctrl => PlantState::TOPIC,
@@ -62,8 +50,9 @@ pub(super) fn finish<O: Topic>(
         t0_ns: run.sched.t0,
         period_ns: run.sched.period,
         cycles: run.tally.cycles,
-        cycles_planned: log.len() as u64,
-        missing_cycles: missing(&log),
+        cycles_planned: run.planned,
+        missing_total: Some(MissingTotal::of(&missing)),
+        missing_cycles: missing.ranges,
         deadline_misses: run.tally.misses,
         overruns: run.tally.overruns,
         stale_inputs: run.tally.stale,
@@ -83,8 +72,8 @@ pub(super) fn finish<O: Topic>(
         foreign_commands: hs.foreign_commands(),
         sent: DigestReport::new(O::TOPIC, sent),
         received: DigestReport::new(in_topic, received),
-        first_wake_ns: first_wake,
-        last_end_ns: last_end,
+        first_wake_ns: run.first_wake,
+        last_end_ns: run.last_end,
         loop_hygiene: run.hygiene,
     };
     let json = serde_json::to_string_pretty(&t).unwrap_or_default();

@@ -8,14 +8,14 @@
 //! `unknown`, its count 0); `sent` is rebuilt from the messages published. Skipped slots
 //! of a realtime controller or mixer count as misses up to the last complete record only.
 
-use super::report::{DigestReport, ProcTiming};
-use super::run::missing;
+use super::report::{DigestReport, MissingTotal, ProcTiming};
 use super::Outcome;
-use crate::cycle_file::Recovered;
+use crate::cycle::MissingCycles;
+use crate::cycle_file::{CycleFileInfo, LogEnd, Recovered};
 use crate::sched::SchedReport;
 use crate::timing::{Hist, HistCreateError, Summary};
 use crate::{Mode, Role};
-use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
+use quadrig_msg::{flags, ControlCmd, CycleRecord, MotorCmd, PlantState};
 use quadrig_msg::{Digest, Topic};
 
 /// A rebuilt timing summary and its `.hgrm` files.
@@ -37,42 +37,95 @@ fn input_topic(role: Role) -> &'static str {
     }
 }
 
-/// Rebuilds the timing summary and histograms of the log `log`.
-pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreateError> {
-    let info = &log.info;
-    let role = info.role;
-    let name = role.name();
-    let (mut wake, mut exec, mut age, mut ipc) =
-        (Hist::new()?, Hist::new()?, Hist::new()?, Hist::new()?);
-    let (mut publish, mut receive) = (Hist::new()?, Hist::new()?);
-    let mut sent = Digest::default();
-    let (mut cycles, mut misses, mut overruns, mut stale, mut lost) = (0u64, 0, 0, 0, 0);
-    let mut expired = 0u64;
-    for r in log.records.iter().filter(|r| r.is_present()) {
+/// A timing summary rebuilt record by record, as a drainer reads a cycle ring: every
+/// per-cycle figure exactly as `Run::record` counted it.
+pub struct Rebuilder<M> {
+    wake: Hist,
+    exec: Hist,
+    age: Hist,
+    ipc: Hist,
+    publish: Hist,
+    receive: Hist,
+    sent: Digest,
+    cycles: u64,
+    misses: u64,
+    overruns: u64,
+    stale: u64,
+    lost: u64,
+    expired: u64,
+    missing: MissingCycles,
+    first_wake: Option<u64>,
+    last_end: u64,
+    _msg: std::marker::PhantomData<M>,
+}
+
+impl<M: Topic> Rebuilder<M> {
+    /// Nothing counted yet.
+    pub fn new() -> Result<Self, HistCreateError> {
+        Ok(Rebuilder {
+            wake: Hist::new()?,
+            exec: Hist::new()?,
+            age: Hist::new()?,
+            ipc: Hist::new()?,
+            publish: Hist::new()?,
+            receive: Hist::new()?,
+            sent: Digest::default(),
+            cycles: 0,
+            misses: 0,
+            overruns: 0,
+            stale: 0,
+            lost: 0,
+            expired: 0,
+            missing: MissingCycles::new(0),
+            first_wake: None,
+            last_end: 0,
+            _msg: std::marker::PhantomData,
+        })
+    }
+
+    /// Counts cycle `k`'s complete record.
+    pub fn push(&mut self, k: u64, r: &CycleRecord<M>) {
         // As `Run::record`.
-        wake.record(r.wake_ns.saturating_sub(r.deadline_ns));
-        exec.record(r.end_ns.saturating_sub(r.wake_ns));
+        self.wake.record(r.wake_ns.saturating_sub(r.deadline_ns));
+        self.exec.record(r.end_ns.saturating_sub(r.wake_ns));
         if r.input.t_ns != 0 && r.flags & flags::STALE == 0 {
-            age.record(r.wake_ns.saturating_sub(r.input.t_ns));
+            self.age.record(r.wake_ns.saturating_sub(r.input.t_ns));
         }
-        receive.record(u64::from(r.receive_ns));
+        self.receive.record(u64::from(r.receive_ns));
         if r.is_published() {
-            publish.record(u64::from(r.publish_ns));
-            sent.add(&r.msg);
+            self.publish.record(u64::from(r.publish_ns));
+            self.sent.add(&r.msg);
         }
-        ipc.record(u64::from(r.receive_ns) + u64::from(r.publish_ns));
-        cycles += 1;
-        misses += u64::from(r.flags & flags::MISSED != 0);
-        overruns += u64::from(r.is_overrun());
-        stale += u64::from(r.flags & flags::STALE != 0);
-        lost += u64::from(r.lost);
-        expired += u64::from(r.flags & flags::CMD_EXPIRED != 0);
+        self.ipc
+            .record(u64::from(r.receive_ns) + u64::from(r.publish_ns));
+        self.cycles += 1;
+        self.misses += u64::from(r.flags & flags::MISSED != 0);
+        self.overruns += u64::from(r.is_overrun());
+        self.stale += u64::from(r.flags & flags::STALE != 0);
+        self.lost += u64::from(r.lost);
+        self.expired += u64::from(r.flags & flags::CMD_EXPIRED != 0);
+        self.missing.ran(k);
+        self.first_wake.get_or_insert(r.wake_ns);
+        self.last_end = r.end_ns;
     }
-    // A realtime stage's only holes are the slots it skipped, each counted as a miss.
-    if role != Role::Plant && info.mode == Some(Mode::Realtime) {
-        misses += log.end.unwritten_before_end;
-    }
-    let present = || log.records.iter().filter(|r| r.is_present());
+
+    /// The summary of the records counted, for the log whose header is `info` and whose
+    /// reader got `end` out of it.
+    pub fn finish(mut self, info: &CycleFileInfo, end: &LogEnd) -> Rebuilt {
+        let role = info.role;
+        let name = role.name();
+        let mut misses = self.misses;
+        // A realtime stage's only holes are the slots it skipped, each counted as a miss.
+        if role != Role::Plant && info.mode == Some(Mode::Realtime) {
+            misses += end.unwritten_before_end;
+        }
+        let last = end.last_cycle.map_or(0, |k| k + 1);
+        self.missing.end(last.max(info.planned));
+        let (wake, exec, age, ipc) = (&self.wake, &self.exec, &self.age, &self.ipc);
+        let (cycles, overruns, stale, lost, expired) =
+            (self.cycles, self.overruns, self.stale, self.lost, self.expired);
+        let sent = &self.sent;
+        let missing = self.missing.clone();
     let scheduler = info.sched.clone().unwrap_or_else(|| SchedReport {
         policy: "unknown".into(),
         priority: 0,
@@ -91,8 +144,9 @@ pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreat
         t0_ns: info.t0_ns,
         period_ns: info.period_ns,
         cycles,
-        cycles_planned: info.capacity,
-        missing_cycles: missing(&log.records),
+        cycles_planned: info.planned,
+        missing_total: Some(MissingTotal::of(&missing)),
+        missing_cycles: missing.ranges,
         deadline_misses: misses,
         overruns,
         stale_inputs: stale,
@@ -107,8 +161,8 @@ pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreat
         exec_ns: exec.summary(),
         input_age_ns: age.summary(),
         ipc_ns: ipc.summary(),
-        ipc_publish_ns: publish.summary(),
-        ipc_receive_ns: receive.summary(),
+        ipc_publish_ns: self.publish.summary(),
+        ipc_receive_ns: self.receive.summary(),
         notify_ns: Summary::default(),
         scheduler,
         sent: DigestReport {
@@ -121,8 +175,8 @@ pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreat
             fnv: "unknown".into(),
             count: 0,
         },
-        first_wake_ns: present().next().map_or(0, |r| r.wake_ns),
-        last_end_ns: present().last().map_or(0, |r| r.end_ns),
+        first_wake_ns: self.first_wake.unwrap_or(0),
+        last_end_ns: self.last_end,
         loop_hygiene: None,
     };
     let hgrm = [
@@ -139,5 +193,17 @@ pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreat
         )
     })
     .collect();
-    Ok(Rebuilt { timing, hgrm })
+        Rebuilt { timing, hgrm }
+    }
+}
+
+/// Rebuilds the timing summary and histograms of the log `log` (the cycles its ring holds).
+pub fn rebuild_timing<M: Topic>(log: &Recovered<M>) -> Result<Rebuilt, HistCreateError> {
+    let mut b = Rebuilder::<M>::new()?;
+    for (k, r) in (log.first_cycle..).zip(&log.records) {
+        if r.is_present() {
+            b.push(k, r);
+        }
+    }
+    Ok(b.finish(&log.info, &log.end))
 }

@@ -61,8 +61,13 @@ pub struct ProcTiming {
     pub cycles: u64,
     /// Cycles planned (N; the plant adds the final step to x_N).
     pub cycles_planned: u64,
-    /// Cycle ranges `[first, last]` this process did not run.
+    /// Cycle ranges `[first, last]` this process did not run (the first
+    /// [`crate::cycle::MissingCycles::KEPT`]).
     pub missing_cycles: Vec<[u64; 2]>,
+    /// All the cycles it did not run: count, gaps and the longest (None in a summary of
+    /// an older rig: then `missing_cycles` holds every gap).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub missing_total: Option<MissingTotal>,
     /// Cycles whose work ended after the next phase's start.
     pub deadline_misses: u64,
     /// Cycles whose work ended after the next period's start.
@@ -117,4 +122,26 @@ pub struct ProcTiming {
     /// failed, or the summary was rebuilt from the cycle file.
     #[serde(default)]
     pub loop_hygiene: Option<crate::hygiene::LoopHygiene>,
+}
+
+/// The cycles a process did not run, all counted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct MissingTotal {
+    /// Cycles not run.
+    pub count: u64,
+    /// Gaps.
+    pub gaps: u64,
+    /// The longest gap, cycles.
+    pub longest: u64,
+}
+
+impl MissingTotal {
+    /// The totals of `m`.
+    pub fn of(m: &crate::cycle::MissingCycles) -> Self {
+        MissingTotal {
+            count: m.count,
+            gaps: m.gaps,
+            longest: m.longest,
+        }
+    }
 }

@@ -2,7 +2,7 @@
 //! histograms and the [`Tally`], filled once per cycle without allocating or a system call. The decisions (flags, lateness,
 //! counts) are [`crate::cycle`]'s.
 
-use crate::cycle::{self, Schedule, Tally};
+use crate::cycle::{MissingCycles, Schedule, Tally};
 use crate::cycle_file::CycleFile;
 use crate::handshake::Command;
 use crate::hygiene::{LoopHygiene, Snapshot};
@@ -60,10 +60,17 @@ pub(super) struct Run<O: Topic> {
     last_cycle: u64,
     /// What the loop did from its first cycle to its last ([`Run::end_loop`]).
     pub(super) hygiene: Option<LoopHygiene>,
+    /// The cycles planned for this role.
+    pub(super) planned: u64,
+    /// The cycles it did not run, counted as it runs.
+    pub(super) missing: MissingCycles,
+    /// The first cycle's wake-up and the last one's end, ns (0: none yet).
+    pub(super) first_wake: u64,
+    pub(super) last_end: u64,
 }
 
 impl<O: Topic> Run<O> {
-    pub(super) fn new(role: Role, log: CycleFile<O>, hists: Hists) -> Self {
+    pub(super) fn new(role: Role, log: CycleFile<O>, hists: Hists, planned: u64) -> Self {
         Run {
             sched: Schedule {
                 mode: Mode::Realtime,
@@ -83,6 +90,10 @@ impl<O: Topic> Run<O> {
             counted_from: None,
             last_cycle: 0,
             hygiene: None,
+            planned,
+            missing: MissingCycles::new(0),
+            first_wake: 0,
+            last_end: 0,
         }
     }
 
@@ -135,6 +146,15 @@ impl<O: Topic> Run<O> {
         rec.present = 1;
         self.log.write(k, &rec);
         self.last_cycle = k as u64;
+        if self.first_wake == 0 {
+            self.first_wake = rec.wake_ns;
+            if self.rejoining {
+                // A restart: the cycles before its first are not its own.
+                self.missing.restart_at(k as u64);
+            }
+        }
+        self.last_end = end;
+        self.missing.ran(k as u64);
         if self.counted_from.is_none() {
             // One getrusage, once: cycle 0 may set things up; no later one may.
             self.counted_from = Some((Snapshot::take(), k as u64));
@@ -157,15 +177,12 @@ impl<O: Topic> Run<O> {
         }
     }
 
-    /// The cycle log as written so far (read back from the cycle file; allocates).
-    pub(super) fn records(&self) -> Vec<CycleRecord<O>> {
-        self.log.records().records
+    /// The cycles not run, the flight over.
+    pub(super) fn missing_at_end(&self) -> MissingCycles {
+        let mut m = self.missing.clone();
+        m.end(self.planned);
+        m
     }
-}
-
-/// The cycle ranges of `log` not run.
-pub(super) fn missing<O>(log: &[CycleRecord<O>]) -> Vec<[u64; 2]> {
-    cycle::missing_ranges(log.iter().map(CycleRecord::is_present))
 }
 
 /// A duration in ns as a log field (saturating at `u32::MAX`).
