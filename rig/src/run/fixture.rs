@@ -14,7 +14,6 @@ use quadrig::sim::evaluate;
 use quadrig_msg::CycleRecord;
 use quadrig_msg::{ControlCmd, Header, MotorCmd, PlantState};
 use quadrig_runtime::cycle_file::LogEnd;
-use quadrig_runtime::log as cyclelog;
 use quadrig_runtime::probe::{fraction, ProbeResult};
 use quadrig_runtime::sched::SchedReport;
 use quadrig_runtime::shell::{DigestReport, Outcome, ProcTiming};
@@ -163,6 +162,7 @@ pub fn timing(role: Role, cycles: u64, misses: u64, missing: Vec<[u64; 2]>) -> P
         cycles,
         cycles_planned: planned,
         missing_cycles: missing,
+        missing_total: None,
         deadline_misses: misses,
         overruns: scale - 1,
         stale_inputs: 2 * scale,
@@ -248,17 +248,51 @@ impl Drop for TempDir {
     }
 }
 
-/// Writes what the three processes leave in their run directory after a flight: each
-/// log as CSV and each timing summary as JSON (None: that process wrote none).
-pub fn write_run_dir(dir: &Path, logs: &Logs, timings: [Option<&ProcTiming>; 3], csv: [bool; 3]) {
-    if csv[0] {
-        cyclelog::write(&dir.join("plant.csv"), &logs.plant).expect("plant.csv");
+/// The service prefix of the fixture's flight (its run id in the cycle files).
+pub const PREFIX: &str = "r4000-test";
+
+/// Writes the cycle ring of `role` with the first `n` records of `log` (the whole ring
+/// the flight's configuration asks for) into `dir`, with the flight's `run_id`.
+pub fn write_ring<M: quadrig_msg::Topic>(
+    dir: &Path,
+    cfg: &RunConfig,
+    role: Role,
+    log: &[CycleRecord<M>],
+    run_id: u64,
+) {
+    use quadrig_runtime::cycle_file::{CycleFile, CycleFileSpec};
+    let planned = cfg.sim.cycles() as u64 + u64::from(role == Role::Plant);
+    let spec = CycleFileSpec {
+        role,
+        capacity: cfg.sim.ring_slots(),
+        planned,
+        config_hash: cfg.hash(),
+        period_ns: 1_000_000,
+        run_id,
+    };
+    let path = dir.join(format!("{}.cycles", role.name()));
+    let mut f = CycleFile::<M>::create(&path, &spec).expect("a cycle file");
+    f.arm(T0, quadrig_runtime::Mode::Lockstep);
+    for (k, r) in log.iter().enumerate() {
+        if r.is_present() {
+            f.write(k, r);
+        }
     }
-    if csv[1] {
-        cyclelog::write(&dir.join("ctrl.csv"), &logs.ctrl).expect("ctrl.csv");
+}
+
+/// Writes what the three processes leave in their run directory: each ring with its log
+/// (`rings`: which ones) and each timing summary as JSON (None: that process wrote none).
+pub fn write_run_dir(dir: &Path, logs: &Logs, timings: [Option<&ProcTiming>; 3], rings: [bool; 3]) {
+    let cfg = config(logs.ctrl.len() as f64 / 1000.0);
+    let id = quadrig_runtime::cycle_file::run_id(PREFIX);
+    if rings[0] {
+        write_ring(dir, &cfg, Role::Plant, &logs.plant, id);
     }
-    if csv[2] {
-        cyclelog::write(&dir.join("mixer.csv"), &logs.mixer).expect("mixer.csv");
+    if rings[1] {
+        write_ring(dir, &cfg, Role::Ctrl, &logs.ctrl, id);
+    }
+    if rings[2] {
+        write_ring(dir, &cfg, Role::Mixer, &logs.mixer, id);
     }
     for (r, t) in Role::ALL.into_iter().zip(timings) {
         if let Some(t) = t {
@@ -342,6 +376,9 @@ pub fn report() -> RunReport {
                 recovered: true,
                 end: LogEnd {
                     capacity: 200,
+                    planned: 200,
+                    lost: 0,
+                    lost_ranges: Vec::new(),
                     completed: 120,
                     last_cycle: Some(119),
                     torn: 0,
@@ -353,6 +390,7 @@ pub fn report() -> RunReport {
             }),
             mixer: None,
         },
+        drain: Default::default(),
         failsafe: vec![quadrig::failsafe::FailsafeEvent {
             kind: "enter".into(),
             tick: 125,

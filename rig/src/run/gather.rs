@@ -213,15 +213,17 @@ fn write_outputs(
 
 #[cfg(test)]
 mod tests {
-    use super::super::fixture::{self, TempDir};
+    use super::super::drain::Drain;
+    use super::super::fixture::{self, TempDir, PREFIX};
     use super::super::host::NotRun;
+    use super::super::logs::LogsReport;
     use super::*;
-    use quadrig::sim::MetricsReport;
-    use quadrig_runtime::cycle_file::{run_id, CycleFile, CycleFileSpec};
+    use crate::cli::RecordingOptions;
+    use quadrig::sim::{evaluate, MetricsReport};
+    use quadrig_msg::{ControlCmd, PlantState};
+    use quadrig_runtime::cycle_file::run_id;
     use quadrig_runtime::shell::ProcTiming;
     use quadrig_runtime::timing::Hist;
-
-    const PREFIX: &str = "r4000-test";
 
     fn flown<'a>(cfg: &'a RunConfig, dir: &'a Path, failure: Option<String>) -> Flown<'a> {
         Flown {
@@ -244,6 +246,13 @@ mod tests {
         }
     }
 
+    /// The drain over the rings in `dir` (the flight over at once: one last pass), then
+    /// the gathering.
+    fn gather_dir(f: Flown, rec: &RecordingOptions) -> RunReport {
+        let d = Drain::start(f.dir, f.dir, f.cfg, f.prefix, rec, &[]).unwrap();
+        gather(f, d.finish().unwrap(), false).unwrap()
+    }
+
     fn timings() -> [ProcTiming; 3] {
         [
             fixture::timing(Role::Plant, 201, 0, Vec::new()),
@@ -254,6 +263,13 @@ mod tests {
 
     fn read(dir: &Path, name: &str) -> String {
         std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+    }
+
+    fn csv() -> RecordingOptions {
+        RecordingOptions {
+            csv: true,
+            ..RecordingOptions::default()
+        }
     }
 
     #[test]
@@ -268,11 +284,7 @@ mod tests {
             [Some(&t[0]), Some(&t[1]), Some(&t[2])],
             [true; 3],
         );
-        let rec = RecordingOptions {
-            csv: true,
-            ..RecordingOptions::default()
-        };
-        let r = gather(flown(&cfg, d.path(), None), &rec, false).unwrap();
+        let r = gather_dir(flown(&cfg, d.path(), None), &csv());
 
         assert!(r.complete, "{:?} {:?}", r.failure, r.missing);
         assert_eq!(r.failure, None);
@@ -288,7 +300,10 @@ mod tests {
         (0..200).for_each(|k| s2a.record(fixture::s2a(k)));
         assert_eq!(r.timing.loop_.sensor_to_actuator_ns, s2a.summary());
         assert_eq!(r.not_run.ctrl, Some(NotRun::default()));
-        assert_eq!(r.logs, LogsReport::default()); // no cycle files
+        let ctrl = r.logs.ctrl.as_ref().expect("read");
+        assert!(!ctrl.recovered && ctrl.end.is_full(), "{ctrl:?}");
+        assert_eq!((ctrl.end.completed, ctrl.end.lost), (200, 0));
+        assert_eq!(r.logs.plant.as_ref().unwrap().end.completed, 201);
         assert!(r.failsafe.is_empty());
         assert_eq!(r.host, None);
         assert_eq!(r.pids.ctrl, 4002);
@@ -296,6 +311,7 @@ mod tests {
         assert_eq!(r.t0_ns, fixture::T0);
         assert_eq!(r.schedule_ns, [1_000_000, 333_333, 666_667]);
         assert_eq!(r.run_dir, d.path().display().to_string());
+        assert!(r.drain.passes >= 1);
 
         // The files beside the processes' own.
         let back: RunReport = serde_json::from_str(&read(d.path(), "timing.json")).unwrap();
@@ -310,10 +326,13 @@ mod tests {
             Some("3,0,2300,33700,20000,81000,20000,484000")
         );
         assert_eq!(read(d.path(), "telemetry.csv").lines().count(), 201);
+        let csv = quadrig_runtime::log::read::<ControlCmd>(&d.path().join("ctrl.csv")).unwrap();
+        assert_eq!(csv, logs.ctrl);
         assert!(read(d.path(), "loop.sensor_to_actuator.hgrm")
             .contains("loop sensor-to-actuator latency"));
-        let mcap = std::fs::metadata(d.path().join("flight.mcap")).unwrap();
-        assert!(mcap.len() > 1000, "{} bytes", mcap.len());
+        let rows = quadrig_mcap::read_rows(d.path()).unwrap();
+        assert_eq!(rows.len(), 200);
+        assert!(rows.iter().zip(&sim.rows).all(|(a, b)| a.compared_bits().eq(b.compared_bits())));
         assert!(!d.path().join("trajectory_3d.png").exists());
     }
 
@@ -326,26 +345,25 @@ mod tests {
         t[0].missing_cycles = vec![[5, 7], [20, 20]];
         t[1].outcome = Outcome::ExitedEarly;
         t[2].outcome = Outcome::Terminated;
-        // ctrl-proc wrote its timing summary but no log, and has no cycle file.
+        // ctrl-proc wrote its timing summary but has no cycle file.
         fixture::write_run_dir(
             d.path(),
             &logs,
             [Some(&t[0]), Some(&t[1]), Some(&t[2])],
             [true, false, true],
         );
-        let rec = RecordingOptions::default();
-        let r = gather(flown(&cfg, d.path(), None), &rec, false).unwrap();
+        let r = gather_dir(flown(&cfg, d.path(), None), &csv());
 
         assert!(!r.complete);
         // The last process that did not end DONE.
         assert_eq!(r.failure.as_deref(), Some("mixer-proc ended Terminated"));
         assert_eq!(r.missing.len(), 1, "{:?}", r.missing);
         assert!(
-            r.missing[0].starts_with("ctrl-proc: no log (reading "),
+            r.missing[0].starts_with("ctrl-proc: no log (") && r.missing[0].contains("ctrl.cycles"),
             "{}",
             r.missing[0]
         );
-        assert!(r.missing[0].contains("ctrl.cycles"), "{}", r.missing[0]);
+        assert_eq!(r.logs.ctrl, None);
         // Every row without the controller's command is flagged.
         assert_eq!(r.metrics.flagged_cycles, 200);
         assert_eq!(
@@ -361,12 +379,26 @@ mod tests {
             read(d.path(), "not_run.csv"),
             "process,first,last\nplant,5,7\nplant,20,20\n"
         );
-        assert!(!d.path().join("telemetry.csv").exists());
         let flagged = quadrig_msg::flags::MISSED | quadrig_msg::flags::STALE;
         assert_eq!(
             read(d.path(), "cycle_timing.csv").lines().nth(1),
             Some(format!("0,{flagged},2000,34000,,,20000,481000").as_str())
         );
+    }
+
+    #[test]
+    fn without_csv_the_run_directory_holds_the_recording_and_no_csv() {
+        let d = TempDir::new("gather-nocsv");
+        let cfg = fixture::config(0.2);
+        let logs = fixture::logs(&cfg);
+        let t = timings();
+        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), Some(&t[1]), Some(&t[2])], [true; 3]);
+        let r = gather_dir(flown(&cfg, d.path(), None), &RecordingOptions::default());
+        assert!(r.complete);
+        for f in ["telemetry.csv", "cycle_timing.csv", "plant.csv", "ctrl.csv", "mixer.csv"] {
+            assert!(!d.path().join(f).exists(), "{f}");
+        }
+        assert_eq!(quadrig_mcap::read_rows(d.path()).unwrap().len(), 200);
     }
 
     #[test]
@@ -376,55 +408,28 @@ mod tests {
         let logs = fixture::logs(&cfg);
         let mut t = timings();
         t[2].outcome = Outcome::Terminated;
-        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true; 3]);
+        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true, false, true]);
         let why = "no READY within 20 s from ctrl-proc (pid 4002)".to_string();
-        let r = gather(
-            flown(&cfg, d.path(), Some(why.clone())),
-            &RecordingOptions::default(),
-            false,
-        )
-        .unwrap();
+        let r = gather_dir(flown(&cfg, d.path(), Some(why.clone())), &RecordingOptions::default());
         assert_eq!(r.failure, Some(why));
-        assert_eq!(r.missing, vec!["ctrl-proc: no timing summary".to_string()]);
+        assert!(r.missing.contains(&"ctrl-proc: no timing summary".to_string()), "{:?}", r.missing);
         assert_eq!(r.timing.ctrl, None);
         assert_eq!(r.not_run.ctrl, None);
         assert!(!r.complete);
     }
 
     #[test]
-    fn a_killed_process_is_recovered_from_its_cycle_file() {
+    fn a_killed_process_is_recovered_from_its_ring() {
         let d = TempDir::new("gather-recovered");
         let cfg = fixture::config(0.2);
         let logs = fixture::logs(&cfg);
         let t = timings();
-        // ctrl-proc killed after 120 cycles: no CSV, no timing summary, its cycle file.
-        fixture::write_run_dir(
-            d.path(),
-            &logs,
-            [Some(&t[0]), None, Some(&t[2])],
-            [true, false, true],
-        );
-        let spec = CycleFileSpec {
-            role: Role::Ctrl,
-            capacity: 200,
-            config_hash: cfg.hash(),
-            period_ns: 1_000_000,
-            run_id: run_id(PREFIX),
-        };
-        let mut f = CycleFile::<ControlCmd>::create(&d.path().join("ctrl.cycles"), &spec).unwrap();
-        f.arm(fixture::T0, Mode::Lockstep);
-        for (k, rec) in logs.ctrl[..120].iter().enumerate() {
-            f.write(k, rec);
-        }
-        drop(f);
-        let r = gather(
-            flown(&cfg, d.path(), None),
-            &RecordingOptions::default(),
-            false,
-        )
-        .unwrap();
+        // ctrl-proc killed after 120 cycles: no timing summary, its ring.
+        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true, false, true]);
+        fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl[..120], run_id(PREFIX));
+        let r = gather_dir(flown(&cfg, d.path(), None), &csv());
 
-        let log = r.logs.ctrl.as_ref().expect("the cycle file was read");
+        let log = r.logs.ctrl.as_ref().expect("the ring was read");
         assert!(log.recovered);
         assert_eq!(log.file, "ctrl.cycles");
         assert_eq!(log.end.completed, 120);
@@ -445,6 +450,30 @@ mod tests {
     }
 
     #[test]
+    fn a_ring_that_wrapped_unread_counts_the_cycles_lost_from_the_record() {
+        let d = TempDir::new("gather-lost");
+        let mut cfg = fixture::config(0.2);
+        cfg.sim.ring_s = 0.05; // 50 slots
+        let logs = fixture::logs(&cfg);
+        let t = timings();
+        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), Some(&t[1]), Some(&t[2])], [false; 3]);
+        let id = run_id(PREFIX);
+        fixture::write_ring(d.path(), &cfg, Role::Plant, &logs.plant, id);
+        fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl, id);
+        fixture::write_ring(d.path(), &cfg, Role::Mixer, &logs.mixer, id);
+        let r = gather_dir(flown(&cfg, d.path(), None), &RecordingOptions::default());
+        // Written with nobody draining: all but the last 50 of each ring were overwritten.
+        let p = r.logs.plant.as_ref().unwrap();
+        assert_eq!((p.end.completed, p.end.lost), (50, 151));
+        assert_eq!(p.end.lost_ranges, vec![[0, 150]]);
+        assert!(p.end.line().contains("151 lost from the record"), "{}", p.end.line());
+        assert_eq!(r.drain.lost, 151 + 150 + 150);
+        // The rows stop where the plant's record does.
+        assert_eq!(r.metrics.cycles, 0);
+        let _ = PlantState::default();
+    }
+
+    #[test]
     fn a_cycle_file_of_another_flight_is_refused() {
         let d = TempDir::new("gather-foreign");
         let cfg = fixture::config(0.2);
@@ -456,30 +485,12 @@ mod tests {
             [Some(&t[0]), Some(&t[1]), Some(&t[2])],
             [true, false, true],
         );
-        let spec = CycleFileSpec {
-            role: Role::Ctrl,
-            capacity: 200,
-            config_hash: cfg.hash(),
-            period_ns: 1_000_000,
-            run_id: run_id("another-run"),
-        };
-        let mut f = CycleFile::<ControlCmd>::create(&d.path().join("ctrl.cycles"), &spec).unwrap();
-        f.write(0, &logs.ctrl[0]);
-        drop(f);
-        let r = gather(
-            flown(&cfg, d.path(), None),
-            &RecordingOptions::default(),
-            false,
-        )
-        .unwrap();
+        fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl, run_id("another-run"));
+        let r = gather_dir(flown(&cfg, d.path(), None), &RecordingOptions::default());
         assert_eq!(r.logs.ctrl, None);
         assert_eq!(r.missing.len(), 1, "{:?}", r.missing);
-        assert!(
-            r.missing[0].contains("is of another flight"),
-            "{}",
-            r.missing[0]
-        );
-        assert!(!d.path().join("ctrl.csv").exists());
+        assert!(r.missing[0].contains("is of another flight"), "{}", r.missing[0]);
+        let _: LogsReport = r.logs;
     }
 
     #[test]
@@ -501,15 +512,7 @@ mod tests {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         got.sort();
-        assert_eq!(
-            got,
-            [
-                "ctrl.timing.json",
-                "mixer.cycles",
-                "mixer.ipc.hgrm",
-                "plant.csv"
-            ]
-        );
+        assert_eq!(got, ["ctrl.timing.json", "mixer.cycles", "mixer.ipc.hgrm"]);
         assert_eq!(read(to.path(), "mixer.cycles"), "mixer.cycles");
     }
 }

@@ -1,17 +1,8 @@
-//! Each process's cycle log as the launcher reads it: the CSV the process wrote after its
-//! loop or, for a process that wrote none (killed mid-flight), the records recovered from
-//! its memory-mapped cycle file (`<role>.cycles`, [`quadrig_runtime::cycle_file`]). For
-//! such a process the launcher writes the CSV, the timing summary and the histograms
-//! itself ([`quadrig_runtime::shell::rebuild_timing`]). Either way the report says where
-//! each log ends, read from the cycle file.
+//! Where each process's cycle log ends, as the launcher's drain read its ring
+//! (`<role>.cycles`, [`quadrig_runtime::cycle_file`]); and the rings moved out of memory
+//! into the run directory after the flight.
 
-use crate::output;
-use anyhow::Context;
-use quadrig_msg::CycleRecord;
-use quadrig_msg::Topic;
-use quadrig_runtime::cycle_file::{CycleFile, CycleFileError, LogEnd, Recovered};
-use quadrig_runtime::log as cyclelog;
-use quadrig_runtime::shell::rebuild_timing;
+use quadrig_runtime::cycle_file::LogEnd;
 use quadrig_runtime::Role;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -21,8 +12,8 @@ use std::path::Path;
 pub struct ProcLog {
     /// The cycle file, in the run directory.
     pub file: String,
-    /// The process wrote no log or no timing summary: the launcher rebuilt the missing
-    /// ones from the cycle file.
+    /// The process wrote no timing summary: the launcher rebuilt it from the records it
+    /// read.
     pub recovered: bool,
     /// Complete records, the last one, torn and unwritten slots.
     #[serde(flatten)]
@@ -58,92 +49,9 @@ impl LogsReport {
     }
 }
 
-/// One process's log, loaded.
-pub struct Loaded<M> {
-    /// One record per cycle planned (none when there is no log at all).
-    pub records: Vec<CycleRecord<M>>,
-    /// Where it ends (None: no readable cycle file).
-    pub log: Option<ProcLog>,
-}
-
 /// The cycle file of `role` in `dir`.
 pub fn cycle_file_name(role: Role) -> String {
     format!("{}.cycles", role.name())
-}
-
-/// Reads the cycle file of `role` in `dir`, refusing one of another flight (`flight`:
-/// the configuration hash and run id of this one).
-fn recover<M: Topic>(dir: &Path, role: Role, flight: (u64, u64)) -> anyhow::Result<Recovered<M>> {
-    let path = dir.join(cycle_file_name(role));
-    let f = CycleFile::<M>::recover(&path)?;
-    if (f.info.config_hash, f.info.run_id) != flight {
-        anyhow::bail!(
-            "{} is of another flight (configuration {:016x}, run id {:016x})",
-            path.display(),
-            f.info.config_hash,
-            f.info.run_id
-        );
-    }
-    Ok(f)
-}
-
-/// Loads the log of `role` from `dir`: its CSV, else its cycle file (then writing the CSV,
-/// and the timing summary and histograms if those are missing too). A log found in
-/// neither is added to `missing`. `flight`: the configuration hash and the run id
-/// ([`quadrig_runtime::cycle_file::run_id`]) of this flight.
-pub fn load<M: Topic>(
-    dir: &Path,
-    role: Role,
-    flight: (u64, u64),
-    missing: &mut Vec<String>,
-) -> anyhow::Result<Loaded<M>> {
-    let n = role.name();
-    let file_name = cycle_file_name(role);
-    let csv_path = dir.join(format!("{n}.csv"));
-    let timing_path = dir.join(format!("{n}.timing.json"));
-    let file = recover::<M>(dir, role, flight);
-    let csv = cyclelog::read::<M>(&csv_path);
-    let mut recovered = false;
-    let records = match (csv, &file) {
-        (Ok(records), _) => records,
-        (Err(_), Ok(f)) => {
-            cyclelog::write(&csv_path, &f.records)
-                .with_context(|| format!("writing {}", csv_path.display()))?;
-            recovered = true;
-            f.records.clone()
-        }
-        (Err(csv), Err(cf)) => {
-            missing.push(format!("{}: no log ({csv}; {cf:#})", role.binary()));
-            Vec::new()
-        }
-    };
-    if let (false, Ok(f)) = (timing_path.exists(), &file) {
-        let rebuilt = rebuild_timing(f)?;
-        output::write_atomic(
-            &timing_path,
-            serde_json::to_string_pretty(&rebuilt.timing)?.as_bytes(),
-        )?;
-        for (name, text) in &rebuilt.hgrm {
-            output::write_atomic(&dir.join(name), text.as_bytes())?;
-        }
-        recovered = true;
-    }
-    if let Err(e) = &file {
-        let absent = e
-            .downcast_ref::<CycleFileError>()
-            .is_some_and(CycleFileError::is_not_found);
-        if !absent {
-            eprintln!("rig run: warning: {e:#}");
-        }
-    }
-    Ok(Loaded {
-        records,
-        log: file.ok().map(|f| ProcLog {
-            file: file_name,
-            recovered,
-            end: f.end,
-        }),
-    })
 }
 
 /// Moves each process's cycle file that is still in memory into `dir` (a process that

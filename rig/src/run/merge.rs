@@ -1,4 +1,5 @@
-//! Merging the three processes' own logs, cycle by cycle, into the run's telemetry.
+//! Merging the three processes' own logs, cycle by cycle, into the run's telemetry (the
+//! drain merges the rings' cycles as they come; `cycle_timing.csv`'s header is here).
 
 use quadrig::config::RunConfig;
 use quadrig::sim::divergence;
@@ -7,7 +8,8 @@ use quadrig_msg::CycleRecord;
 use quadrig_msg::{flags, ControlCmd, MotorCmd, PlantState};
 use quadrig_runtime::timing::Hist;
 
-/// The merged flight.
+/// A flight merged from whole logs ([`merge`]).
+#[cfg(test)]
 pub struct Merged {
     /// One row per cycle (TelemetryRow::from_msgs of the three messages in effect, with
     /// every flag of the three processes OR-ed in).
@@ -66,11 +68,6 @@ impl Merger {
     /// The next cycle [`Merger::cycle`] takes (`N`: the plant's x_N).
     pub fn next_cycle(&self) -> u64 {
         self.next
-    }
-
-    /// Whether the rows are over (all N, or stopped): only x_N is still taken.
-    pub fn rows_done(&self) -> bool {
-        self.stopped || self.next >= self.n
     }
 
     /// Whether nothing more is taken.
@@ -139,6 +136,7 @@ impl Merger {
 }
 
 /// Merges whole logs (each from cycle 0; a log may end early).
+#[cfg(test)]
 pub fn merge(
     cfg: &RunConfig,
     plant: &[CycleRecord<PlantState>],
@@ -166,41 +164,6 @@ pub fn merge(
 /// Header of `cycle_timing.csv`.
 pub const CYCLE_TIMING_HEADER: &str =
     "tick,flags,plant_wake_ns,plant_exec_ns,ctrl_wake_ns,ctrl_exec_ns,mixer_wake_ns,mixer_exec_ns";
-
-fn wake_exec<M>(log: &[CycleRecord<M>], k: usize) -> (String, String) {
-    match log.get(k) {
-        Some(r) if r.is_present() => (
-            (r.wake_ns as i64 - r.deadline_ns as i64).to_string(),
-            r.end_ns.saturating_sub(r.wake_ns).to_string(),
-        ),
-        _ => (String::new(), String::new()),
-    }
-}
-
-/// Per-cycle wake-up latency (wake minus deadline) and execution time (wake to end of
-/// work) of each process, beside the merged flags of the telemetry row; empty cells
-/// where a process did not run that cycle.
-pub fn cycle_timing_csv(
-    rows: &[TelemetryRow],
-    plant: &[CycleRecord<PlantState>],
-    ctrl: &[CycleRecord<ControlCmd>],
-    mixer: &[CycleRecord<MotorCmd>],
-) -> String {
-    let mut out = String::with_capacity(64 * (rows.len() + 1));
-    out.push_str(CYCLE_TIMING_HEADER);
-    out.push('\n');
-    for r in rows {
-        let k = r.tick as usize;
-        let (pw, pe) = wake_exec(plant, k);
-        let (cw, ce) = wake_exec(ctrl, k);
-        let (mw, me) = wake_exec(mixer, k);
-        out.push_str(&format!(
-            "{},{},{pw},{pe},{cw},{ce},{mw},{me}\n",
-            r.tick, r.flags
-        ));
-    }
-    out
-}
 
 #[cfg(test)]
 mod tests {
@@ -295,21 +258,5 @@ mod tests {
         assert_eq!(m.rows.len(), 20);
         assert_eq!(m.final_state.header.tick, 20);
         assert!(m.final_state.pos[2].is_nan());
-    }
-
-    #[test]
-    fn the_cycle_timing_has_each_processs_wake_and_work() {
-        let (cfg, mut logs) = flight();
-        logs.ctrl[4].present = 0;
-        let m = merged(&cfg, &logs);
-        let csv = cycle_timing_csv(&m.rows, &logs.plant, &logs.ctrl, &logs.mixer);
-        let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines.len(), 201);
-        assert_eq!(lines[0], CYCLE_TIMING_HEADER);
-        // Plant: woken 2.3 us late, done 1 us after its publish 35 us into the period;
-        // controller and mixer: woken 20 us after their input, done 1 us after publishing.
-        assert_eq!(lines[4], "3,0,2300,33700,20000,81000,20000,484000");
-        let flagged = flags::MISSED | flags::STALE;
-        assert_eq!(lines[5], format!("4,{flagged},2400,33600,,,20000,485000"));
     }
 }

@@ -135,6 +135,7 @@ mod tests {
                 "not_run",
                 "logs",
                 "failsafe",
+                "drain",
                 "host",
                 "timing",
                 "foreign",

@@ -1203,8 +1203,11 @@ impl<M: Topic> Recovered<M> {
                     self.end.completed += 1;
                     self.end.last_cycle = self.end.last_cycle.max(Some(k));
                 }
-                Slot::Complete(..) | Slot::Unwritten => {}
-                Slot::Torn => {
+                // An older cycle of this slot, or nothing.
+                Slot::Complete(k, _) if k % cap == slot => {}
+                Slot::Unwritten => {}
+                // Torn, or a marker of another slot.
+                Slot::Complete(..) | Slot::Torn => {
                     self.end.torn += 1;
                     if self.end.torn_cycles.len() < RANGES_KEPT {
                         // The cycle the slot would hold in this window.

@@ -26,6 +26,7 @@ fn spec(role: Role, capacity: u64) -> CycleFileSpec {
     CycleFileSpec {
         role,
         capacity,
+        planned: capacity,
         config_hash: 0x1234_5678_9abc_def0,
         period_ns: 1_000_000,
         run_id: run_id("r1-test"),
@@ -96,7 +97,6 @@ fn a_dropped_writer_leaves_every_record_and_holes_count_before_the_end() {
     for k in [0, 1, 2, 5, 6] {
         f.write(k, &rec(k as u64, 1));
     }
-    f.write(10, &rec(10, 1)); // beyond the capacity: ignored
     drop(f);
     let r = CycleFile::<ControlCmd>::recover(&path).unwrap();
     assert_eq!(r.end.completed, 5);
@@ -107,6 +107,64 @@ fn a_dropped_writer_leaves_every_record_and_holes_count_before_the_end() {
         .end
         .line()
         .contains("5 of 10 cycles complete, last cycle 6"));
+}
+
+/// A ring of 10 slots for a flight of 25 cycles: each cycle goes into slot `k % 10`; a
+/// cycle no reader took before it was overwritten is counted lost by the writer, and a
+/// reader that keeps up loses nothing.
+#[test]
+fn the_ring_wraps_counts_what_it_overwrites_unread_and_a_drainer_keeping_up_loses_nothing() {
+    use quadrig_runtime::cycle_file::{Drained, RingReader};
+    let s = CycleFileSpec {
+        planned: 25,
+        ..spec(Role::Ctrl, 10)
+    };
+    // Nobody drains: cycles 0..15 are overwritten.
+    let path = scratch("ring-unread");
+    let mut f = CycleFile::<ControlCmd>::create(&path, &s).unwrap();
+    for k in 0..25 {
+        f.write(k, &rec(k as u64, 7));
+    }
+    assert_eq!(f.lost(), 15);
+    drop(f);
+    let r = CycleFile::<ControlCmd>::recover(&path).unwrap();
+    assert_eq!((r.first_cycle, r.end.completed, r.end.last_cycle), (15, 10, Some(24)));
+    assert_eq!((r.end.lost, r.end.lost_ranges.clone()), (15, vec![[0, 14]]));
+    assert_eq!(r.records[0], rec(15, 7));
+    assert!(r.end.line().contains("15 lost from the record"), "{}", r.end.line());
+    // A drainer that reads every 4 cycles: all 25, in order, nothing lost.
+    let path = scratch("ring-drained");
+    let mut f = CycleFile::<ControlCmd>::create(&path, &s).unwrap();
+    let mut reader = RingReader::<ControlCmd>::open(&path, 0).unwrap();
+    let mut got = Vec::new();
+    for k in 0..25 {
+        f.write(k, &rec(k as u64, 7));
+        if k % 4 == 3 {
+            reader
+                .drain(u64::MAX, &mut |c, d| got.push((c, d)))
+                .unwrap();
+        }
+    }
+    reader.drain(u64::MAX, &mut |c, d| got.push((c, d))).unwrap();
+    assert_eq!(f.lost(), 0);
+    assert_eq!(got.len(), 25);
+    for (i, (c, d)) in got.iter().enumerate() {
+        assert_eq!(*c, i as u64);
+        assert_eq!(*d, Drained::Record(rec(i as u64, 7)));
+    }
+    assert!(reader.end().is_full(), "{:?}", reader.end());
+    // A drainer that reads once, at the end, is told what it lost.
+    let path = scratch("ring-late");
+    let mut f = CycleFile::<ControlCmd>::create(&path, &s).unwrap();
+    let mut late = RingReader::<ControlCmd>::open(&path, 0).unwrap();
+    for k in 0..25 {
+        f.write(k, &rec(k as u64, 7));
+    }
+    let mut kinds = [0u32; 2];
+    late.drain(u64::MAX, &mut |_, d| kinds[usize::from(matches!(d, Drained::Record(_)))] += 1)
+        .unwrap();
+    assert_eq!(kinds, [15, 10]);
+    assert_eq!(late.end().lost, f.lost());
 }
 
 #[test]

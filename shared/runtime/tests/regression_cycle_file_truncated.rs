@@ -17,6 +17,7 @@ fn a_file_cut_short_under_its_readers_is_an_error_not_a_signal() {
     let spec = CycleFileSpec {
         role: Role::Ctrl,
         capacity: 100_000,
+        planned: 100_000,
         config_hash: 1,
         period_ns: 1_000_000,
         run_id: run_id("r-trunc"),
