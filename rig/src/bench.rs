@@ -99,7 +99,7 @@ fn parse_rate(s: &str) -> Result<f64, String> {
 }
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
-    crate::cli::seconds_arg("--seconds", s, 0.0, 3600.0)
+    crate::cli::seconds_arg("--seconds", s, 0.0, 604_800.0)
 }
 
 fn parse_prio(s: &str) -> Result<u8, String> {

@@ -580,7 +580,14 @@ pub fn execute(a: &RunArgs) -> anyhow::Result<RunOutcome> {
 
     // The drain reads the processes' rings from their first cycle on, off the rig's CPUs.
     let cycles_dir = launch.external_dir.clone().unwrap_or_else(|| dir.clone());
-    let drain = drain::Drain::start(&cycles_dir, &dir, cfg, &launch.prefix, &launch.rec, &launch.pinned)?;
+    let drain = drain::Drain::start(
+        &cycles_dir,
+        &dir,
+        cfg,
+        &launch.prefix,
+        &launch.rec,
+        &launch.pinned,
+    )?;
 
     // Start, handshake (READY from all three with matching hashes), live view, START.
     let mut procs = Proc::all();

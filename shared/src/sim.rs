@@ -283,56 +283,56 @@ impl Evaluator {
             (Status::Ok, None)
         };
         let [x, y, z, psi] = acc.channels(&refs);
-    let g = cfg.controller.resolved_gains();
-    let mut gains = serde_json::Map::new();
-    for (name, ch) in CHANNELS.iter().zip(g.channels) {
-        gains.insert((*name).into(), serde_json::to_value(ch).unwrap_or_default());
+        let g = cfg.controller.resolved_gains();
+        let mut gains = serde_json::Map::new();
+        for (name, ch) in CHANNELS.iter().zip(g.channels) {
+            gains.insert((*name).into(), serde_json::to_value(ch).unwrap_or_default());
+        }
+        gains.insert(
+            "pid".into(),
+            serde_json::to_value(g.pid).unwrap_or_default(),
+        );
+        gains.insert(
+            "tuning".into(),
+            serde_json::to_value(cfg.controller.tuning).unwrap_or_default(),
+        );
+        let fo = &cfg.controller.fo;
+        let window = if fo.method == crate::fractional::FoMethod::GlFull {
+            cfg.sim.cycles() + 1
+        } else {
+            fo.window
+        };
+        MetricsReport {
+            schema_version: SCHEMA_VERSION,
+            status,
+            status_reason: reason,
+            scenario: cfg.scenario.name.clone(),
+            controller: cfg.controller.label().into(),
+            airframe: cfg.airframe.preset.clone(),
+            rate_hz: cfg.sim.rate_hz,
+            duration_s: cfg.sim.duration_s,
+            cycles: acc.rows(),
+            cycles_planned: planned,
+            gains: serde_json::Value::Object(gains),
+            fo: FoReport {
+                method: fo.method.as_str().into(),
+                alpha: fo.alpha,
+                window,
+                band: fo.band,
+                n: fo.n,
+            },
+            channels: Channels { x, y, z, psi },
+            effort: acc.effort(),
+            saturation_fraction: acc.saturation_fraction(),
+            clamp_depth: acc.clamp_depth(),
+            flagged_cycles: flagged,
+            final_state: FinalState {
+                pos: final_state.pos,
+                vel: final_state.vel,
+                euler: final_state.euler,
+                rates: final_state.body_rates,
+            },
+            config_hash: format!("{:016x}", cfg.hash()),
+        }
     }
-    gains.insert(
-        "pid".into(),
-        serde_json::to_value(g.pid).unwrap_or_default(),
-    );
-    gains.insert(
-        "tuning".into(),
-        serde_json::to_value(cfg.controller.tuning).unwrap_or_default(),
-    );
-    let fo = &cfg.controller.fo;
-    let window = if fo.method == crate::fractional::FoMethod::GlFull {
-        cfg.sim.cycles() + 1
-    } else {
-        fo.window
-    };
-    MetricsReport {
-        schema_version: SCHEMA_VERSION,
-        status,
-        status_reason: reason,
-        scenario: cfg.scenario.name.clone(),
-        controller: cfg.controller.label().into(),
-        airframe: cfg.airframe.preset.clone(),
-        rate_hz: cfg.sim.rate_hz,
-        duration_s: cfg.sim.duration_s,
-        cycles: acc.rows(),
-        cycles_planned: planned,
-        gains: serde_json::Value::Object(gains),
-        fo: FoReport {
-            method: fo.method.as_str().into(),
-            alpha: fo.alpha,
-            window,
-            band: fo.band,
-            n: fo.n,
-        },
-        channels: Channels { x, y, z, psi },
-        effort: acc.effort(),
-        saturation_fraction: acc.saturation_fraction(),
-        clamp_depth: acc.clamp_depth(),
-        flagged_cycles: flagged,
-        final_state: FinalState {
-            pos: final_state.pos,
-            vel: final_state.vel,
-            euler: final_state.euler,
-            rates: final_state.body_rates,
-        },
-        config_hash: format!("{:016x}", cfg.hash()),
-    }
-}
 }

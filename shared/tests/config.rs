@@ -129,7 +129,7 @@ fn rate_and_duration_are_checked() {
     for d in ["0.0", "-1.0"] {
         assert_err(
             from_toml(&format!("[sim]\nduration_s = {d}\n")),
-            &["sim.duration_s", "(0, 3600]"],
+            &["sim.duration_s", "(0, 604800]"],
         );
     }
     for (rate, dur) in [(Some(0.0), None), (None, Some(0.0)), (None, Some(-5.0))] {

@@ -287,13 +287,40 @@ fn a_scenario_table_without_a_name_is_refused() {
 
 #[test]
 fn the_memory_budget_refuses_a_flight_too_large_naming_needed_and_allowed() {
-    // 100 kHz for an hour: 3.6e8 cycles, far more than the default budget.
-    let ov = Overrides {
+    // A week at 1 kHz fits: the rings, not the flight, are what a rig run holds.
+    let week = Overrides {
+        duration_s: Some(604_800.0),
+        ..Default::default()
+    };
+    let cfg = RunConfig::resolve(None, &week).expect("a week at 1 kHz");
+    let m = cfg.memory();
+    assert_eq!(
+        m.cycle_rings,
+        RunConfig::resolve(None, &Overrides::default())
+            .unwrap()
+            .memory()
+            .cycle_rings
+    );
+    assert!(m.total() < 64 << 20, "{m:?}");
+    // The simulator keeps its rows: it refuses the week under the default budget.
+    let e = cfg.check_memory_held().expect_err("refused").to_string();
+    for s in [
+        "needs",
+        "MiB",
+        "sim.memory_budget_mb",
+        "2048 MiB",
+        "604800000 cycles",
+        "telemetry kept by the simulator",
+    ] {
+        assert!(e.contains(s), "`{e}` lacks `{s}`");
+    }
+    // Rings of an hour at 100 kHz: 3.6e8 slots each, far more than the default budget.
+    let fast = Overrides {
         rate_hz: Some(100_000.0),
         duration_s: Some(3600.0),
         ..Default::default()
     };
-    let e = RunConfig::resolve(None, &ov)
+    let e = RunConfig::resolve(Some(("r.toml", "[sim]\nring_s = 3600\n")), &fast)
         .expect_err("refused")
         .to_string();
     for s in [
@@ -302,18 +329,28 @@ fn the_memory_budget_refuses_a_flight_too_large_naming_needed_and_allowed() {
         "sim.memory_budget_mb",
         "2048 MiB",
         "360000000 cycles",
+        "sim.ring_s",
     ] {
         assert!(e.contains(s), "`{e}` lacks `{s}`");
     }
     // A budget raised in the file lets a flight through that the default refuses.
-    let long = Overrides {
-        duration_s: Some(3600.0),
-        ..Default::default()
-    };
-    assert!(RunConfig::resolve(None, &long).is_err());
-    let cfg = RunConfig::resolve(Some(("b.toml", "[sim]\nmemory_budget_mb = 8192\n")), &long)
-        .expect("within 8 GiB");
-    assert!(cfg.to_toml().contains("memory_budget_mb = 8192"));
+    let cfg = RunConfig::resolve(
+        Some((
+            "b.toml",
+            "[sim]\nring_s = 3600\nmemory_budget_mb = 1048576\n",
+        )),
+        &fast,
+    )
+    .expect("within 1 TiB");
+    assert!(cfg.to_toml().contains("memory_budget_mb = 1048576"));
+    // Out-of-range rings are refused naming the field and its range.
+    for bad in ["0", "3601", "-1"] {
+        let text = format!("[sim]\nring_s = {bad}\n");
+        let e = RunConfig::resolve(Some(("r.toml", &text)), &Overrides::default())
+            .expect_err(bad)
+            .to_string();
+        assert!(e.contains("sim.ring_s") && e.contains("(0, 3600]"), "{e}");
+    }
     // The default budget is not written, so default configurations keep their hash.
     let d = RunConfig::resolve(None, &Overrides::default()).expect("defaults");
     assert!(!d.to_toml().contains("memory_budget_mb"));

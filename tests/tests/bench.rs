@@ -125,7 +125,7 @@ fn bench_refuses_bad_flags() {
             "other, fifo",
         ),
         (&["bench", "--load", "busy"][..], "--load", "idle, stress"),
-        (&["bench", "--seconds", "0"][..], "--seconds", "(0, 3600]"),
+        (&["bench", "--seconds", "0"][..], "--seconds", "(0, 604800]"),
     ] {
         let o = rig(args, Duration::from_secs(20));
         assert_ne!(o.code, Some(0), "{args:?} was accepted");

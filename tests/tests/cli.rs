@@ -310,8 +310,12 @@ fn bad_input_is_refused_with_field_and_range() {
         );
     }
     refused(&["--rate", "0"], None, &["sim.rate_hz", "(0, 100000]"]);
-    refused(&["--duration", "0"], None, &["sim.duration_s", "(0, 3600]"]);
-    refused(&["--duration=-1"], None, &["sim.duration_s", "(0, 3600]"]);
+    refused(
+        &["--duration", "0"],
+        None,
+        &["sim.duration_s", "(0, 604800]"],
+    );
+    refused(&["--duration=-1"], None, &["sim.duration_s", "(0, 604800]"]);
     refused(
         &["--motor-speeds", "1,2,x,4"],
         None,
@@ -678,19 +682,26 @@ fn memory_budget_refuses_a_flight_too_large_before_allocating() {
         Some("[sim]\nmemory_budget_mb = 0\n"),
         &["sim.memory_budget_mb", "[1, 1048576]"],
     );
-    // rig run refuses it too, before it starts a process or makes its run directory.
+    // rig run refuses rings too large for it, before it starts a process or makes its
+    // run directory (its rings hold sim.ring_s each, whatever the flight's length).
     let out = tmp("run-budget");
     let out_s = out.display().to_string();
+    let ring = std::env::temp_dir().join(format!("quadrig-cli-{}-ring.toml", std::process::id()));
+    std::fs::write(&ring, "[sim]\nring_s = 3600\n").unwrap();
+    let ring_s = ring.display().to_string();
     let o = rig(&[
         "run",
         "--no-plots",
         "--out",
         &out_s,
+        "--config",
+        &ring_s,
         "--rate",
         "100000",
         "--duration",
         "3600",
     ]);
+    let _ = std::fs::remove_file(&ring);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "accepted");
     assert!(

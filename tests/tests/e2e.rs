@@ -12,6 +12,7 @@ const T: Duration = Duration::from_secs(90);
 fn out_args(dir: &std::path::Path) -> Vec<String> {
     vec![
         "--no-plots".into(),
+        "--csv".into(),
         "--json".into(),
         "--out".into(),
         dir.display().to_string(),

@@ -19,7 +19,14 @@ const T: Duration = Duration::from_secs(90);
 /// the exit status (a run cut short still prints its report).
 fn run(args: &[&str], dir: &Path) -> (Option<i32>, serde_json::Value) {
     let d = dir.display().to_string();
-    let mut all = vec!["run", "--airframe", "hummingbird", "--no-plots", "--json"];
+    let mut all = vec![
+        "run",
+        "--airframe",
+        "hummingbird",
+        "--no-plots",
+        "--csv",
+        "--json",
+    ];
     all.extend_from_slice(args);
     all.extend_from_slice(&["--out", &d]);
     let o = rig(&all, T);

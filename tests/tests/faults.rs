@@ -28,6 +28,7 @@ fn fly(dir: &Path, secs: &str, extra: &[&str]) -> (std::process::Child, Vec<u32>
         "--probe-seconds",
         "0",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,

@@ -123,6 +123,7 @@ fn kill9_of_ctrl_mid_flight_loses_no_completed_cycle() {
         "--duration",
         "6",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &r,

@@ -27,6 +27,7 @@ fn first_and_last_cycles_meet_their_deadlines() {
                 "--duration",
                 "1",
                 "--no-plots",
+                "--csv",
                 "--json",
                 "--out",
                 &d,

@@ -72,7 +72,13 @@ struct Lane<M> {
 }
 
 impl<M: Topic> Lane<M> {
-    fn new(cycles: &Path, dir: &Path, role: Role, flight: (u64, u64), csv: bool) -> anyhow::Result<Self> {
+    fn new(
+        cycles: &Path,
+        dir: &Path,
+        role: Role,
+        flight: (u64, u64),
+        csv: bool,
+    ) -> anyhow::Result<Self> {
         let path = cycles.join(cycle_file_name(role));
         let csv = csv
             .then(|| LogWriter::create(&dir.join(format!("{}.csv", role.name()))))
@@ -242,7 +248,11 @@ struct Drainer {
 }
 
 /// A CSV being written beside its final name.
-fn csv_file(dir: &Path, name: &str, header: &str) -> anyhow::Result<(PathBuf, std::io::BufWriter<std::fs::File>)> {
+fn csv_file(
+    dir: &Path,
+    name: &str,
+    header: &str,
+) -> anyhow::Result<(PathBuf, std::io::BufWriter<std::fs::File>)> {
     let path = dir.join(name);
     let tmp = path.with_extension("csv.tmp");
     let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
@@ -329,7 +339,11 @@ impl Drainer {
                 let (pw, pe) = wake_exec(Some(&pr));
                 let (cw, ce) = wake_exec(c.as_ref());
                 let (mw, me) = wake_exec(m.as_ref());
-                writeln!(w, "{},{},{pw},{pe},{cw},{ce},{mw},{me}", row.tick, row.flags)?;
+                writeln!(
+                    w,
+                    "{},{},{pw},{pe},{cw},{ce},{mw},{me}",
+                    row.tick, row.flags
+                )?;
             }
         }
         Ok(())
@@ -337,12 +351,25 @@ impl Drainer {
 
     /// One pass: every ring read, then merged.
     fn pass(&mut self, last: bool) -> anyhow::Result<()> {
-        let before = [self.plant.frontier(), self.ctrl.frontier(), self.mixer.frontier()];
+        let before = [
+            self.plant.frontier(),
+            self.ctrl.frontier(),
+            self.mixer.frontier(),
+        ];
         self.plant.poll()?;
         self.ctrl.poll()?;
         self.mixer.poll()?;
-        let after = [self.plant.frontier(), self.ctrl.frontier(), self.mixer.frontier()];
-        let backlog = before.iter().zip(after).map(|(a, b)| b - a).max().unwrap_or(0);
+        let after = [
+            self.plant.frontier(),
+            self.ctrl.frontier(),
+            self.mixer.frontier(),
+        ];
+        let backlog = before
+            .iter()
+            .zip(after)
+            .map(|(a, b)| b - a)
+            .max()
+            .unwrap_or(0);
         self.stats.max_backlog = self.stats.max_backlog.max(backlog);
         self.stats.passes += 1;
         self.merge(last)?;
@@ -425,9 +452,8 @@ impl Drain {
         let flag = stop.clone();
         let avoid = avoid.to_vec();
         let stall = stall_hook();
-        let thread = std::thread::Builder::new()
-            .name("drain".into())
-            .spawn(move || -> anyhow::Result<Recording> {
+        let thread = std::thread::Builder::new().name("drain".into()).spawn(
+            move || -> anyhow::Result<Recording> {
                 crate::live::keep_off(&avoid);
                 let (t0, cpu0) = (Instant::now(), thread_cpu_ns());
                 let mut stall = stall;
@@ -447,7 +473,8 @@ impl Drain {
                 d.stats.cpu_ns = thread_cpu_ns().saturating_sub(cpu0);
                 d.stats.wall_ns = t0.elapsed().as_nanos() as u64;
                 d.finish()
-            })?;
+            },
+        )?;
         Ok(Drain {
             stop,
             thread: Some(thread),

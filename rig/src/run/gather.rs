@@ -5,9 +5,9 @@
 //! histogram, `flight.mcap` closed with the host verdict, `metrics.json`, `timing.json`,
 //! the plots).
 
+use super::drain::Recording;
 use super::host::{self, HostReport, NotRunReport};
 use super::host_probe::Windows;
-use super::drain::Recording;
 use super::logs;
 use super::machine;
 use super::report::{Pids, RunReport};
@@ -332,7 +332,10 @@ mod tests {
             .contains("loop sensor-to-actuator latency"));
         let rows = quadrig_mcap::read_rows(d.path()).unwrap();
         assert_eq!(rows.len(), 200);
-        assert!(rows.iter().zip(&sim.rows).all(|(a, b)| a.compared_bits().eq(b.compared_bits())));
+        assert!(rows
+            .iter()
+            .zip(&sim.rows)
+            .all(|(a, b)| a.compared_bits().eq(b.compared_bits())));
         assert!(!d.path().join("trajectory_3d.png").exists());
     }
 
@@ -392,10 +395,21 @@ mod tests {
         let cfg = fixture::config(0.2);
         let logs = fixture::logs(&cfg);
         let t = timings();
-        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), Some(&t[1]), Some(&t[2])], [true; 3]);
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), Some(&t[1]), Some(&t[2])],
+            [true; 3],
+        );
         let r = gather_dir(flown(&cfg, d.path(), None), &RecordingOptions::default());
         assert!(r.complete);
-        for f in ["telemetry.csv", "cycle_timing.csv", "plant.csv", "ctrl.csv", "mixer.csv"] {
+        for f in [
+            "telemetry.csv",
+            "cycle_timing.csv",
+            "plant.csv",
+            "ctrl.csv",
+            "mixer.csv",
+        ] {
             assert!(!d.path().join(f).exists(), "{f}");
         }
         assert_eq!(quadrig_mcap::read_rows(d.path()).unwrap().len(), 200);
@@ -408,11 +422,24 @@ mod tests {
         let logs = fixture::logs(&cfg);
         let mut t = timings();
         t[2].outcome = Outcome::Terminated;
-        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true, false, true]);
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), None, Some(&t[2])],
+            [true, false, true],
+        );
         let why = "no READY within 20 s from ctrl-proc (pid 4002)".to_string();
-        let r = gather_dir(flown(&cfg, d.path(), Some(why.clone())), &RecordingOptions::default());
+        let r = gather_dir(
+            flown(&cfg, d.path(), Some(why.clone())),
+            &RecordingOptions::default(),
+        );
         assert_eq!(r.failure, Some(why));
-        assert!(r.missing.contains(&"ctrl-proc: no timing summary".to_string()), "{:?}", r.missing);
+        assert!(
+            r.missing
+                .contains(&"ctrl-proc: no timing summary".to_string()),
+            "{:?}",
+            r.missing
+        );
         assert_eq!(r.timing.ctrl, None);
         assert_eq!(r.not_run.ctrl, None);
         assert!(!r.complete);
@@ -425,8 +452,19 @@ mod tests {
         let logs = fixture::logs(&cfg);
         let t = timings();
         // ctrl-proc killed after 120 cycles: no timing summary, its ring.
-        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), None, Some(&t[2])], [true, false, true]);
-        fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl[..120], run_id(PREFIX));
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), None, Some(&t[2])],
+            [true, false, true],
+        );
+        fixture::write_ring(
+            d.path(),
+            &cfg,
+            Role::Ctrl,
+            &logs.ctrl[..120],
+            run_id(PREFIX),
+        );
         let r = gather_dir(flown(&cfg, d.path(), None), &csv());
 
         let log = r.logs.ctrl.as_ref().expect("the ring was read");
@@ -456,7 +494,12 @@ mod tests {
         cfg.sim.ring_s = 0.05; // 50 slots
         let logs = fixture::logs(&cfg);
         let t = timings();
-        fixture::write_run_dir(d.path(), &logs, [Some(&t[0]), Some(&t[1]), Some(&t[2])], [false; 3]);
+        fixture::write_run_dir(
+            d.path(),
+            &logs,
+            [Some(&t[0]), Some(&t[1]), Some(&t[2])],
+            [false; 3],
+        );
         let id = run_id(PREFIX);
         fixture::write_ring(d.path(), &cfg, Role::Plant, &logs.plant, id);
         fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl, id);
@@ -466,7 +509,11 @@ mod tests {
         let p = r.logs.plant.as_ref().unwrap();
         assert_eq!((p.end.completed, p.end.lost), (50, 151));
         assert_eq!(p.end.lost_ranges, vec![[0, 150]]);
-        assert!(p.end.line().contains("151 lost from the record"), "{}", p.end.line());
+        assert!(
+            p.end.line().contains("151 lost from the record"),
+            "{}",
+            p.end.line()
+        );
         assert_eq!(r.drain.lost, 151 + 150 + 150);
         // The rows stop where the plant's record does.
         assert_eq!(r.metrics.cycles, 0);
@@ -485,11 +532,21 @@ mod tests {
             [Some(&t[0]), Some(&t[1]), Some(&t[2])],
             [true, false, true],
         );
-        fixture::write_ring(d.path(), &cfg, Role::Ctrl, &logs.ctrl, run_id("another-run"));
+        fixture::write_ring(
+            d.path(),
+            &cfg,
+            Role::Ctrl,
+            &logs.ctrl,
+            run_id("another-run"),
+        );
         let r = gather_dir(flown(&cfg, d.path(), None), &RecordingOptions::default());
         assert_eq!(r.logs.ctrl, None);
         assert_eq!(r.missing.len(), 1, "{:?}", r.missing);
-        assert!(r.missing[0].contains("is of another flight"), "{}", r.missing[0]);
+        assert!(
+            r.missing[0].contains("is of another flight"),
+            "{}",
+            r.missing[0]
+        );
         let _: LogsReport = r.logs;
     }
 

@@ -118,7 +118,11 @@ impl Merger {
             // Only a motor command mixed from cycle k's own command: the mixer publishes
             // every cycle, with a held or failsafe command when none came.
             let own = mr.input.tick == k && mr.flags & flags::STALE == 0;
-            if mr.is_present() && mr.is_published() && own && mr.msg.header.tick == k && p.is_published()
+            if mr.is_present()
+                && mr.is_published()
+                && own
+                && mr.msg.header.tick == k
+                && p.is_published()
             {
                 self.sensor_to_actuator
                     .record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
@@ -129,9 +133,7 @@ impl Merger {
 
     /// x_N (or the state the flight stopped at).
     pub fn final_state(&self) -> PlantState {
-        self.final_state
-            .or(self.last_plant)
-            .unwrap_or_default()
+        self.final_state.or(self.last_plant).unwrap_or_default()
     }
 }
 

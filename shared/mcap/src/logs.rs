@@ -63,8 +63,13 @@ impl ProcLogs<'_> {
     /// past the end of its log): plant, ctrl, mixer.
     pub(crate) fn own_flags_at(&self, i: usize) -> [Option<u32>; 3] {
         fn own<M>(log: &[CycleRecord<M>], i: usize) -> Option<u32> {
-            log.get(i)
-                .map(|r| if r.is_present() { r.flags } else { flags::MISSED })
+            log.get(i).map(|r| {
+                if r.is_present() {
+                    r.flags
+                } else {
+                    flags::MISSED
+                }
+            })
         }
         [own(self.plant, i), own(self.ctrl, i), own(self.mixer, i)]
     }

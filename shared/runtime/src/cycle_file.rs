@@ -607,7 +607,7 @@ impl<M: Topic> CycleFile<M> {
     /// The live header word at byte `at` (8-aligned, in the header).
     #[inline]
     fn word(&mut self, at: usize) -> &AtomicU64 {
-        debug_assert!(at % 8 == 0 && at + 8 <= HEADER_BYTES);
+        debug_assert!(at.is_multiple_of(8) && at + 8 <= HEADER_BYTES);
         // SAFETY: `at` is an 8-aligned offset inside the header of a page-aligned mapping
         // at least HEADER_BYTES long; this process touches the live words only
         // atomically, and other processes only through the file (pread/pwrite of whole
@@ -672,7 +672,7 @@ impl<M: Topic> CycleFile<M> {
             let old = m.load(Ordering::Relaxed) & ((1 << CYCLE_BITS) - 1);
             // The slot holds cycle `old - 1`: lost if it is older than this one and the
             // drainer has not passed it.
-            if old != 0 && old - 1 < k as u64 && old - 1 >= self.drained() {
+            if old != 0 && old - 1 < k as u64 && old > self.drained() {
                 self.count_lost(old - 1);
             }
             m.store(0, Ordering::Relaxed);
@@ -1197,7 +1197,8 @@ impl<M: Topic> Recovered<M> {
             let slot = (s0 + i) as u64;
             match read_slot::<M>(a, b, self.info.generation) {
                 Slot::Complete(k, rec)
-                    if k % cap == slot && (self.first_cycle..self.first_cycle + cap).contains(&k) =>
+                    if k % cap == slot
+                        && (self.first_cycle..self.first_cycle + cap).contains(&k) =>
                 {
                     self.records[(k - self.first_cycle) as usize] = rec;
                     self.end.completed += 1;

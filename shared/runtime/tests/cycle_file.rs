@@ -128,10 +128,17 @@ fn the_ring_wraps_counts_what_it_overwrites_unread_and_a_drainer_keeping_up_lose
     assert_eq!(f.lost(), 15);
     drop(f);
     let r = CycleFile::<ControlCmd>::recover(&path).unwrap();
-    assert_eq!((r.first_cycle, r.end.completed, r.end.last_cycle), (15, 10, Some(24)));
+    assert_eq!(
+        (r.first_cycle, r.end.completed, r.end.last_cycle),
+        (15, 10, Some(24))
+    );
     assert_eq!((r.end.lost, r.end.lost_ranges.clone()), (15, vec![[0, 14]]));
     assert_eq!(r.records[0], rec(15, 7));
-    assert!(r.end.line().contains("15 lost from the record"), "{}", r.end.line());
+    assert!(
+        r.end.line().contains("15 lost from the record"),
+        "{}",
+        r.end.line()
+    );
     // A drainer that reads every 4 cycles: all 25, in order, nothing lost.
     let path = scratch("ring-drained");
     let mut f = CycleFile::<ControlCmd>::create(&path, &s).unwrap();
@@ -145,7 +152,9 @@ fn the_ring_wraps_counts_what_it_overwrites_unread_and_a_drainer_keeping_up_lose
                 .unwrap();
         }
     }
-    reader.drain(u64::MAX, &mut |c, d| got.push((c, d))).unwrap();
+    reader
+        .drain(u64::MAX, &mut |c, d| got.push((c, d)))
+        .unwrap();
     assert_eq!(f.lost(), 0);
     assert_eq!(got.len(), 25);
     for (i, (c, d)) in got.iter().enumerate() {
@@ -161,8 +170,10 @@ fn the_ring_wraps_counts_what_it_overwrites_unread_and_a_drainer_keeping_up_lose
         f.write(k, &rec(k as u64, 7));
     }
     let mut kinds = [0u32; 2];
-    late.drain(u64::MAX, &mut |_, d| kinds[usize::from(matches!(d, Drained::Record(_)))] += 1)
-        .unwrap();
+    late.drain(u64::MAX, &mut |_, d| {
+        kinds[usize::from(matches!(d, Drained::Record(_)))] += 1
+    })
+    .unwrap();
     assert_eq!(kinds, [15, 10]);
     assert_eq!(late.end().lost, f.lost());
 }

@@ -55,9 +55,9 @@ impl RunConfig {
         use quadrig_msg::record::{slot_bytes, HISTOGRAMS_PER_PROCESS, HISTOGRAM_BYTES};
         use quadrig_msg::{ControlCmd, MotorCmd, PlantState};
         let n = self.sim.cycles() as u64;
-        let per_cycle =
-            (slot_bytes::<PlantState>() + slot_bytes::<ControlCmd>() + slot_bytes::<MotorCmd>())
-                as u64;
+        let per_cycle = (slot_bytes::<PlantState>()
+            + slot_bytes::<ControlCmd>()
+            + slot_bytes::<MotorCmd>()) as u64;
         let row = size_of::<crate::telemetry::TelemetryRow>() as u64;
         let fo = &self.controller.fo;
         let fo_memory = match (self.controller.kind, fo.method) {

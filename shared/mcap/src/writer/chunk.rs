@@ -5,10 +5,10 @@
 use super::channels::id;
 use super::compress::Compression;
 use super::error::WriteError;
+use super::tail::Tail;
 use crate::cdr::{ControlMsg, MotorMsg, ReferenceMsg, StateMsg};
 use crate::events::events;
 use crate::foxglove::{body_pose, path_scene};
-use super::tail::Tail;
 use crate::logs::ProcLogs;
 use crate::records::{op, Put};
 use quadrig::config::RunConfig;

@@ -122,77 +122,82 @@ impl<M: Topic> Rebuilder<M> {
         let last = end.last_cycle.map_or(0, |k| k + 1);
         self.missing.end(last.max(info.planned));
         let (wake, exec, age, ipc) = (&self.wake, &self.exec, &self.age, &self.ipc);
-        let (cycles, overruns, stale, lost, expired) =
-            (self.cycles, self.overruns, self.stale, self.lost, self.expired);
+        let (cycles, overruns, stale, lost, expired) = (
+            self.cycles,
+            self.overruns,
+            self.stale,
+            self.lost,
+            self.expired,
+        );
         let sent = &self.sent;
         let missing = self.missing.clone();
-    let scheduler = info.sched.clone().unwrap_or_else(|| SchedReport {
-        policy: "unknown".into(),
-        priority: 0,
-        cpu: None,
-        mlocked: false,
-        timer_slack_ns: 0,
-        warnings: vec!["not in the cycle file (the process never reported it)".into()],
-    });
-    let timing = ProcTiming {
-        schema_version: quadrig::config::SCHEMA_VERSION,
-        role: name.into(),
-        pid: info.pid,
-        mode: info.mode.map_or("unknown", Mode::name).into(),
-        outcome: Outcome::Failed,
-        config_hash: format!("{:016x}", info.config_hash),
-        t0_ns: info.t0_ns,
-        period_ns: info.period_ns,
-        cycles,
-        cycles_planned: info.planned,
-        missing_total: Some(MissingTotal::of(&missing)),
-        missing_cycles: missing.ranges,
-        deadline_misses: misses,
-        overruns,
-        stale_inputs: stale,
-        lost_samples: lost,
-        // Not in the records: a restart's first cycle and the far end's clock.
-        joined_at_cycle: 0,
-        cmd_expired: expired,
-        remote_time_backwards: 0,
-        link: None,
-        foreign_commands: 0,
-        wake_ns: wake.summary(),
-        exec_ns: exec.summary(),
-        input_age_ns: age.summary(),
-        ipc_ns: ipc.summary(),
-        ipc_publish_ns: self.publish.summary(),
-        ipc_receive_ns: self.receive.summary(),
-        notify_ns: Summary::default(),
-        scheduler,
-        sent: DigestReport {
-            topic: M::TOPIC.into(),
-            fnv: format!("{:016x}", sent.value()),
-            count: sent.count(),
-        },
-        received: DigestReport {
-            topic: input_topic(role).into(),
-            fnv: "unknown".into(),
-            count: 0,
-        },
-        first_wake_ns: self.first_wake.unwrap_or(0),
-        last_end_ns: self.last_end,
-        loop_hygiene: None,
-    };
-    let hgrm = [
-        ("wake", &wake),
-        ("exec", &exec),
-        ("input_age", &age),
-        ("ipc", &ipc),
-    ]
-    .into_iter()
-    .map(|(what, h)| {
-        (
-            format!("{name}.{what}.hgrm"),
-            h.hgrm(&format!("{name} {what} latency")),
-        )
-    })
-    .collect();
+        let scheduler = info.sched.clone().unwrap_or_else(|| SchedReport {
+            policy: "unknown".into(),
+            priority: 0,
+            cpu: None,
+            mlocked: false,
+            timer_slack_ns: 0,
+            warnings: vec!["not in the cycle file (the process never reported it)".into()],
+        });
+        let timing = ProcTiming {
+            schema_version: quadrig::config::SCHEMA_VERSION,
+            role: name.into(),
+            pid: info.pid,
+            mode: info.mode.map_or("unknown", Mode::name).into(),
+            outcome: Outcome::Failed,
+            config_hash: format!("{:016x}", info.config_hash),
+            t0_ns: info.t0_ns,
+            period_ns: info.period_ns,
+            cycles,
+            cycles_planned: info.planned,
+            missing_total: Some(MissingTotal::of(&missing)),
+            missing_cycles: missing.ranges,
+            deadline_misses: misses,
+            overruns,
+            stale_inputs: stale,
+            lost_samples: lost,
+            // Not in the records: a restart's first cycle and the far end's clock.
+            joined_at_cycle: 0,
+            cmd_expired: expired,
+            remote_time_backwards: 0,
+            link: None,
+            foreign_commands: 0,
+            wake_ns: wake.summary(),
+            exec_ns: exec.summary(),
+            input_age_ns: age.summary(),
+            ipc_ns: ipc.summary(),
+            ipc_publish_ns: self.publish.summary(),
+            ipc_receive_ns: self.receive.summary(),
+            notify_ns: Summary::default(),
+            scheduler,
+            sent: DigestReport {
+                topic: M::TOPIC.into(),
+                fnv: format!("{:016x}", sent.value()),
+                count: sent.count(),
+            },
+            received: DigestReport {
+                topic: input_topic(role).into(),
+                fnv: "unknown".into(),
+                count: 0,
+            },
+            first_wake_ns: self.first_wake.unwrap_or(0),
+            last_end_ns: self.last_end,
+            loop_hygiene: None,
+        };
+        let hgrm = [
+            ("wake", &wake),
+            ("exec", &exec),
+            ("input_age", &age),
+            ("ipc", &ipc),
+        ]
+        .into_iter()
+        .map(|(what, h)| {
+            (
+                format!("{name}.{what}.hgrm"),
+                h.hgrm(&format!("{name} {what} latency")),
+            )
+        })
+        .collect();
         Rebuilt { timing, hgrm }
     }
 }
