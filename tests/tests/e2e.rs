@@ -434,6 +434,7 @@ fn plant_keeps_cadence_while_ctrl_is_stopped() {
         "--duration",
         "3",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,
@@ -567,6 +568,7 @@ fn early_exit_ends_the_run_naming_the_process() {
         "--exit-after",
         "ctrl:500",
         "--no-plots",
+        "--csv",
         "--out",
         &d,
     ]);
@@ -617,6 +619,7 @@ fn kill9_of_launcher_leaves_no_process_and_next_run_is_clean() {
         "--duration",
         "20",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,
@@ -647,6 +650,7 @@ fn two_rigs_at_once_each_equal_their_own_sim() {
         "--duration",
         "4",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,
@@ -662,6 +666,7 @@ fn two_rigs_at_once_each_equal_their_own_sim() {
         "--controller",
         "smc",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,
@@ -741,6 +746,7 @@ fn hand_started_processes_with_another_config_are_refused() {
             "--duration",
             "1",
             "--no-plots",
+            "--csv",
             "--out",
             &d,
             "--external-dir",
@@ -783,6 +789,7 @@ fn ctrl_c_of_launcher_writes_an_incomplete_run() {
         "--duration",
         "10",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,
@@ -910,4 +917,140 @@ fn realtime_report_carries_the_host_probe_and_cycles_not_run() {
         assert!(n["first_ranges"].is_array(), "not_run.{p}: {r}");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Peak RSS of each process and of the launcher in a lockstep flight of `secs` seconds,
+/// KiB: plant, ctrl, mixer, launcher.
+fn peak_rss(secs: &str, dir: &std::path::Path) -> [u64; 4] {
+    let r = run_json("run", &["--duration", secs, "--mode", "lockstep"], dir);
+    assert_eq!(r["complete"], true, "{secs} s: {}", r["failure"]);
+    assert_eq!(
+        u(&r["drain"]["lost"]),
+        0,
+        "{secs} s: lost cycles: {}",
+        r["drain"]
+    );
+    let kib = |v: &serde_json::Value| {
+        let k = u(v);
+        assert!(
+            k > 1000,
+            "{secs} s: a peak RSS of {k} KiB is not a measurement"
+        );
+        k
+    };
+    [
+        kib(&own_timing(&r, "plant")["max_rss_kib"]),
+        kib(&own_timing(&r, "ctrl")["max_rss_kib"]),
+        kib(&own_timing(&r, "mixer")["max_rss_kib"]),
+        kib(&r["drain"]["launcher_max_rss_kib"]),
+    ]
+}
+
+/// Memory does not grow with a flight's length: the peak RSS of a 200 s lockstep flight is
+/// within 10 % of a 20 s one's, for every process and for the launcher (the cycle rings
+/// hold 10 s each, the launcher streams the recording).
+#[test]
+fn memory_does_not_grow_with_the_flights_length() {
+    let _g = serial();
+    let dir = scratch("rss");
+    let short = peak_rss("20", &dir);
+    let long = peak_rss("200", &dir);
+    for (who, (a, b)) in ["plant-proc", "ctrl-proc", "mixer-proc", "rig"]
+        .iter()
+        .zip(short.iter().zip(&long))
+    {
+        eprintln!("{who}: peak RSS {a} KiB in 20 s, {b} KiB in 200 s");
+        assert!(
+            (*b as f64) <= 1.10 * *a as f64,
+            "{who}: peak RSS {b} KiB in 200 s against {a} KiB in 20 s"
+        );
+    }
+}
+
+/// Rings of 1 s in a 60 s realtime flight: each wraps 60 times, the drain keeps up, the
+/// recording is complete, and it equals lockstep bit for bit up to its first flagged cycle.
+#[test]
+fn a_60s_realtime_flight_through_1s_rings_is_recorded_whole() {
+    let _g = serial();
+    let dir = scratch("ring60");
+    let cfg = dir.join("ring.toml");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(&cfg, "[sim]\nring_s = 1\n").unwrap();
+    let c = cfg.to_str().unwrap();
+    let ls = run_json(
+        "run",
+        &["--config", c, "--duration", "60", "--mode", "lockstep"],
+        &dir,
+    );
+    let rt = run_json("run", &["--config", c, "--duration", "60"], &dir);
+    assert_eq!(rt["complete"], true, "{}", rt["failure"]);
+    assert_eq!(u(&rt["drain"]["ring_slots"]), 1000);
+    assert_eq!(u(&rt["drain"]["lost"]), 0, "{}", rt["drain"]);
+    for role in ROLES {
+        let l = &rt["logs"][role];
+        assert_eq!(u(&l["lost"]), 0, "{role}: {l}");
+        assert_eq!(u(&l["capacity"]), 1000, "{role}: {l}");
+    }
+    let (a, b) = (telemetry_of(&rt), telemetry_of(&ls));
+    assert_eq!((a.len(), b.len()), (60_000, 60_000));
+    let upto = first_flagged(&a).unwrap_or(a.len());
+    eprintln!(
+        "60 s realtime through 1 s rings: first flagged cycle {upto}; drain {}",
+        rt["drain"]
+    );
+    assert_bit_identical(&a, &b, upto, "realtime through 1 s rings vs lockstep");
+    judge_against_host(&rt, "60 s realtime, 1 s rings");
+}
+
+/// A drain stalled on purpose (3 s, past its rings of 1 s) loses cycles from the record,
+/// counts them and says where; the loops do not wait for it and miss no more than the host
+/// explains.
+#[test]
+fn a_stalled_drain_counts_the_cycles_lost_and_the_loops_do_not_wait() {
+    let _g = serial();
+    let dir = scratch("stall");
+    let cfg = dir.join("ring.toml");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(&cfg, "[sim]\nring_s = 1\n").unwrap();
+    let out = dir.display().to_string();
+    let child = std::process::Command::new(bin("rig"))
+        .args([
+            "run",
+            "--no-plots",
+            "--csv",
+            "--json",
+            "--out",
+            &out,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "8",
+        ])
+        .env("QUADRIG_DRAIN_STALL", "1000:3000")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("rig run");
+    let o = wait_output(child, Duration::from_secs(120));
+    let r = o.json();
+    let d = &r["drain"];
+    assert_eq!(u(&d["stalled_ms"]), 3000, "{d}");
+    let lost = u(&d["lost"]);
+    // 3 s stalled against 1 s rings: about 2 s of each ring overwritten unread.
+    assert!((3 * 1000..=3 * 3000).contains(&lost), "lost {lost}: {d}");
+    for role in ROLES {
+        let l = &r["logs"][role];
+        let ranges = l["lost_ranges"].as_array().expect("ranges");
+        assert!(u(&l["lost"]) > 0 && !ranges.is_empty(), "{role}: {l}");
+        assert!(
+            u(&ranges[0][0]) >= 1000,
+            "{role}: lost before the stall began: {l}"
+        );
+    }
+    // The flight itself ran to its end, each process its every cycle.
+    for role in ROLES {
+        let t = own_timing(&r, role);
+        assert_eq!(t["outcome"], "done", "{role}");
+    }
+    judge_against_host(&r, "a stalled drain");
 }

@@ -295,6 +295,7 @@ fn kill9_of_ctrl_in_realtime_lands_under_the_failsafe_below_1_mps() {
         "--probe-seconds",
         "0",
         "--no-plots",
+        "--csv",
         "--json",
         "--out",
         &d,

@@ -201,7 +201,8 @@ fn kill9_of_ctrl_mid_flight_loses_no_completed_cycle() {
 
     // The rebuilt CSV log and timing summary.
     let csv = read::<ControlCmd>(&dir.join("ctrl.csv")).expect("ctrl.csv rebuilt");
-    assert_eq!(csv.len() as u64, end.capacity);
+    // One row per cycle the ring held up to its newest (the drain read them all).
+    assert_eq!(csv.len() as u64, last + 1);
     assert_eq!(
         csv.iter().filter(|r| r.is_present()).count() as u64,
         end.completed

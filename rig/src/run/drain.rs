@@ -54,6 +54,9 @@ pub struct DrainStats {
     pub lost: u64,
     /// The stall injected (`QUADRIG_DRAIN_STALL`), ms (0: none).
     pub stalled_ms: u64,
+    /// The launcher's peak resident set size when the drain ended, KiB.
+    #[serde(default)]
+    pub launcher_max_rss_kib: u64,
 }
 
 /// One process's ring as the thread reads it.
@@ -472,6 +475,7 @@ impl Drain {
                 }
                 d.stats.cpu_ns = thread_cpu_ns().saturating_sub(cpu0);
                 d.stats.wall_ns = t0.elapsed().as_nanos() as u64;
+                d.stats.launcher_max_rss_kib = quadrig_runtime::hygiene::max_rss_kib();
                 d.finish()
             },
         )?;

@@ -200,6 +200,7 @@ pub fn timing(role: Role, cycles: u64, misses: u64, missing: Vec<[u64; 2]>) -> P
         first_wake_ns: T0,
         last_end_ns: T0 + cycles * 1_000_000,
         loop_hygiene: None,
+        max_rss_kib: 0,
     }
 }
 

@@ -496,7 +496,7 @@ impl MissingCycles {
         self.count += n;
         self.gaps += 1;
         self.longest = self.longest.max(n);
-        if self.ranges.len() < self.ranges.capacity().min(Self::KEPT) {
+        if self.ranges.len() < Self::KEPT {
             self.ranges.push([a, b]);
         }
     }

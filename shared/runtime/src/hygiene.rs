@@ -317,3 +317,16 @@ mod tests {
         assert!(h.problems().is_empty());
     }
 }
+
+/// The peak resident set size of this process so far, KiB (`getrusage(RUSAGE_SELF)`).
+pub fn max_rss_kib() -> u64 {
+    // SAFETY: `getrusage` only writes the struct it is given; all-zero is a valid rusage.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    if rc == 0 {
+        u64::try_from(ru.ru_maxrss).unwrap_or(0)
+    } else {
+        0
+    }
+}

@@ -75,6 +75,7 @@ pub(super) fn finish<O: Topic>(
         first_wake_ns: run.first_wake,
         last_end_ns: run.last_end,
         loop_hygiene: run.hygiene,
+        max_rss_kib: crate::hygiene::max_rss_kib(),
     };
     let json = serde_json::to_string_pretty(&t).unwrap_or_default();
     write_file(&dir.join(format!("{name}.timing.json")), json.as_bytes())?;

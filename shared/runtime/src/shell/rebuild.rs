@@ -183,6 +183,7 @@ impl<M: Topic> Rebuilder<M> {
             first_wake_ns: self.first_wake.unwrap_or(0),
             last_end_ns: self.last_end,
             loop_hygiene: None,
+            max_rss_kib: 0,
         };
         let hgrm = [
             ("wake", &wake),

@@ -122,6 +122,9 @@ pub struct ProcTiming {
     /// failed, or the summary was rebuilt from the cycle file.
     #[serde(default)]
     pub loop_hygiene: Option<crate::hygiene::LoopHygiene>,
+    /// The process's peak resident set size at exit, KiB (0: not known).
+    #[serde(default)]
+    pub max_rss_kib: u64,
 }
 
 /// The cycles a process did not run, all counted.
