@@ -39,6 +39,7 @@ mod montecarlo;
 mod output;
 mod probe_cmd;
 mod progress;
+mod recover;
 mod report;
 mod report_cmd;
 mod run;
@@ -93,6 +94,9 @@ enum Cmd {
     Report(report_cmd::ReportArgs),
     /// Export the recording of a run directory (flight.mcap) to other formats.
     Export(export::ExportArgs),
+    /// Finish a run whose launcher was killed mid-flight: close its recording cut short
+    /// (flight.mcap.tmp, every chunk written whole) as flight.mcap, compute its metrics.
+    Recover(recover::RecoverArgs),
     // `doctor` and `probe` take their help (short and long) from their argument structs.
     Doctor(doctor::DoctorArgs),
     Probe(probe_cmd::ProbeArgs),
@@ -118,6 +122,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Bench(a) => bench::main(a),
         Cmd::Report(a) => report_cmd::main(a),
         Cmd::Export(a) => export::main(a),
+        Cmd::Recover(a) => recover::main(a),
         Cmd::Doctor(a) => doctor::main(a),
         Cmd::Probe(a) => probe_cmd::main(a),
         Cmd::Tune(a) => tune::main(a),

@@ -1035,18 +1035,32 @@ fn a_stalled_drain_counts_the_cycles_lost_and_the_loops_do_not_wait() {
     let r = o.json();
     let d = &r["drain"];
     assert_eq!(u(&d["stalled_ms"]), 3000, "{d}");
-    let lost = u(&d["lost"]);
-    // 3 s stalled against 1 s rings: about 2 s of each ring overwritten unread.
-    assert!((3 * 1000..=3 * 3000).contains(&lost), "lost {lost}: {d}");
+    // 3 s stalled against 1 s rings: about 2 s of each ring overwritten unread, in one
+    // range that starts after the flight did (the stall begins 1 s after the drain
+    // started, a little before the first cycle), and nothing else.
     for role in ROLES {
         let l = &r["logs"][role];
+        let lost = u(&l["lost"]);
+        assert!((1500..=2600).contains(&lost), "{role}: lost {lost}: {l}");
         let ranges = l["lost_ranges"].as_array().expect("ranges");
-        assert!(u(&l["lost"]) > 0 && !ranges.is_empty(), "{role}: {l}");
-        assert!(
-            u(&ranges[0][0]) >= 1000,
-            "{role}: lost before the stall began: {l}"
+        assert_eq!(ranges.len(), 1, "{role}: {l}");
+        assert!(u(&ranges[0][0]) > 0, "{role}: {l}");
+        assert_eq!(u(&ranges[0][1]) - u(&ranges[0][0]) + 1, lost, "{role}: {l}");
+        let skipped = u(&l["unwritten_before_end"]);
+        assert_eq!(
+            u(&l["completed"]) + lost + skipped,
+            u(&l["planned"]),
+            "{role}: {l}"
         );
     }
+    assert_eq!(
+        u(&d["lost"]),
+        ROLES
+            .iter()
+            .map(|role| u(&r["logs"][role]["lost"]))
+            .sum::<u64>(),
+        "{d}"
+    );
     // The flight itself ran to its end, each process its every cycle.
     for role in ROLES {
         let t = own_timing(&r, role);

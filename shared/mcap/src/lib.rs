@@ -46,5 +46,6 @@ pub use logs::{failsafe_events, ProcLogs};
 pub use reader::{read_rows, Malformed, ReadError};
 pub use records::FILE;
 pub use writer::{
-    write, Compression, CompressionParseError, Streamer, WriteError, CYCLES_PER_CHUNK,
+    finish_cut_short, write, Compression, CompressionParseError, CutShort, RecoverError, Streamer,
+    WriteError, CYCLES_PER_CHUNK,
 };

@@ -162,28 +162,7 @@ impl Reader {
                 self.period_s = Some(h);
             }
             mcap::records::Record::Chunk { header, data } => {
-                let raw: Cow<[u8]> = match header.compression.as_str() {
-                    "" => data,
-                    "lz4" => Cow::Owned(inflate(
-                        lz4_flex::frame::FrameDecoder::new(&data[..]),
-                        header.uncompressed_size,
-                    )?),
-                    "zstd" => Cow::Owned(inflate(
-                        structured_zstd::decoding::StreamingDecoder::new(&data[..]),
-                        header.uncompressed_size,
-                    )?),
-                    c => return Err(Malformed::Compression(c.to_string())),
-                };
-                if raw.len() as u64 != header.uncompressed_size {
-                    return Err(Malformed::ChunkSize {
-                        got: raw.len(),
-                        header: header.uncompressed_size,
-                    });
-                }
-                if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc
-                {
-                    return Err(Malformed::ChunkCrc);
-                }
+                let raw = chunk_raw(&header, data)?;
                 for r in records(&raw) {
                     let (o, b) = r?;
                     if o == op::CHUNK {
@@ -232,6 +211,46 @@ impl Reader {
     }
 }
 
+/// A chunk's records, decompressed and checked against its header's size and CRC.
+fn chunk_raw<'a>(
+    header: &mcap::records::ChunkHeader,
+    data: Cow<'a, [u8]>,
+) -> Result<Cow<'a, [u8]>, Malformed> {
+    let raw: Cow<[u8]> = match header.compression.as_str() {
+        "" => data,
+        "lz4" => Cow::Owned(inflate(
+            lz4_flex::frame::FrameDecoder::new(&data[..]),
+            header.uncompressed_size,
+        )?),
+        "zstd" => Cow::Owned(inflate(
+            structured_zstd::decoding::StreamingDecoder::new(&data[..]),
+            header.uncompressed_size,
+        )?),
+        c => return Err(Malformed::Compression(c.to_string())),
+    };
+    if raw.len() as u64 != header.uncompressed_size {
+        return Err(Malformed::ChunkSize {
+            got: raw.len(),
+            header: header.uncompressed_size,
+        });
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc {
+        return Err(Malformed::ChunkCrc);
+    }
+    Ok(raw)
+}
+
+/// The message time range and the records of the chunk record whose body is `body`.
+pub(crate) fn chunk_records(body: &[u8]) -> Result<(u64, u64, Vec<u8>), Malformed> {
+    match mcap::parse_record(op::CHUNK, body)? {
+        mcap::records::Record::Chunk { header, data } => {
+            let (a, b) = (header.message_start_time, header.message_end_time);
+            Ok((a, b, chunk_raw(&header, data)?.into_owned()))
+        }
+        _ => Err(Malformed::NestedChunk),
+    }
+}
+
 /// A chunk's records from its decompressor. The header's size comes from the file: it
 /// bounds what is read (one byte more shows a lie) but is never trusted to allocate.
 fn inflate(decoder: impl Read, want: u64) -> Result<Vec<u8>, Malformed> {
@@ -258,7 +277,7 @@ pub fn read_rows(dir: &Path) -> Result<Vec<TelemetryRow>, ReadError> {
 
 /// [`read_rows`] on the bytes of a recording (`path` names it in errors). Any bytes give
 /// rows or an error, never a panic.
-fn rows_from_bytes(bytes: &[u8], path: &Path) -> Result<Vec<TelemetryRow>, ReadError> {
+pub(crate) fn rows_from_bytes(bytes: &[u8], path: &Path) -> Result<Vec<TelemetryRow>, ReadError> {
     let path = || path.to_path_buf();
     if bytes.len() < 16 || !bytes.starts_with(MAGIC) {
         return Err(ReadError::NotMcap { path: path() });

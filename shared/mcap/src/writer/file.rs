@@ -113,6 +113,41 @@ impl<W: Write> FileWriter<W> {
         Ok(())
     }
 
+    /// Counts a chunk already in the file (a recording resumed): its messages per
+    /// channel, from its decompressed `records`, and their time range `start..=end`.
+    pub(crate) fn count(&mut self, start: u64, end: u64, records: &[u8]) {
+        let mut any = false;
+        for (o, body) in crate::records::records(records).map_while(Result::ok) {
+            if o == op::MESSAGE && body.len() >= 2 {
+                let ch = u16::from_le_bytes([body[0], body[1]]) as usize;
+                if let Some(n) = self.counts.get_mut(ch) {
+                    *n += 1;
+                    any = true;
+                }
+            }
+        }
+        if any {
+            let (a, b) = self.times.unwrap_or((start, end));
+            self.times = Some((a.min(start), b.max(end)));
+        }
+        self.chunks += 1;
+    }
+
+    /// The same recording, its bytes from `pos` on going into `w` (a file reopened at its
+    /// end).
+    fn into_sink<V: Write>(self, w: V, pos: u64) -> FileWriter<V> {
+        FileWriter {
+            s: Sink { w, pos },
+            schemas: self.schemas,
+            channels: self.channels,
+            meta_offset: self.meta_offset,
+            meta_len: self.meta_len,
+            chunks: self.chunks,
+            times: self.times,
+            counts: self.counts,
+        }
+    }
+
     /// Hands what is buffered to the sink.
     pub(crate) fn flush(&mut self) -> std::io::Result<()> {
         self.s.w.flush()
@@ -203,6 +238,13 @@ impl<W: Write> FileWriter<W> {
     }
 }
 
+impl FileWriter<Vec<u8>> {
+    /// The bytes written so far.
+    pub(crate) fn bytes(&self) -> &[u8] {
+        &self.s.w
+    }
+}
+
 /// `dir/flight.mcap` being written: as `flight.mcap.tmp`, renamed into place when whole.
 pub(crate) struct RunFile {
     tmp: PathBuf,
@@ -225,6 +267,22 @@ impl RunFile {
             Ok(file) => Ok(Self { tmp, path, file }),
             Err(source) => Err(WriteError::Io { path: tmp, source }),
         }
+    }
+
+    /// Goes on writing `dir/flight.mcap.tmp`, `len` bytes long, whose records so far `w`
+    /// holds the state of (a recording cut short, resumed).
+    pub(crate) fn append(dir: &Path, w: FileWriter<Vec<u8>>, len: u64) -> Result<Self, WriteError> {
+        let path = dir.join(FILE);
+        let tmp = path.with_extension("mcap.tmp");
+        let f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&tmp)
+            .map_err(|source| WriteError::Create {
+                path: tmp.clone(),
+                source,
+            })?;
+        let file = w.into_sink(BufWriter::with_capacity(64 << 10, f), len);
+        Ok(Self { tmp, path, file })
     }
 
     /// Writes one chunk record, whole, into the file (flushed: a kill of this process

@@ -8,12 +8,14 @@ mod chunk;
 mod compress;
 mod error;
 mod file;
+mod resume;
 mod stream;
 pub(crate) mod tail;
 
 pub use chunk::CYCLES_PER_CHUNK;
 pub use compress::{Compression, CompressionParseError};
 pub use error::WriteError;
+pub use resume::{finish_cut_short, CutShort, RecoverError};
 pub use stream::Streamer;
 
 #[cfg(test)]
@@ -103,6 +105,56 @@ mod tests {
             check_layout(&fa, flight.rows.len(), codec);
             std::fs::remove_dir_all(&base).unwrap();
         }
+    }
+
+    #[test]
+    fn a_recording_cut_short_is_made_whole_from_its_whole_chunks() {
+        let cfg = crate::logs::fixture::config(9.0);
+        let base = std::env::temp_dir().join(format!("quadrig-mcap-cut-{}", std::process::id()));
+        let (a, b) = (base.join("a"), base.join("b"));
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(&b).unwrap();
+        let flight = quadrig::sim::simulate(&cfg);
+        write(&a, &cfg, &flight.rows, None, Compression::Lz4).unwrap();
+        let whole = std::fs::read(a.join(FILE)).unwrap();
+        // Where the second chunk ends: the file as a kill after it was flushed left it,
+        // with half of the third chunk's record after it.
+        let mut at = 8;
+        let mut ends = Vec::new();
+        for r in records(&whole[8..whole.len() - 8]) {
+            let (o, body) = r.unwrap();
+            at += 9 + body.len();
+            if o == op::CHUNK {
+                ends.push(at);
+            }
+        }
+        let cut = &whole[..ends[1] + (ends[2] - ends[1]) / 2];
+        let tmp = b.join(FILE).with_extension("mcap.tmp");
+        std::fs::write(&tmp, cut).unwrap();
+        let got = finish_cut_short(&b, &cfg).unwrap();
+        assert_eq!((got.rows, got.chunks), (2 * CYCLES_PER_CHUNK, 2));
+        assert_eq!(got.kept_bytes, ends[1] as u64);
+        assert_eq!(got.cut_bytes, ((ends[2] - ends[1]) / 2) as u64);
+        assert!(!tmp.exists());
+        let rows = crate::read_rows(&b).unwrap();
+        assert_eq!(rows.len(), 2 * CYCLES_PER_CHUNK);
+        for (x, y) in rows.iter().zip(&flight.rows) {
+            assert!(x.compared_bits().eq(y.compared_bits()), "tick {}", x.tick);
+        }
+        let file = std::fs::read(b.join(FILE)).unwrap();
+        check_layout(&file, rows.len(), Compression::Lz4);
+        // Nothing to recover twice; another flight's file is refused.
+        assert!(matches!(
+            finish_cut_short(&b, &cfg),
+            Err(RecoverError::NoPartial { .. })
+        ));
+        std::fs::write(&tmp, cut).unwrap();
+        let other = crate::logs::fixture::config(5.0);
+        assert!(matches!(
+            finish_cut_short(&b, &other),
+            Err(RecoverError::NotThisFlight { .. })
+        ));
+        std::fs::remove_dir_all(&base).unwrap();
     }
 
     #[test]
