@@ -192,3 +192,38 @@ fn twenty_kill9_and_restarts_in_a_row_all_rejoin() {
     assert!(children(rig_pid).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The plant stopped for 100 ms (SIGSTOP, SIGCONT) catches up on the slots it lost, each
+/// run at once: those cycles are counted as catch-ups (CATCH_UP, `catch_up_ns`), not as
+/// wake-ups, so its wake-up percentiles still describe its wake-ups.
+#[test]
+fn a_stopped_plant_catches_up_and_its_catch_ups_are_kept_apart_from_its_wake_ups() {
+    let _g = serial();
+    let dir = scratch("plant-catch-up");
+    // Not declared hung while stopped: the hang bound raised past the stop.
+    let (child, kids) = fly(&dir, "4", &["--hang-timeout-ms", "2000"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(kids[0], libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(100));
+    signal(kids[0], libc::SIGCONT);
+    let o = wait_output(child, Duration::from_secs(60));
+    let r = o.json();
+    let t: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(r["run_dir"].as_str().expect("run_dir")).join("plant.timing.json"),
+        )
+        .expect("plant.timing.json"),
+    )
+    .expect("JSON");
+    let c = &t["catch_up_ns"];
+    eprintln!("plant catch-ups: {c}; wake-ups: {}", t["wake_ns"]);
+    // About 100 slots lost; the first catch-up ran about 100 ms after its slot began.
+    assert!((80..=400).contains(&u(&c["count"])), "{c}");
+    assert!(u(&c["max"]) >= 80_000_000, "{c}");
+    // Every cycle is either a wake-up or a catch-up.
+    assert_eq!(
+        u(&c["count"]) + u(&t["wake_ns"]["count"]),
+        u(&t["cycles"]),
+        "{t}"
+    );
+}

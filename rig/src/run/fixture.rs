@@ -179,6 +179,7 @@ pub fn timing(role: Role, cycles: u64, misses: u64, missing: Vec<[u64; 2]>) -> P
         ipc_publish_ns: summary(800, cycles),
         ipc_receive_ns: summary(400, cycles),
         notify_ns: Summary::default(),
+        catch_up_ns: Summary::default(),
         scheduler: SchedReport {
             policy: "SCHED_OTHER".into(),
             priority: 0,

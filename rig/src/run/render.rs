@@ -48,6 +48,9 @@ pub fn render(r: &RunReport) -> String {
             continue;
         };
         line(&mut s, name, "wake", &t.wake_ns);
+        if t.catch_up_ns.count > 0 {
+            line(&mut s, name, "catch-up", &t.catch_up_ns);
+        }
         line(&mut s, name, "exec", &t.exec_ns);
         line(&mut s, name, "input age", &t.input_age_ns);
         line(&mut s, name, "ipc", &t.ipc_ns);

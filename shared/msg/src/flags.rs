@@ -36,3 +36,7 @@ pub const CMD_EXPIRED: u32 = 1 << 10;
 /// plant process ends the run a few periods later, naming the link. Mixer, with
 /// FAILSAFE: it engaged because of that.
 pub const LINK_LOST: u32 = 1 << 11;
+/// A realtime plant cycle run at once, its slot already begun when the cycle before it
+/// ended (after a stall: no wake-up, the plant catching up). Its lateness is kept apart
+/// from the wake-ups (`catch_up_ns`).
+pub const CATCH_UP: u32 = 1 << 12;

@@ -68,6 +68,7 @@ pub(super) fn finish<O: Topic>(
         ipc_publish_ns: h.publish.summary(),
         ipc_receive_ns: h.receive.summary(),
         notify_ns: h.notify.summary(),
+        catch_up_ns: h.catch_up.summary(),
         scheduler,
         foreign_commands: hs.foreign_commands(),
         sent: DigestReport::new(O::TOPIC, sent),

@@ -86,10 +86,15 @@ pub(super) fn plant_loop(
             } else {
                 run.sched.slot_start(k)
             };
+            // Its slot began already: this cycle is a catch-up, not a wake-up.
+            let behind = mode == Mode::Realtime && k > 0 && now_ns() > d;
             if sleep_until(d) == Wake::Interrupted {
                 continue;
             }
             rec.wake_ns = now_ns();
+            if behind {
+                rec.flags |= flags::CATCH_UP;
+            }
             check = if k > 0 {
                 let dr = io.drain()?;
                 rec.receive_ns = ns_as_u32(dr.cost_ns);

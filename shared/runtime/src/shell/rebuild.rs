@@ -41,6 +41,7 @@ fn input_topic(role: Role) -> &'static str {
 /// per-cycle figure exactly as `Run::record` counted it.
 pub struct Rebuilder<M> {
     wake: Hist,
+    catch_up: Hist,
     exec: Hist,
     age: Hist,
     ipc: Hist,
@@ -64,6 +65,7 @@ impl<M: Topic> Rebuilder<M> {
     pub fn new() -> Result<Self, HistCreateError> {
         Ok(Rebuilder {
             wake: Hist::new()?,
+            catch_up: Hist::new()?,
             exec: Hist::new()?,
             age: Hist::new()?,
             ipc: Hist::new()?,
@@ -86,7 +88,12 @@ impl<M: Topic> Rebuilder<M> {
     /// Counts cycle `k`'s complete record.
     pub fn push(&mut self, k: u64, r: &CycleRecord<M>) {
         // As `Run::record`.
-        self.wake.record(r.wake_ns.saturating_sub(r.deadline_ns));
+        let late_ns = r.wake_ns.saturating_sub(r.deadline_ns);
+        if r.flags & flags::CATCH_UP != 0 {
+            self.catch_up.record(late_ns);
+        } else {
+            self.wake.record(late_ns);
+        }
         self.exec.record(r.end_ns.saturating_sub(r.wake_ns));
         if r.input.t_ns != 0 && r.flags & flags::STALE == 0 {
             self.age.record(r.wake_ns.saturating_sub(r.input.t_ns));
@@ -169,6 +176,7 @@ impl<M: Topic> Rebuilder<M> {
             ipc_publish_ns: self.publish.summary(),
             ipc_receive_ns: self.receive.summary(),
             notify_ns: Summary::default(),
+            catch_up_ns: self.catch_up.summary(),
             scheduler,
             sent: DigestReport {
                 topic: M::TOPIC.into(),

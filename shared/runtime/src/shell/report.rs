@@ -103,6 +103,10 @@ pub struct ProcTiming {
     pub ipc_receive_ns: Summary,
     /// Event notify cost (lockstep and event mode).
     pub notify_ns: Summary,
+    /// The plant's catch-up cycles after a stall (CATCH_UP: run at once, its slot begun
+    /// already), their lateness; not in `wake_ns`.
+    #[serde(default)]
+    pub catch_up_ns: Summary,
     /// Scheduling obtained.
     pub scheduler: SchedReport,
     /// Commands ignored because they carried another run's nonce (see

@@ -21,6 +21,8 @@ pub(super) struct Hists {
     pub(super) publish: Hist,
     pub(super) receive: Hist,
     pub(super) notify: Hist,
+    /// Lateness of the plant's catch-up cycles (CATCH_UP), apart from its wake-ups.
+    pub(super) catch_up: Hist,
 }
 
 impl Hists {
@@ -33,6 +35,7 @@ impl Hists {
             publish: Hist::new()?,
             receive: Hist::new()?,
             notify: Hist::new()?,
+            catch_up: Hist::new()?,
         })
     }
 }
@@ -129,7 +132,12 @@ impl<O: Topic> Run<O> {
         rec.flags = self.tally.cycle(rec.flags, late);
         rec.overrun = u8::from(late.overrun);
         let h = &mut self.hists;
-        h.wake.record(rec.wake_ns.saturating_sub(rec.deadline_ns));
+        let late_ns = rec.wake_ns.saturating_sub(rec.deadline_ns);
+        if rec.flags & flags::CATCH_UP != 0 {
+            h.catch_up.record(late_ns);
+        } else {
+            h.wake.record(late_ns);
+        }
         h.exec.record(end.saturating_sub(rec.wake_ns));
         if rec.input.t_ns != 0 && rec.flags & flags::STALE == 0 {
             h.age.record(rec.wake_ns.saturating_sub(rec.input.t_ns));
