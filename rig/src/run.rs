@@ -538,6 +538,17 @@ fn plan(a: &RunArgs) -> anyhow::Result<Plan> {
         inject: (a.inject_delay_us.zip(a.inject_every)).map(|(d, k)| (inject_role, d, k)),
         exit_after,
     };
+    if mode == Mode::Lockstep
+        && matches!(a.rec.compression, quadrig_mcap::Compression::Zstd(_))
+        && cfg.sim.cycles() as u64 >= cfg.sim.ring_slots()
+    {
+        eprintln!(
+            "rig run: warning: zstd compresses slower than a lockstep flight flies (about 7,000 \
+             cycles/s against 18,000 on a 2-vCPU VM): past its rings of {} s the recording \
+             loses cycles, counted in the report; LZ4 (the default) keeps up",
+            cfg.sim.ring_s
+        );
+    }
     Ok(Plan {
         cfg,
         mode,

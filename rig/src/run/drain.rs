@@ -426,38 +426,61 @@ impl Drain {
         rec: &RecordingOptions,
         avoid: &[usize],
     ) -> anyhow::Result<Self> {
-        let flight = (cfg.hash(), run_id(prefix));
-        let n = cfg.sim.cycles() as u64;
-        let csv = rec.csv;
-        let mut d = Drainer {
-            cfg: cfg.clone(),
-            plant: Lane::new(cycles, dir, Role::Plant, flight, csv)?,
-            ctrl: Lane::new(cycles, dir, Role::Ctrl, flight, csv)?,
-            mixer: Lane::new(cycles, dir, Role::Mixer, flight, csv)?,
-            merger: Merger::new(cfg)?,
-            streamer: quadrig_mcap::Streamer::start_run(dir, cfg, rec.compression)?,
-            evaluator: Evaluator::new(cfg),
-            plot_every: n.div_ceil(PLOT_ROWS).max(1),
-            plot_rows: Vec::with_capacity(PLOT_ROWS as usize + 1),
-            failsafe_flags: Vec::new(),
-            telemetry_csv: csv
-                .then(|| csv_file(dir, "telemetry.csv", TelemetryRow::CSV_HEADER))
-                .transpose()?,
-            timing_csv: csv
-                .then(|| csv_file(dir, "cycle_timing.csv", CYCLE_TIMING_HEADER))
-                .transpose()?,
-            stats: DrainStats {
-                ring_slots: cfg.sim.ring_slots(),
-                ..DrainStats::default()
-            },
-        };
+        let (cycles, dir, cfg, prefix, rec) = (
+            cycles.to_path_buf(),
+            dir.to_path_buf(),
+            cfg.clone(),
+            prefix.to_string(),
+            rec.clone(),
+        );
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let avoid = avoid.to_vec();
         let stall = stall_hook();
+        let (ready_tx, ready) = std::sync::mpsc::channel::<Result<(), String>>();
         let thread = std::thread::Builder::new().name("drain".into()).spawn(
             move || -> anyhow::Result<Recording> {
+                // Off the rig's CPUs first: the recording's threads, started below, inherit it.
                 crate::live::keep_off(&avoid);
+                let flight = (cfg.hash(), run_id(&prefix));
+                let n = cfg.sim.cycles() as u64;
+                let csv = rec.csv;
+                let (cycles, dir) = (cycles.as_path(), dir.as_path());
+                let made = (|| -> anyhow::Result<Drainer> {
+                    Ok(Drainer {
+                        cfg: cfg.clone(),
+                        plant: Lane::new(cycles, dir, Role::Plant, flight, csv)?,
+                        ctrl: Lane::new(cycles, dir, Role::Ctrl, flight, csv)?,
+                        mixer: Lane::new(cycles, dir, Role::Mixer, flight, csv)?,
+                        merger: Merger::new(&cfg)?,
+                        streamer: quadrig_mcap::Streamer::start_run(dir, &cfg, rec.compression)?,
+                        evaluator: Evaluator::new(&cfg),
+                        plot_every: n.div_ceil(PLOT_ROWS).max(1),
+                        plot_rows: Vec::with_capacity(PLOT_ROWS as usize + 1),
+                        failsafe_flags: Vec::new(),
+                        telemetry_csv: csv
+                            .then(|| csv_file(dir, "telemetry.csv", TelemetryRow::CSV_HEADER))
+                            .transpose()?,
+                        timing_csv: csv
+                            .then(|| csv_file(dir, "cycle_timing.csv", CYCLE_TIMING_HEADER))
+                            .transpose()?,
+                        stats: DrainStats {
+                            ring_slots: cfg.sim.ring_slots(),
+                            ..DrainStats::default()
+                        },
+                    })
+                })();
+                // The launch waits for this: a recording that cannot start fails it at once.
+                let mut d = match made {
+                    Ok(d) => {
+                        let _ = ready_tx.send(Ok(()));
+                        d
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(format!("{e:#}")));
+                        return Err(e);
+                    }
+                };
                 let (t0, cpu0) = (Instant::now(), thread_cpu_ns());
                 let mut stall = stall;
                 loop {
@@ -479,10 +502,15 @@ impl Drain {
                 d.finish()
             },
         )?;
-        Ok(Drain {
+        let drain = Drain {
             stop,
             thread: Some(thread),
-        })
+        };
+        match ready.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => Ok(drain),
+            Ok(Err(e)) => anyhow::bail!("starting the recording: {e}"),
+            Err(_) => anyhow::bail!("starting the recording: no answer from its thread in 10 s"),
+        }
     }
 
     /// The flight is over (every process has ended): a last pass reads what the rings

@@ -14,9 +14,10 @@ use serde::{Deserialize, Serialize};
 pub const DEFAULT_MEMORY_BUDGET_MB: u64 = 2048;
 /// Largest memory budget accepted, MiB (1 TiB).
 pub const MAX_MEMORY_BUDGET_MB: u64 = 1 << 20;
-/// Cycles the launcher holds per process while it merges and records a `rig run` (two
-/// blocks of a recording chunk each), beside the rings.
-pub const LAUNCHER_CYCLES_HELD: u64 = 2 * 4096;
+/// Cycles the launcher holds per process while it merges and records a `rig run`, beside
+/// the rings: the recording's blocks of 4096 cycles (one filling, six queued, two being
+/// compressed, one back for reuse).
+pub const LAUNCHER_CYCLES_HELD: u64 = 10 * 4096;
 /// What a flight preallocates, bytes ([`RunConfig::memory`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MemoryEstimate {

@@ -11,7 +11,11 @@ use quadrig::telemetry::TelemetryRow;
 use quadrig_msg::{ControlCmd, CycleRecord, MotorCmd, PlantState};
 use rayon::prelude::*;
 use std::path::Path;
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::{channel, sync_channel, Receiver, SyncSender};
+
+/// Blocks waiting for the recording thread at most: a flight that hands over rows faster
+/// than they are compressed (zstd in lockstep) waits for it, and its memory stays bounded.
+pub const QUEUED_BLOCKS: usize = 6;
 
 /// One block of cycles: its rows and, in a `rig run`, the processes' records of them.
 #[derive(Default)]
@@ -61,8 +65,10 @@ impl Block {
 /// thread that builds, compresses and writes its chunk to the run directory's
 /// `flight.mcap.tmp` (flushed chunk by chunk, so a recording cut short by a kill holds
 /// every chunk written whole). [`Streamer::finish`] adds the last, partial chunk, the
-/// closing chunk and the summary. What it holds does not grow with the flight: two
-/// blocks, the closing chunk's [`Tail`]. The file is byte for byte the one
+/// closing chunk and the summary. What it holds does not grow with the flight: the block
+/// being filled, at most [`QUEUED_BLOCKS`] waiting and those being compressed, the
+/// closing chunk's [`Tail`]; a flight faster than its compression waits in
+/// [`Streamer::push_run`]. The file is byte for byte the one
 /// [`crate::write`] makes of the same rows.
 pub struct Streamer {
     cfg: RunConfig,
@@ -71,7 +77,7 @@ pub struct Streamer {
     timing: bool,
     tail: Tail,
     block: Block,
-    tx: Option<Sender<Block>>,
+    tx: Option<SyncSender<Block>>,
     back: Receiver<Block>,
     worker: Option<std::thread::JoinHandle<Result<RunFile, WriteError>>>,
     /// The rows handed over.
@@ -106,7 +112,7 @@ impl Streamer {
     ) -> Result<Self, WriteError> {
         let pn = period_ns(cfg);
         let mut file = RunFile::create(dir, cfg, timing)?;
-        let (tx, rx) = channel::<Block>();
+        let (tx, rx) = sync_channel::<Block>(QUEUED_BLOCKS);
         let (back_tx, back) = channel();
         let worker = std::thread::Builder::new()
             .name("mcap-chunks".into())
