@@ -89,7 +89,7 @@ fn a_launcher_killed_mid_flight_leaves_a_recording_the_official_reader_reads_and
     let read = python_json(&py, "read_cut_short.py", &[tmp.to_str().unwrap()]);
     let n = u(&read["counts"]["/plant/state"]);
     eprintln!("cut short: {read}");
-    assert!(n >= 2 * 4096 && n % 4096 == 0, "{read}");
+    assert!(n >= 2 * 4096 && n.is_multiple_of(4096), "{read}");
     for t in [
         "/control/command",
         "/motor/command",
