@@ -291,11 +291,12 @@ fn rig_args(a: &BenchArgs, plan: &Plan, dir: &Path, rate: f64, sched: Sched) -> 
             Sched::Fifo => Scheduling::Fifo,
         }),
         prio: Some([Some(plan.prio), Some(plan.prio - 1), Some(plan.prio - 2)]),
-        // The bench draws its own progress; the runs it makes stay quiet.
+        // The bench draws its own progress; the runs it makes stay quiet. Each draws its
+        // own plots when the bench does: its latency histogram on log axes among them.
         output: OutputOptions {
             out: dir.to_path_buf(),
             json: true,
-            no_plots: true,
+            no_plots: !a.output.plots(),
         },
         bin_dir: a.bin_dir.clone(),
         no_keep_awake: a.no_keep_awake,

@@ -1068,3 +1068,41 @@ fn a_stalled_drain_counts_the_cycles_lost_and_the_loops_do_not_wait() {
     }
     judge_against_host(&r, "a stalled drain");
 }
+
+/// `rig run` draws its latency histogram on log axes (latency.svg and .png): each
+/// process's wake-ups and work, and the loop's sensor-to-actuator latency, with their
+/// counts.
+#[test]
+fn rig_run_draws_its_latency_histogram_on_log_axes() {
+    let _g = serial();
+    let dir = scratch("latency-plot");
+    let d = dir.display().to_string();
+    let o = rig(
+        &[
+            "run",
+            "--duration",
+            "2",
+            "--probe-seconds",
+            "0",
+            "--json",
+            "--out",
+            &d,
+        ],
+        T,
+    );
+    let r = o.ok_json("rig run");
+    let run = std::path::PathBuf::from(r["run_dir"].as_str().expect("run_dir"));
+    assert!(run.join("latency.png").is_file());
+    let svg = std::fs::read_to_string(run.join("latency.svg")).expect("latency.svg");
+    for label in [
+        "plant wake-up (",
+        "ctrl work (2000 cycles)",
+        "plant work (2001 cycles)",
+        "mixer wake-up",
+        "sensor to actuator",
+        "cycles per bin",
+        "latency (µs)",
+    ] {
+        assert!(svg.contains(label), "latency.svg lacks `{label}`");
+    }
+}

@@ -20,7 +20,7 @@ mod latency;
 
 pub use alpha::alpha_sweep_plot;
 pub use flight::{flight_plots, Series};
-pub use latency::latency_plot;
+pub use latency::{latency_histogram, latency_plot, LogBins};
 
 #[cfg(test)]
 mod tests {

@@ -13,6 +13,7 @@
 use super::logs::{cycle_file_name, LogsReport, ProcLog};
 use super::merge::{Merger, CYCLE_TIMING_HEADER};
 use crate::cli::RecordingOptions;
+use crate::report::plot::LogBins;
 use anyhow::Context;
 use quadrig::config::RunConfig;
 use quadrig::sim::Evaluator;
@@ -72,6 +73,9 @@ struct Lane<M> {
     base: u64,
     rebuild: Rebuilder<M>,
     csv: Option<LogWriter<M>>,
+    /// Wake-up latency (catch-ups apart) and work time, in the latency plot's bins.
+    wake: LogBins,
+    exec: LogBins,
 }
 
 impl<M: Topic> Lane<M> {
@@ -96,6 +100,8 @@ impl<M: Topic> Lane<M> {
             base: 0,
             rebuild: Rebuilder::new()?,
             csv,
+            wake: LogBins::default(),
+            exec: LogBins::default(),
         })
     }
 
@@ -129,10 +135,15 @@ impl<M: Topic> Lane<M> {
             return Ok(0);
         };
         let (queue, rebuild, csv) = (&mut self.queue, &mut self.rebuild, &mut self.csv);
+        let (wake, exec) = (&mut self.wake, &mut self.exec);
         let mut failed = None;
         let n = r.drain(u64::MAX, &mut |k, d| {
             if let Drained::Record(rec) = &d {
                 rebuild.push(k, rec);
+                if rec.flags & quadrig_msg::flags::CATCH_UP == 0 {
+                    wake.record(rec.wake_ns.saturating_sub(rec.deadline_ns));
+                }
+                exec.record(rec.end_ns.saturating_sub(rec.wake_ns));
             }
             if let Some(w) = csv.as_mut() {
                 let rec = match &d {
@@ -183,6 +194,15 @@ impl<M: Topic> Lane<M> {
         self.queue.clear();
     }
 
+    /// Its latency plot's series: wake-up and work time.
+    fn bins(&self) -> [(String, LogBins); 2] {
+        let n = self.role.name();
+        [
+            (format!("{n} wake-up"), self.wake.clone()),
+            (format!("{n} work"), self.exec.clone()),
+        ]
+    }
+
     /// Where its log ends, and its rebuilt timing summary.
     fn finish(self) -> anyhow::Result<(Option<ProcLog>, Option<Rebuilt>, Option<String>)> {
         if let Some(w) = self.csv {
@@ -230,6 +250,9 @@ pub(super) struct Recording {
     pub failsafe: Vec<quadrig::failsafe::FailsafeEvent>,
     /// What the thread did.
     pub stats: DrainStats,
+    /// The latency plot's series: each process's wake-up and work time, the loop's
+    /// sensor-to-actuator latency.
+    pub latency: Vec<(String, LogBins)>,
 }
 
 /// The state of the thread.
@@ -536,6 +559,14 @@ impl Drop for Drain {
 
 impl Drainer {
     fn finish(self) -> anyhow::Result<Recording> {
+        let mut latency: Vec<(String, LogBins)> = Vec::new();
+        latency.extend(self.plant.bins());
+        latency.extend(self.ctrl.bins());
+        latency.extend(self.mixer.bins());
+        latency.push((
+            "sensor to actuator".into(),
+            self.merger.sensor_to_actuator_bins.clone(),
+        ));
         csv_done(self.telemetry_csv)?;
         csv_done(self.timing_csv)?;
         let (pl, pr, pw) = self.plant.finish()?;
@@ -569,6 +600,7 @@ impl Drainer {
             plot_rows: self.plot_rows,
             failsafe,
             stats,
+            latency,
         })
     }
 }

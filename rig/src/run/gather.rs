@@ -167,6 +167,17 @@ pub(super) fn gather(f: Flown, mut rec: Recording, plots: bool) -> anyhow::Resul
     let verdict = report.host.as_ref().map(|h| h.verdict.clone());
     rec.streamer.finish_run(verdict.as_deref())?;
     write_outputs(dir, cfg, &report, &rec.plot_rows, plots)?;
+    if plots {
+        let series: Vec<(String, &crate::report::plot::LogBins)> =
+            rec.latency.iter().map(|(l, b)| (l.clone(), b)).collect();
+        let title = format!(
+            "latency, rig {} at {} Hz (log axes)",
+            report.mode, cfg.sim.rate_hz
+        );
+        if let Err(e) = crate::report::plot::latency_histogram(dir, "latency", &title, &series) {
+            eprintln!("warning: latency plot failed: {e:#}");
+        }
+    }
     Ok(report)
 }
 

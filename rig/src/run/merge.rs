@@ -37,6 +37,8 @@ pub struct Merger {
     last_plant: Option<PlantState>,
     /// Plant publish of x_k to mixer publish of m_k, ns.
     pub sensor_to_actuator: Hist,
+    /// The same, in the latency plot's bins.
+    pub sensor_to_actuator_bins: crate::report::plot::LogBins,
 }
 
 fn in_effect<M: Copy>(r: Option<&CycleRecord<M>>, last: &mut M) -> (M, u32) {
@@ -62,6 +64,7 @@ impl Merger {
             final_state: None,
             last_plant: None,
             sensor_to_actuator: Hist::new()?,
+            sensor_to_actuator_bins: Default::default(),
         })
     }
 
@@ -124,8 +127,9 @@ impl Merger {
                 && mr.msg.header.tick == k
                 && p.is_published()
             {
-                self.sensor_to_actuator
-                    .record(mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns));
+                let ns = mr.msg.header.t_ns.saturating_sub(p.msg.header.t_ns);
+                self.sensor_to_actuator.record(ns);
+                self.sensor_to_actuator_bins.record(ns);
             }
         }
         Some(row)

@@ -285,6 +285,19 @@ impl LoopHygiene {
     }
 }
 
+/// The peak resident set size of this process so far, KiB (`getrusage(RUSAGE_SELF)`).
+pub fn max_rss_kib() -> u64 {
+    // SAFETY: `getrusage` only writes the struct it is given; all-zero is a valid rusage.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    if rc == 0 {
+        u64::try_from(ru.ru_maxrss).unwrap_or(0)
+    } else {
+        0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -315,18 +328,5 @@ mod tests {
         let h = LoopHygiene::between(&a, 0, &Snapshot::default(), 1);
         assert_eq!(h.minor_faults, 0);
         assert!(h.problems().is_empty());
-    }
-}
-
-/// The peak resident set size of this process so far, KiB (`getrusage(RUSAGE_SELF)`).
-pub fn max_rss_kib() -> u64 {
-    // SAFETY: `getrusage` only writes the struct it is given; all-zero is a valid rusage.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: as above.
-    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
-    if rc == 0 {
-        u64::try_from(ru.ru_maxrss).unwrap_or(0)
-    } else {
-        0
     }
 }

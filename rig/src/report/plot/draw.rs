@@ -124,6 +124,7 @@ fn draw_figure<DB: DrawingBackend>(
         Body::Panels { x_label, panels } => draw_panels(&body, x_label, panels, raster),
         Body::Path3d { lines } => draw_path3d(&body, lines, raster),
         Body::Percentiles { y_label, lines } => draw_percentiles(&body, y_label, lines, raster),
+        Body::LogHistogram { x_label, lines } => draw_log_histogram(&body, x_label, lines, raster),
     }
 }
 
@@ -408,6 +409,67 @@ fn draw_path3d<DB: DrawingBackend>(
             } else {
                 draw_solid(&mut chart, pts, line_style(l), raster)?;
             }
+        }
+    }
+    Ok(())
+}
+
+/// Both axes logarithmic: x the latency (from a decade below the smallest to a decade
+/// above the largest), y the count per bin (from 0.5, so that single events show).
+fn draw_log_histogram<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    x_label: &str,
+    lines: &[Line<(f64, f64)>],
+    raster: Raster,
+) -> anyhow::Result<()> {
+    let pts = || lines.iter().flat_map(|l| l.pts.iter().copied());
+    let lo = pts()
+        .map(|p| p.0)
+        .filter(|x| *x > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let hi = pts().map(|p| p.0).fold(0.0f64, f64::max);
+    let top = pts().map(|p| p.1).fold(1.0f64, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > 0.0 {
+        (
+            10f64.powf(lo.log10().floor()),
+            10f64.powf(hi.log10().ceil() + 0.01),
+        )
+    } else {
+        (0.1, 1e6)
+    };
+    let top = 10f64.powf(top.log10().ceil() + 0.01);
+    let mut chart = ChartBuilder::on(area)
+        .margin_left(12)
+        .margin_right(36)
+        .margin_top(8)
+        .margin_bottom(8)
+        .x_label_area_size(56)
+        .y_label_area_size(100)
+        .build_cartesian_2d((lo..hi).log_scale(), (0.5..top).log_scale())
+        .plotted()?;
+    let xfmt = |x: &f64| format!("{x}");
+    let yfmt = |y: &f64| format!("{y:.0}");
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc("cycles per bin")
+        .label_style((FONT, TICK_SIZE))
+        .axis_desc_style((FONT, DESC_SIZE))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(240, 240, 240))
+        .axis_style(RGBColor(80, 80, 80))
+        .x_label_formatter(&xfmt)
+        .y_label_formatter(&yfmt)
+        .max_light_lines(1)
+        .draw()
+        .plotted()?;
+    for l in lines {
+        let style = line_style(l);
+        for seg in segments(&l.pts) {
+            chart
+                .draw_series(seg.iter().map(|&p| Circle::new(p, 3, style.filled())))
+                .plotted()?;
+            draw_solid(&mut chart, seg, style, raster)?;
         }
     }
     Ok(())

@@ -67,6 +67,12 @@ pub(super) enum Body {
         y_label: String,
         lines: Vec<Line<(f64, f64)>>,
     },
+    /// Latency histogram with both axes logarithmic, as cyclictest's users plot it:
+    /// points are (latency in µs, count in that bin), empty bins left out.
+    LogHistogram {
+        x_label: String,
+        lines: Vec<Line<(f64, f64)>>,
+    },
 }
 
 /// One figure, backend independent.
