@@ -63,24 +63,59 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 /// Writes the telemetry CSV. Floats use Rust's shortest round-trip form, so they read back
 /// bit-exact.
 pub fn write_telemetry(path: &Path, rows: &[TelemetryRow]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let mut w = BufWriter::new(f);
-    writeln!(w, "{}", TelemetryRow::CSV_HEADER)?;
-    let mut line = String::with_capacity(1024);
+    let mut w = TelemetryCsv::create(path)?;
     for r in rows {
+        w.row(r)?;
+    }
+    w.finish()
+}
+
+/// `telemetry.csv` written row by row (as a flight goes), into `<path>.tmp` and renamed
+/// into place by [`TelemetryCsv::finish`]; the bytes [`write_telemetry`] writes.
+pub struct TelemetryCsv {
+    path: PathBuf,
+    tmp: PathBuf,
+    w: BufWriter<std::fs::File>,
+    line: String,
+}
+
+impl TelemetryCsv {
+    /// Starts the file at `path` with its header.
+    pub fn create(path: &Path) -> anyhow::Result<Self> {
+        let tmp = path.with_extension("tmp");
+        let f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut w = BufWriter::new(f);
+        writeln!(w, "{}", TelemetryRow::CSV_HEADER)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+            w,
+            line: String::with_capacity(1024),
+        })
+    }
+
+    /// The next row.
+    pub fn row(&mut self, r: &TelemetryRow) -> anyhow::Result<()> {
+        let line = &mut self.line;
         line.clear();
         write!(line, "{}", r.tick)?;
         for v in r.floats() {
             write!(line, ",{v:?}")?;
         }
         writeln!(line, ",{}", r.flags)?;
-        w.write_all(line.as_bytes())?;
+        self.w.write_all(line.as_bytes())?;
+        Ok(())
     }
-    w.flush()?;
-    drop(w);
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+
+    /// Flushes the file and renames it into place.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        self.w.flush()?;
+        drop(self.w);
+        std::fs::rename(&self.tmp, &self.path)
+            .with_context(|| format!("renaming to {}", self.path.display()))?;
+        Ok(())
+    }
 }
 
 /// The telemetry of a run directory: from `flight.mcap`, else (older runs) `telemetry.csv`.

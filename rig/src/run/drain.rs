@@ -268,7 +268,7 @@ struct Drainer {
     plot_rows: Vec<TelemetryRow>,
     /// The mixer's own failsafe flags where they change.
     failsafe_flags: Vec<(u64, u32)>,
-    telemetry_csv: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
+    telemetry_csv: Option<crate::output::TelemetryCsv>,
     timing_csv: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
     stats: DrainStats,
 }
@@ -354,12 +354,8 @@ impl Drainer {
             if row.tick.is_multiple_of(self.plot_every) {
                 self.plot_rows.push(row);
             }
-            if let Some((_, w)) = self.telemetry_csv.as_mut() {
-                let mut line = row.tick.to_string();
-                for v in row.floats() {
-                    line.push_str(&format!(",{v:?}"));
-                }
-                writeln!(w, "{line},{}", row.flags)?;
+            if let Some(w) = self.telemetry_csv.as_mut() {
+                w.row(&row)?;
             }
             if let Some((_, w)) = self.timing_csv.as_mut() {
                 let (pw, pe) = wake_exec(Some(&pr));
@@ -482,7 +478,9 @@ impl Drain {
                         plot_rows: Vec::with_capacity(PLOT_ROWS as usize + 1),
                         failsafe_flags: Vec::new(),
                         telemetry_csv: csv
-                            .then(|| csv_file(dir, "telemetry.csv", TelemetryRow::CSV_HEADER))
+                            .then(|| {
+                                crate::output::TelemetryCsv::create(&dir.join("telemetry.csv"))
+                            })
                             .transpose()?,
                         timing_csv: csv
                             .then(|| csv_file(dir, "cycle_timing.csv", CYCLE_TIMING_HEADER))
@@ -567,7 +565,9 @@ impl Drainer {
             "sensor to actuator".into(),
             self.merger.sensor_to_actuator_bins.clone(),
         ));
-        csv_done(self.telemetry_csv)?;
+        if let Some(w) = self.telemetry_csv {
+            w.finish()?;
+        }
         csv_done(self.timing_csv)?;
         let (pl, pr, pw) = self.plant.finish()?;
         let (cl, cr, cw) = self.ctrl.finish()?;

@@ -337,6 +337,11 @@ mod tests {
             Some("3,0,2300,33700,20000,81000,20000,484000")
         );
         assert_eq!(read(d.path(), "telemetry.csv").lines().count(), 201);
+        // What the drain wrote during the flight is what `rig export` writes from the
+        // recording after it.
+        let exported = d.path().join("exported.csv");
+        output::write_telemetry(&exported, &quadrig_mcap::read_rows(d.path()).unwrap()).unwrap();
+        assert!(read(d.path(), "telemetry.csv") == read(d.path(), "exported.csv"));
         let csv = quadrig_runtime::log::read::<ControlCmd>(&d.path().join("ctrl.csv")).unwrap();
         assert_eq!(csv, logs.ctrl);
         assert!(read(d.path(), "loop.sensor_to_actuator.hgrm")
