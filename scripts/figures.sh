@@ -5,7 +5,7 @@
 #   scripts/figures.sh [OUT] [SECTION...]
 #
 # Sections: results, sweep, robustness, core, recording, bench, bench60, scale, verdict,
-# lockstep, probe, doctor, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
+# lockstep, probe, doctor, memory, hour, suite. With no section, all of them run (about 45 minutes on a 2-vCPU
 # VM; `bench60`, `verdict` and `suite` are the long ones). The tracking results are deterministic: any machine
 # prints the same digits. The timing figures are this machine's and vary run to run;
 # docs/speed.md names the machine and the commit they were measured on.
@@ -117,6 +117,20 @@ telemetry.csv %d bytes: %.4f of the CSV (goal <= 1/3), %.1f bytes per cycle\n\n"
       ;;
     doctor) # docs/host-checks.md, "rig doctor"
       run "$sec" $rig doctor
+      ;;
+    memory) # README, "Long flights at constant memory": peak RSS, disk and drain CPU
+      # against the flight's length, lockstep at 1 kHz (the 3600 s flight takes about 3 min)
+      for d in 10 100 1000 3600; do
+        run "$sec" sh -c "/usr/bin/time -v $rig run --mode lockstep --duration $d --no-plots --json --out $tmp/mem \
+          > $tmp/mem-$d.json 2> $tmp/mem-$d.time; \
+          python3 -c \"import json,os; r=json.load(open('$tmp/mem-$d.json')); t=r['timing']; d=r['run_dir']; \
+          print($d, 's:', [t[k]['max_rss_kib'] for k in ('plant','ctrl','mixer')], 'KiB per process,', \
+          r['drain']['launcher_max_rss_kib'], 'KiB launcher,', os.path.getsize(d+'/flight.mcap'), 'bytes flight.mcap,', \
+          r['drain']['cpu_ns']/1e9, 's drain CPU, lost', r['drain']['lost'])\""
+      done
+      ;;
+    hour) # README, "Long flights at constant memory": one realtime hour at 1 kHz
+      run "$sec" $rig run --duration 3600 --no-plots --out "$tmp/hour"
       ;;
     suite) # docs/testing.md, "Timing tests on a noisy host": the test command 10 times quiet,
       # 10 beside stress-ng
