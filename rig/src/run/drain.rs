@@ -319,21 +319,15 @@ impl Drainer {
             if !last && self.plant.frontier() <= k {
                 return Ok(());
             }
+            // The stages' cycle k: wait for it until the flight is over or the plant is a
+            // ring ahead (a stage that far behind can no longer give it).
             let behind = self.plant.frontier().saturating_sub(k) > cap;
-            let force = last || behind;
+            if !(last || behind) && (self.ctrl.frontier() <= k || self.mixer.frontier() <= k) {
+                return Ok(());
+            }
             let Some(p) = self.plant.take(k, last) else {
                 return Ok(());
             };
-            // The stages' cycle k, unless not read yet (then wait, unless forced).
-            if !force && (self.ctrl.frontier() <= k || self.mixer.frontier() <= k) {
-                // Put the plant's record back: nothing was merged.
-                self.plant.base -= 1;
-                self.plant.queue.push_front(match p {
-                    Some(r) => Drained::Record(r),
-                    None => Drained::NotRun,
-                });
-                return Ok(());
-            }
             let c = self.ctrl.take(k, true).flatten();
             let m = self.mixer.take(k, true).flatten();
             if let Some(m) = m.as_ref().filter(|m| m.is_present()) {
