@@ -416,6 +416,20 @@ fn stall_hook() -> Option<(Duration, Duration)> {
     ))
 }
 
+/// The drain's nice value: a tenth of a normal process's CPU share when they contend
+/// (CFS weight 110 against 1024), ample for its 1 % of a core at 1 kHz.
+const DRAIN_NICE: i32 = 10;
+
+/// Sets the calling thread's nice value (Linux: per thread, inherited by the threads it
+/// starts); a failure leaves it as it was.
+fn lower_priority(nice: i32) {
+    // SAFETY: gettid and setpriority on the calling thread only.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice);
+    }
+}
+
 /// CPU time of the calling thread, ns.
 fn thread_cpu_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -453,8 +467,12 @@ impl Drain {
         let (ready_tx, ready) = std::sync::mpsc::channel::<Result<(), String>>();
         let thread = std::thread::Builder::new().name("drain".into()).spawn(
             move || -> anyhow::Result<Recording> {
-                // Off the rig's CPUs first: the recording's threads, started below, inherit it.
+                // Off the rig's CPUs, and below every normal process in CPU share (nice
+                // +10), first: the recording's threads, started below, inherit both. A far
+                // end on the same CPUs (a simulator of SCHED_OTHER) then runs before the
+                // recording, which has seconds of slack in the rings.
                 crate::live::keep_off(&avoid);
+                lower_priority(DRAIN_NICE);
                 let flight = (cfg.hash(), run_id(&prefix));
                 let n = cfg.sim.cycles() as u64;
                 let csv = rec.csv;
